@@ -1,0 +1,497 @@
+"""Quaternion core: vectorised numpy functions and numba scalar kernels.
+
+Convention, everywhere in wsnmocap
+----------------------------------
+* Hamilton algebra (``i*j = k``), scalar first: ``q = [w, x, y, z]``.
+* ``q`` rotates a sensor-frame vector into the earth frame:
+  ``v_e = q ⊗ v_s ⊗ q*`` (the *active* reading, identical to
+  ``scipy.spatial.transform.Rotation.from_quat(q, scalar_first=True).apply``).
+* Arrays are float64, shaped ``(N, 4)`` for quaternions and ``(N, 3)`` for
+  vectors; a single quaternion ``(4,)`` or vector ``(3,)`` is accepted and the
+  result then has the same single shape.
+* Angles are radians.
+
+The vectorised functions are for whole recordings; the ``*_s`` kernels (numba,
+``cache=True``) work on one quaternion held as four scalars or a 4-array and
+are meant to be called from inside other compiled loops.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "identity",
+    "as_quat_array",
+    "multiply",
+    "conjugate",
+    "inverse",
+    "normalize",
+    "canonical",
+    "rotate",
+    "to_matrix",
+    "from_matrix",
+    "from_rotvec",
+    "as_rotvec",
+    "from_axis_angle",
+    "as_axis_angle",
+    "angle_between",
+    "from_euler",
+    "to_euler",
+    "slerp",
+    "Slerp",
+]
+
+# Below this |cos Ω| margin SLERP falls back to normalised lerp: sin Ω is then so
+# small that the exact weights lose more precision than the lerp approximation.
+_SLERP_NLERP_DOT = 0.9995
+
+
+def as_quat_array(q, name: str = "q") -> np.ndarray:
+    """Return ``q`` as a float64 array of shape ``(N, 4)`` or ``(4,)``.
+
+    Quaternions are Hamilton, scalar first ``[w, x, y, z]``. Raises
+    ``ValueError`` naming ``name`` when the last axis is not of length 4.
+    """
+    arr = np.asarray(q, dtype=np.float64)
+    if arr.ndim not in (1, 2) or arr.shape[-1] != 4:
+        raise ValueError(f"{name} must have shape (4,) or (N, 4), got {arr.shape}")
+    return arr
+
+
+def _as_vec_array(v, name: str = "v") -> np.ndarray:
+    arr = np.asarray(v, dtype=np.float64)
+    if arr.ndim not in (1, 2) or arr.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (3,) or (N, 3), got {arr.shape}")
+    return arr
+
+
+def identity(n: int | None = None) -> np.ndarray:
+    """Identity quaternion ``[1, 0, 0, 0]`` (scalar first), ``(4,)`` or ``(n, 4)``."""
+    if n is None:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    out = np.zeros((n, 4))
+    out[:, 0] = 1.0
+    return out
+
+
+def multiply(p, q) -> np.ndarray:
+    """Hamilton product ``p ⊗ q`` of scalar-first quaternions, broadcast over rows.
+
+    ``multiply(p, q)`` applied to a vector rotates by ``q`` first, then by ``p``.
+    """
+    p = as_quat_array(p, "p")
+    q = as_quat_array(q, "q")
+    pw, px, py, pz = np.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=-1,
+    )
+
+
+def conjugate(q) -> np.ndarray:
+    """Conjugate ``[w, -x, -y, -z]`` of scalar-first quaternions."""
+    q = as_quat_array(q)
+    out = q.copy()
+    out[..., 1:] *= -1.0
+    return out
+
+
+def inverse(q) -> np.ndarray:
+    """Inverse ``q* / |q|²`` of scalar-first quaternions (equals the conjugate for unit ones)."""
+    q = as_quat_array(q)
+    return conjugate(q) / np.sum(q * q, axis=-1, keepdims=True)
+
+
+def normalize(q) -> np.ndarray:
+    """Scale scalar-first quaternions to unit norm; zero or non-finite rows become NaN."""
+    q = as_quat_array(q)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = q / n
+    bad = ~(np.isfinite(n) & (n > 0.0))
+    if np.any(bad):
+        out = np.where(bad, np.nan, out)
+    return out
+
+
+def canonical(q) -> np.ndarray:
+    """Pick the representative with ``w >= 0`` of each ±q pair (scalar first)."""
+    q = as_quat_array(q)
+    sign = np.where(q[..., :1] < 0.0, -1.0, 1.0)
+    return q * sign
+
+
+def rotate(q, v) -> np.ndarray:
+    """Rotate vectors ``v`` (``(N, 3)``) by unit quaternions ``q`` (scalar first).
+
+    Returns ``q ⊗ [0, v] ⊗ q*``: with wsnmocap's convention this maps a
+    sensor-frame vector into the earth frame.
+    """
+    q = as_quat_array(q)
+    v = _as_vec_array(v)
+    w = q[..., :1]
+    u = q[..., 1:]
+    # v' = v + 2w(u×v) + 2u×(u×v): the expanded sandwich product, no 4-vector temporaries.
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def to_matrix(q) -> np.ndarray:
+    """Rotation matrices ``(N, 3, 3)`` of unit scalar-first quaternions (``v_e = R v_s``)."""
+    q = as_quat_array(q)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - w * z)
+    r[..., 0, 2] = 2 * (x * z + w * y)
+    r[..., 1, 0] = 2 * (x * y + w * z)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - w * x)
+    r[..., 2, 0] = 2 * (x * z - w * y)
+    r[..., 2, 1] = 2 * (y * z + w * x)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def from_matrix(r) -> np.ndarray:
+    """Unit scalar-first quaternions (``w >= 0``) from rotation matrices ``(N, 3, 3)``.
+
+    Uses the branch on the largest of ``w², x², y², z²`` so every row keeps full
+    precision (Shepperd's choice of pivot).
+    """
+    r = np.asarray(r, dtype=np.float64)
+    if r.shape[-2:] != (3, 3) or r.ndim not in (2, 3):
+        raise ValueError(f"matrix must have shape (3, 3) or (N, 3, 3), got {r.shape}")
+    single = r.ndim == 2
+    r = r.reshape(-1, 3, 3)
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    cands = np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
+    pivot = np.argmax(cands, axis=1)
+    q = np.empty((r.shape[0], 4))
+    for k in range(4):
+        sel = pivot == k
+        if not np.any(sel):
+            continue
+        m = r[sel]
+        if k == 0:
+            s = np.sqrt(1.0 + tr[sel]) * 2.0
+            q[sel] = np.stack(
+                [0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 1, 0] - m[:, 0, 1]) / s],
+                axis=1,
+            )
+        elif k == 1:
+            s = np.sqrt(1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2]) * 2.0
+            q[sel] = np.stack(
+                [(m[:, 2, 1] - m[:, 1, 2]) / s, 0.25 * s, (m[:, 0, 1] + m[:, 1, 0]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s],
+                axis=1,
+            )
+        elif k == 2:
+            s = np.sqrt(1.0 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2]) * 2.0
+            q[sel] = np.stack(
+                [(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s, 0.25 * s, (m[:, 1, 2] + m[:, 2, 1]) / s],
+                axis=1,
+            )
+        else:
+            s = np.sqrt(1.0 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1]) * 2.0
+            q[sel] = np.stack(
+                [(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s, (m[:, 1, 2] + m[:, 2, 1]) / s, 0.25 * s],
+                axis=1,
+            )
+    q = canonical(normalize(q))
+    return q[0] if single else q
+
+
+def from_rotvec(rv) -> np.ndarray:
+    """Scalar-first quaternions from rotation vectors (axis × angle, rad), ``(N, 3)``."""
+    rv = _as_vec_array(rv, "rotvec")
+    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(θ/2)/θ, with its Taylor series where θ is tiny so no 0/0 appears.
+    small = angle < 1e-6
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    return np.concatenate([np.cos(half), rv * k], axis=-1)
+
+
+def as_rotvec(q) -> np.ndarray:
+    """Rotation vectors (rad) of unit scalar-first quaternions, angle in ``[0, π]``."""
+    q = canonical(as_quat_array(q))
+    w = np.clip(q[..., :1], -1.0, 1.0)
+    u = q[..., 1:]
+    s = np.linalg.norm(u, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, w)
+    small = s < 1e-12
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, s))
+    return u * k
+
+
+def from_axis_angle(axis, angle) -> np.ndarray:
+    """Scalar-first quaternions from unit-normalised axes ``(N, 3)`` and angles (rad)."""
+    axis = _as_vec_array(axis, "axis")
+    n = np.linalg.norm(axis, axis=-1, keepdims=True)
+    if np.any(n == 0):
+        raise ValueError("axis must be non-zero")
+    angle = np.asarray(angle, dtype=np.float64)[..., None]
+    return from_rotvec(axis / n * angle)
+
+
+def as_axis_angle(q) -> tuple[np.ndarray, np.ndarray]:
+    """Unit axes ``(N, 3)`` and angles ``(N,)`` in ``[0, π]`` of scalar-first quaternions.
+
+    The axis of the identity rotation is undefined; ``[1, 0, 0]`` is returned.
+    """
+    rv = as_rotvec(q)
+    angle = np.linalg.norm(rv, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis = rv / angle[..., None]
+    axis = np.where((angle > 0)[..., None], axis, np.array([1.0, 0.0, 0.0]))
+    return axis, angle
+
+
+def angle_between(p, q) -> np.ndarray:
+    """Angle (rad, in ``[0, π]``) of the rotation taking ``q`` to ``p`` (both scalar first).
+
+    Computed as ``2·atan2(|vec(p⊗q*)|, |w(p⊗q*)|)``, which stays accurate for
+    nearly equal orientations where ``2·acos(|p·q|)`` loses half its digits.
+    """
+    e = multiply(as_quat_array(p, "p"), conjugate(as_quat_array(q, "q")))
+    return 2.0 * np.arctan2(np.linalg.norm(e[..., 1:], axis=-1), np.abs(e[..., 0]))
+
+
+# --------------------------------------------------------------------------- Euler
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+def _parse_seq(seq: str) -> tuple[tuple[int, int, int], bool]:
+    """Return axis indices in *intrinsic* order and whether the input was extrinsic."""
+    if not isinstance(seq, str) or len(seq) != 3:
+        raise ValueError(f"Euler sequence must be three axis letters such as 'ZYX' or 'xyz', got {seq!r}")
+    if seq.isupper():
+        extrinsic = False
+    elif seq.islower():
+        extrinsic = True
+    else:
+        raise ValueError(f"Euler sequence {seq!r} mixes upper case (intrinsic) and lower case (extrinsic)")
+    try:
+        axes = tuple(_AXIS_INDEX[c] for c in seq.lower())
+    except KeyError:
+        raise ValueError(f"Euler sequence {seq!r} may only contain x, y, z") from None
+    if axes[0] == axes[1] or axes[1] == axes[2]:
+        raise ValueError(f"Euler sequence {seq!r}: consecutive axes must differ")
+    if extrinsic:
+        # R = R_a3(θ3) R_a2(θ2) R_a1(θ1) is the intrinsic sequence a3-a2-a1.
+        axes = axes[::-1]
+    return axes, extrinsic
+
+
+def from_euler(seq: str, angles) -> np.ndarray:
+    """Scalar-first quaternions from Euler/Cardan angles (rad), any of the 12 sequences.
+
+    ``seq`` follows scipy: upper case is intrinsic (``'ZYX'`` = yaw, pitch,
+    roll about the moving axes), lower case extrinsic (fixed axes). ``angles``
+    is ``(N, 3)`` or ``(3,)`` in the order the sequence names them.
+    """
+    axes, extrinsic = _parse_seq(seq)
+    a = _as_vec_array(angles, "angles")
+    if extrinsic:
+        a = a[..., ::-1]
+    out = None
+    for k in range(3):
+        rv = np.zeros(a.shape[:-1] + (3,))
+        rv[..., axes[k]] = a[..., k]
+        qk = from_rotvec(rv)
+        out = qk if out is None else multiply(out, qk)
+    return out
+
+
+def to_euler(q, seq: str) -> np.ndarray:
+    """Euler/Cardan angles (rad) of unit scalar-first quaternions for any sequence.
+
+    Same sequence notation as :func:`from_euler`. Tait–Bryan sequences give the
+    middle angle in ``[-π/2, π/2]``, proper Euler sequences in ``[0, π]``; the
+    others in ``(-π, π]``. At gimbal lock the third angle is set to 0 and the
+    first carries the whole rotation about the locked axis.
+    """
+    axes, extrinsic = _parse_seq(seq)
+    r = to_matrix(as_quat_array(q))
+    i, j, k3 = axes
+    if i == k3:
+        # Proper Euler i-j-i: the remaining axis k completes the triad.
+        k = 3 - i - j
+        eps = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+        b = np.arccos(np.clip(r[..., i, i], -1.0, 1.0))
+        a = np.arctan2(r[..., j, i], -eps * r[..., k, i])
+        c = np.arctan2(r[..., i, j], eps * r[..., i, k])
+        lock = np.abs(np.sin(b)) < 1e-7
+        if np.any(lock):
+            # b ≈ 0 or π: only a ± c is defined; take c = 0, so column j of R is R_i(a)·e_j.
+            a_l = np.arctan2(eps * r[..., k, j], r[..., j, j])
+            a = np.where(lock, a_l, a)
+            c = np.where(lock, 0.0, c)
+    else:
+        k = k3
+        eps = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+        sb = np.clip(eps * r[..., i, k], -1.0, 1.0)
+        b = np.arcsin(sb)
+        a = np.arctan2(-eps * r[..., j, k], r[..., k, k])
+        c = np.arctan2(-eps * r[..., i, j], r[..., i, i])
+        lock = np.abs(sb) > 1.0 - 1e-12
+        if np.any(lock):
+            # b = ±π/2: a and c rotate about the same axis; fold all into a.
+            a_l = np.arctan2(eps * r[..., k, j], r[..., j, j])
+            a = np.where(lock, a_l, a)
+            c = np.where(lock, 0.0, c)
+    out = np.stack([a, b, c], axis=-1)
+    if extrinsic:
+        out = out[..., ::-1]
+    return out
+
+
+# --------------------------------------------------------------------------- SLERP
+def _check_mu(mu) -> np.ndarray:
+    mu = np.asarray(mu, dtype=np.float64)
+    if np.any(~np.isfinite(mu)) or np.any(mu < 0.0) or np.any(mu > 1.0):
+        bad = mu[~(np.isfinite(mu) & (mu >= 0.0) & (mu <= 1.0))].ravel()[:3]
+        raise ValueError(f"SLERP fraction mu must lie in [0, 1], got {bad.tolist()}")
+    return mu
+
+
+def slerp(q0, q1, mu) -> np.ndarray:
+    """Spherical linear interpolation from ``q0`` (``mu = 0``) to ``q1`` (``mu = 1``).
+
+    Quaternions are unit, scalar first; rows broadcast; ``mu`` is a scalar or
+    ``(N,)`` in ``[0, 1]`` (``ValueError`` otherwise). Takes the shortest arc
+    (``q1`` is negated when ``q0·q1 < 0``), falls back to normalised lerp for
+    nearly equal inputs, and returns ``q0`` exactly at ``mu = 0`` and ``q1``
+    exactly (as given) at ``mu = 1``.
+    """
+    q0 = as_quat_array(q0, "q0")
+    q1 = as_quat_array(q1, "q1")
+    mu = _check_mu(mu)
+    q0b, q1b = np.broadcast_arrays(q0, q1)
+    m = np.broadcast_to(mu, q0b.shape[:-1])[..., None]
+    dot = np.sum(q0b * q1b, axis=-1, keepdims=True)
+    sign = np.where(dot < 0.0, -1.0, 1.0)
+    q1s = q1b * sign
+    d = np.abs(dot)
+    near = d > _SLERP_NLERP_DOT
+    omega = np.arccos(np.clip(d, -1.0, 1.0))
+    so = np.sin(omega)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w0 = np.where(near, 1.0 - m, np.sin((1.0 - m) * omega) / np.where(near, 1.0, so))
+        w1 = np.where(near, m, np.sin(m * omega) / np.where(near, 1.0, so))
+    out = w0 * q0b + w1 * q1s
+    out = np.where(near, out / np.linalg.norm(out, axis=-1, keepdims=True), out)
+    out = np.where(m == 0.0, q0b, out)
+    out = np.where(m == 1.0, q1b, out)
+    return out
+
+
+class Slerp:
+    """Callable SLERP through key orientations at increasing times.
+
+    ``Slerp(times, quats)(t)`` returns scalar-first unit quaternions at times
+    ``t`` (inside ``[times[0], times[-1]]``, ``ValueError`` outside), each
+    interpolated on the shortest arc between its two neighbouring keys.
+    """
+
+    def __init__(self, times, quats):
+        self.times = np.asarray(times, dtype=np.float64)
+        self.quats = normalize(as_quat_array(quats, "quats"))
+        if self.times.ndim != 1 or self.quats.ndim != 2 or len(self.times) != len(self.quats):
+            raise ValueError("times must be (N,) and quats (N, 4) with the same N")
+        if len(self.times) < 2 or np.any(np.diff(self.times) <= 0):
+            raise ValueError("Slerp needs at least two key times, strictly increasing")
+
+    def __call__(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=np.float64)
+        if np.any(t < self.times[0]) or np.any(t > self.times[-1]):
+            raise ValueError(f"times must lie within [{self.times[0]}, {self.times[-1]}]")
+        idx = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
+        t0 = self.times[idx]
+        t1 = self.times[idx + 1]
+        mu = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+        return slerp(self.quats[idx], self.quats[idx + 1], mu)
+
+
+# ----------------------------------------------------------------- numba kernels
+@njit(cache=True, inline="always")
+def mul_s(pw, px, py, pz, qw, qx, qy, qz):
+    """Hamilton product of two scalar-first quaternions given as scalars; returns a 4-tuple."""
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )
+
+
+@njit(cache=True, inline="always")
+def normalize_s(w, x, y, z):
+    """Unit-normalise a scalar-first quaternion given as scalars; NaNs if its norm is 0."""
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    if n == 0.0:
+        return np.nan, np.nan, np.nan, np.nan
+    inv = 1.0 / n
+    return w * inv, x * inv, y * inv, z * inv
+
+
+@njit(cache=True, inline="always")
+def rotate_s(w, x, y, z, vx, vy, vz):
+    """Rotate vector ``v`` by the unit scalar-first quaternion ``q``: ``q ⊗ v ⊗ q*``."""
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
+@njit(cache=True)
+def slerp_s(q0, q1, mu, out):
+    """SLERP of two unit scalar-first 4-arrays into ``out``; ``mu`` must be in [0, 1].
+
+    Same rules as :func:`slerp` (shortest arc, nlerp for nearly equal inputs,
+    exact endpoints). The caller validates ``mu``; kernels never raise.
+    """
+    if mu <= 0.0:
+        for k in range(4):
+            out[k] = q0[k]
+        return
+    if mu >= 1.0:
+        for k in range(4):
+            out[k] = q1[k]
+        return
+    dot = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    sign = 1.0
+    if dot < 0.0:
+        sign = -1.0
+        dot = -dot
+    if dot > _SLERP_NLERP_DOT:
+        w0 = 1.0 - mu
+        w1 = mu * sign
+        n = 0.0
+        for k in range(4):
+            out[k] = w0 * q0[k] + w1 * q1[k]
+            n += out[k] * out[k]
+        n = np.sqrt(n)
+        for k in range(4):
+            out[k] /= n
+        return
+    omega = np.arccos(min(dot, 1.0))
+    so = np.sin(omega)
+    w0 = np.sin((1.0 - mu) * omega) / so
+    w1 = np.sin(mu * omega) / so * sign
+    for k in range(4):
+        out[k] = w0 * q0[k] + w1 * q1[k]
