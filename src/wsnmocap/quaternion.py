@@ -229,7 +229,7 @@ def as_rotvec(q) -> np.ndarray:
     s = np.linalg.norm(u, axis=-1, keepdims=True)
     angle = 2.0 * np.arctan2(s, w)
     small = s < 1e-12
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         k = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, s))
     return u * k
 
@@ -328,10 +328,12 @@ def to_euler(q, seq: str) -> np.ndarray:
         # Proper Euler i-j-i: the remaining axis k completes the triad.
         k = 3 - i - j
         eps = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
-        b = np.arccos(np.clip(r[..., i, i], -1.0, 1.0))
+        # atan2 keeps b accurate near 0 and π where acos loses half the digits.
+        sb = np.hypot(r[..., i, j], r[..., i, k])
+        b = np.arctan2(sb, r[..., i, i])
         a = np.arctan2(r[..., j, i], -eps * r[..., k, i])
         c = np.arctan2(r[..., i, j], eps * r[..., i, k])
-        lock = np.abs(np.sin(b)) < 1e-7
+        lock = sb < 1e-9
         if np.any(lock):
             # b ≈ 0 or π: only a ± c is defined; take c = 0, so column j of R is R_i(a)·e_j.
             a_l = np.arctan2(eps * r[..., k, j], r[..., j, j])
@@ -340,11 +342,12 @@ def to_euler(q, seq: str) -> np.ndarray:
     else:
         k = k3
         eps = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
-        sb = np.clip(eps * r[..., i, k], -1.0, 1.0)
-        b = np.arcsin(sb)
+        # atan2 keeps b accurate near ±π/2 where asin loses half the digits.
+        cb = np.hypot(r[..., i, i], r[..., i, j])
+        b = np.arctan2(eps * r[..., i, k], cb)
         a = np.arctan2(-eps * r[..., j, k], r[..., k, k])
         c = np.arctan2(-eps * r[..., i, j], r[..., i, i])
-        lock = np.abs(sb) > 1.0 - 1e-12
+        lock = cb < 1e-9
         if np.any(lock):
             # b = ±π/2: a and c rotate about the same axis; fold all into a.
             a_l = np.arctan2(eps * r[..., k, j], r[..., j, j])

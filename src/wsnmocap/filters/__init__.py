@@ -1,0 +1,38 @@
+"""Stateful data-fusion filters: Madgwick, Mahony and a quaternion EKF.
+
+All share one interface (:class:`~.base.FusionFilter`): ``step`` per sample,
+``run`` compiled over a batch, ``q`` and ``state`` readable and settable.
+Quaternions are Hamilton, scalar first, sensor→earth (ENU default).
+"""
+
+from .base import FilterResult, FilterState, FusionFilter, time_steps
+from .ekf import EKF, EKFSettings
+from .madgwick import Madgwick, MadgwickSettings
+from .mahony import Mahony, MahonySettings
+
+FILTERS = {"madgwick": Madgwick, "mahony": Mahony, "ekf": EKF}
+
+
+def make_filter(name: str, **kwargs) -> FusionFilter:
+    """Build a filter by name (``madgwick``, ``mahony``, ``ekf``) with its keyword settings."""
+    try:
+        cls = FILTERS[name.lower()]
+    except KeyError:
+        raise ValueError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}") from None
+    return cls(**kwargs)
+
+
+__all__ = [
+    "EKF",
+    "EKFSettings",
+    "FILTERS",
+    "FilterResult",
+    "FilterState",
+    "FusionFilter",
+    "Madgwick",
+    "MadgwickSettings",
+    "Mahony",
+    "MahonySettings",
+    "make_filter",
+    "time_steps",
+]

@@ -1,0 +1,55 @@
+"""One compiled entry point for every filter kind, and the batch loop built on it.
+
+``step_any`` lets the loss-recovery layer drive Madgwick, Mahony or the EKF
+through one cacheable kernel (numba caches functions that call fixed globals,
+not functions passed as arguments).
+"""
+
+import numpy as np
+from numba import njit
+
+from . import layout
+from .ekf_kernel import ekf_update
+from .madgwick_kernel import madgwick_update
+from .mahony_kernel import mahony_update
+
+
+@njit(cache=True)
+def step_any(kind, state, gyr, acc, mag, dt, params):
+    """Advance ``state`` by one sample for filter ``kind`` (see :mod:`layout`).
+
+    ``gyr`` (rad/s), ``acc``, ``mag`` are 3-arrays in the sensor frame; NaN
+    acc/mag fall back to the reduced update; the caller skips NaN gyro rows.
+    """
+    use_mag = params[layout.USE_MAG] != 0.0
+    if kind == layout.MADGWICK:
+        madgwick_update(state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params[0], use_mag)
+    elif kind == layout.MAHONY:
+        mahony_update(state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params[0], params[1], use_mag)
+    else:
+        ekf_update(state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params[0], params[1], params[2], use_mag)
+
+
+@njit(cache=True)
+def sample_usable(gyr, dt):
+    """A sample can drive a filter when its gyro row is finite and its time step positive."""
+    return np.isfinite(gyr[0]) and np.isfinite(gyr[1]) and np.isfinite(gyr[2]) and dt > 0.0 and np.isfinite(dt)
+
+
+@njit(cache=True)
+def run_batch(kind, state, gyr, acc, mag, dt, use, params, out_q):
+    """Run a filter over N samples; ``out_q[k]`` is the orientation after sample k.
+
+    Samples with ``use[k]`` false or an unusable gyro/dt are skipped: the state
+    is not touched and the held orientation is written. Returns the number of
+    samples that updated the state.
+    """
+    n = gyr.shape[0]
+    updated = 0
+    for k in range(n):
+        if use[k] and sample_usable(gyr[k], dt[k]):
+            step_any(kind, state, gyr[k], acc[k], mag[k], dt[k], params)
+            updated += 1
+        for c in range(4):
+            out_q[k, c] = state[c]
+    return updated

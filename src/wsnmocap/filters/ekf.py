@@ -1,0 +1,80 @@
+"""Quaternion extended Kalman filter (multiplicative form), in the spirit of Sabatini 2006.
+
+Reference: A. M. Sabatini, "Quaternion-based extended Kalman filter for
+determining orientation by inertial and magnetic sensing", IEEE Trans.
+Biomedical Engineering 53(7), 2006. See :mod:`.ekf_kernel` for the equations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import layout
+from .base import FusionFilter
+
+
+@dataclass(frozen=True)
+class EKFSettings:
+    """Settings of :class:`EKF`.
+
+    gyr_noise : float, rad/s
+        Standard deviation of the gyro rate error per sample (process noise
+        ``(gyr_noise·dt)²`` rad² per step). Default 0.05.
+    acc_noise : float, dimensionless
+        Standard deviation on the unit specific-force direction (covers
+        sensor noise and body acceleration). Default 0.15.
+    mag_noise : float, dimensionless
+        Standard deviation on the unit field direction. Default 0.3.
+    initial_std : float, rad
+        Standard deviation of the initial attitude error (P0 = initial_std²·I). Default 0.1.
+    """
+
+    gyr_noise: float = 0.05
+    acc_noise: float = 0.15
+    mag_noise: float = 0.3
+    initial_std: float = 0.1
+
+    def __post_init__(self):
+        for name in ("gyr_noise", "acc_noise", "mag_noise", "initial_std"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+
+
+class EKF(FusionFilter):
+    """Error-state quaternion EKF. ``use_mag=False`` gives the IMU variant.
+
+    Orientations are Hamilton quaternions, scalar first ``[w, x, y, z]``,
+    sensor→``frame`` (ENU default). ``state.covariance`` is the 3×3 covariance
+    (rad²) of the body-frame attitude error.
+    """
+
+    kind = layout.EKF
+
+    def __init__(
+        self,
+        gyr_noise: float = 0.05,
+        acc_noise: float = 0.15,
+        mag_noise: float = 0.3,
+        initial_std: float = 0.1,
+        *,
+        use_mag: bool = True,
+        q0=None,
+        frame: str = "ENU",
+    ):
+        super().__init__(EKFSettings(gyr_noise, acc_noise, mag_noise, initial_std), use_mag=use_mag, q0=q0, frame=frame)
+
+    def _param_values(self):
+        s = self._settings
+        return [s.gyr_noise, s.acc_noise, s.mag_noise]
+
+    def _initial_covariance(self) -> np.ndarray:
+        return self._settings.initial_std**2 * np.eye(3)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Copy of the attitude-error covariance P (3×3, rad², body frame)."""
+        return self._state[layout.COV].reshape(3, 3).copy()

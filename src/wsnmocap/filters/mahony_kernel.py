@@ -1,0 +1,70 @@
+"""Compiled update of Mahony's explicit complementary filter (Mahony, Hamel, Pflimlin 2008).
+
+Correction ``e = â × v̂ + m̂ × ŵ`` (measured × estimated directions in the
+sensor frame), proportional gain Kp on e, integral gain Ki building the gyro
+bias estimate ``b̂ = -∫ Ki·e dt``. The magnetic reference is the measured field
+rotated to the earth frame with its horizontal part put on north, so the
+magnetometer acts on heading and the accelerometer on inclination.
+"""
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def mahony_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, kp, ki, use_mag):
+    """One Mahony step on ``state`` (q = state[0:4] scalar-first sensor→ENU, bias = state[4:7] rad/s)."""
+    w = state[0]
+    x = state[1]
+    y = state[2]
+    z = state[3]
+    ex = 0.0
+    ey = 0.0
+    ez = 0.0
+    an = np.sqrt(ax * ax + ay * ay + az * az)
+    if an > 0.0 and np.isfinite(an):
+        ax /= an
+        ay /= an
+        az /= an
+        # v̂ = Rᵀ e_z: the up direction seen from the sensor.
+        vx = 2.0 * (x * z - w * y)
+        vy = 2.0 * (y * z + w * x)
+        vz = 1.0 - 2.0 * (x * x + y * y)
+        ex = ay * vz - az * vy
+        ey = az * vx - ax * vz
+        ez = ax * vy - ay * vx
+        mn = np.sqrt(mx * mx + my * my + mz * mz)
+        if use_mag and mn > 0.0 and np.isfinite(mn):
+            mx /= mn
+            my /= mn
+            mz /= mn
+            # h = R m (earth frame), b = [0, √(hx²+hy²), hz] (ENU: north is y).
+            hx = (1 - 2 * (y * y + z * z)) * mx + 2 * (x * y - w * z) * my + 2 * (x * z + w * y) * mz
+            hy = 2 * (x * y + w * z) * mx + (1 - 2 * (x * x + z * z)) * my + 2 * (y * z - w * x) * mz
+            hz = 2 * (x * z - w * y) * mx + 2 * (y * z + w * x) * my + (1 - 2 * (x * x + y * y)) * mz
+            by = np.sqrt(hx * hx + hy * hy)
+            bz = hz
+            # ŵ = Rᵀ b.
+            wx = 2 * (x * y + w * z) * by + 2 * (x * z - w * y) * bz
+            wy = (1 - 2 * (x * x + z * z)) * by + 2 * (y * z + w * x) * bz
+            wz = 2 * (y * z - w * x) * by + (1 - 2 * (x * x + y * y)) * bz
+            ex += my * wz - mz * wy
+            ey += mz * wx - mx * wz
+            ez += mx * wy - my * wx
+        if ki > 0.0:
+            state[4] -= ki * ex * dt
+            state[5] -= ki * ey * dt
+            state[6] -= ki * ez * dt
+    ox = gx - state[4] + kp * ex
+    oy = gy - state[5] + kp * ey
+    oz = gz - state[6] + kp * ez
+    hdt = 0.5 * dt
+    nw = w + hdt * (-x * ox - y * oy - z * oz)
+    nx = x + hdt * (w * ox + y * oz - z * oy)
+    ny = y + hdt * (w * oy - x * oz + z * ox)
+    nz = z + hdt * (w * oz + x * oy - y * ox)
+    n = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    state[0] = nw * n
+    state[1] = nx * n
+    state[2] = ny * n
+    state[3] = nz * n

@@ -1,0 +1,168 @@
+"""The loss-tolerant estimator: a fusion filter, a single-frame estimator and a recovery strategy.
+
+Orientations are Hamilton quaternions, scalar first ``[w, x, y, z]``,
+rotating sensor vectors into the earth frame (ENU unless the filter was built
+with another ``frame``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import frames
+from ..estimators import estimate
+from ..filters import FusionFilter, layout, make_filter, time_steps
+from ..filters.base import _rows
+from .kernel import CARRY_SIZE, run_recovery
+from .strategy import ADAPTIVE_GAIN, COV_INFLATE, SLERP_OUTPUT, SLERP_STATE, RecoverySettings, parse_strategy, strategy_name
+
+
+@dataclass(frozen=True)
+class RecoveryResult:
+    """Named per-sample arrays of a loss-tolerant run.
+
+    q : (N, 4)
+        Orientation, scalar first, sensor→frame; NaN before the filter could start.
+    in_gap : (N,) bool
+        True at lost (or unusable) samples; the output there is held or predicted.
+    lam : (N,) int
+        At the first received sample after a gap, the gap's length λ in samples; 0 elsewhere.
+    mu : (N,) float
+        The blend weight μ_λ used at each received sample (1 without loss); NaN in gaps.
+    """
+
+    q: np.ndarray
+    in_gap: np.ndarray
+    lam: np.ndarray
+    mu: np.ndarray
+
+    @staticmethod
+    def concatenate(parts: list["RecoveryResult"]) -> "RecoveryResult":
+        """Join the results of consecutive calls (streaming) into one."""
+        return RecoveryResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("q", "in_gap", "lam", "mu")))
+
+
+class LossTolerantEstimator:
+    """Orientation from one IMU node whose samples may be lost in bursts.
+
+    Parameters
+    ----------
+    filter : FusionFilter or str
+        The data-fusion filter (``"madgwick"``, ``"mahony"``, ``"ekf"`` or an
+        instance); keyword settings go in ``filter_options``.
+    strategy : str
+        Recovery strategy, see :mod:`wsnmocap.hybrid.strategy` (e.g. ``"slerp"``,
+        ``"interp+slerp"``, ``"hold"``).
+    single_frame : str
+        Single-frame estimator for the blend (``"triad"`` as in the paper, or
+        any of :data:`wsnmocap.estimators.METHODS`).
+    settings : RecoverySettings
+        ρ, τ, gap output, gain boost and decay, EKF gap rate.
+
+    The same object serves batch use (:meth:`run` on a whole recording) and
+    streaming use (:meth:`run` on consecutive chunks, or :meth:`push_packet`);
+    both give identical results because all carried state lives in the object.
+    """
+
+    def __init__(
+        self,
+        filter: FusionFilter | str = "madgwick",
+        strategy: str = "slerp",
+        single_frame: str = "triad",
+        settings: RecoverySettings | None = None,
+        filter_options: dict | None = None,
+    ):
+        self.filter = make_filter(filter, **(filter_options or {})) if isinstance(filter, str) else filter
+        if not isinstance(self.filter, FusionFilter):
+            raise ValueError(f"filter must be a FusionFilter or a filter name, got {filter!r}")
+        self.flags = parse_strategy(strategy)
+        self.strategy = strategy_name(self.flags)
+        self.single_frame = single_frame
+        self.settings = settings or RecoverySettings()
+        if self.flags & COV_INFLATE and self.filter.kind != layout.EKF:
+            raise ValueError(f"strategy {strategy!r} (covariance growth) needs the 'ekf' filter, not {type(self.filter).__name__}")
+        if self.flags & ADAPTIVE_GAIN and self.filter.kind == layout.EKF:
+            raise ValueError("strategy 'adaptive-gain' needs a filter with a gain (madgwick, mahony); the EKF's analogue is 'ekf'")
+        self._carry = np.zeros(CARRY_SIZE)
+
+    def reset(self) -> None:
+        """Forget the filter state and every carried gap; the next valid sample re-initialises."""
+        self.filter.reset()
+        self._carry[:] = 0.0
+
+    def run(self, gyr, acc, mag=None, *, dt=None, t=None, received=None) -> RecoveryResult:
+        """Process N samples (a whole recording, or the next chunk of a stream).
+
+        ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT, all ``(N, 3)`` sensor frame;
+        ``dt`` s (scalar or ``(N,)``) or timestamps ``t``; ``received`` (N,)
+        bool, False for lost samples (their rows are ignored, may be NaN).
+        """
+        g = _rows(gyr, "gyr")
+        n = g.shape[0]
+        a = _rows(acc, "acc", n)
+        m = np.full((n, 3), np.nan) if mag is None else _rows(mag, "mag", n)
+        d = time_steps(n, dt, t)
+        rec = np.ones(n, dtype=np.bool_) if received is None else np.asarray(received, dtype=np.bool_)
+        if rec.shape != (n,):
+            raise ValueError(f"received must have shape ({n},), got {rec.shape}")
+        f = self.filter
+        out_q = np.full((n, 4), np.nan)
+        in_gap = ~rec.copy()
+        lam = np.zeros(n, dtype=np.int64)
+        mu = np.full(n, np.nan)
+        start = 0
+        if not f.initialized:
+            for k in range(n):
+                if rec[k] and np.all(np.isfinite(g[k])) and f._try_init(a[k], m[k]):
+                    out_q[k] = f._state[layout.Q]
+                    mu[k] = 1.0
+                    self._carry[:] = 0.0
+                    self._remember(g[k], a[k], m[k])
+                    start = k + 1
+                    break
+            else:
+                return self._result(out_q, in_gap, lam, mu)
+        sl = slice(start, n)
+        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and f.use_mag:
+            q_s = estimate(a[sl], m[sl], method=self.single_frame)
+        else:
+            q_s = np.full((n - start, 4), np.nan)
+        s = self.settings
+        run_recovery(
+            f.kind, f._state, f._params, g[sl], a[sl], m[sl], d[sl], rec[sl], np.ascontiguousarray(q_s),
+            self.flags, float(s.rho), float(s.tau), s.gap_output == "predict", s.interp_accmag,
+            s.gain_boost, s.gain_decay, s.gap_rate, self._carry, out_q[sl], in_gap[sl], lam[sl], mu[sl],
+        )
+        return self._result(out_q, in_gap, lam, mu)
+
+    def push_packet(self, gyr, acc, mag=None, *, dt: float, lost_before: int = 0) -> RecoveryResult:
+        """Streaming entry: one received packet, after ``lost_before`` lost samples.
+
+        Returns the result for the ``lost_before`` gap samples (held or
+        predicted outputs) followed by the packet's samples.
+        """
+        if isinstance(lost_before, bool) or int(lost_before) != lost_before or lost_before < 0:
+            raise ValueError(f"lost_before must be an integer >= 0, got {lost_before!r}")
+        g = _rows(gyr, "gyr")
+        a = _rows(acc, "acc", g.shape[0])
+        mm = np.full_like(g, np.nan) if mag is None else _rows(mag, "mag", g.shape[0])
+        k = int(lost_before)
+        nan = np.full((k, 3), np.nan)
+        rec = np.concatenate([np.zeros(k, dtype=bool), np.ones(g.shape[0], dtype=bool)])
+        return self.run(np.vstack([nan, g]), np.vstack([nan, a]), np.vstack([nan, mm]), dt=dt, received=rec)
+
+    def _remember(self, g, a, m) -> None:
+        self._carry[0:3] = g
+        self._carry[3:6] = a
+        self._carry[6:9] = m
+        self._carry[9] = 1.0
+
+    def _result(self, q, in_gap, lam, mu) -> RecoveryResult:
+        if self.filter.frame != "ENU":
+            q = frames.convert(q, "ENU", self.filter.frame)
+        return RecoveryResult(q, in_gap, lam, mu)
+
+    def __repr__(self) -> str:
+        return f"LossTolerantEstimator({self.filter!r}, strategy={self.strategy!r}, single_frame={self.single_frame!r}, {self.settings})"
