@@ -117,7 +117,8 @@ def test_records_gaps_and_lambda():
     res = LossTolerantEstimator(Madgwick(), "slerp").run(gyr, acc, mag, dt=DT, received=rec)
     np.testing.assert_array_equal(res.in_gap, ~rec)
     assert res.lam[first + lost] == 24 and res.lam.sum() == 24
-    assert res.mu[first + lost] == pytest.approx(mu_lambda(24))
+    s = RecoverySettings()
+    assert res.mu[first + lost] == pytest.approx(mu_lambda(24, s.rho, s.tau))
     # Held output through the gap.
     assert np.all(res.q[first:first + lost] == res.q[first - 1])
 
@@ -133,7 +134,7 @@ def test_slerp_reseeds_state_and_slerp_output_does_not():
     from wsnmocap.estimators import estimate
 
     q_s = estimate(acc[k : k + 1], mag[k : k + 1], method="triad")[0]
-    expected = qt.slerp(q_s, hold[k], mu_lambda(lost))
+    expected = qt.slerp(q_s, hold[k], mu_lambda(lost, RecoverySettings().rho, RecoverySettings().tau))
     assert qt.angle_between(sl[k], expected) < 1e-12
     assert qt.angle_between(out[k], expected) < 1e-12
     # After the recovery sample slerp-output is back on the untouched filter, slerp is not.

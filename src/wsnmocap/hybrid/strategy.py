@@ -106,10 +106,16 @@ def _check_positive_int(name: str, v) -> None:
 
 @dataclass(frozen=True)
 class RecoverySettings:
-    """Parameters of the recovery strategies (defaults from ``wsnmocap sweep``-style evaluation).
+    """Parameters of the recovery strategies.
+
+    Defaults were chosen by evaluation (``benchmarks/tune_recovery.py``, output
+    in ``docs/recovery-defaults.md``): simulated arm motion, 10 % Gilbert–Elliott
+    loss in 4-packet bursts, post-gap RMSE averaged over seeds.
 
     rho, tau : int
-        ``μ_λ = ρ / (λ/τ + ρ)``. Defaults 1, 1 (the paper's combined eq. 5).
+        ``μ_λ = ρ / (λ/τ + ρ) = ρτ / (λ + ρτ)``: only the product ρτ matters.
+        Defaults ρ = 4, τ = 1 (ρτ = 4 scored best; the paper's ρ = τ = 1 is
+        about 8 % worse there).
     gap_output : ``"hold"`` or ``"predict"``
         Output at lost sample times: the last orientation, or the last one
         propagated with the last received angular rate.
@@ -118,7 +124,8 @@ class RecoverySettings:
         the rebuilt samples are gyro-only steps).
     gain_boost : float, dimensionless
         ``adaptive-gain``: the gain is multiplied by ``1 + gain_boost·(1 - μ_λ)``
-        right after a gap. Default 10.
+        right after a gap. Default 100 (the evaluation favoured a near-reset:
+        β·100 pulls the estimate onto acc/mag within a few samples).
     gain_decay : float, s
         ``adaptive-gain``: time constant of the boost's exponential decay. Default 0.5.
     gap_rate : float, rad/s
@@ -126,11 +133,11 @@ class RecoverySettings:
         P grows by ``(gap_rate·λ·Δt)²`` per axis. Default 1.0.
     """
 
-    rho: int = 1
+    rho: int = 4
     tau: int = 1
     gap_output: str = "hold"
     interp_accmag: bool = False
-    gain_boost: float = 10.0
+    gain_boost: float = 100.0
     gain_decay: float = 0.5
     gap_rate: float = 1.0
 

@@ -1,0 +1,87 @@
+"""Choose the recovery strategies' default parameters by evaluation, not by guess.
+
+Simulated forearm node (the paper's platform: L3GD20 + LSM303DLHC models, 50 Hz,
+6-sample packets), smooth random arm motion (RandomMotion defaults), Gilbert-Elliott loss of about 10 %
+in 4-packet bursts (``ge:p=0.028,r=0.25``), several seeds. For each parameter
+grid the post-gap RMSE (2 s after each gap, against the true orientation) is
+averaged over seeds; the best cell is printed with the whole grid.
+
+    .venv/bin/python benchmarks/tune_recovery.py
+
+The defaults in ``wsnmocap.hybrid.strategy.RecoverySettings`` come from this run
+(see docs/recovery-defaults.md for the printed output).
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+
+import numpy as np
+
+from wsnmocap.filters import EKF, Madgwick
+from wsnmocap.hybrid import LossTolerantEstimator, RecoverySettings
+from wsnmocap.loss import inject
+from wsnmocap.metrics import orientation_error, post_gap_rmse
+from wsnmocap.simulation import RandomMotion, simulate_arm
+
+PROFILE = "ge:p=0.028,r=0.25"
+SEEDS = range(6)
+LENGTH_S = 90.0
+# The filters start from a single-frame estimate taken during motion; score only
+# after they have converged, so the start-up transient does not drown the gaps.
+SETTLE_S = 15.0
+
+
+def trials():
+    for seed in SEEDS:
+        rec = simulate_arm(RandomMotion(seed=seed, length=LENGTH_S), seed=seed)
+        node = rec.forearm
+        loss = inject(len(node.gyr), PROFILE, seed=100 + seed)
+        yield node, loss, rec.rate
+
+
+DATA = list(trials())
+
+
+def score(make_filter, strategy, **settings) -> float:
+    vals = []
+    for node, loss, rate in DATA:
+        est = LossTolerantEstimator(make_filter(), strategy, settings=RecoverySettings(**settings))
+        q = est.run(node.gyr, node.acc, node.mag, dt=1 / rate, received=loss.sample_received).q
+        err = orientation_error(q, node.q).total
+        settled = np.arange(len(err)) >= SETTLE_S * rate
+        vals.append(post_gap_rmse(err, loss.events, rate, mask=settled))
+    return float(np.degrees(np.mean(vals)))
+
+
+def grid(title, make_filter, strategy, **axes):
+    names = list(axes)
+    results = {}
+    for combo in itertools.product(*axes.values()):
+        kw = dict(zip(names, combo))
+        results[combo] = score(make_filter, strategy, **kw)
+    best = min(results, key=results.get)
+    print(f"\n{title}: post-gap RMSE [deg], {PROFILE}, {len(SEEDS)} seeds x {LENGTH_S:.0f} s")
+    for combo, v in results.items():
+        mark = "  <- best" if combo == best else ""
+        print("  " + ", ".join(f"{n}={c}" for n, c in zip(names, combo)) + f": {v:.3f}{mark}")
+    return dict(zip(names, best)), results[best]
+
+
+def main() -> int:
+    madg = lambda: Madgwick(0.1)  # noqa: E731
+    print(f"hold (Madgwick beta=0.1): {score(madg, 'hold'):.3f} deg")
+    # mu = rho / (lambda/tau + rho) = rho*tau / (lambda + rho*tau): only the product matters,
+    # which the grid shows as equal scores along each rho*tau diagonal.
+    grid("slerp (Madgwick beta=0.1)", madg, "slerp", rho=[1, 2, 4, 8, 16, 32], tau=[1, 2, 4, 8])
+    grid("adaptive-gain (Madgwick beta=0.1)", madg, "adaptive-gain", gain_boost=[5.0, 10.0, 20.0, 50.0, 100.0], gain_decay=[0.5, 1.0, 2.0, 4.0])
+    print(f"\nhold (EKF): {score(EKF, 'hold'):.3f} deg")
+    grid("ekf covariance growth", EKF, "ekf", gap_rate=[0.25, 0.5, 1.0, 2.0, 4.0])
+    for s in ("dt-stretch", "interp", "interp+slerp"):
+        print(f"{s} (Madgwick beta=0.1): {score(madg, s):.3f} deg")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
