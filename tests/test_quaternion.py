@@ -66,8 +66,12 @@ def test_inverse_and_conjugate(q):
 @given(quat_rows)
 def test_rotvec_matches_scipy(q):
     q = unit(q)
-    np.testing.assert_allclose(qt.as_rotvec(q), srot(q).as_rotvec(), atol=1e-10)
-    same_rotation(qt.from_rotvec(srot(q).as_rotvec()), q)
+    ours, ref = qt.as_rotvec(q), srot(q).as_rotvec()
+    # At exactly π the axis sign is a free choice (±axis give the same rotation).
+    half_turn = np.abs(np.linalg.norm(ref, axis=1) - np.pi) < 1e-9
+    np.testing.assert_allclose(ours[~half_turn], ref[~half_turn], atol=1e-10)
+    same_rotation(qt.from_rotvec(ours), q, tol=1e-9)
+    same_rotation(qt.from_rotvec(ref), q)
 
 
 def test_rotvec_tiny_angles_exact():

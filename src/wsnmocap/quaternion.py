@@ -43,9 +43,9 @@ __all__ = [
     "Slerp",
 ]
 
-# Below this |cos Ω| margin SLERP falls back to normalised lerp: sin Ω is then so
-# small that the exact weights lose more precision than the lerp approximation.
-_SLERP_NLERP_DOT = 0.9995
+# Below this arc Ω (rad) SLERP falls back to normalised lerp, whose error there is
+# O(Ω³) ≈ 1e-18, while the sine ratios would divide by a vanishing sin Ω.
+_SLERP_NLERP_ANGLE = 1e-6
 
 
 def as_quat_array(q, name: str = "q") -> np.ndarray:
@@ -385,9 +385,12 @@ def slerp(q0, q1, mu) -> np.ndarray:
     dot = np.sum(q0b * q1b, axis=-1, keepdims=True)
     sign = np.where(dot < 0.0, -1.0, 1.0)
     q1s = q1b * sign
-    d = np.abs(dot)
-    near = d > _SLERP_NLERP_DOT
-    omega = np.arccos(np.clip(d, -1.0, 1.0))
+    # Ω from chord lengths: accurate at every angle, where acos(dot) loses half
+    # its digits for nearly equal inputs.
+    omega = 2.0 * np.arctan2(
+        np.linalg.norm(q0b - q1s, axis=-1, keepdims=True), np.linalg.norm(q0b + q1s, axis=-1, keepdims=True)
+    )
+    near = omega < _SLERP_NLERP_ANGLE
     so = np.sin(omega)
     with np.errstate(invalid="ignore", divide="ignore"):
         w0 = np.where(near, 1.0 - m, np.sin((1.0 - m) * omega) / np.where(near, 1.0, so))
@@ -480,8 +483,15 @@ def slerp_s(q0, q1, mu, out):
     sign = 1.0
     if dot < 0.0:
         sign = -1.0
-        dot = -dot
-    if dot > _SLERP_NLERP_DOT:
+    dm = 0.0
+    dp = 0.0
+    for k in range(4):
+        a = q0[k] - sign * q1[k]
+        b = q0[k] + sign * q1[k]
+        dm += a * a
+        dp += b * b
+    omega = 2.0 * np.arctan2(np.sqrt(dm), np.sqrt(dp))
+    if omega < _SLERP_NLERP_ANGLE:
         w0 = 1.0 - mu
         w1 = mu * sign
         n = 0.0
@@ -492,7 +502,6 @@ def slerp_s(q0, q1, mu, out):
         for k in range(4):
             out[k] /= n
         return
-    omega = np.arccos(min(dot, 1.0))
     so = np.sin(omega)
     w0 = np.sin((1.0 - mu) * omega) / so
     w1 = np.sin(mu * omega) / so * sign

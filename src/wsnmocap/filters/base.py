@@ -200,7 +200,10 @@ class FusionFilter:
 
     @state.setter
     def state(self, st: FilterState) -> None:
-        q = qt.normalize(qt.as_quat_array(st.q, "state.q"))
+        q = qt.as_quat_array(st.q, "state.q")
+        if abs(np.linalg.norm(q) - 1.0) > 1e-12:
+            # Keep a saved unit state bit for bit; only repair a non-unit one.
+            q = qt.normalize(q)
         b = np.asarray(st.bias, dtype=np.float64)
         p = np.asarray(st.covariance, dtype=np.float64)
         if q.shape != (4,) or b.shape != (3,) or p.shape != (3, 3):
