@@ -74,6 +74,21 @@ def test_strategy_parsing_and_settings_errors():
         LossTolerantEstimator(Madgwick(), "ekf")
     with pytest.raises(ValueError, match="adaptive-gain"):
         LossTolerantEstimator(EKF(), "adaptive-gain")
+    with pytest.raises(ValueError, match="unknown single_frame estimator 'magic'"):
+        LossTolerantEstimator(Madgwick(), "slerp", single_frame="magic")
+
+
+@pytest.mark.parametrize("method", ["quest", "fqa"])
+def test_other_single_frame_estimators_drive_the_blend(method):
+    """With the dip taken from each sample (the default) the two-vector Wahba problem
+    is consistent, so every estimator gives the same q_s up to round-off."""
+    _, gyr, acc, mag = motion(300, noise=0.05)
+    rec, first, lost = burst_mask(300, 80, 4)
+    a = LossTolerantEstimator(Madgwick(), "slerp", single_frame="triad").run(gyr, acc, mag, dt=DT, received=rec).q
+    b = LossTolerantEstimator(Madgwick(), "slerp", single_frame=method).run(gyr, acc, mag, dt=DT, received=rec).q
+    k = first + lost
+    np.testing.assert_array_equal(a[:k], b[:k])
+    assert qt.angle_between(a[k], b[k]) < 1e-9
 
 
 @pytest.mark.parametrize("strategy", ALL)

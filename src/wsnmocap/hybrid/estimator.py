@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import frames
-from ..estimators import estimate
+from ..estimators import METHODS, estimate
 from ..filters import FusionFilter, layout, make_filter, time_steps
 from ..filters.base import _rows
 from .kernel import CARRY_SIZE, run_recovery
@@ -79,7 +79,9 @@ class LossTolerantEstimator:
             raise ValueError(f"filter must be a FusionFilter or a filter name, got {filter!r}")
         self.flags = parse_strategy(strategy)
         self.strategy = strategy_name(self.flags)
-        self.single_frame = single_frame
+        if str(single_frame).lower() not in METHODS:
+            raise ValueError(f"unknown single_frame estimator {single_frame!r}; choose one of {', '.join(METHODS)}")
+        self.single_frame = str(single_frame).lower()
         self.settings = settings or RecoverySettings()
         if self.flags & COV_INFLATE and self.filter.kind != layout.EKF:
             raise ValueError(f"strategy {strategy!r} (covariance growth) needs the 'ekf' filter, not {type(self.filter).__name__}")
