@@ -18,7 +18,7 @@ from .. import frames
 from .. import quaternion as qt
 from ..estimators import estimate
 from . import layout
-from .dispatch import run_batch, step_any
+from .dispatch import step_any
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,8 @@ class FusionFilter:
     """
 
     kind: int = -1
+    # The compiled batch loop of this filter (see :mod:`.batch`), set by subclasses.
+    _batch = None
 
     def __init__(self, settings, *, use_mag: bool = True, q0=None, frame: str = "ENU"):
         self._settings = settings
@@ -287,9 +289,7 @@ class FusionFilter:
                     break
             else:
                 return FilterResult(out, updated, self._state[layout.BIAS].copy())
-        use_rest = use[start:] & np.all(np.isfinite(g[start:]), axis=1) & (d[start:] > 0)
-        run_batch(self.kind, self._state, g[start:], a[start:], m[start:], d[start:], use_rest, self._params, out[start:])
-        updated[start:] = use_rest
+        self._batch(self._state, g[start:], a[start:], m[start:], d[start:], use[start:], self._params, out[start:], updated[start:])
         if self._frame != "ENU":
             out = frames.convert(out, "ENU", self._frame)
         return FilterResult(out, updated, self._state[layout.BIAS].copy())

@@ -1,8 +1,8 @@
-"""One compiled entry point for every filter kind, and the batch loop built on it.
+"""One compiled entry point for every filter kind.
 
 ``step_any`` lets the loss-recovery layer drive Madgwick, Mahony or the EKF
 through one cacheable kernel (numba caches functions that call fixed globals,
-not functions passed as arguments).
+not functions passed as arguments). Plain batch runs use :mod:`.batch`.
 """
 
 import numpy as np
@@ -34,22 +34,3 @@ def step_any(kind, state, gyr, acc, mag, dt, params):
 def sample_usable(gyr, dt):
     """A sample can drive a filter when its gyro row is finite and its time step positive."""
     return np.isfinite(gyr[0]) and np.isfinite(gyr[1]) and np.isfinite(gyr[2]) and dt > 0.0 and np.isfinite(dt)
-
-
-@njit(cache=True)
-def run_batch(kind, state, gyr, acc, mag, dt, use, params, out_q):
-    """Run a filter over N samples; ``out_q[k]`` is the orientation after sample k.
-
-    Samples with ``use[k]`` false or an unusable gyro/dt are skipped: the state
-    is not touched and the held orientation is written. Returns the number of
-    samples that updated the state.
-    """
-    n = gyr.shape[0]
-    updated = 0
-    for k in range(n):
-        if use[k] and sample_usable(gyr[k], dt[k]):
-            step_any(kind, state, gyr[k], acc[k], mag[k], dt[k], params)
-            updated += 1
-        for c in range(4):
-            out_q[k, c] = state[c]
-    return updated

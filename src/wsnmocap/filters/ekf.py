@@ -14,6 +14,7 @@ import numpy as np
 
 from . import layout
 from .base import FusionFilter
+from .batch import run_ekf
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class EKF(FusionFilter):
     (rad²) of the body-frame attitude error.
     """
 
+    _batch = staticmethod(run_ekf)
     kind = layout.EKF
 
     def __init__(

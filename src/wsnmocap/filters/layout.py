@@ -1,7 +1,7 @@
 """Memory layout shared by every fusion filter's compiled kernels.
 
 All filters keep their state in one float64 vector and their settings in
-another, so one compiled loop (``dispatch.run_batch``) and the loss-recovery
+another, so one compiled entry point (``dispatch.step_any``) and the loss-recovery
 strategies can drive any of them, read the state and re-seed it.
 
 State vector (``STATE_SIZE`` floats):

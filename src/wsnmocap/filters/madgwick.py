@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from . import layout
 from .base import FusionFilter
+from .batch import run_madgwick
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,7 @@ class Madgwick(FusionFilter):
     accelerometer-only for IMU) estimate of the first valid sample.
     """
 
+    _batch = staticmethod(run_madgwick)
     kind = layout.MADGWICK
 
     def __init__(self, beta: float = 0.1, *, use_mag: bool = True, q0=None, frame: str = "ENU"):

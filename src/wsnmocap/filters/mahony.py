@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from . import layout
 from .base import FusionFilter
+from .batch import run_mahony
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,7 @@ class Mahony(FusionFilter):
     (rad/s), subtracted from the measured rate.
     """
 
+    _batch = staticmethod(run_mahony)
     kind = layout.MAHONY
 
     def __init__(self, kp: float = 1.0, ki: float = 0.01, *, use_mag: bool = True, q0=None, frame: str = "ENU"):
