@@ -1,4 +1,4 @@
-"""Command-line interface: ``wsnmocap demo`` (the paper's experiment) and ``wsnmocap profile``.
+"""``wsnmocap demo`` (the paper's experiment) and ``wsnmocap profile``.
 
 Thin by design: the work is in :mod:`wsnmocap.experiments`, :mod:`wsnmocap.report`
 and :mod:`wsnmocap.loss`; this module parses options, prints and times.
@@ -11,18 +11,17 @@ from pathlib import Path
 
 import click
 
-from . import __version__
 
-__all__ = ["main"]
+__all__ = ["demo", "profile"]
 
-_CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+from ._common import CONTEXT as _CONTEXT
 
 #: Strategies of ``demo --quick`` unless --strategies is given.
 QUICK_STRATEGIES = "hold,slerp"
 
 
 def _profile_option(ctx, param, value):
-    from .experiments import check_profile
+    from ..experiments import check_profile
 
     try:
         return check_profile(value)
@@ -33,7 +32,7 @@ def _profile_option(ctx, param, value):
 def _strategies_option(ctx, param, value):
     if value is None:
         return None
-    from .experiments import method_specs
+    from ..experiments import method_specs
 
     try:
         method_specs(value)
@@ -42,19 +41,7 @@ def _strategies_option(ctx, param, value):
     return [s.strip() for s in value.split(",") if s.strip()]
 
 
-@click.group(context_settings=_CONTEXT)
-@click.version_option(__version__, "-V", "--version", prog_name="wsnmocap")
-def main():
-    """wsnmocap: IMU motion tracking over lossy wireless sensor networks.
-
-    Orientation estimation that recovers from packet loss (De Vito et al.'s
-    SLERP hybrid of a fusion filter and a single-frame estimator, and its
-    alternatives), a two-segment arm simulator with the paper's sensor models,
-    and seeded packet-loss models.
-    """
-
-
-@main.command(context_settings=_CONTEXT)
+@click.command(context_settings=_CONTEXT)
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the sensor noise and biases (and of random loss models).")
 @click.option("--loss", "loss", default="burst:at=80,packets=4", show_default=True, callback=_profile_option,
@@ -76,8 +63,8 @@ def demo(seed, loss, strategies, out, quick):
     elbow-angle table and writes figures, report.md, table.csv and
     results.json to --out.
     """
-    from .experiments import run_arm_extension
-    from .report import write_report
+    from ..experiments import run_arm_extension
+    from ..report import write_report
 
     console = _console()
     t0 = time.perf_counter()
@@ -117,7 +104,7 @@ def _table(title, caption=None):
 
 
 def _rich_table(result):
-    from .report import TABLE_COLUMNS, format_value
+    from ..report import TABLE_COLUMNS, format_value
 
     thr = result.settings["threshold_deg"]
     table = _table(
@@ -133,7 +120,7 @@ def _rich_table(result):
 
 
 def _rich_section2(s2):
-    from .report import SECTION2_COLUMNS, format_value
+    from ..report import SECTION2_COLUMNS, format_value
 
     table = _table(title=f"Section II analogue: linear pitch sweep, humerus loss {s2.profile} "
                         f"(paper: max 8.5° single frame, 14.9° data fusion)")
@@ -144,7 +131,7 @@ def _rich_section2(s2):
     return table
 
 
-@main.command(context_settings=_CONTEXT)
+@click.command(context_settings=_CONTEXT)
 @click.argument("profile_text", metavar="PROFILE", callback=_profile_option)
 @click.option("--packets", type=click.IntRange(min=1), default=10000, show_default=True,
               help="Number of packets to draw.")
@@ -157,7 +144,7 @@ def profile(profile_text, packets, seed, samples_per_packet):
     PROFILE is any loss-profile string, e.g. 'ge:p=0.028,r=0.25',
     'bernoulli:0.05', 'burst:at=80,packets=4'. Bursts are counted in packets.
     """
-    from .loss import inject
+    from ..loss import inject
 
     real = inject(packets * samples_per_packet, profile_text, seed=seed, samples_per_packet=samples_per_packet)
     st = real.statistics
