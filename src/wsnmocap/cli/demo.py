@@ -1,6 +1,6 @@
 """``wsnmocap demo`` (the paper's experiment) and ``wsnmocap profile``.
 
-Thin by design: the work is in :mod:`wsnmocap.experiments`, :mod:`wsnmocap.report`
+Thin by design: the work is in :mod:`wsnmocap.experiments`, :mod:`wsnmocap.experiments.report`
 and :mod:`wsnmocap.loss`; this module parses options, prints and times.
 """
 
@@ -64,7 +64,7 @@ def demo(seed, loss, strategies, out, quick):
     results.json to --out.
     """
     from ..experiments import run_arm_extension
-    from ..report import write_report
+    from ..experiments.report import write_report
 
     console = _console()
     t0 = time.perf_counter()
@@ -104,7 +104,7 @@ def _table(title, caption=None):
 
 
 def _rich_table(result):
-    from ..report import TABLE_COLUMNS, format_value
+    from ..experiments.report import TABLE_COLUMNS, format_value
 
     thr = result.settings["threshold_deg"]
     table = _table(
@@ -120,7 +120,7 @@ def _rich_table(result):
 
 
 def _rich_section2(s2):
-    from ..report import SECTION2_COLUMNS, format_value
+    from ..experiments.report import SECTION2_COLUMNS, format_value
 
     table = _table(title=f"Section II analogue: linear pitch sweep, humerus loss {s2.profile} "
                         f"(paper: max 8.5° single frame, 14.9° data fusion)")

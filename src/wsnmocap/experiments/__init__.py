@@ -11,7 +11,6 @@
 Quaternions are Hamilton, scalar first ``[w, x, y, z]``, sensor→ENU.
 """
 
-from ..report import write_report
 from .arm_extension import (
     DEFAULT_PROFILE,
     DEFAULT_STRATEGIES,
@@ -32,6 +31,7 @@ from .arm_extension import (
     run_method,
 )
 from .linear_pitch import SECTION2_METHODS, SECTION2_PROFILE, LinearPitchResult, run_linear_pitch
+from .report import write_report
 
 __all__ = [
     "DEFAULT_PROFILE",

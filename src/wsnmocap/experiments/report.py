@@ -216,8 +216,8 @@ def write_report(result, outdir, dpi: int = 110) -> Path:
     and, when present, the Section II figure); ``section2.csv`` holds the
     Section II rows. Returns the path of ``report.md``.
     """
-    from . import __version__
-    from .experiments.figures import elbow_error_figure, figure_name, method_figure, section2_figure
+    from .. import __version__
+    from .figures import elbow_error_figure, figure_name, method_figure, section2_figure
 
     out = Path(outdir)
     if out.exists() and not out.is_dir():
