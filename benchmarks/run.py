@@ -51,7 +51,6 @@ PEER_SUBSET = 10_000  # samples for the pure-Python ahrs peers
 SETTLE_S = 10.0  # s skipped before the sanity error (filter start-up)
 REPEAT_FAST = 5
 REPEAT_SLOW = 3
-MARGIN = 1.15  # --profile auto also profiles goals met by less than this factor
 
 GOALS = [
     # (our method, peer, goal ratio)
@@ -376,36 +375,10 @@ def print_report(res: dict) -> None:
     print(f"ahrs Madgwick goal uses its fastest path: {am['fastest_path']!r}. ahrs peers timed on {am['samples_timed']:,} samples (per-sample throughput).")
     print(f"Cold start: second process {res['cold_start']['speedup_second_vs_first']:.1f}x faster than the first (numba cache hit).")
 
-    prof = res.get("profile")
-    if prof:
-        print("\nProfile of Madgwick(0.1).run on the same sequence (best of repeats, ms per 100k samples):")
-        scale = 1e3 * 100_000 / prof["n"]
-        print(f"  full run()                              {prof['full_run_best_s'] * scale:8.2f}")
-        print(f"  dispatch.run_batch alone                {prof['run_batch_best_s'] * scale:8.2f}")
-        print(f"  Python wrapper in base.run (difference) {prof['wrapper_overhead_s'] * scale:8.2f}")
-        print(f"    finite-gyro mask (timed alone)        {prof['validity_mask_s'] * scale:8.2f}  (run_batch re-checks every row anyway)")
-        print(f"    output/mask allocations (timed alone) {prof['allocations_s'] * scale:8.2f}")
-        print(f"    TRIAD init of the first row (ms)      {prof['triad_init_one_row_s'] * 1e3:8.3f}")
-        for name, p in prof["probes"].items():
-            print(f"  probe {name:38s}{p['best_s'] * scale:8.2f}  (max |Δq| vs run_batch {p['max_abs_diff_vs_run_batch']:.1e})")
-        print(f"  projected run() with both fixes         {prof['projected_run_s'] * scale:8.2f}"
-              f"  -> {prof['projected_rate']:,.0f} samples/s, {prof['projected_ratio_vs_basicvqf']:.2f}x BasicVQF "
-              f"(now {prof['current_ratio_vs_basicvqf']:.2f}x)")
-        cb = prof.get("compile_breakdown", {})
-        if "error" not in cb:
-            parts = ", ".join(f"{k[:-2]} {v:.2f}" for k, v in cb.items() if k != "import_s")
-            print(f"  compile (fresh process, empty cache, s): {parts}")
-        e = prof["ekf"]
-        print(f"  EKF: {e['us_per_sample']:.2f} µs/sample; numba 3x3 '@' {e['matmul_3x3_us']:.3f} µs/call, inv {e['inv_3x3_us']:.3f} µs/call, "
-              f"unrolled 3x3 product {e['unrolled_3x3_product_us']:.3f} µs; {e['matmul_calls_per_step']} products + {e['inv_calls_per_step']} inverses "
-              f"per step ≈ {e['estimated_library_call_us_per_sample']:.2f} µs/sample in library calls")
-
 
 # ----------------------------------------------------------------------------- main
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", choices=("auto", "always", "never"), default="auto",
-                    help="profile Madgwick.run when a Madgwick goal is missed or met by < 15%% (auto), always, or never")
     ap.add_argument("--output", type=Path, default=RESULTS, help="JSON output path")
     args = ap.parse_args(argv)
 
@@ -437,14 +410,6 @@ def main(argv=None) -> int:
         "ratios": rat,
         "cold_start": cold,
     }
-    # A goal met by under MARGIN can flip with background load, so it is profiled too.
-    missed = [r for r in rat if r["goal"] is not None and r["ours"] == "wsnmocap Madgwick" and r["ratio"] < MARGIN * r["goal"]]
-    if args.profile == "always" or (args.profile == "auto" and missed):
-        log("profiling Madgwick.run (a Madgwick goal was missed or met by < 15 %)" if missed else "profiling Madgwick.run")
-        import profile_madgwick
-
-        # More repeats than the main table: the pieces are small differences of noisy times.
-        res["profile"] = profile_madgwick.profile(seq, thr["vqf BasicVQF"]["samples_per_s"], 9)
     res["total_runtime_s"] = time.perf_counter() - t_start
     print_report(res)
     print(f"Total benchmark time {res['total_runtime_s']:.1f} s.")
