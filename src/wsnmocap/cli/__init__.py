@@ -9,6 +9,7 @@ import click
 
 from .. import __version__
 from ._common import CONTEXT as _CONTEXT
+from .data import data
 from .demo import demo, profile
 
 __all__ = ["main"]
@@ -28,3 +29,4 @@ def main():
 
 main.add_command(demo)
 main.add_command(profile)
+main.add_command(data)

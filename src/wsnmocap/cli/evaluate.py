@@ -1,0 +1,393 @@
+"""``wsnmocap eval`` (strategies × loss profiles × trials × seeds) and ``wsnmocap sweep`` (parameter grids).
+
+Thin by design: the work is in :mod:`wsnmocap.evaluation`; this module parses
+options, shows progress, prints tables and writes files. The command objects
+are :data:`eval_command` and :data:`sweep_command`.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from ._common import CONTEXT as _CONTEXT
+
+__all__ = ["eval_command", "sweep_command", "DEFAULT_PROFILES"]
+
+#: The loss profiles evaluated by default: none, and about 5 %, 10 % and 20 %
+#: Gilbert–Elliott loss in bursts of mean 2, 4 and 8 packets.
+DEFAULT_PROFILES = "none;ge:p=0.026,r=0.5;ge:p=0.028,r=0.25;ge:p=0.031,r=0.125"
+
+#: The profile the goal check and the sweep's "best" cell use when present.
+TEN_PERCENT = "ge:p=0.028,r=0.25"
+
+_FILTER_OPTIONS = (
+    # (option, parameter, filter, help)
+    ("--beta", "beta", "madgwick", "Madgwick gain β, rad/s [default: 0.1, the filter's]."),
+    ("--kp", "kp", "mahony", "Mahony proportional gain, rad/s [default: 1.0]."),
+    ("--ki", "ki", "mahony", "Mahony integral gain, rad/s² [default: 0.01]."),
+    ("--gyr-noise", "gyr_noise", "ekf", "EKF gyro noise, rad/s [default: 0.05]."),
+    ("--acc-noise", "acc_noise", "ekf", "EKF accelerometer direction noise [default: 0.15]."),
+    ("--mag-noise", "mag_noise", "ekf", "EKF magnetometer direction noise [default: 0.3]."),
+)
+
+
+def _bad(ctx, param, exc):
+    raise click.BadParameter(str(exc), ctx=ctx, param=param) from None
+
+
+def _rate_cb(ctx, param, value):
+    from ..evaluation import parse_rate
+
+    try:
+        return parse_rate(value)
+    except ValueError as exc:
+        _bad(ctx, param, exc)
+
+
+def _profiles_cb(ctx, param, value):
+    from ..evaluation import parse_profiles
+
+    texts = list(value) if value else [DEFAULT_PROFILES]
+    try:
+        return parse_profiles(texts)
+    except ValueError as exc:
+        _bad(ctx, param, exc)
+
+
+def _seeds_cb(ctx, param, value):
+    from ..evaluation import parse_seeds
+
+    try:
+        return parse_seeds(value)
+    except ValueError as exc:
+        _bad(ctx, param, exc)
+
+
+def _params_cb(ctx, param, value):
+    from ..evaluation import parse_axis
+
+    out = {}
+    for text in value or ():
+        try:
+            name, vals = parse_axis(text)
+        except ValueError as exc:
+            _bad(ctx, param, exc)
+        if len(vals) != 1:
+            _bad(ctx, param, f"{text!r}: --param takes one value (use sweep --grid for several)")
+        if name in out:
+            _bad(ctx, param, f"parameter {name!r} given twice")
+        out[name] = vals[0]
+    return out
+
+
+def _grid_cb(ctx, param, value):
+    from ..evaluation import parse_axis
+
+    axes = []
+    for text in value or ():
+        try:
+            axes.append(parse_axis(text))
+        except ValueError as exc:
+            _bad(ctx, param, exc)
+    names = [n for n, _ in axes]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        _bad(ctx, param, f"grid parameter given twice: {', '.join(dup)}")
+    return axes
+
+
+def _jobs_default() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def _common_options(fn):
+    """Options shared by eval and sweep (applied bottom-up, so listed here in reverse help order)."""
+    opts = [
+        click.option("--trials", default="all", show_default=True, metavar="NAMES",
+                     help="'all' or comma-separated BROAD trial names (unambiguous prefixes such as '02' work)."),
+        click.option("--data", "data", type=click.Path(file_okay=False, path_type=Path), default=None,
+                     help="Folder with the BROAD .hdf5 files and trials.json [default: wsnmocap.io.broad_data_dir()]."),
+        click.option("--rate", default="50", show_default=True, callback=_rate_cb, metavar="HZ|native",
+                     help="Resample every trial to this rate (wsnmocap.resample), or 'native' (285.7 Hz)."),
+        click.option("--samples-per-packet", type=click.IntRange(min=1), default=6, show_default=True,
+                     help="Samples carried by one radio packet."),
+        click.option("--profiles", "profiles", multiple=True, callback=_profiles_cb, metavar="LIST",
+                     help="Loss profiles, ';'-separated and/or repeated option "
+                          f"[default: '{DEFAULT_PROFILES}'].") ,
+        click.option("--seeds", default="5", show_default=True, callback=_seeds_cb, metavar="N|LIST",
+                     help="N (seeds 0..N-1), a comma list 0,3,7 or a range 2-6. The loss of a run is drawn from "
+                          "SeedSequence(seed, spawn_key=(trial, profile)): every strategy sees the same losses."),
+        click.option("--filter", "filter_name", type=click.Choice(["madgwick", "mahony", "ekf"]),
+                     default="madgwick", show_default=True,
+                     help="Fusion filter of the strategies ('ekf' strategies always run on the EKF; "
+                          "STRATEGY@FILTER overrides per strategy)."),
+    ]
+    for flag, name, filt, hlp in _FILTER_OPTIONS:
+        opts.append(click.option(flag, name, type=float, default=None, help=hlp))
+    opts += [
+        click.option("--param", "params", multiple=True, callback=_params_cb, metavar="NAME=VALUE",
+                     help="Set any recovery or filter parameter, repeatable: rho=4, tau=1, gap_output=predict, "
+                          "gain_boost=100, gain_decay=0.5, gap_rate=1.0, ... (see wsnmocap.hybrid.RecoverySettings)."),
+        click.option("--single-frame", default="triad", show_default=True,
+                     help="Single-frame estimator of the blend (triad, quest, svd, fqa, davenport)."),
+        click.option("--window", type=click.FloatRange(min=0, min_open=True), default=2.0, show_default=True,
+                     help="Post-gap window after each gap, s (post-gap RMSE, recovery)."),
+        click.option("--tolerance", type=click.FloatRange(min=0), default=2.0, show_default=True,
+                     help="Recovered when within this many degrees of the lossless run's error."),
+        click.option("--jobs", type=click.IntRange(min=1), default=None,
+                     help="Local worker processes [default: the number of CPUs]."),
+        click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="Run the cells on this Dask scheduler (dask.distributed) instead of local processes."),
+        click.option("--fresh", is_flag=True,
+                     help="Recompute every cell (default: cells already stored in OUT/cells.jsonl are reused)."),
+        click.option("--no-plots", is_flag=True, help="Skip the PNG figures."),
+    ]
+    for o in reversed(opts):
+        fn = o(fn)
+    return fn
+
+
+def _console():
+    from rich.console import Console
+
+    console = Console()
+    if not console.is_terminal:
+        console = Console(width=150)
+    return console
+
+
+def _build(ctx, strategies, filter_name, params, single_frame, filter_values):
+    """Methods from the options; click errors naming the option at fault."""
+    from ..evaluation import FILTER_PARAMS, SETTINGS_PARAMS, parse_methods
+    from ..evaluation.methods import default_strategies
+    from ..hybrid import RecoverySettings
+
+    opts = {"madgwick": {}, "mahony": {}, "ekf": {}}
+    for name, value in filter_values.items():
+        if value is not None:
+            opts[FILTER_PARAMS[name][0]][name] = value
+    for name, value in params.items():
+        if name in FILTER_PARAMS:
+            opts[FILTER_PARAMS[name][0]][name] = value
+    settings_kw = {k: v for k, v in params.items() if k in SETTINGS_PARAMS}
+    try:
+        settings = RecoverySettings(**settings_kw)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param_hint="--param") from None
+    text = strategies if strategies else ",".join(default_strategies(filter_name))
+    try:
+        return parse_methods(text, default_filter=filter_name, filter_options=opts, settings=settings,
+                             single_frame=single_frame)
+    except ValueError as exc:
+        hint = "--single-frame" if "single_frame" in str(exc) else ("--strategies" if strategies or "strategy" in str(exc) else "--param")
+        raise click.BadParameter(str(exc), ctx=ctx, param_hint=hint) from None
+
+
+def _sources(ctx, trials, data):
+    from ..evaluation import group_order, resolve_trials
+    from ..io import broad_data_dir
+
+    d = data if data is not None else broad_data_dir()
+    if d is None:
+        raise click.UsageError("no BROAD data folder found: pass --data DIR or set WSNMOCAP_BROAD", ctx=ctx)
+    try:
+        srcs = resolve_trials(trials, d)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param_hint="--trials") from None
+    return srcs, group_order(d), Path(d)
+
+
+def _run(console, ctx, **kw):
+    """run_evaluation with a rich progress bar; clean message on Ctrl-C."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from ..evaluation import run_evaluation
+
+    progress = Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=True)
+    task = progress.add_task("cells", total=None)
+
+    def tick(done, total):
+        progress.update(task, completed=done, total=total)
+
+    try:
+        with progress:
+            return run_evaluation(progress=tick, **kw)
+    except KeyboardInterrupt:
+        out = kw.get("out")
+        console.print(f"[yellow]interrupted[/yellow]; finished cells are kept in {out}/cells.jsonl — "
+                      "run the same command again to resume")
+        ctx.exit(130)
+    except (ValueError, RuntimeError, OSError) as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+def _command_line() -> str:
+    args = sys.argv[1:] if sys.argv and Path(sys.argv[0]).name.startswith("wsnmocap") else None
+    if not args:
+        return ""
+    return "wsnmocap " + " ".join(shlex.quote(a) for a in args)
+
+
+def _print_tables(console, result, profiles):
+    from ..evaluation.summaries import rich_group_table, rich_overview
+
+    console.print(rich_overview(result.group_rows, "all_trials"))
+    for p in profiles:
+        if any(r["profile"] == p and r.get("n_events") for r in result.group_rows):
+            console.print(rich_group_table(result.group_rows, p, "post_gap_rmse_deg",
+                                           title=f"post-gap RMSE [deg] per group, {p} (best in bold)"))
+    if TEN_PERCENT in profiles:
+        console.print(rich_group_table(result.group_rows, TEN_PERCENT, "total_rmse_deg",
+                                       title=f"total RMSE [deg] per group, {TEN_PERCENT}"))
+
+
+def _goal_lines(result, candidates) -> list[str]:
+    from ..evaluation import goal_check
+
+    labels = set(result.labels)
+    if TEN_PERCENT not in result.profiles or not {"hold", "slerp"} <= labels:
+        return []
+    lines = []
+    for cand in candidates:
+        if cand not in labels or cand in ("hold", "slerp"):
+            continue
+        g = goal_check(result.group_rows, cand, TEN_PERCENT)
+        fails = [x["group"] for x in g["groups"] if not x["beats"]]
+        over = [x["group"] for x in g["groups"] if not x["within"]]
+        verdict = "MET" if g["passed"] else "not met"
+        lines.append(
+            f"goal ({cand} at {TEN_PERCENT}): {verdict}; post-gap vs best of hold/slerp, worst group "
+            f"{g['worst_margin_deg']:+.2f}° ({'all groups better' if not fails else 'worse in ' + ', '.join(fails)}); "
+            f"total / lossless worst {g['worst_ratio']:.2f}× ({'all within 2×' if not over else 'above 2× in ' + ', '.join(over)})"
+        )
+    return lines
+
+
+@click.command("eval", context_settings=_CONTEXT)
+@_common_options
+@click.option("--strategies", default=None, metavar="LIST",
+              help="Comma-separated strategies, each STRATEGY or STRATEGY@FILTER, e.g. 'hold,slerp,interp+slerp,"
+                   "ekf+slerp@ekf' [default: every strategy for --filter, plus interp+slerp].")
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=Path("wsnmocap-eval"),
+              show_default=True, help="Output folder: cells.jsonl, runs.csv/json, trials.csv, groups.csv/json, "
+                                      "curves.json, summary.md and PNG figures.")
+@click.pass_context
+def eval_command(ctx, trials, data, rate, samples_per_packet, profiles, seeds, filter_name, beta, kp, ki, gyr_noise,
+                 acc_noise, mag_noise, params, single_frame, window, tolerance, jobs, scheduler, fresh, no_plots,
+                 strategies, out):
+    """Evaluate recovery strategies on recorded trials under packet loss.
+
+    Every strategy runs on every trial (BROAD, resampled to --rate, cut into
+    --samples-per-packet packets) under every loss profile and seed. Errors are
+    against the optical ground truth, RMSE over BROAD 'movement' samples (NaN
+    truth skipped): total, heading, inclination, in-gap, post-gap (--window s
+    after each gap), recovery time, peak post-gap error, jerk ratio. Per-run,
+    per-trial and per-group results go to --out as CSV and JSON, with figures.
+    Finished runs are stored as they complete; an interrupted evaluation
+    resumes where it stopped.
+    """
+    from ..evaluation import EvalOptions
+    from ..evaluation.report import write_summary
+
+    console = _console()
+    t0 = time.perf_counter()
+    srcs, order, data_dir = _sources(ctx, trials, data)
+    methods = _build(ctx, strategies, filter_name, params, single_frame,
+                     dict(beta=beta, kp=kp, ki=ki, gyr_noise=gyr_noise, acc_noise=acc_noise, mag_noise=mag_noise))
+    n = len(srcs) * len(profiles) * len(seeds) * len(methods)
+    console.print(f"{len(srcs)} trials × {len(profiles)} profiles × {len(seeds)} seeds × {len(methods)} strategies "
+                  f"= {n} runs at {rate if rate == 'native' else f'{rate:g} Hz'}, {samples_per_packet} samples/packet")
+    result = _run(console, ctx, trials=srcs, methods=methods, profiles=profiles, seeds=seeds, rate=rate,
+                  samples_per_packet=samples_per_packet, options=EvalOptions(window=window, tolerance_deg=tolerance),
+                  out=out, resume=not fresh, jobs=jobs or _jobs_default(), scheduler=scheduler, group_order=order,
+                  curve_groups=("all_trials", "undisturbed", "disturbed"),
+                  meta={"command": _command_line(), "data": str(data_dir)})
+    t_run = time.perf_counter() - t0
+    _print_tables(console, result, profiles)
+    files = result.write(out, plots=not no_plots)
+    goal = _goal_lines(result, [m.label for m in methods])
+    write_summary(out / "summary.md", result, goal_lines=goal)
+    for line in goal:
+        console.print(line)
+    rep = result.report
+    console.print(f"{rep.computed} runs computed, {rep.reused} reused from {out / 'cells.jsonl'} "
+                  f"({rep.backend}, {rep.workers} worker{'s' if rep.workers != 1 else ''}) in {t_run:.1f} s; "
+                  f"{len(files) + 2} files in {out}", style="dim")
+
+
+@click.command("sweep", context_settings=_CONTEXT)
+@_common_options
+@click.option("--grid", "grid", multiple=True, required=True, callback=_grid_cb, metavar="NAME=V1,V2,...",
+              help="A grid axis, repeatable: rho=1,2,4,8, tau=1,2, beta=0.05:0.3:0.05, gain_boost=..., gain_decay=..., "
+                   "gap_rate=..., gyr_noise=..., acc_noise=..., mag_noise=...; the grid is their product.")
+@click.option("--strategies", default="slerp", show_default=True, metavar="LIST",
+              help="Strategies swept (each at every grid point); STRATEGY@FILTER as for eval.")
+@click.option("--baselines", default="hold", show_default=True, metavar="LIST",
+              help="Strategies run once (not swept) for comparison; '' for none.")
+@click.option("--metric", type=click.Choice(["post_gap_rmse_deg", "total_rmse_deg", "gap_rmse_deg",
+                                             "mean_recovery_time_s", "heading_rmse_deg", "inclination_rmse_deg"]),
+              default="post_gap_rmse_deg", show_default=True, help="Metric ranking the grid points and in heat maps.")
+@click.option("--group", "group", default="all_trials", show_default=True, help="BROAD group ranking the grid points.")
+@click.option("--heatmap", default=None, metavar="X,Y",
+              help="Grid axes of the heat map [default: rho,tau when both are swept, else the first two axes].")
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=Path("wsnmocap-sweep"),
+              show_default=True, help="Output folder: cells.jsonl (resumable), sweep.csv, groups.csv/json, heat maps.")
+@click.pass_context
+def sweep_command(ctx, trials, data, rate, samples_per_packet, profiles, seeds, filter_name, beta, kp, ki, gyr_noise,
+                  acc_noise, mag_noise, params, single_frame, window, tolerance, jobs, scheduler, fresh, no_plots,
+                  grid, strategies, baselines, metric, group, heatmap, out):
+    """Sweep strategy and filter parameters over a grid, to choose defaults and show sensitivity.
+
+    Every strategy of --strategies runs at every point of the --grid product
+    on every trial, profile and seed (same metrics as eval); --baselines run
+    once for comparison. Cells run on local processes (--jobs) or on a Dask
+    cluster (--scheduler tcp://host:port) with identical results, and are
+    stored in OUT/cells.jsonl as they finish: stopping and re-running the same
+    command computes only the missing cells.
+    """
+    from ..evaluation import EvalOptions, grid_methods
+    from ..evaluation.report import write_sweep_summary
+
+    console = _console()
+    t0 = time.perf_counter()
+    srcs, order, data_dir = _sources(ctx, trials, data)
+    fv = dict(beta=beta, kp=kp, ki=ki, gyr_noise=gyr_noise, acc_noise=acc_noise, mag_noise=mag_noise)
+    swept = _build(ctx, strategies, filter_name, params, single_frame, fv)
+    try:
+        methods = grid_methods(swept, grid)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), ctx=ctx, param_hint="--grid") from None
+    if baselines.strip():
+        base = _build(ctx, baselines, filter_name, params, single_frame, fv)
+        methods = base + methods
+    names = [n for n, _ in grid]
+    if heatmap:
+        axes = [a.strip().lower() for a in heatmap.split(",")]
+        if len(axes) != 2 or any(a not in names for a in axes):
+            raise click.BadParameter(f"{heatmap!r}: give two swept axes X,Y out of {', '.join(names)}",
+                                     ctx=ctx, param_hint="--heatmap")
+    elif "rho" in names and "tau" in names:
+        axes = ["rho", "tau"]
+    else:
+        axes = names[:2] if len(names) >= 2 else None
+    n = len(srcs) * len(profiles) * len(seeds) * len(methods)
+    console.print(f"{len(methods)} methods ({len(methods) - (len(base) if baselines.strip() else 0)} grid cells) × "
+                  f"{len(srcs)} trials × {len(profiles)} profiles × {len(seeds)} seeds = {n} runs")
+    result = _run(console, ctx, trials=srcs, methods=methods, profiles=profiles, seeds=seeds, rate=rate,
+                  samples_per_packet=samples_per_packet, options=EvalOptions(window=window, tolerance_deg=tolerance),
+                  out=out, resume=not fresh, jobs=jobs or _jobs_default(), scheduler=scheduler, group_order=order,
+                  curve_groups=(), meta={"command": _command_line(), "data": str(data_dir), "grid": dict(grid)})
+    t_run = time.perf_counter() - t0
+    summary = write_sweep_summary(out, result, metric=metric, group=group, axes=axes, plots=not no_plots,
+                                  console=console)
+    rep = result.report
+    console.print(f"{rep.computed} runs computed, {rep.reused} reused from {out / 'cells.jsonl'} "
+                  f"({rep.backend}, {rep.workers} worker{'s' if rep.workers != 1 else ''}) in {t_run:.1f} s; "
+                  f"results in {out} ({', '.join(summary)})", style="dim")

@@ -1,0 +1,414 @@
+"""Tests for wsnmocap.io.recording: round trips, the incremental writer, crash safety, malformed files."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from wsnmocap.io import (
+    Estimates,
+    JointTrack,
+    NodeData,
+    Recording,
+    RecordingWriter,
+    read_recording,
+    recording_to_node_data,
+    write_recording,
+)
+from wsnmocap.io import recording as rec_mod
+from wsnmocap.io.recording import PACKET_IN_ORDER, PACKET_LATE, PACKET_REJECTED
+
+RATE = 50.0
+
+
+def _signals(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) + [0, 0, 9.81], rng.normal(size=(n, 3)) * 10
+
+
+def _sample_recording(n=120):
+    g, a, m = _signals(n)
+    received = np.ones(n, bool)
+    received[30:42] = False  # two lost packets of six
+    received[90:96] = False
+    est = Estimates(
+        t=np.arange(n) / RATE,
+        q=np.tile([1.0, 0, 0, 0], (n, 1)),
+        in_gap=~received,
+        lam=np.where(np.arange(n) == 42, 12, 0),
+    )
+    h = NodeData.from_samples("h1", "humerus", RATE, g, a, m, received=received, t0=0.0, latency=0.004,
+                              sensor_config={"model": "MPU-9250"}, estimates=est)
+    f = NodeData.from_samples("f1", "forearm", RATE, g[::-1], a[::-1], None)  # a 6-axis node
+    joints = {"elbow": JointTrack(np.arange(n) / RATE, np.linspace(0, 1, n)),
+              "elbow_euler": JointTrack(np.arange(3) / RATE, np.arange(9.0).reshape(3, 3))}
+    return Recording(
+        metadata={"body": {"segments": ["humerus", "forearm"]}, "strategy": "slerp"},
+        nodes={"h1": h, "f1": f},
+        joints=joints,
+        statistics={"loss_rate": float(1 - received.mean()), "n": np.int64(n)},
+    ), (g, a, m, received)
+
+
+# ------------------------------------------------------------------ batch round trip
+def test_write_read_round_trip(tmp_path):
+    rec, (g, a, m, received) = _sample_recording()
+    path = tmp_path / "r.h5"
+    write_recording(path, rec)
+    back = read_recording(path)
+    assert back.complete and back.format_version == 1 and back.path == path
+    assert back.metadata == rec.metadata
+    assert back.statistics == {"loss_rate": pytest.approx(18 / 120), "n": 120}
+    assert set(back.nodes) == {"h1", "f1"} and set(back.joints) == {"elbow", "elbow_euler"}
+    h = back.nodes["h1"]
+    assert h.segment == "humerus" and h.sensor_config["model"] == "MPU-9250" and h.rate == RATE and h.has_mag
+    for name in ("arrival_time", "seq", "counter", "first_index", "n_samples", "status"):
+        np.testing.assert_array_equal(getattr(h.packets, name), getattr(rec.nodes["h1"].packets, name))
+    np.testing.assert_array_equal(h.estimates.lam, rec.nodes["h1"].estimates.lam)
+    np.testing.assert_array_equal(back.joints["elbow_euler"].angle, np.arange(9.0).reshape(3, 3))
+
+    gyr, acc, mag, rcv, t = recording_to_node_data(back, "h1")
+    np.testing.assert_array_equal(rcv, received)
+    np.testing.assert_array_equal(gyr[rcv], g[received])
+    np.testing.assert_array_equal(mag[rcv], m[received])
+    assert np.isnan(acc[~rcv]).all()
+    np.testing.assert_allclose(t, np.arange(120) / RATE, atol=1e-12)
+
+    fg, fa, fm, frcv, _ = recording_to_node_data(back, "f1")
+    assert fm is None and frcv.all()
+    np.testing.assert_array_equal(fa, a[::-1])
+    with pytest.raises(ValueError, match="no node 'x'"):
+        recording_to_node_data(back, "x")
+    with pytest.raises(ValueError, match="exists"):
+        write_recording(path, rec)
+    write_recording(path, back, overwrite=True)  # a read recording writes back unchanged
+    again = read_recording(path)
+    np.testing.assert_array_equal(again.nodes["h1"].samples.gyr, h.samples.gyr)
+    assert again.created == back.created
+
+
+def test_rerunning_a_strategy_offline_matches_the_direct_run(tmp_path):
+    from wsnmocap.hybrid import LossTolerantEstimator
+    from wsnmocap.simulation import simulate_arm
+    from wsnmocap.simulation.motions import ArmExtension
+
+    sim = simulate_arm(ArmExtension(), seed=1)
+    node = sim.humerus
+    n = len(sim)
+    received = np.ones(n, bool)
+    received[78:102] = False
+    rec = Recording(metadata={}, nodes={"h": NodeData.from_samples("h", "humerus", sim.rate, node.gyr, node.acc, node.mag,
+                                                                     received=received)})
+    write_recording(tmp_path / "sim.h5", rec)
+    gyr, acc, mag, rcv, t = recording_to_node_data(read_recording(tmp_path / "sim.h5"), "h")
+    direct = LossTolerantEstimator("madgwick", "slerp").run(node.gyr, node.acc, node.mag, dt=sim.dt, received=received)
+    offline = LossTolerantEstimator("madgwick", "slerp").run(gyr, acc, mag, t=t, received=rcv)
+    np.testing.assert_allclose(offline.q, direct.q, atol=1e-12)
+    np.testing.assert_array_equal(offline.in_gap, direct.in_gap)
+
+
+# ------------------------------------------------------------------ incremental writer
+def _packet(k, spp=6, value=None):
+    v = float(k) if value is None else value
+    return np.full((spp, 3), v), np.ones((spp, 3)), np.ones((spp, 3)) * 2
+
+
+def test_writer_places_packets_by_counter_with_wrap_duplicates_and_glitches(tmp_path):
+    path = tmp_path / "w.h5"
+    lost_packets = (5, 6, 17, 45)
+    with RecordingWriter(path, {"session": 1}) as w:
+        w.add_node("n", "humerus", {"rate": RATE, "counter_modulus": 256, "seq_modulus": 8, "max_jump_s": 10})
+        statuses = []
+        arrival = 10.0
+        for k in range(60):  # the counter wraps at 256 samples (packet 42.7), seq every 8 packets
+            if k in lost_packets:
+                continue
+            arrival += 0.12
+            statuses.append(w.append_packet("n", arrival, k % 8, (6 * k) % 256, *_packet(k)))
+        # A duplicate of packet 55, 24 samples behind: within half the counter range, so recognised.
+        statuses.append(w.append_packet("n", arrival + 0.01, 55 % 8, (6 * 55) % 256, *_packet(55, value=-1.0)))
+        assert statuses[-1] == PACKET_LATE
+        assert set(statuses[:-1]) == {PACKET_IN_ORDER}
+    r = read_recording(path)
+    n = r.nodes["n"]
+    assert len(n.packets) == 57 and n.packets.status.tolist().count(PACKET_LATE) == 1
+    tl = n.timeline()
+    assert len(tl) == 360
+    lost = np.zeros(360, bool)
+    for k in lost_packets:
+        lost[6 * k : 6 * k + 6] = True
+    np.testing.assert_array_equal(tl.received, ~lost)
+    np.testing.assert_array_equal(tl.gyr[~lost, 0], (np.arange(360) // 6)[~lost])  # first arrival wins over the duplicate
+    # The sample clock: the last sample of the first packet at its arrival time.
+    assert tl.t[5] == pytest.approx(10.12) and np.allclose(np.diff(tl.t), 1 / RATE)
+    assert np.isnan(tl.arrival_time[lost]).all() and tl.arrival_time[0] == pytest.approx(10.12)
+
+
+def test_writer_without_counter_uses_sequence_numbers_and_rejects_jumps(tmp_path):
+    path = tmp_path / "s.h5"
+    with RecordingWriter(path) as w:
+        w.add_node("n", "forearm", {"rate": RATE, "samples_per_packet": 6, "max_jump_s": 1.0, "mag": False})
+        assert w.append_packet("n", 0.1, 0, None, *_packet(0)[:2]) == PACKET_IN_ORDER
+        assert w.append_packet("n", 0.2, 2, None, *_packet(2)[:2]) == PACKET_IN_ORDER
+        assert w.append_packet("n", 0.3, 1, None, *_packet(1)[:2]) == PACKET_LATE  # late, fills the gap
+        assert w.append_packet("n", 0.4, 40, None, *_packet(40)[:2]) == PACKET_REJECTED  # 4.8 s jump
+        assert w.append_packet("n", 0.5, 3, None, *_packet(3)[:2]) == PACKET_IN_ORDER
+    tl = read_recording(path).nodes["n"].timeline()
+    assert tl.mag is None and len(tl) == 24 and tl.received.all()
+    np.testing.assert_array_equal(tl.gyr[:, 0], np.arange(24) // 6)
+
+
+def test_raw_counts_are_stored_as_int16_and_scaled_on_read(tmp_path):
+    path = tmp_path / "raw.h5"
+    scale = {"gyr": np.deg2rad(2000 / 32768), "acc": 16 * 9.80665 / 32768, "mag": 0.15}
+    with RecordingWriter(path) as w:
+        w.add_node("n", "humerus", {"rate": RATE, "scale": scale})
+        counts = np.array([[-32768, 0, 32767]] * 6)
+        w.append_packet("n", 1.0, 0, 0, counts, counts // 2, counts // 4)
+        with pytest.raises(ValueError, match="int16 counts"):
+            w.append_packet("n", 1.1, 1, 6, counts + 1, counts, counts)
+        with pytest.raises(ValueError, match="integer counts"):
+            w.append_packet("n", 1.1, 1, 6, counts + 0.5, counts, counts)
+    with h5py.File(path, "r") as f:
+        assert f["nodes/n/samples/gyr_raw"].dtype == np.int16 and "gyr" not in f["nodes/n/samples"]
+    node = read_recording(path).nodes["n"]
+    np.testing.assert_array_equal(node.samples.raw["acc"], counts // 2)
+    np.testing.assert_allclose(node.samples.gyr, counts * scale["gyr"])
+    np.testing.assert_allclose(node.samples.mag, (counts // 4) * scale["mag"])
+    assert len(node.packets) == 1  # the rejected appends left nothing behind
+
+
+def test_invalid_arguments_raise_and_leave_the_file_unchanged(tmp_path):
+    path = tmp_path / "bad.h5"
+    w = RecordingWriter(path, {"a": 1})
+    with pytest.raises(ValueError, match="rate"):
+        w.add_node("n", "s", {})
+    with pytest.raises(ValueError, match="node_id"):
+        w.add_node("a/b", "s", {"rate": 50})
+    w.add_node("n", "s", {"rate": 50})
+    with pytest.raises(ValueError, match="already added"):
+        w.add_node("n", "s", {"rate": 50})
+    g, a, m = _packet(0)
+    with pytest.raises(ValueError, match="unknown node 'zz'"):
+        w.append_packet("zz", 0.0, 0, 0, g, a, m)
+    with pytest.raises(ValueError, match=r"samples_acc of node 'n' has 5 samples"):
+        w.append_packet("n", 0.0, 0, 0, g, a[:5], m)
+    with pytest.raises(ValueError, match=r"samples_gyr of node 'n' must have shape \(k, 3\)"):
+        w.append_packet("n", 0.0, 0, 0, g[:, :2], a, m)
+    with pytest.raises(ValueError, match="samples_mag of node 'n' is missing"):
+        w.append_packet("n", 0.0, 0, 0, g, a, None)
+    with pytest.raises(ValueError, match="counter of node 'n' must be an integer"):
+        w.append_packet("n", 0.0, 0, -3, g, a, m)
+    with pytest.raises(ValueError, match="arrival_time must be finite"):
+        w.append_packet("n", float("nan"), 0, 0, g, a, m)
+    with pytest.raises(ValueError, match="needs sensor_config\\['samples_per_packet'\\]"):
+        w.append_packet("n", 0.0, 0, None, g, a, m)
+    with pytest.raises(ValueError, match=r"q must have shape \(2, 4\)"):
+        w.append_estimates("n", [0, 1], [1, 0, 0, 0], [0, 0], [0, 0])
+    with pytest.raises(ValueError, match="lam must be 1 non-negative"):
+        w.append_estimates("n", 0.0, [1, 0, 0, 0], False, -1)
+    with pytest.raises(ValueError, match="JSON serialisable"):
+        w.set_statistics({"x": object()})
+    w.append_joint("elbow", 0.0, 0.3)
+    with pytest.raises(ValueError, match="like before"):
+        w.append_joint("elbow", [0.1], [[0.1, 0.2]])
+    w.close()
+    w.close()  # idempotent
+    with pytest.raises(ValueError, match="closed"):
+        w.append_packet("n", 0.0, 0, 0, g, a, m)
+    r = read_recording(path)
+    assert len(r.nodes["n"].packets) == 0 and len(r.nodes["n"].estimates) == 0 and len(r.joints["elbow"]) == 1
+    assert r.nodes["n"].timeline().received.shape == (0,)
+    with pytest.raises(ValueError, match="exists"):
+        RecordingWriter(path)
+
+
+def test_read_while_the_writer_is_open_sees_the_last_flush(tmp_path):
+    path = tmp_path / "live.h5"
+    w = RecordingWriter(path, {"live": True}, flush_interval=3600)
+    w.add_node("n", "humerus", {"rate": RATE})
+    for k in range(10):
+        w.append_packet("n", 0.12 * k, k, 6 * k, *_packet(k))
+    w.flush()
+    w.append_packet("n", 1.2, 10, 60, *_packet(10))  # buffered, not yet in the file
+    r = read_recording(path)
+    assert not r.complete and len(r.nodes["n"].packets) == 10 and w.flushed_packets("n") == 10
+    with pytest.raises(ValueError, match="not closed"):
+        read_recording(path, require_complete=True)
+    # From another process too (no HDF5 file lock is held).
+    code = "import sys; from wsnmocap.io import read_recording; r = read_recording(sys.argv[1]); print(len(r.nodes['n'].packets), r.complete)"
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["10", "False"]
+    w.close()
+    r = read_recording(path)
+    assert r.complete and len(r.nodes["n"].packets) == 11
+
+
+def test_appends_flush_on_their_own_once_the_interval_has_passed(tmp_path, monkeypatch):
+    clock = [1000.0]
+    monkeypatch.setattr(rec_mod.time, "monotonic", lambda: clock[0])
+    path = tmp_path / "auto.h5"
+    w = RecordingWriter(path, flush_interval=1.0)
+    w.add_node("n", "humerus", {"rate": RATE})
+    for k in range(5):
+        clock[0] += 0.15
+        w.append_packet("n", clock[0], k, 6 * k, *_packet(k))
+    assert w.flushed_packets("n") == 0 and len(read_recording(path).nodes) == 0
+    clock[0] += 0.3  # 1.05 s since the last flush
+    w.append_packet("n", clock[0], 5, 30, *_packet(5))
+    assert w.flushed_packets("n") == 6
+    assert len(read_recording(path).nodes["n"].packets) == 6
+    w.close()
+
+
+KILL_SCRIPT = textwrap.dedent(
+    """
+    import sys, time
+    import numpy as np
+    from wsnmocap.io import RecordingWriter
+    w = RecordingWriter(sys.argv[1], {"kill_test": True})
+    w.add_node("n", "humerus", {"rate": 50.0})
+    g = np.ones((6, 3)); a = np.ones((6, 3)); m = np.ones((6, 3))
+    start = time.monotonic()
+    k = 0
+    while True:
+        w.append_packet("n", time.monotonic(), k % 65536, 6 * k, g * k, a, m)
+        w.append_estimates("n", time.monotonic(), [1.0, 0.0, 0.0, 0.0], False, 0)
+        k += 1
+        print(k, w.flushed_packets("n"), f"{time.monotonic() - start:.3f}", flush=True)
+        time.sleep(0.002)
+    """
+)
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX SIGKILL")
+def test_a_killed_writer_leaves_a_readable_file_with_everything_flushed(tmp_path):
+    path = tmp_path / "killed.h5"
+    script = tmp_path / "writer.py"
+    script.write_text(KILL_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    flushed = appended = 0
+    deadline = time.monotonic() + 60
+    try:
+        for line in proc.stdout:
+            appended, flushed, elapsed = int(line.split()[0]), int(line.split()[1]), float(line.split()[2])
+            if (elapsed > 1.5 and flushed > 0) or time.monotonic() > deadline:
+                break
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert flushed > 0, "the writer never flushed on its own"
+    r = read_recording(path)
+    assert not r.complete
+    node = r.nodes["n"]
+    assert flushed <= len(node.packets) <= appended
+    assert len(node.estimates) >= flushed - 1
+    tl = node.timeline()
+    assert tl.received.all() and len(tl) == 6 * len(node.packets)
+    np.testing.assert_array_equal(tl.gyr[::6, 0], np.arange(len(node.packets)))
+
+
+# ------------------------------------------------------------------ malformed files
+@pytest.fixture
+def good_file(tmp_path):
+    rec, _ = _sample_recording(36)
+    path = tmp_path / "good.h5"
+    write_recording(path, rec)
+    return path
+
+
+def _damage(path, fn):
+    with h5py.File(path, "r+") as f:
+        fn(f)
+    return path
+
+
+@pytest.mark.parametrize(
+    "damage,message",
+    [
+        (lambda f: f.attrs.__delitem__("format"), "missing attribute 'format'"),
+        (lambda f: f.attrs.__setitem__("format", "other"), "attribute 'format' is 'other'"),
+        (lambda f: f.attrs.__setitem__("format_version", 99), "format_version 99 is not supported"),
+        (lambda f: f.attrs.__setitem__("metadata", "{not json"), "'metadata' is not valid JSON"),
+        (lambda f: f["nodes/h1/samples"].__delitem__("gyr"), "missing dataset /nodes/h1/samples/gyr"),
+        (lambda f: f["nodes/h1"].__delitem__("estimates"), "missing group '/nodes/h1/estimates'"),
+        (lambda f: f["nodes/h1"].attrs.__delitem__("rate"), "node 'h1': missing attribute 'rate'"),
+        (lambda f: f["nodes/h1"].attrs.__setitem__("rate", "fast"), "attribute 'rate' must be a number"),
+        (lambda f: f["nodes/h1/samples"].attrs.__setitem__("n_rows", 10**6), "fewer than n_rows"),
+        (lambda f: f["nodes/h1/packets"].attrs.__setitem__("n_rows", 1), "samples/packet refers to packets beyond"),
+        (lambda f: (f["nodes/h1/samples"].__delitem__("acc"),
+                    f["nodes/h1/samples"].create_dataset("acc", data=np.zeros((30, 4)))), r"samples/acc must have shape \(n, 3\)"),
+        (lambda f: (f["nodes/h1/estimates"].__delitem__("lam"),
+                    f["nodes/h1/estimates"].create_dataset("lam", data=np.zeros(36))), "estimates/lam has dtype float64"),
+        (lambda f: f["nodes/h1"].attrs.__setitem__("sensor_config", '{"rate": -1}'), "sensor_config\\['rate'\\]"),
+        (lambda f: f.__delitem__("joints"), "missing group 'joints'"),
+    ],
+)
+def test_malformed_files_are_rejected(good_file, damage, message):
+    _damage(good_file, damage)
+    with pytest.raises(ValueError, match=message):
+        read_recording(good_file)
+
+
+def test_not_hdf5_and_absent(tmp_path):
+    p = tmp_path / "x.h5"
+    p.write_text("hello")
+    with pytest.raises(ValueError, match="not a readable HDF5 file"):
+        read_recording(p)
+    with pytest.raises(FileNotFoundError):
+        read_recording(tmp_path / "absent.h5")
+
+
+def test_write_recording_checks_its_input(tmp_path):
+    rec, _ = _sample_recording(12)
+    bad = Recording(metadata={}, nodes={"other": rec.nodes["h1"]})
+    with pytest.raises(ValueError, match="differs from its node_id"):
+        write_recording(tmp_path / "a.h5", bad)
+    with pytest.raises(ValueError, match="must be a Recording"):
+        write_recording(tmp_path / "a.h5", {"nodes": {}})
+    assert not (tmp_path / "a.h5").exists()
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    lost=st.lists(st.booleans(), min_size=1, max_size=40),
+    spp=st.integers(1, 8),
+    modulus=st.sampled_from([16, 256, 2**32]),
+)
+def test_live_writer_and_batch_view_agree(tmp_path_factory, lost, spp, modulus):
+    """Packets sent through the live writer (wrapping counters) give the timeline from_samples describes."""
+    n_packets = len(lost)
+    n = n_packets * spp
+    g, a, m = _signals(n, seed=n)
+    received = np.repeat(~np.array(lost), spp)
+    d = tmp_path_factory.mktemp("prop")
+    with RecordingWriter(d / "live.h5") as w:
+        w.add_node("n", "s", {"rate": RATE, "counter_modulus": modulus, "seq_modulus": modulus})
+        for k in range(n_packets):
+            if not lost[k]:
+                sl = slice(k * spp, (k + 1) * spp)
+                w.append_packet("n", k * spp / RATE, k % modulus, (k * spp) % modulus, g[sl], a[sl], m[sl])
+    tl = read_recording(d / "live.h5").nodes["n"].timeline()
+    if not received.any():
+        assert len(tl) == 0
+        return
+    ref = NodeData.from_samples("n", "s", RATE, g, a, m, received=received, samples_per_packet=spp).timeline()
+    first = int(np.argmax(received))
+    jumps = np.diff(np.flatnonzero(~np.array(lost))) * spp
+    if np.all(jumps <= modulus // 2):  # counters unwrap unambiguously only over less than half their range
+        np.testing.assert_array_equal(tl.received, ref.received)
+        np.testing.assert_array_equal(tl.gyr, ref.gyr)
+        np.testing.assert_array_equal(tl.received, received[first : first + len(tl)])
+        np.testing.assert_allclose(tl.t - tl.t[0], ref.t - ref.t[0], atol=1e-12)
