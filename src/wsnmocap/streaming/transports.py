@@ -1,0 +1,441 @@
+"""Getting packets into the receiver: UDP (asyncio), serial (pyserial, COBS/SLIP framing), replay.
+
+Every transport hands over :class:`Datagram` objects, one per received
+packet: the bytes (not yet decoded; the receiver decodes and counts bad ones)
+and the arrival time on a monotonic clock (``time.monotonic`` unless a
+``clock`` is given; the receiver must use the same clock). Senders for the
+emulator are here too: :class:`UdpSender` and :class:`SerialSender`.
+
+* UDP: one packet per datagram (e.g. from a border router forwarding
+  802.15.4 frames). :func:`open_udp_receiver` binds an asyncio datagram
+  endpoint and calls ``callback(datagram)`` from the event loop.
+* Serial: a sink node on a UART writes each packet framed with COBS (or SLIP,
+  :mod:`.framing`). :class:`SerialReader` reads in a background thread and
+  calls ``callback(datagram)`` from that thread; :class:`DatagramQueue`
+  carries them into an event loop safely.
+* Replay: :class:`Replay` iterates ``(arrival_time, bytes)`` pairs (a list,
+  or the packets of a recording) as datagrams, as fast as possible with the
+  recorded times (and a :class:`VirtualClock` following them) or paced in
+  real time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+
+from .framing import FRAMINGS, frame, make_deframer
+
+__all__ = [
+    "Datagram",
+    "DatagramQueue",
+    "UdpPacketProtocol",
+    "UdpReceiver",
+    "open_udp_receiver",
+    "UdpSender",
+    "open_serial",
+    "SerialReader",
+    "SerialSender",
+    "VirtualClock",
+    "Replay",
+]
+
+log = logging.getLogger(__name__)
+
+#: Largest UDP payload read; anything longer than a packet is handed on and rejected by the decoder.
+MAX_DATAGRAM = 2048
+
+
+@dataclass(frozen=True)
+class Datagram:
+    """Bytes of one (claimed) packet and when they arrived.
+
+    data : bytes
+        As received, not yet decoded or checked.
+    arrival_time : float, s
+        Receiver's monotonic clock at reception.
+    source : str
+        Where it came from (``"udp:127.0.0.1:40000"``, ``"serial:loop://"``, ``"replay"``).
+    """
+
+    data: bytes
+    arrival_time: float
+    source: str = ""
+
+
+DatagramCallback = Callable[[Datagram], None]
+
+
+class DatagramQueue:
+    """A bounded queue of datagrams into an asyncio event loop, fed from any thread.
+
+    When full, the *oldest* datagram is dropped (stale motion data is worth
+    less than fresh) and counted in ``dropped``. ``put`` must be called in the
+    loop's thread (e.g. a UDP callback); ``put_threadsafe`` from others (a
+    serial reader thread).
+    """
+
+    def __init__(self, maxsize: int = 4096, loop: asyncio.AbstractEventLoop | None = None):
+        if isinstance(maxsize, bool) or not isinstance(maxsize, int) or maxsize < 1:
+            raise ValueError(f"maxsize must be a positive integer, got {maxsize!r}")
+        self._q: asyncio.Queue[Datagram] = asyncio.Queue(maxsize)
+        self._loop = loop
+        self.dropped = 0
+
+    def put(self, d: Datagram) -> None:
+        if self._q.full():
+            self._q.get_nowait()
+            self.dropped += 1
+        self._q.put_nowait(d)
+
+    def put_threadsafe(self, d: Datagram) -> None:
+        loop = self._loop
+        if loop is None:
+            raise RuntimeError("DatagramQueue needs loop= to accept datagrams from another thread")
+        try:
+            loop.call_soon_threadsafe(self.put, d)
+        except RuntimeError:
+            # The loop closed while the reader thread was still running.
+            self.dropped += 1
+
+    async def get(self) -> Datagram:
+        return await self._q.get()
+
+    def get_nowait(self) -> Datagram | None:
+        try:
+            return self._q.get_nowait()
+        except asyncio.QueueEmpty:
+            return None
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+
+# -- UDP ---------------------------------------------------------------------------------
+
+
+class UdpPacketProtocol(asyncio.DatagramProtocol):
+    """asyncio datagram protocol: stamps each datagram with ``clock()`` and calls ``callback``.
+
+    A callback that raises is logged and counted (``callback_errors``); the
+    endpoint keeps running.
+    """
+
+    def __init__(self, callback: DatagramCallback, clock: Callable[[], float] = time.monotonic):
+        self.callback = callback
+        self.clock = clock
+        self.transport: asyncio.DatagramTransport | None = None
+        self.datagrams = 0
+        self.callback_errors = 0
+        self.socket_errors = 0
+        self.closed = asyncio.Event()
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        t = self.clock()
+        self.datagrams += 1
+        src = f"udp:{addr[0]}:{addr[1]}" if isinstance(addr, tuple) and len(addr) >= 2 else "udp"
+        try:
+            self.callback(Datagram(bytes(data), t, src))
+        except Exception:
+            self.callback_errors += 1
+            log.exception("UDP datagram callback failed")
+
+    def error_received(self, exc) -> None:
+        # ICMP errors (e.g. port unreachable replies) do not stop a receiver.
+        self.socket_errors += 1
+
+    def connection_lost(self, exc) -> None:
+        self.closed.set()
+
+
+class UdpReceiver:
+    """A bound UDP endpoint (from :func:`open_udp_receiver`); ``address`` is ``(host, port)``."""
+
+    def __init__(self, transport: asyncio.DatagramTransport, protocol: UdpPacketProtocol):
+        self.transport = transport
+        self.protocol = protocol
+        self.address: tuple[str, int] = transport.get_extra_info("sockname")[:2]
+
+    def close(self) -> None:
+        self.transport.close()
+
+    async def __aenter__(self) -> "UdpReceiver":
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        self.close()
+
+
+async def open_udp_receiver(
+    callback: DatagramCallback,
+    host: str = "127.0.0.1",
+    port: int = 0,
+    *,
+    clock: Callable[[], float] = time.monotonic,
+) -> UdpReceiver:
+    """Bind UDP ``host:port`` (port 0: any free one) and call ``callback(Datagram)`` per datagram.
+
+    Must be awaited in the event loop that will run the callbacks. Use the
+    returned object's ``address`` for the bound port and ``close()`` to stop.
+    """
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"port must be an integer in [0, 65535], got {port!r}")
+    loop = asyncio.get_running_loop()
+    transport, protocol = await loop.create_datagram_endpoint(lambda: UdpPacketProtocol(callback, clock), local_addr=(host, port))
+    return UdpReceiver(transport, protocol)
+
+
+class UdpSender:
+    """Blocking UDP sender of packet bytes to ``host:port`` (the emulator's radio)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0):
+        if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+            raise ValueError(f"port must be an integer in [1, 65535], got {port!r}")
+        self.address = (host, port)
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sent = 0
+
+    def send(self, data: bytes) -> None:
+        self._sock.sendto(bytes(data), self.address)
+        self.sent += 1
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> "UdpSender":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# -- serial ------------------------------------------------------------------------------
+
+
+def open_serial(url: str, baudrate: int = 115200, timeout: float = 0.05):
+    """Open a serial port or pyserial URL (``/dev/ttyUSB0``, ``loop://``, ``socket://host:port``)."""
+    import serial
+
+    if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
+        raise ValueError(f"baudrate must be a positive integer, got {baudrate!r}")
+    if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout >= 0):
+        raise ValueError(f"timeout must be a number of seconds >= 0, got {timeout!r}")
+    return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
+
+
+class SerialReader:
+    """Read framed packets from a serial port and call ``callback(Datagram)`` per frame.
+
+    ``port`` is an open pyserial port (:func:`open_serial`); its read timeout
+    bounds how long :meth:`stop` waits. :meth:`read_available` does one
+    non-threaded read (tests, custom loops); :meth:`start` runs reads in a
+    daemon thread, and the callback is then called from that thread. Bad
+    frames (garbage on the line) are counted by ``deframer`` and skipped; a
+    port error stops the thread and is kept in ``error``.
+    """
+
+    def __init__(
+        self,
+        port,
+        callback: DatagramCallback,
+        *,
+        framing: str = "cobs",
+        clock: Callable[[], float] = time.monotonic,
+        max_frame: int = 512,
+        name: str | None = None,
+    ):
+        if framing not in FRAMINGS:
+            raise ValueError(f"framing must be one of {FRAMINGS}, got {framing!r}")
+        self.port = port
+        self.callback = callback
+        self.clock = clock
+        self.deframer = make_deframer(framing, max_frame)
+        self.framing = framing
+        self.source = f"serial:{name or getattr(port, 'name', None) or getattr(port, 'port', '')}"
+        self.datagrams = 0
+        self.callback_errors = 0
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def read_available(self) -> int:
+        """Read what the port has (waiting up to its timeout for the first byte); return frames handed on."""
+        waiting = getattr(self.port, "in_waiting", 0) or 0
+        chunk = self.port.read(max(1, waiting))
+        if not chunk:
+            return 0
+        t = self.clock()
+        n = 0
+        for payload in self.deframer.feed(chunk):
+            self.datagrams += 1
+            n += 1
+            try:
+                self.callback(Datagram(payload, t, self.source))
+            except Exception:
+                self.callback_errors += 1
+                log.exception("serial datagram callback failed")
+        return n
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self.read_available()
+        except Exception as exc:  # the port went away: keep the reason, end the thread
+            self.error = exc
+            log.error("serial reader stopped: %s", exc)
+
+    def start(self) -> "SerialReader":
+        if self._thread is not None:
+            raise RuntimeError("SerialReader already started")
+        self._thread = threading.Thread(target=self._run, name=f"wsnmocap-{self.source}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Ask the thread to end and wait for it (at most ``timeout`` s)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+
+class SerialSender:
+    """Write packets framed with COBS (default) or SLIP to a serial port (the sink node's side)."""
+
+    def __init__(self, port, framing: str = "cobs"):
+        if framing not in FRAMINGS:
+            raise ValueError(f"framing must be one of {FRAMINGS}, got {framing!r}")
+        self.port = port
+        self.framing = framing
+        self.sent = 0
+
+    def send(self, data: bytes) -> None:
+        self.port.write(frame(data, self.framing))
+        self.sent += 1
+
+
+# -- replay ------------------------------------------------------------------------------
+
+
+class VirtualClock:
+    """A settable clock: ``clock()`` returns ``now``. Replays set it to each datagram's time."""
+
+    def __init__(self, now: float = 0.0):
+        self.now = float(now)
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance_to(self, t: float) -> None:
+        """Move forward to ``t`` (never backwards)."""
+        if t > self.now:
+            self.now = float(t)
+
+
+class Replay:
+    """Datagrams from ``(arrival_time, bytes)`` pairs, in the given order.
+
+    ``realtime=False`` (default): yields at once with the recorded arrival
+    times, and ``clock`` (a :class:`VirtualClock`) follows them, so a
+    receiver built with ``clock=replay.clock`` sees the recorded timing
+    exactly (latency then counts only the jitter-buffer hold). ``realtime=True``
+    sleeps to reproduce the recorded spacing (divided by ``speed``) and stamps
+    datagrams with the wall clock at release.
+
+    Items that are not a (finite number, bytes-like) pair, or whose time runs
+    backwards, are skipped and counted in ``skipped``; a recording cannot
+    crash the session. ``wall_clock`` and ``sleep`` (real-time mode) default
+    to ``time.monotonic`` and ``time.sleep``.
+    """
+
+    def __init__(
+        self,
+        items: Iterable,
+        *,
+        realtime: bool = False,
+        speed: float = 1.0,
+        source: str = "replay",
+        wall_clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be a positive number, got {speed!r}")
+        self._items = items
+        self.realtime = bool(realtime)
+        self.speed = float(speed)
+        self.source = source
+        self.clock = VirtualClock(-math.inf)
+        self.skipped = 0
+        self.yielded = 0
+        self._wall = wall_clock
+        self._sleep = sleep
+
+    def _valid(self) -> Iterator[tuple[float, bytes]]:
+        last = -math.inf
+        for item in self._items:
+            try:
+                t, data = item
+                t = float(t)
+                data = bytes(data)
+            except Exception:
+                self.skipped += 1
+                continue
+            if not math.isfinite(t) or t < last:
+                self.skipped += 1
+                continue
+            last = t
+            yield t, data
+
+    def __iter__(self) -> Iterator[Datagram]:
+        if not self.realtime:
+            for t, data in self._valid():
+                self.clock.advance_to(t)
+                self.yielded += 1
+                yield Datagram(data, t, self.source)
+            return
+        start_wall = None
+        start_rec = 0.0
+        for t, data in self._valid():
+            if start_wall is None:
+                start_wall, start_rec = self._wall(), t
+            delay = start_wall + (t - start_rec) / self.speed - self._wall()
+            if delay > 0:
+                self._sleep(delay)
+            self.yielded += 1
+            yield Datagram(data, self._wall(), self.source)
+
+    async def run(self, callback: DatagramCallback) -> int:
+        """Hand every datagram to ``callback`` from the event loop (pacing with ``asyncio.sleep``); return the count."""
+        n = 0
+        if not self.realtime:
+            for d in self:
+                callback(d)
+                n += 1
+                if n % 256 == 0:
+                    await asyncio.sleep(0)
+            return n
+        start_wall = None
+        start_rec = 0.0
+        for t, data in self._valid():
+            if start_wall is None:
+                start_wall, start_rec = self._wall(), t
+            delay = start_wall + (t - start_rec) / self.speed - self._wall()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            self.yielded += 1
+            callback(Datagram(data, self._wall(), self.source))
+            n += 1
+        return n

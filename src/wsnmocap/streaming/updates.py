@@ -1,0 +1,148 @@
+"""What the receiver publishes: segment and joint updates, and the listener protocol.
+
+Quaternions are Hamilton, scalar first ``[w, x, y, z]``, rotating sensor-frame
+vectors into ENU. Times are seconds on the receiver's monotonic clock (see
+:mod:`wsnmocap.streaming.receiver` for the clock model). Arrays in an update
+are owned by it (copies) and must be treated as read-only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["SegmentUpdate", "JointUpdate", "Listener", "UpdateCollector"]
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentUpdate:
+    """Orientation of one segment over the samples of one released packet (and the gap before it).
+
+    node_id, segment
+        Which node, and the body segment it sits on.
+    seq : int
+        The packet's 16-bit sequence number.
+    session : int
+        How many restarts (or resyncs) of this node came before; changes when
+        the estimator was re-initialised.
+    sample_index : (n,) int64
+        Node sample counter of each row, unwrapped (continues past 2**16
+        within a session).
+    t : (n,) float, s
+        Sample times on the receiver clock.
+    q : (n, 4) float
+        Orientation, scalar first, sensor→ENU; NaN rows before the filter
+        could initialise.
+    in_gap : (n,) bool
+        True for the ``lam`` leading rows standing for lost samples (held or
+        predicted output), False for the packet's own samples.
+    lam : int
+        Samples lost just before the packet's samples (λ = lost packets × P).
+    saturated : (n,) bool
+        A reading of that sample was at or beyond its nominal full scale.
+    arrival_time, published_time : float, s
+        When the packet arrived and when this update was published
+        (receiver clock); the difference includes the jitter-buffer hold.
+    """
+
+    node_id: int
+    segment: str
+    seq: int
+    session: int
+    sample_index: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    in_gap: np.ndarray
+    lam: int
+    saturated: np.ndarray
+    arrival_time: float
+    published_time: float
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class JointUpdate:
+    """Angles of one joint at new sample times.
+
+    The joint is evaluated at the child segment's sample times ``t`` once
+    both segments have published up to ``t``, with each segment's latest
+    orientation at that time (zero-order hold of the parent), so ``t`` only
+    increases from one update to the next.
+
+    angle_rad : (n,)
+        Angle of the relative orientation ``q_parent⁻¹ ⊗ q_child``
+        (:func:`wsnmocap.joints.relative_rotation_angle`), ``[0, π]``.
+    pitch_difference_rad : (n,)
+        The paper's elbow angle, child pitch − parent pitch
+        (:func:`wsnmocap.joints.pitch_difference_angle`).
+    in_gap : (n,) bool
+        Either segment's orientation there stands for a lost sample.
+    """
+
+    name: str
+    parent: str
+    child: str
+    t: np.ndarray
+    angle_rad: np.ndarray
+    pitch_difference_rad: np.ndarray
+    in_gap: np.ndarray
+    published_time: float
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+@runtime_checkable
+class Listener(Protocol):
+    """What the receiver calls. Every method is optional: a listener defines those it needs.
+
+    ``on_segment(update)`` per released packet of a node, ``on_joint(update)``
+    when a joint has new samples, ``on_datagram(datagram)`` for every
+    datagram fed to the receiver before it is decoded (a recorder's tap; the
+    bytes may be corrupt). Calls come from the thread that feeds the
+    receiver; a listener that raises is counted and skipped, never stopping
+    the session. Listeners must not keep references to mutate the arrays.
+    """
+
+    def on_segment(self, update: SegmentUpdate) -> None: ...
+
+    def on_joint(self, update: JointUpdate) -> None: ...
+
+
+class UpdateCollector:
+    """A listener that keeps every update, and joins them into arrays (tests, offline use)."""
+
+    def __init__(self):
+        self.segments: list[SegmentUpdate] = []
+        self.joints: list[JointUpdate] = []
+        self.datagrams: list = []
+
+    def on_segment(self, update: SegmentUpdate) -> None:
+        self.segments.append(update)
+
+    def on_joint(self, update: JointUpdate) -> None:
+        self.joints.append(update)
+
+    def on_datagram(self, datagram) -> None:
+        self.datagrams.append(datagram)
+
+    def segment_arrays(self, segment: str) -> dict[str, np.ndarray]:
+        """Concatenated ``t``, ``q`` (scalar first, sensor→ENU), ``in_gap``, ``sample_index``, ``session`` of one segment."""
+        ups = [u for u in self.segments if u.segment == segment]
+        if not ups:
+            return {"t": np.empty(0), "q": np.empty((0, 4)), "in_gap": np.empty(0, bool), "sample_index": np.empty(0, np.int64), "session": np.empty(0, np.int64)}
+        out = {k: np.concatenate([getattr(u, k) for u in ups]) for k in ("t", "q", "in_gap", "sample_index")}
+        out["session"] = np.concatenate([np.full(len(u), u.session) for u in ups])
+        return out
+
+    def joint_arrays(self, name: str) -> dict[str, np.ndarray]:
+        """Concatenated ``t``, ``angle_rad``, ``pitch_difference_rad``, ``in_gap`` of one joint."""
+        ups = [u for u in self.joints if u.name == name]
+        keys = ("t", "angle_rad", "pitch_difference_rad", "in_gap")
+        if not ups:
+            return {k: np.empty(0, bool if k == "in_gap" else float) for k in keys}
+        return {k: np.concatenate([getattr(u, k) for u in ups]) for k in keys}
