@@ -234,3 +234,64 @@ def test_bad_input_is_named():
         make_filter("kalman9000")
     with pytest.raises(ValueError, match="gyr_noise"):
         EKF(gyr_noise=0.0)
+
+
+@pytest.mark.parametrize("cls", [Madgwick, Mahony, EKF])
+@pytest.mark.parametrize("bad", ["gyro", "dt"])
+def test_absurd_finite_samples_never_corrupt_the_state(cls, bad):
+    """A finite but absurd gyro value or time step (a corrupt file row) is survived."""
+    gyr, acc, mag = random_data(60)
+    dts = np.full(60, DT)
+    if bad == "gyro":
+        gyr[30] = [1e200, -1e200, 1e200]
+    else:
+        dts[30] = 1e300
+    f = cls(q0=qt.identity())
+    out = f.run(gyr, acc, mag, dt=dts).q
+    assert np.all(np.isfinite(out)) and np.allclose(np.linalg.norm(out, axis=1), 1.0)
+    assert np.all(np.isfinite(f.state.covariance)) and np.all(np.isfinite(f.state.bias))
+    if bad == "dt":
+        # Beyond MAX_DT the sample is skipped like a missing one.
+        assert np.array_equal(out[30], out[29])
+
+
+def test_timestamps_must_be_finite_and_increasing():
+    gyr, acc, mag = random_data(10)
+    t = np.arange(10) * DT
+    t_nan = t.copy()
+    t_nan[4] = np.nan
+    with pytest.raises(ValueError, match="t must be finite; row 4"):
+        Madgwick().run(gyr, acc, mag, t=t_nan)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        Madgwick().run(gyr, acc, mag, t=t[::-1])
+
+
+def test_chunked_runs_with_timestamps_equal_one_run():
+    gyr, acc, mag = random_data(300)
+    t = np.cumsum(np.random.default_rng(8).uniform(0.005, 0.03, 300))
+    for cls in (Madgwick, Mahony, EKF):
+        whole = cls().run(gyr, acc, mag, t=t).q
+        f = cls()
+        parts = [f.run(gyr[i : i + 6], acc[i : i + 6], mag[i : i + 6], t=t[i : i + 6]).q for i in range(0, 300, 6)]
+        np.testing.assert_array_equal(np.vstack(parts), whole)
+        # A one-sample chunk works once a previous timestamp is known.
+        g = cls()
+        g.run(gyr[:2], acc[:2], mag[:2], t=t[:2])
+        g.run(gyr[2:3], acc[2:3], mag[2:3], t=t[2:3])
+
+
+def test_step_seeds_by_the_same_rule_as_run():
+    gyr, acc, mag = random_data(20)
+    gyr[0] = np.nan
+    by_run = Madgwick().run(gyr, acc, mag, dt=DT).q
+    f = Madgwick()
+    by_step = np.array([f.step(gyr[k], acc[k], mag[k], DT) for k in range(20)])
+    np.testing.assert_array_equal(by_step, by_run)
+
+
+def test_valid_mask_must_be_boolean():
+    gyr, acc, mag = random_data(5)
+    with pytest.raises(ValueError, match="valid must hold booleans or 0/1 values, got 0.5"):
+        Madgwick().run(gyr, acc, mag, dt=DT, valid=[1, 0.5, 1, 1, 1])
+    ok = Madgwick(q0=qt.identity()).run(gyr, acc, mag, dt=DT, valid=[1, 0, 1, 1, 1])
+    assert not ok.updated[1]

@@ -49,6 +49,8 @@ from typing import Any, Iterable, NamedTuple, Sequence
 
 import numpy as np
 
+from .arrays import as_bool_mask
+
 from . import quaternion as qt
 
 __all__ = [
@@ -130,14 +132,7 @@ def to_deg(x):
 def _as_mask(mask, n: int, name: str = "mask") -> np.ndarray:
     if mask is None:
         return np.ones(n, dtype=bool)
-    m = np.asarray(mask)
-    if m.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {m.shape}")
-    if m.dtype != bool:
-        if not np.issubdtype(m.dtype, np.integer) or np.any((m != 0) & (m != 1)):
-            raise ValueError(f"{name} must be a boolean array (or integers 0/1), got dtype {m.dtype}")
-        m = m.astype(bool)
-    return m
+    return as_bool_mask(mask, name, n)
 
 
 def _as_err(err, name: str = "err") -> np.ndarray:

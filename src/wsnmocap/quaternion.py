@@ -318,8 +318,9 @@ def to_euler(q, seq: str) -> np.ndarray:
 
     Same sequence notation as :func:`from_euler`. Tait–Bryan sequences give the
     middle angle in ``[-π/2, π/2]``, proper Euler sequences in ``[0, π]``; the
-    others in ``(-π, π]``. At gimbal lock the third angle is set to 0 and the
-    first carries the whole rotation about the locked axis.
+    others in ``(-π, π]``. At gimbal lock the angle of the last intrinsic
+    rotation is set to 0 (the third angle for upper-case sequences, the first
+    for lower-case ones) and the other outer angle carries the whole rotation.
     """
     axes, extrinsic = _parse_seq(seq)
     r = to_matrix(as_quat_array(q))

@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import frames
 from .. import quaternion as qt
+from ..arrays import as_bool_mask
 from ..estimators import estimate
 from . import layout
 from .dispatch import step_any
@@ -61,11 +62,15 @@ def _rows(x, name: str, n: int | None = None) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def time_steps(n: int, dt=None, t=None) -> np.ndarray:
+def time_steps(n: int, dt=None, t=None, t_prev: float | None = None) -> np.ndarray:
     """Per-sample time steps (s) from a scalar/array ``dt`` or from timestamps ``t``.
 
-    With timestamps, ``dt[k] = t[k] - t[k-1]`` and the first sample takes the
-    first interval. Exactly one of ``dt`` and ``t`` must be given.
+    With timestamps, ``dt[k] = t[k] - t[k-1]``; the first sample takes
+    ``t[0] - t_prev`` when the previous chunk's last timestamp is given (so a
+    stream cut into chunks gets the same steps as one batch), else the first
+    interval. Timestamps must be finite and strictly increasing (``ValueError``
+    naming ``t``); give lost samples their nominal times, not NaN. Exactly one
+    of ``dt`` and ``t`` must be given.
     """
     if (dt is None) == (t is None):
         raise ValueError("give exactly one of dt (s) and t (timestamps, s)")
@@ -73,12 +78,17 @@ def time_steps(n: int, dt=None, t=None) -> np.ndarray:
         t = np.asarray(t, dtype=np.float64)
         if t.shape != (n,):
             raise ValueError(f"t must have shape ({n},), got {t.shape}")
+        if not np.all(np.isfinite(t)):
+            raise ValueError(f"t must be finite; row {int(np.flatnonzero(~np.isfinite(t))[0])} is {t[~np.isfinite(t)][0]}")
+        full = t if t_prev is None else np.concatenate([[t_prev], t])
+        steps = np.diff(full)
+        if np.any(steps <= 0):
+            raise ValueError("t must be strictly increasing (timestamps in s)")
+        if t_prev is not None:
+            return steps
         if n < 2:
             raise ValueError("timestamps t need at least two samples to give a time step; pass dt instead")
-        d = np.empty(n)
-        d[1:] = np.diff(t)
-        d[0] = d[1]
-        return d
+        return np.concatenate([steps[:1], steps])
     d = np.asarray(dt, dtype=np.float64)
     if d.ndim == 0:
         if not (np.isfinite(d) and d > 0):
@@ -128,6 +138,8 @@ class FusionFilter:
         self._state = np.zeros(layout.STATE_SIZE)
         self._params = self._make_params()
         self._initialized = False
+        # Last timestamp seen by run(t=...), so chunked runs get the batch's time steps.
+        self._last_t: float | None = None
         if q0 is not None:
             self.q = q0
 
@@ -221,6 +233,7 @@ class FusionFilter:
         """Forget the state; the next valid sample (or ``q0``, frame ``self.frame``) seeds it."""
         self._state[:] = 0.0
         self._initialized = False
+        self._last_t = None
         if q0 is not None:
             self.q = q0
 
@@ -246,10 +259,13 @@ class FusionFilter:
         g = np.asarray(gyr, dtype=np.float64).reshape(3)
         a = np.asarray(acc, dtype=np.float64).reshape(3)
         m = np.full(3, np.nan) if mag is None else np.asarray(mag, dtype=np.float64).reshape(3)
+        usable = bool(np.all(np.isfinite(g)) and np.isfinite(dt) and 0 < dt <= layout.MAX_DT)
         if not self._initialized:
-            self._try_init(a, m)
+            # Same rule as run(): only a sample with a usable gyro row may seed.
+            if usable:
+                self._try_init(a, m)
             return self.q
-        if np.all(np.isfinite(g)) and np.isfinite(dt) and dt > 0:
+        if usable:
             step_any(self.kind, self._state, g, a, m, float(dt), self._params)
         return self.q
 
@@ -273,17 +289,17 @@ class FusionFilter:
         n = g.shape[0]
         a = _rows(acc, "acc", n)
         m = np.full((n, 3), np.nan) if mag is None else _rows(mag, "mag", n)
-        d = time_steps(n, dt, t)
-        use = np.ones(n, dtype=np.bool_) if valid is None else np.asarray(valid, dtype=np.bool_)
-        if use.shape != (n,):
-            raise ValueError(f"valid must have shape ({n},), got {use.shape}")
+        d = time_steps(n, dt, t, self._last_t if t is not None else None)
+        use = np.ones(n, dtype=np.bool_) if valid is None else as_bool_mask(valid, "valid", n)
+        if t is not None and n:
+            self._last_t = float(np.asarray(t)[-1])
         out = np.full((n, 4), np.nan)
         updated = np.zeros(n, dtype=bool)
         start = 0
         if not self._initialized:
             # Seed from the first usable sample; it is not also fused.
             for k in range(n):
-                if use[k] and np.all(np.isfinite(g[k])) and self._try_init(a[k], m[k]):
+                if use[k] and np.all(np.isfinite(g[k])) and 0 < d[k] <= layout.MAX_DT and self._try_init(a[k], m[k]):
                     out[k] = self._state[layout.Q]
                     start = k + 1
                     break

@@ -11,18 +11,19 @@ import numpy as np
 from numba import njit
 
 from .ekf_kernel import ekf_update
+from .layout import MAX_DT
 from .madgwick_kernel import madgwick_update
 from .mahony_kernel import mahony_update
 
 
 @njit(cache=True, inline="always")
 def _usable(gyr, dt, use, k):
-    return use[k] and np.isfinite(gyr[k, 0]) and np.isfinite(gyr[k, 1]) and np.isfinite(gyr[k, 2]) and dt[k] > 0.0 and np.isfinite(dt[k])
+    return use[k] and np.isfinite(gyr[k, 0]) and np.isfinite(gyr[k, 1]) and np.isfinite(gyr[k, 2]) and dt[k] > 0.0 and dt[k] <= MAX_DT
 
 
 @njit(cache=True)
 def run_madgwick(state, gyr, acc, mag, dt, use, params, out_q, updated):
-    """Madgwick over N samples; skipped samples (``use`` false, NaN gyro, dt <= 0) hold the state."""
+    """Madgwick over N samples; skipped samples (``use`` false, NaN gyro, dt outside (0, MAX_DT]) hold the state."""
     beta = params[0]
     use_mag = params[7] != 0.0
     for k in range(gyr.shape[0]):

@@ -32,5 +32,5 @@ def step_any(kind, state, gyr, acc, mag, dt, params):
 
 @njit(cache=True)
 def sample_usable(gyr, dt):
-    """A sample can drive a filter when its gyro row is finite and its time step positive."""
-    return np.isfinite(gyr[0]) and np.isfinite(gyr[1]) and np.isfinite(gyr[2]) and dt > 0.0 and np.isfinite(dt)
+    """A sample can drive a filter when its gyro row is finite and its time step in (0, MAX_DT]."""
+    return np.isfinite(gyr[0]) and np.isfinite(gyr[1]) and np.isfinite(gyr[2]) and dt > 0.0 and dt <= layout.MAX_DT

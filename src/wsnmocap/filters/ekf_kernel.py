@@ -205,7 +205,9 @@ def ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, gyr_noise, acc_noi
         2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy),
     )
     fpf = _mul_t(_mul(f, p), f)
-    qn = (gyr_noise * dt) ** 2
+    # Capped at π² rad²: beyond that the attitude is unknown anyway, and an
+    # unbounded value would make P infinite and then NaN for good.
+    qn = min((gyr_noise * dt) ** 2, np.pi * np.pi)
     p = (fpf[0] + qn, fpf[1], fpf[2], fpf[3], fpf[4] + qn, fpf[5], fpf[6], fpf[7], fpf[8] + qn)
 
     an = np.sqrt(ax * ax + ay * ay + az * az)

@@ -32,3 +32,8 @@ EKF = 2
 GAIN = 0
 # Index of the flag "use the magnetometer" (1.0) or IMU-only (0.0).
 USE_MAG = 7
+
+# Longest time step a sample may carry, s. A larger one is no IMU sampling
+# interval but a broken timestamp (or a resync), and integrating over it would
+# overflow the state; such samples are skipped like missing ones.
+MAX_DT = 10.0

@@ -93,7 +93,11 @@ def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag
     w1 += qd1 * dt
     w2 += qd2 * dt
     w3 += qd3 * dt
-    n = 1.0 / np.sqrt(w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3)
+    n2 = w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3
+    if not (n2 > 0.0 and np.isfinite(n2)):
+        # An absurd gyro value overflowed the step: keep the last good state.
+        return
+    n = 1.0 / np.sqrt(n2)
     state[0] = w0 * n
     state[1] = w1 * n
     state[2] = w2 * n

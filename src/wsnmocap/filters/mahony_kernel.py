@@ -51,19 +51,29 @@ def mahony_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, kp, ki, use_mag
             ex += my * wz - mz * wy
             ey += mz * wx - mx * wz
             ez += mx * wy - my * wx
-        if ki > 0.0:
-            state[4] -= ki * ex * dt
-            state[5] -= ki * ey * dt
-            state[6] -= ki * ez * dt
-    ox = gx - state[4] + kp * ex
-    oy = gy - state[5] + kp * ey
-    oz = gz - state[6] + kp * ez
+    bx = state[4]
+    by_ = state[5]
+    bz_ = state[6]
+    if ki > 0.0:
+        bx -= ki * ex * dt
+        by_ -= ki * ey * dt
+        bz_ -= ki * ez * dt
+    ox = gx - bx + kp * ex
+    oy = gy - by_ + kp * ey
+    oz = gz - bz_ + kp * ez
     hdt = 0.5 * dt
     nw = w + hdt * (-x * ox - y * oy - z * oz)
     nx = x + hdt * (w * ox + y * oz - z * oy)
     ny = y + hdt * (w * oy - x * oz + z * ox)
     nz = z + hdt * (w * oz + x * oy - y * ox)
-    n = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    n2 = nw * nw + nx * nx + ny * ny + nz * nz
+    if not (n2 > 0.0 and np.isfinite(n2)):
+        # An absurd gyro value overflowed the step: keep the last good state.
+        return
+    n = 1.0 / np.sqrt(n2)
+    state[4] = bx
+    state[5] = by_
+    state[6] = bz_
     state[0] = nw * n
     state[1] = nx * n
     state[2] = ny * n

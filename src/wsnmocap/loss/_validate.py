@@ -7,6 +7,8 @@ import numbers
 
 import numpy as np
 
+from ..arrays import as_bool_mask
+
 
 def check_int(value, name: str, minimum: int | None = None) -> int:
     """Return ``value`` as ``int`` or raise ``ValueError`` naming ``name``.
@@ -62,22 +64,7 @@ def make_rng(seed) -> np.random.Generator:
 
 def as_mask(values, name: str) -> np.ndarray:
     """1-D boolean copy of ``values`` (bool, or numbers that are all 0 or 1)."""
-    arr = np.asarray(values)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be one-dimensional, got shape {arr.shape}")
-    if arr.dtype == np.bool_:
-        return arr.copy()
-    if arr.size == 0:
-        return np.zeros(0, dtype=bool)
-    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
-        raise ValueError(f"{name} must hold booleans or 0/1 values, got dtype {arr.dtype}")
-    ok = (arr == 0) | (arr == 1)
-    if not np.all(ok):
-        bad = int(np.flatnonzero(~ok)[0])
-        raise ValueError(
-            f"{name} must hold booleans or 0/1 values, got {arr[bad]!r} at index {bad}"
-        )
-    return arr == 1
+    return as_bool_mask(values, name)
 
 
 def false_runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
