@@ -4,6 +4,12 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
+# numba's on-disk cache notices changes to a compiled function's own file, not
+# to the constants and kernels it imports from other modules. Keying the cache
+# folder by a hash of all sources makes any source change start a fresh cache.
+SRC_HASH := $(shell cat $$(find src -name '*.py' | sort) | sha1sum | cut -c1-12)
+export NUMBA_CACHE_DIR := $(CURDIR)/.numba-cache/$(SRC_HASH)
+
 .PHONY: demo test bench clean
 
 $(STAMP): pyproject.toml
@@ -22,4 +28,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/run.py
 
 clean:
-	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) build dist src/*.egg-info .pytest_cache .hypothesis .numba-cache
