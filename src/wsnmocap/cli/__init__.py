@@ -11,6 +11,7 @@ from .. import __version__
 from ._common import CONTEXT as _CONTEXT
 from .data import data
 from .demo import demo, profile
+from .evaluate import eval_command, sweep_command
 
 __all__ = ["main"]
 
@@ -30,3 +31,5 @@ def main():
 main.add_command(demo)
 main.add_command(profile)
 main.add_command(data)
+main.add_command(eval_command)
+main.add_command(sweep_command)

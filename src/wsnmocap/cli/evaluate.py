@@ -228,11 +228,13 @@ def _run(console, ctx, **kw):
         raise click.ClickException(str(exc)) from None
 
 
-def _command_line() -> str:
-    args = sys.argv[1:] if sys.argv and Path(sys.argv[0]).name.startswith("wsnmocap") else None
-    if not args:
+def _command_line(name: str) -> str:
+    """The command as typed, for the summary (empty when not run from a command line)."""
+    argv = list(sys.argv)
+    if name not in argv[1:]:
         return ""
-    return "wsnmocap " + " ".join(shlex.quote(a) for a in args)
+    args = argv[argv.index(name, 1) + 1:]
+    return f"wsnmocap {name} " + " ".join(shlex.quote(a) for a in args)
 
 
 def _print_tables(console, result, profiles):
@@ -242,39 +244,39 @@ def _print_tables(console, result, profiles):
     for p in profiles:
         if any(r["profile"] == p and r.get("n_events") for r in result.group_rows):
             console.print(rich_group_table(result.group_rows, p, "post_gap_rmse_deg",
-                                           title=f"post-gap RMSE [deg] per group, {p} (best in bold)"))
+                                           title=f"post-gap RMSE (deg) per group, {p} (best in bold)"))
     if TEN_PERCENT in profiles:
         console.print(rich_group_table(result.group_rows, TEN_PERCENT, "total_rmse_deg",
-                                       title=f"total RMSE [deg] per group, {TEN_PERCENT}"))
+                                       title=f"total RMSE (deg) per group, {TEN_PERCENT}"))
 
 
-def _goal_lines(result, candidates) -> list[str]:
-    from ..evaluation import goal_check
+def _where(rep) -> str:
+    if rep.backend == "stored":
+        return "all stored"
+    return f"{rep.backend}, {rep.workers} worker{'s' if rep.workers != 1 else ''}"
 
-    labels = set(result.labels)
-    if TEN_PERCENT not in result.profiles or not {"hold", "slerp"} <= labels:
-        return []
-    lines = []
-    for cand in candidates:
-        if cand not in labels or cand in ("hold", "slerp"):
-            continue
-        g = goal_check(result.group_rows, cand, TEN_PERCENT)
-        fails = [x["group"] for x in g["groups"] if not x["beats"]]
-        over = [x["group"] for x in g["groups"] if not x["within"]]
-        verdict = "MET" if g["passed"] else "not met"
-        lines.append(
-            f"goal ({cand} at {TEN_PERCENT}): {verdict}; post-gap vs best of hold/slerp, worst group "
-            f"{g['worst_margin_deg']:+.2f}° ({'all groups better' if not fails else 'worse in ' + ', '.join(fails)}); "
-            f"total / lossless worst {g['worst_ratio']:.2f}× ({'all within 2×' if not over else 'above 2× in ' + ', '.join(over)})"
-        )
-    return lines
+
+def _goal_table(rows):
+    from rich import box
+    from rich.table import Table
+
+    table = Table(title=f"goal at {TEN_PERCENT}: post-gap RMSE below both hold and slerp in every group, "
+                        "total RMSE ≤ 2× the same filter without loss", box=box.SIMPLE_HEAD, pad_edge=False)
+    for h in ("method", "groups beaten", "worst post-gap margin", "worst total/no-loss", "goal"):
+        table.add_column(h, justify="left" if h == "method" else "right", no_wrap=True)
+    for g in rows:
+        table.add_row(g["label"], f"{g['beaten']}/{g['n_groups']}",
+                      f"{g['worst_margin_deg']:+.2f}° ({g['worst_margin_group']})",
+                      f"{g['worst_ratio']:.2f}× ({g['worst_ratio_group']})", "met" if g["passed"] else "not met")
+    return table
 
 
 @click.command("eval", context_settings=_CONTEXT)
 @_common_options
 @click.option("--strategies", default=None, metavar="LIST",
               help="Comma-separated strategies, each STRATEGY or STRATEGY@FILTER, e.g. 'hold,slerp,interp+slerp,"
-                   "ekf+slerp@ekf' [default: every strategy for --filter, plus interp+slerp].")
+                   "ekf+slerp@ekf' [default: hold, slerp, slerp-output, dt-stretch, interp, adaptive-gain, "
+                   "ekf (on the EKF), interp+slerp, gated, interp+gated; for --filter ekf also ekf+slerp, ekf+gated].")
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=Path("wsnmocap-eval"),
               show_default=True, help="Output folder: cells.jsonl, runs.csv/json, trials.csv, groups.csv/json, "
                                       "curves.json, summary.md and PNG figures.")
@@ -308,18 +310,19 @@ def eval_command(ctx, trials, data, rate, samples_per_packet, profiles, seeds, f
                   samples_per_packet=samples_per_packet, options=EvalOptions(window=window, tolerance_deg=tolerance),
                   out=out, resume=not fresh, jobs=jobs or _jobs_default(), scheduler=scheduler, group_order=order,
                   curve_groups=("all_trials", "undisturbed", "disturbed"),
-                  meta={"command": _command_line(), "data": str(data_dir)})
+                  meta={"command": _command_line("eval"), "data": str(data_dir)})
     t_run = time.perf_counter() - t0
     _print_tables(console, result, profiles)
     files = result.write(out, plots=not no_plots)
-    goal = _goal_lines(result, [m.label for m in methods])
-    write_summary(out / "summary.md", result, goal_lines=goal)
-    for line in goal:
-        console.print(line)
+    from ..evaluation.report import goal_rows
+
+    goal = goal_rows(result, TEN_PERCENT)
+    write_summary(out / "summary.md", result, goal=goal)
+    if goal:
+        console.print(_goal_table(goal))
     rep = result.report
     console.print(f"{rep.computed} runs computed, {rep.reused} reused from {out / 'cells.jsonl'} "
-                  f"({rep.backend}, {rep.workers} worker{'s' if rep.workers != 1 else ''}) in {t_run:.1f} s; "
-                  f"{len(files) + 2} files in {out}", style="dim")
+                  f"({_where(rep)}) in {t_run:.1f} s; {len(files) + 2} files in {out}", style="dim")
 
 
 @click.command("sweep", context_settings=_CONTEXT)
@@ -383,11 +386,10 @@ def sweep_command(ctx, trials, data, rate, samples_per_packet, profiles, seeds, 
     result = _run(console, ctx, trials=srcs, methods=methods, profiles=profiles, seeds=seeds, rate=rate,
                   samples_per_packet=samples_per_packet, options=EvalOptions(window=window, tolerance_deg=tolerance),
                   out=out, resume=not fresh, jobs=jobs or _jobs_default(), scheduler=scheduler, group_order=order,
-                  curve_groups=(), meta={"command": _command_line(), "data": str(data_dir), "grid": dict(grid)})
+                  curve_groups=(), meta={"command": _command_line("sweep"), "data": str(data_dir), "grid": dict(grid)})
     t_run = time.perf_counter() - t0
     summary = write_sweep_summary(out, result, metric=metric, group=group, axes=axes, plots=not no_plots,
                                   console=console)
     rep = result.report
     console.print(f"{rep.computed} runs computed, {rep.reused} reused from {out / 'cells.jsonl'} "
-                  f"({rep.backend}, {rep.workers} worker{'s' if rep.workers != 1 else ''}) in {t_run:.1f} s; "
-                  f"results in {out} ({', '.join(summary)})", style="dim")
+                  f"({_where(rep)}) in {t_run:.1f} s; results in {out} ({', '.join(summary)})", style="dim")

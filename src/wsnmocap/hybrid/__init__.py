@@ -4,9 +4,10 @@ Quaternions are Hamilton, scalar first, sensor→earth (ENU default).
 """
 
 from .estimator import LossTolerantEstimator, RecoveryResult
-from .strategy import STRATEGIES, RecoverySettings, mu_lambda, parse_strategy, strategy_name
+from .strategy import ALL_STRATEGIES, STRATEGIES, RecoverySettings, mu_lambda, parse_strategy, strategy_name
 
 __all__ = [
+    "ALL_STRATEGIES",
     "STRATEGIES",
     "LossTolerantEstimator",
     "RecoverySettings",

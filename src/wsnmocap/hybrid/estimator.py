@@ -135,7 +135,7 @@ class LossTolerantEstimator:
         run_recovery(
             f.kind, f._state, f._params, g[sl], a[sl], m[sl], d[sl], rec[sl], np.ascontiguousarray(q_s),
             self.flags, float(s.rho), float(s.tau), s.gap_output == "predict", s.interp_accmag,
-            s.gain_boost, s.gain_decay, s.gap_rate, self._carry, out_q[sl], in_gap[sl], lam[sl], mu[sl],
+            s.gain_boost, s.gain_decay, s.gap_rate, s.gate_params(), self._carry, out_q[sl], in_gap[sl], lam[sl], mu[sl],
         )
         return self._result(out_q, in_gap, lam, mu)
 

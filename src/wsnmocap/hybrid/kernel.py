@@ -11,10 +11,15 @@ from numba import njit
 from ..filters import layout
 from ..filters.dispatch import sample_usable, step_any
 from ..quaternion import slerp_s
-from .strategy import ADAPTIVE_GAIN, COV_INFLATE, DT_STRETCH, INTERP, SLERP_OUTPUT, SLERP_STATE
+from .strategy import ADAPTIVE_GAIN, COV_INFLATE, DT_STRETCH, GATED, INTERP, SLERP_OUTPUT, SLERP_STATE
+
+# Virtual gaps (samples) whose prediction error ``gated`` learns from received data, and the
+# ring of recent samples that measures them.
+VGAPS = np.array([6.0, 12.0, 24.0, 48.0])
+N_VG = 4
+RING = 50
 
 # Layout of the carry vector.
-CARRY_SIZE = 20
 C_GYR = 0  # 0:3 last received gyro, rad/s
 C_ACC = 3  # 3:6 last received acc
 C_MAG = 6  # 6:9 last received mag
@@ -23,6 +28,30 @@ C_BOOST = 10  # current extra gain factor (adaptive-gain)
 C_GAPQ = 11  # 11:15 output orientation during an open gap
 C_LAM = 15  # samples lost so far in the open gap
 C_GAPT = 16  # time lost so far in the open gap, s
+C_PT = 17  # gated: inclination uncertainty left by gaps, rad²
+C_PH = 18  # gated: heading uncertainty left by gaps, rad²
+C_GREF = 19  # gated: running reference of |acc|
+C_MREF = 20  # gated: running reference of |mag|
+C_DREF = 21  # gated: running reference of the dip angle, rad
+C_REFOK = 22  # gated: 1.0 once the references were set
+C_RUN = 23  # gated: consecutive received samples (capped at RING + 1)
+C_HEAD = 24  # gated: ring index of the newest sample
+C_VN = 25  # gated: 25:29 running-mean normaliser per virtual gap length
+C_VUU = 29  # gated: 29:33 running mean of |u|², u = interp's rotation over the virtual gap, rad²
+C_VUY = 33  # gated: 33:37 running mean of u·y, y = the true (gyro-integrated) rotation over it
+C_VYY = 37  # gated: 37:41 running mean of |y|²
+C_RINGS = 41  # gated: RING rows of (gyro xyz, running sum of gyro·dt xyz)
+C_ABAR = C_RINGS + 6 * RING  # gated: 3 floats, running mean of the measured up direction in the earth frame
+C_AVAR = C_ABAR + 3  # gated: its running variance (rad², about the spread angle squared)
+C_ACNT = C_ABAR + 4  # gated: samples since the last gap in that running mean
+CARRY_SIZE = C_ABAR + 5
+
+
+# Order of the gated parameters (RecoverySettings.gate_params()).
+G_RATE, G_NOISE, G_ACC, G_MAG, G_SIGMA, G_TAU, G_MIN, G_GYR, G_LEARN, G_DISP, G_WIN, G_WMIN = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11
+
+# Samples after a gap before the spread of the measured up direction is trusted.
+_MIN_SPREAD_SAMPLES = 3
 
 
 @njit(cache=True, inline="always")
@@ -31,16 +60,265 @@ def _lerp3(a, b, f, out):
         out[c] = (1.0 - f) * a[c] + f * b[c]
 
 
+@njit(cache=True, inline="always")
+def _norm3(v):
+    return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+@njit(cache=True, inline="always")
+def _finite3(v):
+    return np.isfinite(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])
+
+
+@njit(cache=True)
+def _rotate_into(q, v, out):
+    """``out = R(q)·v`` for a unit quaternion q (scalar first, sensor→earth)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    tx = 2.0 * (y * v[2] - z * v[1])
+    ty = 2.0 * (z * v[0] - x * v[2])
+    tz = 2.0 * (x * v[1] - y * v[0])
+    out[0] = v[0] + w * tx + (y * tz - z * ty)
+    out[1] = v[1] + w * ty + (z * tx - x * tz)
+    out[2] = v[2] + w * tz + (x * ty - y * tx)
+
+
+@njit(cache=True)
+def _premultiply(q, ang, ax, ay, az):
+    """``q ← exp(ang·a) ⊗ q`` (earth-frame rotation by ``ang`` rad about unit axis a), normalised."""
+    h = 0.5 * ang
+    c = np.cos(h)
+    sn = np.sin(h)
+    pw, px, py, pz = c, sn * ax, sn * ay, sn * az
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    nw = pw * w - px * x - py * y - pz * z
+    nx = pw * x + px * w + py * z - pz * y
+    ny = pw * y - px * z + py * w + pz * x
+    nz = pw * z + px * y - py * x + pz * w
+    nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    q[0], q[1], q[2], q[3] = nw / nn, nx / nn, ny / nn, nz / nn
+
+
+@njit(cache=True)
+def _rotate_vec(v, ang, ax, ay, az):
+    """Rotate the 3-vector ``v`` in place by ``ang`` rad about the unit axis a (Rodrigues)."""
+    c = np.cos(ang)
+    sn = np.sin(ang)
+    d = ax * v[0] + ay * v[1] + az * v[2]
+    cx = ay * v[2] - az * v[1]
+    cy = az * v[0] - ax * v[2]
+    cz = ax * v[1] - ay * v[0]
+    v0 = v[0] * c + cx * sn + ax * d * (1.0 - c)
+    v1 = v[1] * c + cy * sn + ay * d * (1.0 - c)
+    v2 = v[2] * c + cz * sn + az * d * (1.0 - c)
+    v[0], v[1], v[2] = v0, v1, v2
+
+
+@njit(cache=True)
+def _dip(a, an, m, mn):
+    """Dip angle (rad, positive when the field points below the horizon) from acc (up) and mag."""
+    c = (a[0] * m[0] + a[1] * m[1] + a[2] * m[2]) / (an * mn)
+    c = min(1.0, max(-1.0, -c))
+    return np.arcsin(c)
+
+
+@njit(cache=True)
+def _gated_update(state, carry, a, m, g, dt, gp, tmp3, v, me):
+    """Correct inclination (acc) and heading (mag) by the gap uncertainty left in ``carry``; see :mod:`.strategy`.
+
+    Returns True when ``state``'s orientation changed. Rows with NaN or zero
+    acc/mag skip their part; nothing here can raise.
+    """
+    changed = False
+    an = _norm3(a)
+    mn = _norm3(m)
+    acc_ok = _finite3(a) and an > 0.0
+    mag_ok = _finite3(m) and mn > 0.0
+    ref = carry[C_REFOK] != 0.0
+    noise = gp[G_NOISE]
+    sig2 = gp[G_SIGMA] * gp[G_SIGMA]
+    r_t = noise * noise
+    abar = carry[C_ABAR:C_ABAR + 3]
+    spread = 0.0
+    if acc_ok:
+        for c in range(3):
+            tmp3[c] = a[c] / an
+        _rotate_into(state[0:4], tmp3, v)
+        # Gravity stays put in the earth frame, body acceleration does not: the spread of the
+        # measured up direction over the last samples shows how much of acc is not gravity.
+        cnt = carry[C_ACNT] + 1.0
+        carry[C_ACNT] = cnt
+        beta = max(1.0 / cnt, min(1.0, dt / gp[G_WIN])) if np.isfinite(dt) and dt > 0.0 else 1.0 / cnt
+        d2 = 0.0
+        for c in range(3):
+            dc = v[c] - abar[c]
+            abar[c] += beta * dc
+            d2 += dc * dc
+        carry[C_AVAR] = (1.0 - beta) * (carry[C_AVAR] + beta * d2)
+        spread = np.sqrt(max(carry[C_AVAR], 0.0))
+    if acc_ok and carry[C_PT] > 0.0:
+        dev = abs(an / carry[C_GREF] - 1.0) if ref else 0.0
+        # Body acceleration tilts the measured "up": it shows in |acc| - g, in the spread above,
+        # and grows with the rotation rate.
+        wn = _norm3(g)
+        sd = noise + gp[G_ACC] * dev + gp[G_DISP] * spread + (gp[G_GYR] * wn if np.isfinite(wn) else 0.0)
+        if carry[C_ACNT] < _MIN_SPREAD_SAMPLES and gp[G_DISP] > 0.0:
+            sd = np.inf
+        r_t = sd * sd if np.isfinite(sd) else noise * noise
+        # Axis v × z takes the measured up direction onto the earth's up.
+        ax, ay = v[1], -v[0]
+        sn = np.sqrt(ax * ax + ay * ay)
+        theta = np.arctan2(sn, v[2])
+        p = carry[C_PT]
+        w = p / (p + r_t) if np.isfinite(sd) else 0.0
+        # Body acceleration persists over many samples, so many weak corrections would add up to a
+        # strong wrong one: a sample must carry at least gate_wmin of the weight to be used.
+        if w >= gp[G_WMIN] and w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
+            if sn > 1e-12:
+                _premultiply(state[0:4], w * theta, ax / sn, ay / sn, 0.0)
+                _rotate_vec(abar, w * theta, ax / sn, ay / sn, 0.0)
+                changed = True
+            carry[C_PT] = (1.0 - w) * p
+    if mag_ok and carry[C_PH] > 0.0:
+        dev = 0.0
+        tan_d = 0.0
+        if ref:
+            dev = abs(mn / carry[C_MREF] - 1.0)
+            if acc_ok:
+                dev += abs(_dip(a, an, m, mn) - carry[C_DREF])
+            tan_d = min(5.0, abs(np.tan(carry[C_DREF])))
+        sd = noise + gp[G_MAG] * dev
+        # A tilt error ε turns the field's horizontal projection by about ε·tan(dip); that error is
+        # the same from sample to sample, so while it exceeds the heading uncertainty, wait for the tilt.
+        tilt_h = tan_d * tan_d * (carry[C_PT] if acc_ok else max(carry[C_PT], r_t))
+        r_h = sd * sd + tilt_h
+        _rotate_into(state[0:4], m, me)
+        hn = np.sqrt(me[0] * me[0] + me[1] * me[1])
+        if hn > 1e-9 * mn and tilt_h <= carry[C_PH]:
+            psi = np.arctan2(me[0], me[1])
+            p = carry[C_PH]
+            w = p / (p + r_h)
+            if w >= gp[G_WMIN] and not (sig2 > 0.0 and psi * psi > sig2 * (p + r_h)):
+                _premultiply(state[0:4], w * psi, 0.0, 0.0, 1.0)
+                _rotate_vec(abar, w * psi, 0.0, 0.0, 1.0)
+                changed = True
+                carry[C_PH] = (1.0 - w) * p
+    lim = gp[G_MIN] * gp[G_MIN]
+    if carry[C_PT] < lim:
+        carry[C_PT] = 0.0
+    if carry[C_PH] < lim:
+        carry[C_PH] = 0.0
+    # Running references, from samples that agree with them (so transients do not drag them).
+    if acc_ok and mag_ok:
+        if not ref:
+            carry[C_GREF] = an
+            carry[C_MREF] = mn
+            carry[C_DREF] = _dip(a, an, m, mn)
+            carry[C_REFOK] = 1.0
+        else:
+            alpha = min(1.0, dt / gp[G_TAU]) if np.isfinite(dt) and dt > 0.0 else 0.0
+            if abs(an / carry[C_GREF] - 1.0) < 0.1:
+                carry[C_GREF] += alpha * (an - carry[C_GREF])
+                if abs(mn / carry[C_MREF] - 1.0) < 0.1:
+                    carry[C_MREF] += alpha * (mn - carry[C_MREF])
+                    carry[C_DREF] += alpha * (_dip(a, an, m, mn) - carry[C_DREF])
+    return changed
+
+
+@njit(cache=True)
+def _learn(carry, g, dt, tau):
+    """Add received gyro sample ``g`` (rad/s, step ``dt`` s) to the ring and update the virtual-gap statistics.
+
+    For each length L of :data:`VGAPS` whose window lies in the current run of
+    received samples, the window's last sample plays the first one after a
+    gap of L samples: ``y`` is the rotation the gyro integrates over the L
+    samples before it, ``u`` what linear interpolation between the window's
+    end rates would integrate there (rotation vectors, small-angle sums).
+    Running means (time constant ``tau``) of ``|u|²``, ``u·y``, ``|y|²`` give
+    the best shrink factor of the interpolation and its residual error.
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        return
+    head = int(carry[C_HEAD])
+    run = carry[C_RUN]
+    prev = C_RINGS + 6 * head
+    head = (head + 1) % RING
+    base = C_RINGS + 6 * head
+    for c in range(3):
+        s_prev = carry[prev + 3 + c] if run > 0.0 else 0.0
+        carry[base + c] = g[c]
+        carry[base + 3 + c] = s_prev + g[c] * dt
+    carry[C_HEAD] = head
+    run = min(run + 1.0, RING + 1.0)
+    carry[C_RUN] = run
+    beta = min(1.0, dt / tau)
+    for j in range(N_VG):
+        lv = VGAPS[j]
+        if run < lv + 2.0:
+            continue
+        ia = C_RINGS + 6 * ((head - int(lv) - 1 + RING) % RING)
+        uu = 0.0
+        uy = 0.0
+        yy = 0.0
+        for c in range(3):
+            y = carry[base + 3 + c] - carry[ia + 3 + c] - g[c] * dt
+            u = 0.5 * lv * (carry[ia + c] + g[c]) * dt
+            uu += u * u
+            uy += u * y
+            yy += y * y
+        carry[C_VN + j] += beta * (1.0 - carry[C_VN + j])
+        carry[C_VUU + j] += beta * (uu - carry[C_VUU + j])
+        carry[C_VUY + j] += beta * (uy - carry[C_VUY + j])
+        carry[C_VYY + j] += beta * (yy - carry[C_VYY + j])
+
+
+@njit(cache=True)
+def _vg_stats(carry, j, use_interp):
+    """Shrink factor in [0, 1] (0 without interpolation) and residual standard deviation (rad) for VGAPS[j]."""
+    uu = carry[C_VUU + j]
+    uy = carry[C_VUY + j]
+    yy = carry[C_VYY + j]
+    a = 0.0
+    if use_interp and uu > 0.0:
+        a = min(1.0, max(0.0, uy / uu))
+    v = (yy - 2.0 * a * uy + a * a * uu) / carry[C_VN + j]
+    return a, np.sqrt(max(v, 0.0))
+
+
+@njit(cache=True)
+def _gap_prediction(carry, lam, use_interp):
+    """(shrink factor, residual sd in rad) learned for a gap of ``lam`` samples; sd < 0 when nothing was learned yet."""
+    lo = -1
+    hi = -1
+    for j in range(N_VG):
+        if carry[C_VN + j] > 1e-3:
+            if VGAPS[j] <= lam:
+                lo = j
+            elif hi < 0:
+                hi = j
+    if lo < 0 and hi < 0:
+        return 1.0, -1.0
+    if lo >= 0 and hi >= 0:
+        a0, s0 = _vg_stats(carry, lo, use_interp)
+        a1, s1 = _vg_stats(carry, hi, use_interp)
+        f = (lam - VGAPS[lo]) / (VGAPS[hi] - VGAPS[lo])
+        return (1.0 - f) * a0 + f * a1, (1.0 - f) * s0 + f * s1
+    j = lo if lo >= 0 else hi
+    a, sd = _vg_stats(carry, j, use_interp)
+    # Beyond the learned lengths the error grows about in proportion to the gap.
+    return a, sd * lam / VGAPS[j]
+
+
 @njit(cache=True)
 def run_recovery(
     kind, state, params, gyr, acc, mag, dt, received, q_single, flags, rho, tau,
-    predict, interp_accmag, gain_boost, gain_decay, gap_rate, carry, out_q, out_in_gap, out_lam, out_mu,
+    predict, interp_accmag, gain_boost, gain_decay, gap_rate, gate_params, carry, out_q, out_in_gap, out_lam, out_mu,
 ):
     """Run filter ``kind`` with recovery ``flags`` over the samples; see :mod:`.strategy`.
 
     A sample counts as lost when ``received`` is False or its gyro row / dt is
     unusable. ``q_single`` holds the single-frame estimates (NaN rows where
-    invalid); the blend is skipped where it is NaN.
+    invalid); the blend is skipped where it is NaN. ``gate_params`` are the
+    ``gated`` parameters (``RecoverySettings.gate_params()``).
     """
     n = gyr.shape[0]
     p = params.copy()
@@ -56,6 +334,7 @@ def run_recovery(
                 for c in range(4):
                     carry[C_GAPQ + c] = state[c]
             carry[C_LAM] += 1.0
+            carry[C_RUN] = 0.0
             h = dt[k] if (np.isfinite(dt[k]) and dt[k] > 0.0) else 0.0
             carry[C_GAPT] += h
             if predict and carry[C_HAVE] != 0.0 and h > 0.0:
@@ -85,14 +364,22 @@ def run_recovery(
         gap_t = carry[C_GAPT]
         step_dt = dt[k]
         mu = 1.0
+        shrink = 1.0
+        learned_sd = -1.0
         if lam > 0.0:
             mu = rho / (lam / tau + rho)
+            if flags & GATED:
+                shrink, learned_sd = _gap_prediction(carry, lam, (flags & INTERP) != 0)
+                carry[C_ACNT] = 0.0
             if flags & INTERP and carry[C_HAVE] != 0.0:
                 h = gap_t / lam
                 nl = int(lam)
                 for i in range(1, nl + 1):
                     f = i / (nl + 1.0)
                     _lerp3(carry[C_GYR:C_GYR + 3], gyr[k], f, g_i)
+                    if shrink != 1.0:
+                        for c in range(3):
+                            g_i[c] *= shrink
                     if interp_accmag:
                         _lerp3(carry[C_ACC:C_ACC + 3], acc[k], f, a_i)
                         _lerp3(carry[C_MAG:C_MAG + 3], mag[k], f, m_i)
@@ -126,6 +413,30 @@ def run_recovery(
             if flags & SLERP_STATE:
                 for c in range(4):
                     state[c] = tmp[c]
+        if flags & GATED:
+            if lam > 0.0:
+                # Uncertainty the gap leaves: a base rate plus what the rates around it say was missed.
+                wb = np.sqrt(carry[C_GYR] ** 2 + carry[C_GYR + 1] ** 2 + carry[C_GYR + 2] ** 2)
+                wa = np.sqrt(gyr[k, 0] ** 2 + gyr[k, 1] ** 2 + gyr[k, 2] ** 2)
+                if flags & (INTERP | DT_STRETCH):
+                    dw = np.sqrt((gyr[k, 0] - carry[C_GYR]) ** 2 + (gyr[k, 1] - carry[C_GYR + 1]) ** 2
+                                 + (gyr[k, 2] - carry[C_GYR + 2]) ** 2)
+                    miss = 0.5 * dw * gap_t
+                else:
+                    miss = 0.5 * (wb + wa) * gap_t
+                if not np.isfinite(miss) or carry[C_HAVE] == 0.0:
+                    miss = 0.0
+                base_sd = gate_params[G_RATE] * gap_t
+                if learned_sd >= 0.0:
+                    var = learned_sd * learned_sd + base_sd * base_sd
+                else:
+                    var = (base_sd + miss) ** 2
+                carry[C_PT] += var
+                carry[C_PH] += var
+            if _gated_update(state, carry, acc[k], mag[k], gyr[k], dt[k], gate_params, g_i, a_i, m_i):
+                for c in range(4):
+                    out_q[k, c] = state[c]
+            _learn(carry, gyr[k], dt[k], gate_params[G_LEARN])
         for c in range(3):
             carry[C_GYR + c] = gyr[k, c]
             carry[C_ACC + c] = acc[k, c]

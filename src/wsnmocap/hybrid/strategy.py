@@ -20,10 +20,68 @@ sample after ``λ`` consecutive lost samples:
 ``ekf``             the EKF's covariance grows over the gap by
                     ``(gap_rate·λ·Δt)²`` per axis, so the next update weighs
                     acc/mag by the real uncertainty (needs the EKF filter)
+``gated``           confidence-weighted re-seeding (found by ``wsnmocap
+                    eval`` on the BROAD recordings, docs/evaluation.md): a gap
+                    leaves an uncertainty P (rad²) on inclination and on
+                    heading, learned from how well the gap's rotation can be
+                    predicted; from then on every received sample corrects
+                    inclination from the accelerometer and heading from the
+                    magnetometer with the Kalman weight ``P / (P + R)``, where
+                    the sample's noise R grows with signs of body acceleration
+                    and magnetic disturbance. The correction lasts until P is
+                    below ``gate_min²``, so a gap that ends during strong
+                    motion is corrected once the measurements can be trusted.
 ==================  ==========================================================
 
-Combinations join names with ``+`` (``interp+slerp``, ``ekf+slerp``, ...);
-``slerp`` excludes ``slerp-output`` and ``dt-stretch`` excludes ``interp``.
+Combinations join names with ``+`` (``interp+slerp``, ``interp+gated``, ...);
+``slerp`` excludes ``slerp-output`` and ``gated``, and ``dt-stretch``
+excludes ``interp``.
+
+``gated`` in detail
+-------------------
+Quaternions: scalar first, sensor→ENU; ``q`` is the filter's orientation
+after its own step on the sample.
+
+*Gap uncertainty, learned.* While samples arrive, every received sample is
+also the end of virtual gaps of L = 6, 12, 24 and 48 samples: ``y`` is the
+rotation the gyro integrates over the L samples before it and ``u`` what
+linear interpolation between the rates at the window's ends would integrate
+(rotation vectors, small-angle sums). Running means (time constant
+``gate_learn``) of ``|u|²``, ``u·y`` and ``|y|²`` give, for a real gap of λ
+samples (interpolated between the Ls, scaled by λ/L beyond them), the
+least-squares shrink factor ``α = clip(u·y / |u|², 0, 1)`` of the
+interpolation and its residual ``σ² = |y − α·u|²``. With ``interp`` the
+rebuilt gap rates are multiplied by α (fast back-and-forth motion makes the
+interpolation overshoot, so it is shrunk toward holding); without it α = 0
+(the gap is skipped). Both P grow by ``σ² + (gate_rate·T)²`` for a gap of
+``T`` s. Before anything was learned the growth is ``(gate_rate·T + Δ)²`` with
+``Δ = ½·|ω_after − ω_before|·T`` (rebuilt gap) or ``½·(|ω_before| + |ω_after|)·T``.
+
+*Inclination.* ``v = R(q)·acc/|acc|`` is the measured up direction in the
+earth frame, ``θ = ∠(v, z)``. Its noise is
+``sd_t = gate_noise + gate_acc·| |acc|/g_ref − 1 | + gate_gyr·|ω| + gate_disp·s``
+where ``s`` is the spread (running standard deviation, time constant
+``gate_window``) of v: gravity stays put in the earth frame, body
+acceleration does not. For three samples after a gap, until the spread means
+something, nothing is corrected. Then ``w_t = P_t / (P_t + sd_t²)``,
+``q ← exp(w_t·θ·(v × z)/|v × z|) ⊗ q``, ``P_t ← (1 − w_t)·P_t``.
+
+*Heading.* ``m = R(q)·mag``, ``ψ = atan2(m_x, m_y)`` (the horizontal field
+should point north, +y); ``sd_h = gate_noise + gate_mag·d_m`` with
+``d_m = | |mag|/m_ref − 1 | + |δ − δ_ref|`` (δ the dip angle),
+``R_h = sd_h² + tan²(δ_ref)·P_t``; ``w_h = P_h / (P_h + R_h)``,
+``q ← exp(w_h·ψ·z) ⊗ q``, ``P_h ← (1 − w_h)·P_h``. Skipped while
+``tan²(δ_ref)·P_t > P_h``: a wrong tilt turns every sample's heading the same
+way, so the heading waits for the tilt.
+
+Either correction is skipped when its innovation exceeds
+``gate_sigma·sqrt(P + R)`` or its weight is below ``gate_wmin``; the filter is
+re-seeded with the result. At full weight the two steps give the TRIAD
+estimate. The references g_ref, m_ref (norms) and δ_ref follow the
+measurements with time constant ``gate_ref_tau``, from samples whose acc and
+mag norms are within 10 % of them. Without loss P stays 0 and the strategy
+is exactly the plain filter; everything it remembers lives in the carry
+vector, so batch and packet-by-packet streaming agree.
 """
 
 from __future__ import annotations
@@ -40,6 +98,7 @@ DT_STRETCH = 4
 INTERP = 8
 ADAPTIVE_GAIN = 16
 COV_INFLATE = 32
+GATED = 64
 
 STRATEGY_FLAGS = {
     "hold": 0,
@@ -49,19 +108,25 @@ STRATEGY_FLAGS = {
     "interp": INTERP,
     "adaptive-gain": ADAPTIVE_GAIN,
     "ekf": COV_INFLATE,
+    "gated": GATED,
 }
 
-#: Every single strategy name, in the order reports list them.
-STRATEGIES = tuple(STRATEGY_FLAGS)
+#: The paper's strategy and its classic alternatives, in the order reports list them
+#: (what ``wsnmocap demo`` compares by default).
+STRATEGIES = ("hold", "slerp", "slerp-output", "dt-stretch", "interp", "adaptive-gain", "ekf")
 
-_EXCLUSIVE = ((SLERP_STATE, SLERP_OUTPUT), (DT_STRETCH, INTERP))
+#: Every single strategy name: :data:`STRATEGIES` and the confidence-weighted ``gated``.
+ALL_STRATEGIES = tuple(STRATEGY_FLAGS)
+
+_EXCLUSIVE = ((SLERP_STATE, SLERP_OUTPUT), (DT_STRETCH, INTERP), (SLERP_STATE, GATED), (SLERP_OUTPUT, GATED))
 
 
 def parse_strategy(name: str) -> int:
     """Turn a strategy string such as ``"interp+slerp"`` into its flag set.
 
     Raises ``ValueError`` for unknown parts and for combinations that exclude
-    each other (``slerp`` with ``slerp-output``, ``dt-stretch`` with ``interp``).
+    each other (``slerp`` with ``slerp-output``, ``dt-stretch`` with ``interp``,
+    ``gated`` with ``slerp`` or ``slerp-output``).
     """
     if not isinstance(name, str) or not name.strip():
         raise ValueError("strategy must be a non-empty string such as 'slerp' or 'interp+slerp'")
@@ -69,7 +134,7 @@ def parse_strategy(name: str) -> int:
     for part in name.strip().lower().split("+"):
         part = part.strip()
         if part not in STRATEGY_FLAGS:
-            raise ValueError(f"unknown strategy {part!r} in {name!r}; choose from {', '.join(STRATEGIES)}, joined with '+'")
+            raise ValueError(f"unknown strategy {part!r} in {name!r}; choose from {', '.join(ALL_STRATEGIES)}, joined with '+'")
         flags |= STRATEGY_FLAGS[part]
     for a, b in _EXCLUSIVE:
         if flags & a and flags & b:
@@ -108,9 +173,10 @@ def _check_positive_int(name: str, v) -> None:
 class RecoverySettings:
     """Parameters of the recovery strategies.
 
-    Defaults were chosen by evaluation (``benchmarks/tune_recovery.py``, output
-    in ``docs/recovery-defaults.md``): simulated arm motion, 10 % Gilbert–Elliott
-    loss in 4-packet bursts, post-gap RMSE averaged over seeds.
+    Defaults were chosen by evaluation. All but the ``gate_*`` ones come from
+    ``benchmarks/tune_recovery.py`` (output in ``docs/recovery-defaults.md``):
+    simulated arm motion, 10 % Gilbert–Elliott loss in 4-packet bursts,
+    post-gap RMSE averaged over seeds.
 
     rho, tau : int
         ``μ_λ = ρ / (λ/τ + ρ) = ρτ / (λ + ρτ)``: only the product ρτ matters.
@@ -131,6 +197,45 @@ class RecoverySettings:
     gap_rate : float, rad/s
         ``ekf``: standard deviation of the unknown angular rate during a gap;
         P grows by ``(gap_rate·λ·Δt)²`` per axis. Default 1.0.
+
+    The ``gated`` parameters (see the module docstring for the equations).
+    Their defaults come from ``wsnmocap eval`` / ``wsnmocap sweep`` on the
+    BROAD trials resampled to 50 Hz with 10 % loss (docs/evaluation.md): the
+    noise model was first fitted to the TRIAD inclination error against
+    ``|ω|`` and ``| |acc|/g − 1 |``, then swept. They were chosen on the same
+    recordings the evaluation reports, so expect them to be somewhat
+    optimistic there.
+
+    gate_rate : float, rad/s
+        Floor of the unknown rate in a gap: P grows by at least
+        ``(gate_rate·T)²`` for a gap of T s. Default 0.1.
+    gate_noise : float, rad
+        Standard deviation of one accelerometer / magnetometer direction
+        sample when nothing disturbs it. Default 0.09.
+    gate_acc : float, rad
+        Growth of the inclination noise per unit of ``| |acc|/g_ref − 1 |``. Default 3.5.
+    gate_gyr : float, s
+        Growth of the inclination noise (rad) per rad/s of rotation rate. Default 0.05.
+    gate_disp : float
+        Growth of the inclination noise (rad) per rad of spread of the
+        measured up direction in the earth frame (0 ignores the spread). Default 5.0.
+    gate_window : float, s
+        Time constant of that spread. Default 0.2.
+    gate_mag : float, rad
+        Growth of the heading noise per unit of relative ``|mag|`` deviation
+        plus dip deviation (rad). Default 2.0.
+    gate_sigma : float
+        Innovation gate in standard deviations (0 disables it). Default 3.0.
+    gate_wmin : float in [0, 1]
+        Minimum Kalman weight for a sample to be used (0: every sample). Default 0.0.
+    gate_learn : float, s
+        Time constant of the running virtual-gap statistics (shrink factor and
+        gap uncertainty). Default 10.0.
+    gate_ref_tau : float, s
+        Time constant of the running references of ``|acc|``, ``|mag|`` and
+        the dip angle. Default 20.0.
+    gate_min : float, rad
+        The correction ends when both standard deviations fall below it. Default 0.01.
     """
 
     rho: int = 4
@@ -140,15 +245,40 @@ class RecoverySettings:
     gain_boost: float = 100.0
     gain_decay: float = 0.5
     gap_rate: float = 1.0
+    gate_rate: float = 0.1
+    gate_noise: float = 0.09
+    gate_acc: float = 3.5
+    gate_mag: float = 2.0
+    gate_sigma: float = 3.0
+    gate_ref_tau: float = 20.0
+    gate_min: float = 0.01
+    gate_gyr: float = 0.05
+    gate_learn: float = 10.0
+    gate_disp: float = 5.0
+    gate_window: float = 0.2
+    gate_wmin: float = 0.0
 
     def __post_init__(self):
         _check_positive_int("rho", self.rho)
         _check_positive_int("tau", self.tau)
         if self.gap_output not in ("hold", "predict"):
             raise ValueError(f"gap_output must be 'hold' or 'predict', got {self.gap_output!r}")
-        for name in ("gain_boost", "gap_rate"):
+        for name in ("gain_boost", "gap_rate", "gate_rate", "gate_acc", "gate_mag", "gate_sigma", "gate_gyr", "gate_disp",
+                     "gate_wmin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+        if self.gate_wmin > 1:
+            raise ValueError(f"gate_wmin must be a weight in [0, 1], got {self.gate_wmin}")
         if not (math.isfinite(self.gain_decay) and self.gain_decay > 0):
             raise ValueError(f"gain_decay must be a finite number of seconds > 0, got {self.gain_decay}")
+        for name in ("gate_noise", "gate_ref_tau", "gate_min", "gate_learn", "gate_window"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+
+    def gate_params(self) -> np.ndarray:
+        """The ``gated`` parameters in the order the compiled loop reads them."""
+        return np.array([self.gate_rate, self.gate_noise, self.gate_acc, self.gate_mag, self.gate_sigma,
+                         self.gate_ref_tau, self.gate_min, self.gate_gyr, self.gate_learn, self.gate_disp,
+                         self.gate_window, self.gate_wmin], dtype=np.float64)

@@ -1,0 +1,242 @@
+"""What an evaluation runs: a fusion filter, its settings, a recovery strategy and its settings.
+
+A :class:`Method` is a frozen, hashable, JSON-able description of one
+estimator configuration; :meth:`Method.build` turns it into a fresh
+:class:`~wsnmocap.hybrid.LossTolerantEstimator`. Method strings on the command
+line are ``STRATEGY`` or ``STRATEGY@FILTER`` (``slerp``, ``interp+slerp``,
+``ekf+slerp@ekf``, ``slerp@mahony``).
+
+Which filter a strategy runs on: the one after ``@`` if given; otherwise a
+strategy containing the ``ekf`` part (covariance growth) runs on the EKF, and
+every other strategy on the default filter (``--filter``).
+
+Orientations produced by the built estimators are Hamilton quaternions,
+scalar first ``[w, x, y, z]``, rotating sensor vectors into ENU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from ..filters import FILTERS
+from ..filters.ekf import EKFSettings
+from ..filters.madgwick import MadgwickSettings
+from ..filters.mahony import MahonySettings
+from ..hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy, strategy_name
+from ..hybrid.strategy import ADAPTIVE_GAIN, COV_INFLATE
+
+__all__ = [
+    "FILTER_PARAMS",
+    "SETTINGS_PARAMS",
+    "Method",
+    "parse_method",
+    "parse_methods",
+    "default_strategies",
+    "settings_to_dict",
+]
+
+_FILTER_SETTINGS = {"madgwick": MadgwickSettings, "mahony": MahonySettings, "ekf": EKFSettings}
+
+#: Filter parameter name -> (filter name, python type). Units as in the filters' settings.
+FILTER_PARAMS: dict[str, tuple[str, type]] = {
+    f.name: (fname, float) for fname, cls in _FILTER_SETTINGS.items() for f in dataclasses.fields(cls)
+}
+
+#: RecoverySettings field name -> python type (int, float, bool or str).
+SETTINGS_PARAMS: dict[str, type] = {
+    f.name: {"int": int, "float": float, "bool": bool, "str": str}.get(str(f.type), type(f.default))
+    for f in dataclasses.fields(RecoverySettings)
+}
+
+
+def settings_to_dict(settings: RecoverySettings) -> dict:
+    """The fields of ``settings`` as a plain dict (JSON-able)."""
+    return dataclasses.asdict(settings)
+
+
+def _freeze(d: dict | None) -> tuple:
+    return tuple(sorted((d or {}).items()))
+
+
+@dataclass(frozen=True)
+class Method:
+    """One estimator configuration.
+
+    strategy : str
+        Canonical strategy name (``wsnmocap.hybrid.strategy_name``), e.g. ``"interp+slerp"``.
+    filter : str
+        ``"madgwick"``, ``"mahony"`` or ``"ekf"``.
+    filter_options : tuple of (name, value)
+        Keyword settings of the filter (``beta`` rad/s; ``kp`` rad/s, ``ki``
+        rad/s²; EKF noises), sorted; missing ones take the filter's defaults.
+    settings : RecoverySettings
+        Recovery parameters (ρ, τ, gap output, gains, ...).
+    single_frame : str
+        Single-frame estimator of the blend (``"triad"``).
+    label : str
+        Name shown in tables and files (defaults to the method string).
+    point : tuple of (name, value)
+        The sweep grid point this method was made for (empty outside sweeps).
+    """
+
+    strategy: str
+    filter: str = "madgwick"
+    filter_options: tuple = ()
+    settings: RecoverySettings = field(default_factory=RecoverySettings)
+    single_frame: str = "triad"
+    label: str = ""
+    point: tuple = ()
+
+    def __post_init__(self):
+        fname = str(self.filter).lower()
+        if fname not in FILTERS:
+            raise ValueError(f"unknown filter {self.filter!r}; choose one of {', '.join(FILTERS)}")
+        object.__setattr__(self, "filter", fname)
+        flags = parse_strategy(self.strategy)
+        object.__setattr__(self, "strategy", strategy_name(flags))
+        if flags & COV_INFLATE and fname != "ekf":
+            raise ValueError(f"strategy {self.strategy!r} (covariance growth) needs the ekf filter, not {fname!r}")
+        if flags & ADAPTIVE_GAIN and fname == "ekf":
+            raise ValueError(f"strategy {self.strategy!r} needs a filter with a gain (madgwick, mahony), not ekf")
+        opts = dict(self.filter_options)
+        allowed = {f.name for f in dataclasses.fields(_FILTER_SETTINGS[fname])}
+        unknown = set(opts) - allowed
+        if unknown:
+            raise ValueError(
+                f"filter {fname!r} has no parameter(s) {', '.join(sorted(unknown))}; it takes {', '.join(sorted(allowed))}"
+            )
+        for k, v in opts.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"filter parameter {k} must be a finite number, got {v!r}")
+        # Validates the values (ValueError naming the parameter).
+        _FILTER_SETTINGS[fname](**opts)
+        object.__setattr__(self, "filter_options", _freeze({k: float(v) for k, v in opts.items()}))
+        if not isinstance(self.settings, RecoverySettings):
+            raise ValueError(f"settings must be a RecoverySettings, got {self.settings!r}")
+        object.__setattr__(self, "point", tuple(self.point))
+        if not self.label:
+            object.__setattr__(self, "label", self.default_label())
+        # Builds once so a bad single-frame name fails here, not in a worker.
+        self.build()
+
+    def default_label(self) -> str:
+        """``strategy`` plus ``@filter`` when the strategy's filter is not implied, plus the grid point."""
+        implied = "ekf" if parse_strategy(self.strategy) & COV_INFLATE else None
+        base = self.strategy if self.filter in (implied, "madgwick") else f"{self.strategy}@{self.filter}"
+        if self.point:
+            base += " " + point_text(self.point)
+        return base
+
+    def build(self) -> LossTolerantEstimator:
+        """A fresh estimator (new filter state) for one run."""
+        return LossTolerantEstimator(
+            self.filter, self.strategy, single_frame=self.single_frame, settings=self.settings,
+            filter_options=dict(self.filter_options),
+        )
+
+    def lossless_key(self) -> tuple:
+        """What a lossless run depends on: the filter, its options and the single-frame estimator.
+
+        Without loss every strategy reduces to the plain filter (tested in tests/test_hybrid.py).
+        """
+        return (self.filter, self.filter_options)
+
+    def to_dict(self) -> dict:
+        """JSON-able description (used in cell keys and result records)."""
+        return {
+            "label": self.label,
+            "strategy": self.strategy,
+            "filter": self.filter,
+            "filter_options": dict(self.filter_options),
+            "settings": settings_to_dict(self.settings),
+            "single_frame": self.single_frame,
+            "point": dict(self.point),
+        }
+
+    def replace(self, **kw) -> "Method":
+        """A copy with some fields changed (label recomputed unless given)."""
+        if "label" not in kw:
+            kw["label"] = ""
+        return dataclasses.replace(self, **kw)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return format(v, "g")
+    return str(v)
+
+
+def point_text(point) -> str:
+    """``"rho=4 tau=1"`` for a grid point given as a dict or (name, value) pairs."""
+    items = point.items() if isinstance(point, dict) else point
+    return " ".join(f"{k}={_fmt(v)}" for k, v in items)
+
+
+def parse_method(
+    text: str,
+    default_filter: str = "madgwick",
+    filter_options: dict[str, dict] | None = None,
+    settings: RecoverySettings | None = None,
+    single_frame: str = "triad",
+) -> Method:
+    """Method from ``STRATEGY`` or ``STRATEGY@FILTER``.
+
+    ``filter_options`` maps filter name -> keyword settings used when that
+    filter is chosen. Raises ``ValueError`` naming the bad part.
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError("a strategy must be a non-empty string such as 'slerp' or 'ekf+slerp@ekf'")
+    strat, at, filt = text.strip().partition("@")
+    if at:
+        filt = filt.strip().lower()
+        if filt not in FILTERS:
+            raise ValueError(f"unknown filter {filt!r} in {text!r}; choose one of {', '.join(FILTERS)}")
+    else:
+        filt = "ekf" if parse_strategy(strat) & COV_INFLATE else str(default_filter).lower()
+    opts = (filter_options or {}).get(filt, {})
+    # Tables show the strategy as written ("interp+slerp"); keys use the canonical flag set.
+    spelled = "+".join(p.strip() for p in strat.strip().lower().split("+"))
+    m = Method(strat, filt, _freeze(opts), settings or RecoverySettings(), single_frame)
+    implied = "ekf" if parse_strategy(strat) & COV_INFLATE else "madgwick"
+    label = spelled if filt == implied else f"{spelled}@{filt}"
+    return m.replace(label=label)
+
+
+def parse_methods(texts, **kw) -> list[Method]:
+    """Methods from a comma-separated string or an iterable of method strings; duplicates rejected."""
+    if isinstance(texts, str):
+        items = [t.strip() for t in texts.split(",")]
+    else:
+        items = [str(t).strip() for t in texts]
+    items = [t for t in items if t]
+    if not items:
+        raise ValueError("no strategy given; list at least one, e.g. 'hold,slerp'")
+    out, seen = [], {}
+    for t in items:
+        m = parse_method(t, **kw)
+        key = (m.strategy, m.filter)
+        if key in seen:
+            raise ValueError(f"strategy {t!r} is listed twice (as {seen[key]!r} too)")
+        seen[key] = t
+        out.append(m)
+    return out
+
+
+def default_strategies(filter_name: str = "madgwick") -> list[str]:
+    """The strategies an evaluation compares by default on ``filter_name``.
+
+    Every strategy of :data:`wsnmocap.hybrid.STRATEGIES` (``ekf`` runs on the
+    EKF whatever the filter; ``adaptive-gain`` is left out for the EKF), the
+    paper's suggested ``interp+slerp``, and the confidence-weighted ``gated``
+    alone and as ``interp+gated``; for the EKF also ``ekf+slerp`` and ``ekf+gated``.
+    """
+    from ..hybrid import STRATEGIES
+
+    f = str(filter_name).lower()
+    names = [s for s in STRATEGIES if not (parse_strategy(s) & ADAPTIVE_GAIN and f == "ekf")]
+    names += ["interp+slerp", "gated", "interp+gated"]
+    if f == "ekf":
+        names += ["ekf+slerp", "ekf+gated"]
+    return names
