@@ -178,8 +178,7 @@ def test_slerp_recovers_faster_than_hold_on_the_papers_burst():
 
 def test_rate_based_strategies_rebuild_a_constant_rate_gap():
     """β = 0 (pure gyro integration), constant rate: interp reproduces the lossless run
-    exactly; dt-stretch integrates the whole gap in one first-order step of
-    (1 + λ)Δt, so it lands close but not exactly (Madgwick's Euler integrator)."""
+    exactly; dt-stretch turns the state by exactly ω·λΔt before the normal step."""
     n = 300
     w = np.array([0.4, -0.7, 1.1])
     gyr = np.tile(w, (n, 1))
@@ -195,7 +194,79 @@ def test_rate_based_strategies_rebuild_a_constant_rate_gap():
     assert qt.angle_between(res["interp"][k], lossless[k]) < 1e-12
     angle_missed = np.linalg.norm(w) * lost * DT
     assert qt.angle_between(res["hold"][k], lossless[k]) == pytest.approx(angle_missed, rel=1e-3)
-    assert qt.angle_between(res["dt-stretch"][k], lossless[k]) < 0.05 * angle_missed
+    # Exact turn over the gap, then one ordinary step, identical to hold's step from there.
+    turned = qt.multiply(res["hold"][first - 1], qt.from_rotvec(w * lost * DT))
+    one_step = Madgwick(0.0, use_mag=False, q0=turned).run(gyr[k : k + 1], acc[k : k + 1], None, dt=DT).q[0]
+    assert qt.angle_between(res["dt-stretch"][k], one_step) < 1e-12
+
+
+@pytest.mark.parametrize("lost_packets", [4, 8, 16])
+def test_dt_stretch_error_does_not_grow_with_the_gap_at_constant_rate(lost_packets):
+    n = 400
+    w = np.array([0.0, 1.5, 2.5])
+    gyr = np.tile(w, (n, 1))
+    acc = np.full((n, 3), np.nan)
+    rec, first, lost = burst_mask(n, 80, lost_packets)
+    lossless = Madgwick(0.0, use_mag=False, q0=qt.identity()).run(gyr, acc, None, dt=DT).q
+    out = LossTolerantEstimator(Madgwick(0.0, use_mag=False, q0=qt.identity()), "dt-stretch").run(
+        gyr, acc, None, dt=DT, received=rec
+    ).q
+    # Only the lossless run's own Euler error over the lost samples remains (≈ λ·(ωΔt)³/12).
+    assert qt.angle_between(out[first + lost], lossless[first + lost]) < lost * (np.linalg.norm(w) * DT) ** 3
+
+
+def test_adaptive_gain_with_default_boost_does_not_overshoot_mahony():
+    q, gyr, acc, mag = motion(800, rate_scale=1.5, noise=0.02)
+    rec, first, lost = burst_mask(800, 200, 8)
+    k = first + lost
+    res = {s: LossTolerantEstimator(Mahony(), s).run(gyr, acc, mag, dt=DT, received=rec).q for s in ("hold", "adaptive-gain")}
+    jumps = {s: np.degrees(qt.angle_between(r[k + 1 : k + 50], r[k : k + 49])).max() for s, r in res.items()}
+    err = {s: np.degrees(qt.angle_between(r[k + 50], q[k + 50])) for s, r in res.items()}
+    assert err["adaptive-gain"] < err["hold"]
+    assert jumps["adaptive-gain"] < 15.0
+
+
+def test_slerp_needs_the_magnetometer():
+    with pytest.raises(ValueError, match="needs the magnetometer"):
+        LossTolerantEstimator(Madgwick(use_mag=False), "slerp")
+
+
+def test_mu_reports_one_where_no_blend_was_applied():
+    _, gyr, acc, mag = motion(300)
+    rec, first, lost = burst_mask(300, 80, 4)
+    k = first + lost
+    mag_bad = mag.copy()
+    mag_bad[k] = np.nan  # no valid single-frame estimate at the recovery sample
+    res = LossTolerantEstimator(Madgwick(), "slerp").run(gyr, acc, mag_bad, dt=DT, received=rec)
+    assert res.lam[k] == lost and res.mu[k] == 1.0
+    hold = LossTolerantEstimator(Madgwick(), "hold").run(gyr, acc, mag, dt=DT, received=rec)
+    assert hold.mu[k] == 1.0
+
+
+def test_held_gap_output_continues_from_the_last_emitted_output():
+    """slerp-output blends the output at the recovery sample; a gap right after holds that output."""
+    _, gyr, acc, mag = motion(300)
+    rec = np.ones(300, bool)
+    rec[84:108] = False  # gap, then one received packet, then another gap
+    rec[114:138] = False
+    res = LossTolerantEstimator(Madgwick(), "slerp-output").run(gyr, acc, mag, dt=DT, received=rec)
+    np.testing.assert_array_equal(res.q[114], res.q[113])
+
+
+def test_received_mask_must_be_boolean():
+    _, gyr, acc, mag = motion(10)
+    with pytest.raises(ValueError, match="received must hold booleans"):
+        LossTolerantEstimator(Madgwick(), "slerp").run(gyr, acc, mag, dt=DT, received=np.full(10, 0.5))
+
+
+def test_streaming_with_timestamps_equals_batch():
+    _, gyr, acc, mag = motion(600, noise=0.05)
+    t = np.cumsum(np.random.default_rng(3).uniform(0.015, 0.025, 600))
+    rec = np.repeat(np.random.default_rng(4).random(100) > 0.2, 6)
+    batch = LossTolerantEstimator(Madgwick(), "interp+slerp").run(gyr, acc, mag, t=t, received=rec).q
+    est = LossTolerantEstimator(Madgwick(), "interp+slerp")
+    parts = [est.run(gyr[i : i + 6], acc[i : i + 6], mag[i : i + 6], t=t[i : i + 6], received=rec[i : i + 6]).q for i in range(0, 600, 6)]
+    np.testing.assert_array_equal(np.vstack(parts), batch)
 
 
 def test_interp_rebuilds_linearly_varying_rate_exactly_in_gyro():

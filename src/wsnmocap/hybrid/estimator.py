@@ -14,8 +14,9 @@ import numpy as np
 from .. import frames
 from ..estimators import METHODS, estimate
 from ..filters import FusionFilter, layout, make_filter, time_steps
+from ..arrays import as_bool_mask
 from ..filters.base import _rows
-from .kernel import CARRY_SIZE, run_recovery
+from .kernel import C_LASTQ, CARRY_SIZE, run_recovery
 from .strategy import ADAPTIVE_GAIN, COV_INFLATE, SLERP_OUTPUT, SLERP_STATE, RecoverySettings, parse_strategy, strategy_name
 
 
@@ -30,7 +31,9 @@ class RecoveryResult:
     lam : (N,) int
         At the first received sample after a gap, the gap's length λ in samples; 0 elsewhere.
     mu : (N,) float
-        The blend weight μ_λ used at each received sample (1 without loss); NaN in gaps.
+        The blend weight μ_λ applied at each received sample: 1 where nothing
+        was blended (no gap, a strategy without SLERP, or no valid
+        single-frame estimate at that sample); NaN in gaps.
     """
 
     q: np.ndarray
@@ -87,12 +90,20 @@ class LossTolerantEstimator:
             raise ValueError(f"strategy {strategy!r} (covariance growth) needs the 'ekf' filter, not {type(self.filter).__name__}")
         if self.flags & ADAPTIVE_GAIN and self.filter.kind == layout.EKF:
             raise ValueError("strategy 'adaptive-gain' needs a filter with a gain (madgwick, mahony); the EKF's analogue is 'ekf'")
+        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and not self.filter.use_mag:
+            raise ValueError(
+                f"strategy {strategy!r} blends with a single-frame estimate, which needs the magnetometer; "
+                "build the filter with use_mag=True"
+            )
         self._carry = np.zeros(CARRY_SIZE)
+        # Last timestamp seen by run(t=...), so chunked runs get the batch's time steps.
+        self._last_t: float | None = None
 
     def reset(self) -> None:
         """Forget the filter state and every carried gap; the next valid sample re-initialises."""
         self.filter.reset()
         self._carry[:] = 0.0
+        self._last_t = None
 
     def run(self, gyr, acc, mag=None, *, dt=None, t=None, received=None) -> RecoveryResult:
         """Process N samples (a whole recording, or the next chunk of a stream).
@@ -105,10 +116,10 @@ class LossTolerantEstimator:
         n = g.shape[0]
         a = _rows(acc, "acc", n)
         m = np.full((n, 3), np.nan) if mag is None else _rows(mag, "mag", n)
-        d = time_steps(n, dt, t)
-        rec = np.ones(n, dtype=np.bool_) if received is None else np.asarray(received, dtype=np.bool_)
-        if rec.shape != (n,):
-            raise ValueError(f"received must have shape ({n},), got {rec.shape}")
+        d = time_steps(n, dt, t, self._last_t if t is not None else None)
+        rec = np.ones(n, dtype=np.bool_) if received is None else as_bool_mask(received, "received", n)
+        if t is not None and n:
+            self._last_t = float(np.asarray(t)[-1])
         f = self.filter
         out_q = np.full((n, 4), np.nan)
         in_gap = ~rec.copy()
@@ -117,7 +128,7 @@ class LossTolerantEstimator:
         start = 0
         if not f.initialized:
             for k in range(n):
-                if rec[k] and np.all(np.isfinite(g[k])) and f._try_init(a[k], m[k]):
+                if rec[k] and np.all(np.isfinite(g[k])) and 0 < d[k] <= layout.MAX_DT and f._try_init(a[k], m[k]):
                     out_q[k] = f._state[layout.Q]
                     mu[k] = 1.0
                     self._carry[:] = 0.0
@@ -160,6 +171,7 @@ class LossTolerantEstimator:
         self._carry[3:6] = a
         self._carry[6:9] = m
         self._carry[9] = 1.0
+        self._carry[C_LASTQ:C_LASTQ + 4] = self.filter._state[layout.Q]
 
     def _result(self, q, in_gap, lam, mu) -> RecoveryResult:
         if self.filter.frame != "ENU":

@@ -44,7 +44,8 @@ C_RINGS = 41  # gated: RING rows of (gyro xyz, running sum of gyro·dt xyz)
 C_ABAR = C_RINGS + 6 * RING  # gated: 3 floats, running mean of the measured up direction in the earth frame
 C_AVAR = C_ABAR + 3  # gated: its running variance (rad², about the spread angle squared)
 C_ACNT = C_ABAR + 4  # gated: samples since the last gap in that running mean
-CARRY_SIZE = C_ABAR + 5
+C_LASTQ = C_ABAR + 5  # 4 floats: the last orientation emitted at a received sample
+CARRY_SIZE = C_LASTQ + 4
 
 
 # Order of the gated parameters (RecoverySettings.gate_params()).
@@ -331,8 +332,9 @@ def run_recovery(
     for k in range(n):
         if not (received[k] and sample_usable(gyr[k], dt[k])):
             if carry[C_LAM] == 0.0:
+                # Hold what was last emitted (a blended output, for slerp-output), not the raw state.
                 for c in range(4):
-                    carry[C_GAPQ + c] = state[c]
+                    carry[C_GAPQ + c] = carry[C_LASTQ + c] if carry[C_HAVE] != 0.0 else state[c]
             carry[C_LAM] += 1.0
             carry[C_RUN] = 0.0
             h = dt[k] if (np.isfinite(dt[k]) and dt[k] > 0.0) else 0.0
@@ -386,8 +388,30 @@ def run_recovery(
                         step_any(kind, state, g_i, a_i, m_i, h, params)
                     else:
                         step_any(kind, state, g_i, nan3, nan3, h, params)
-            elif flags & DT_STRETCH:
-                step_dt = dt[k] + gap_t
+            elif flags & DT_STRETCH and carry[C_HAVE] != 0.0:
+                # Constant-rate assumption: the rate of this first sample held over the whole
+                # gap, applied as an exact rotation (a single Euler step over (1 + λ)Δt would
+                # turn by 2·atan(θ/2) instead of θ), then the normal step over Δt.
+                rx = gyr[k, 0] * gap_t
+                ry = gyr[k, 1] * gap_t
+                rz = gyr[k, 2] * gap_t
+                ang = np.sqrt(rx * rx + ry * ry + rz * rz)
+                if ang > 1e-12:
+                    s = np.sin(0.5 * ang) / ang
+                    dw, dx, dy, dz = np.cos(0.5 * ang), rx * s, ry * s, rz * s
+                else:
+                    dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+                w, x, y, z = state[0], state[1], state[2], state[3]
+                nw = w * dw - x * dx - y * dy - z * dz
+                nx = w * dx + x * dw + y * dz - z * dy
+                ny = w * dy - x * dz + y * dw + z * dx
+                nz = w * dz + x * dy - y * dx + z * dw
+                nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+                if nn > 0.0 and np.isfinite(nn):
+                    state[0] = nw / nn
+                    state[1] = nx / nn
+                    state[2] = ny / nn
+                    state[3] = nz / nn
             if flags & COV_INFLATE and kind == layout.EKF:
                 v = (gap_rate * gap_t) ** 2
                 state[7] += v
@@ -396,14 +420,18 @@ def run_recovery(
             if flags & ADAPTIVE_GAIN:
                 carry[C_BOOST] = max(carry[C_BOOST], gain_boost * (1.0 - mu))
         if flags & ADAPTIVE_GAIN and carry[C_BOOST] > 0.0:
-            p[layout.GAIN] = params[layout.GAIN] * (1.0 + carry[C_BOOST])
+            # Capped so one step never moves more than half way (gain·dt <= 0.5): beyond
+            # that Mahony's proportional correction overshoots and oscillates.
+            p[layout.GAIN] = min(params[layout.GAIN] * (1.0 + carry[C_BOOST]), 0.5 / dt[k])
             step_any(kind, state, gyr[k], acc[k], mag[k], step_dt, p)
             carry[C_BOOST] *= np.exp(-dt[k] / gain_decay)
         else:
             step_any(kind, state, gyr[k], acc[k], mag[k], step_dt, params)
         for c in range(4):
             out_q[k, c] = state[c]
+        blended = False
         if lam > 0.0 and np.isfinite(q_single[k, 0]) and flags & (SLERP_STATE | SLERP_OUTPUT):
+            blended = True
             for c in range(4):
                 qd[c] = state[c]
             # q_f = SLERP(q_s, q_d, μ): μ = 1 keeps the filter's estimate.
@@ -441,9 +469,12 @@ def run_recovery(
             carry[C_GYR + c] = gyr[k, c]
             carry[C_ACC + c] = acc[k, c]
             carry[C_MAG + c] = mag[k, c]
+        for c in range(4):
+            carry[C_LASTQ + c] = out_q[k, c]
         carry[C_HAVE] = 1.0
         carry[C_LAM] = 0.0
         carry[C_GAPT] = 0.0
         out_in_gap[k] = False
         out_lam[k] = int(lam)
-        out_mu[k] = mu
+        # The weight actually applied: 1 (the filter's own estimate) when nothing was blended.
+        out_mu[k] = mu if blended else 1.0

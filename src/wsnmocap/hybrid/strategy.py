@@ -11,12 +11,14 @@ sample after ``λ`` consecutive lost samples:
 ``slerp-output``    the same blend on the output of that sample only; the
                     filter state is left as it is
 ``dt-stretch``      the first gyro sample after the gap is integrated over
-                    ``(1 + λ)·Δt`` (constant-rate assumption)
+                    ``(1 + λ)·Δt`` (constant-rate assumption): an exact
+                    rotation by its rate over the gap, then the normal step
 ``interp``          the lost gyro samples (and optionally acc/mag) are rebuilt
                     by linear interpolation between the samples around the gap
                     and the filter runs through them first
 ``adaptive-gain``   the gain (β, Kp) is raised by ``gain_boost·(1 - μ_λ)`` and
-                    decays back with time constant ``gain_decay``
+                    decays back with time constant ``gain_decay``; the raised
+                    gain is capped at ``0.5/Δt`` so a step never overshoots
 ``ekf``             the EKF's covariance grows over the gap by
                     ``(gap_rate·λ·Δt)²`` per axis, so the next update weighs
                     acc/mag by the real uncertainty (needs the EKF filter)
