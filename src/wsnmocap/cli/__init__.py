@@ -12,6 +12,7 @@ from ._common import CONTEXT as _CONTEXT
 from .data import data
 from .demo import demo, profile
 from .evaluate import eval_command, sweep_command
+from .realtime import emulate_command, serve_command
 
 __all__ = ["main"]
 
@@ -33,3 +34,5 @@ main.add_command(profile)
 main.add_command(data)
 main.add_command(eval_command)
 main.add_command(sweep_command)
+main.add_command(emulate_command)
+main.add_command(serve_command)

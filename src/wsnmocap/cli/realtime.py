@@ -245,6 +245,12 @@ def serve_command(body_file, udp_ports, host, serial_urls, framing, baudrate, ls
             await asyncio.sleep(0.01)
         if session.udp_addresses:
             click.echo("serve: listening on " + ", ".join(f"udp://{h}:{p}" for h, p in session.udp_addresses), err=True)
+        ws = session.sinks.get("ws")
+        if ws is not None and ws.is_open:
+            click.echo(f"serve: WebSocket frames on {ws.url}", err=True)
+        lsl_sink = session.sinks.get("lsl")
+        if lsl_sink is not None and lsl_sink.is_open:
+            click.echo(f"serve: LSL streams {lsl_sink.segments_stream_name}, {lsl_sink.joints_stream_name}", err=True)
         return await task
 
     try:
@@ -252,6 +258,8 @@ def serve_command(body_file, udp_ports, host, serial_urls, framing, baudrate, ls
     except KeyboardInterrupt:
         # Only reached when the loop could not install its own handler.
         raise click.Abort() from None
+    if not result.started:
+        raise click.ClickException("; ".join(result.errors) or "the session could not start")
     if as_json:
         click.echo(_dump(result.as_dict()))
     else:

@@ -122,3 +122,40 @@ __all__ = [
     "packets_from_counts",
     "try_decode_packet",
 ]
+
+# -- the real-time path's top: recorder and re-evaluation, emulator, serve loop, live status --
+from .emulator import Emulator, EmulatorResult, NodeEmulation, NodeSignal, load_source, parse_loss_options
+from .recorder import (
+    DatagramLog,
+    Recorder,
+    Reevaluation,
+    body_from_recording,
+    body_to_dict,
+    read_datagrams,
+    reevaluate,
+)
+from .session import ServeConfig, Session, SessionResult, load_serve_file, run_session
+from .status import StatusBoard, statistics_table
+
+__all__ += [
+    "Emulator",
+    "EmulatorResult",
+    "NodeEmulation",
+    "NodeSignal",
+    "load_source",
+    "parse_loss_options",
+    "DatagramLog",
+    "Recorder",
+    "Reevaluation",
+    "body_from_recording",
+    "body_to_dict",
+    "read_datagrams",
+    "reevaluate",
+    "ServeConfig",
+    "Session",
+    "SessionResult",
+    "load_serve_file",
+    "run_session",
+    "StatusBoard",
+    "statistics_table",
+]

@@ -1,0 +1,682 @@
+"""Real-time receiver benchmark: packets per second one serve process sustains, and its latency.
+
+Not a test. ``.venv/bin/python benchmarks/realtime.py [--nodes 20,200,2000] [--seconds 10]``.
+
+Loopback (per node count N, 50 Hz, 6 samples per packet: N · 8.33 packets/s):
+
+* a **receiver process** runs ``ceil(N / 250)`` :class:`~wsnmocap.streaming.Session`
+  objects on one asyncio loop (the serve loop exactly: UDP endpoint →
+  DatagramQueue → consume → Receiver → listeners), each for a body of at most
+  250 nodes (the node id is one byte: one receiver per radio network of up to
+  256 nodes) made of arms (humerus/forearm pairs with an elbow joint, so
+  joints are computed), default estimator (Madgwick + SLERP recovery), no
+  outputs, no recorder, no status;
+* a **sender process** sends every node's pre-encoded packets (simulated arm
+  data, no loss) at absolute deadlines, nodes spread evenly over the packet
+  period, to the session of its body.
+
+Measured over the window after a warm-up: packets offered and processed per
+second, datagrams lost in the kernel (sent − received: the receiver fell
+behind and the socket buffer overflowed) or in the DatagramQueue, the
+receiver process's CPU use, and latency
+
+* **arrival → published**: ``SegmentUpdate.published_time − arrival_time``
+  (``arrival_time`` is stamped when the event loop reads the datagram, so
+  this is the receiver's own processing plus queueing in the DatagramQueue);
+* **sent → published**: ``published_time`` minus the sender's deadline for
+  that packet (same CLOCK_MONOTONIC in both processes): includes the kernel's
+  socket buffer, i.e. what a consumer sees when the receiver falls behind.
+
+In-process profile: the same datagrams of one 250-node body fed to
+``Receiver.feed`` on a virtual clock (no network), with exclusive timers on
+the stages of the feed path (decode, sequencing, to_si/saturation,
+push_packet, orientation track incl. pitch, joints, publishing to listeners),
+a cProfile top list, and measurements of two proposed speed-ups (a numba
+kernel for the per-packet joint angles and pitch; the Python overhead around
+the numba recovery kernel in ``push_packet``).
+
+Quaternions are Hamilton, scalar first, sensor→ENU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import cProfile
+import io
+import json
+import math
+import multiprocessing as mp
+import os
+import pstats
+import resource
+import socket
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+RATE = 50.0
+P = 6
+PERIOD = P / RATE
+MAX_NODES_PER_BODY = 250
+RESULTS = Path(__file__).resolve().parent / "results" / "realtime.json"
+
+
+# ------------------------------------------------------------------ set-up shared by both processes
+def make_bodies(n_nodes: int):
+    """Bodies of at most 250 nodes: arms (humerus_k, forearm_k, joint elbow_k); an odd node out has no joint."""
+    from wsnmocap.joints import Joint
+    from wsnmocap.streaming import BodyConfig, NodeConfig
+
+    bodies = []
+    left = n_nodes
+    r = 0
+    while left > 0:
+        n = min(left, MAX_NODES_PER_BODY)
+        nodes, joints = [], []
+        for i in range(n):
+            arm, part = divmod(i, 2)
+            nodes.append(NodeConfig(i, f"{'humerus' if part == 0 else 'forearm'}_{arm}"))
+            if part == 1:
+                joints.append(Joint(f"elbow_{arm}", f"humerus_{arm}", f"forearm_{arm}"))
+        bodies.append(BodyConfig(nodes=tuple(nodes), joints=tuple(joints), name=f"bench-{r}"))
+        left -= n
+        r += 1
+    return bodies
+
+
+def global_phase(n_nodes: int, body_index: int, node_index: int) -> float:
+    """Send phase (s) of a node within the packet period: all N nodes spread evenly."""
+    g = body_index * MAX_NODES_PER_BODY + node_index
+    return g * PERIOD / n_nodes
+
+
+# ------------------------------------------------------------------ receiver process
+class _LatencyTap:
+    """Listener keeping (body, node, seq, arrival, published) of every segment update."""
+
+    def __init__(self, body_index: int):
+        self.b = body_index
+        self.rows: list[tuple] = []
+
+    def on_segment(self, u) -> None:
+        self.rows.append((self.b, u.node_id, u.seq, u.arrival_time, u.published_time))
+
+
+def _receiver_main(n_nodes: int, conn) -> None:
+    from wsnmocap.streaming import ServeConfig, Session
+
+    bodies = make_bodies(n_nodes)
+    taps = [_LatencyTap(i) for i in range(len(bodies))]
+    sessions = [Session(ServeConfig(body=b, udp_ports=(0,), status=False), listeners=[taps[i]], install_signals=False)
+                for i, b in enumerate(bodies)]
+
+    async def main():
+        tasks = [asyncio.ensure_future(s.run()) for s in sessions]
+        while not all(s.ready.is_set() for s in sessions):
+            await asyncio.sleep(0.01)
+        conn.send([s.udp_addresses[0][1] for s in sessions])
+        loop = asyncio.get_running_loop()
+        t0, t_measure, t_end = await loop.run_in_executor(None, conn.recv)
+        while time.monotonic() < t_measure:
+            await asyncio.sleep(0.01)
+        ru0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        dg0 = sum(s.receiver.stats.datagrams for s in sessions)
+        while time.monotonic() < t_end:
+            await asyncio.sleep(0.01)
+        ru1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        dg1 = sum(s.receiver.stats.datagrams for s in sessions)
+        # Let the receiver drain what is queued (bounded), then stop.
+        last, quiet_since = -1, time.monotonic()
+        while time.monotonic() - quiet_since < 0.5 and time.monotonic() < t_end + 30:
+            n = sum(s.receiver.stats.datagrams for s in sessions)
+            if n != last:
+                last, quiet_since = n, time.monotonic()
+            await asyncio.sleep(0.05)
+        for s in sessions:
+            s.request_stop()
+        results = await asyncio.gather(*tasks)
+        cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+        rows = np.array([r for t in taps for r in t.rows], dtype=np.float64).reshape(-1, 5)
+        conn.send({
+            "t0": t0, "window": (w0, w1), "datagrams_in_window": dg1 - dg0, "cpu_s": cpu,
+            "datagrams": sum(r.statistics["datagrams"] for r in results),
+            "queue_dropped": sum(r.queue_dropped for r in results),
+            "received": sum(n["received"] for r in results for n in r.statistics["nodes"].values()),
+            "lost": sum(n["lost"] for r in results for n in r.statistics["nodes"].values()),
+            "errors": [e for r in results for e in r.errors],
+            "rows": rows,
+        })
+
+    asyncio.run(main())
+
+
+# ------------------------------------------------------------------ sender process
+def _sender_main(n_nodes: int, seconds: float, conn) -> None:
+    from wsnmocap.streaming import Emulator, load_source
+
+    bodies = make_bodies(n_nodes)
+    offsets, dest, payload = [], [], []
+    ports = conn.recv()
+    for b, body in enumerate(bodies):
+        emu = Emulator(body, load_source("sim", body, duration=seconds, seed=1))
+        for j, plan in enumerate(emu.plans):
+            ph = global_phase(n_nodes, b, j)
+            for k, data in enumerate(plan.packets):
+                offsets.append(ph + (k + 1) * PERIOD)
+                dest.append(ports[b])
+                payload.append(data)
+    order = np.argsort(offsets, kind="stable")
+    off = np.asarray(offsets)[order]
+    dest = [dest[i] for i in order]
+    payload = [payload[i] for i in order]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    conn.send(len(off))
+    t0 = conn.recv()
+    late = np.zeros(len(off))
+    i, n = 0, len(off)
+    send = sock.sendto
+    clock = time.monotonic
+    while i < n:
+        now = clock()
+        wait = t0 + off[i] - now
+        if wait > 0:
+            time.sleep(wait)
+            continue
+        while i < n and t0 + off[i] <= now:
+            send(payload[i], ("127.0.0.1", dest[i]))
+            late[i] = now - (t0 + off[i])
+            i += 1
+    sock.close()
+    conn.send({"sent": n, "late_p50": float(np.percentile(late, 50)), "late_p99": float(np.percentile(late, 99)),
+               "late_max": float(late.max())})
+
+
+def run_loopback(n_nodes: int, seconds: float, warmup: float) -> dict:
+    ctx = mp.get_context("spawn")
+    rx_parent, rx_child = ctx.Pipe()
+    tx_parent, tx_child = ctx.Pipe()
+    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child), daemon=True)
+    tx = ctx.Process(target=_sender_main, args=(n_nodes, seconds, tx_child), daemon=True)
+    rx.start()
+    tx.start()
+    try:
+        if not rx_parent.poll(120):
+            raise RuntimeError("receiver process did not start")
+        ports = rx_parent.recv()
+        tx_parent.send(ports)
+        if not tx_parent.poll(300):
+            raise RuntimeError("sender process did not prepare its packets")
+        n_packets = tx_parent.recv()
+        t0 = time.monotonic() + 0.5
+        t_measure, t_end = t0 + warmup, t0 + seconds
+        rx_parent.send((t0, t_measure, t_end))
+        tx_parent.send(t0)
+        sender = tx_parent.recv() if tx_parent.poll(seconds + 120) else {}
+        res = rx_parent.recv() if rx_parent.poll(seconds + 180) else None
+        if res is None:
+            raise RuntimeError("receiver process did not report")
+    finally:
+        for p in (rx, tx):
+            p.join(10)
+            if p.is_alive():
+                p.kill()
+    rows = res.pop("rows")
+    w0, w1 = res["window"]
+    body_i, node, seq, arrival, published = rows.T if len(rows) else (np.zeros(0),) * 5
+    phase = (body_i * MAX_NODES_PER_BODY + node) * PERIOD / n_nodes
+    deadline = t0 + phase + (seq + 1) * PERIOD
+    in_win = (arrival >= w0) & (arrival < w1)
+    lat = (published - arrival)[in_win]
+    e2e = (published - deadline)[in_win]
+    pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
+    window = w1 - w0
+    return {
+        "nodes": n_nodes,
+        "receivers": len(make_bodies(n_nodes)),
+        "offered_pps": n_nodes * RATE / P,
+        "processed_pps": res["datagrams_in_window"] / window,
+        "sent": sender.get("sent", n_packets),
+        "received": res["datagrams"],
+        "kernel_dropped": sender.get("sent", n_packets) - res["datagrams"],
+        "queue_dropped": res["queue_dropped"],
+        "receiver_cpu": res["cpu_s"] / window,
+        "lat_p50_ms": 1e3 * pct(lat, 50), "lat_p99_ms": 1e3 * pct(lat, 99), "lat_max_ms": 1e3 * (lat.max() if len(lat) else math.nan),
+        "e2e_p50_ms": 1e3 * pct(e2e, 50), "e2e_p99_ms": 1e3 * pct(e2e, 99),
+        "sender_late_p99_ms": 1e3 * sender.get("late_p99", math.nan),
+        "errors": res["errors"],
+    }
+
+
+# ------------------------------------------------------------------ in-process profile of the feed path
+class _Stages:
+    """Exclusive wall time per stage, with nesting (a stage's time excludes the stages it calls)."""
+
+    def __init__(self):
+        self.total = defaultdict(float)
+        self.calls = defaultdict(int)
+        self.stack: list[list] = []
+
+    def wrap(self, name, fn):
+        clock = time.perf_counter
+
+        def timed(*a, **k):
+            frame = [0.0]
+            self.stack.append(frame)
+            t = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                dt = clock() - t
+                self.stack.pop()
+                self.total[name] += dt - frame[0]
+                self.calls[name] += 1
+                if self.stack:
+                    self.stack[-1][0] += dt
+
+        return timed
+
+
+#: Packets per node left out of in-process timings: the session start holds a node's first packets
+#: until ``reorder_packets`` (4) later ones arrived, and meanwhile every datagram drains every held node.
+START_PACKETS = 8
+
+
+def _stream(body, seconds: float, loss: str = "none"):
+    """(arrival, bytes) of every node's packets sent every 0.12 s, nodes spread over the period; dropped ones left out."""
+    from wsnmocap.streaming import Emulator, load_source
+
+    emu = Emulator(body, load_source("sim", body, duration=seconds, seed=1), loss=loss, seed=3)
+    items = []
+    n = len(emu.plans)
+    for j, plan in enumerate(emu.plans):
+        for k, data in enumerate(plan.packets):
+            if not plan.dropped[k] or k < START_PACKETS:
+                items.append((100.0 + j * PERIOD / n + (k + 1) * PERIOD, data))
+    items.sort(key=lambda x: x[0])
+    return items
+
+
+def profile_feed(seconds: float = 8.0, loss: str = "none", fast: bool = False) -> dict:
+    """Time the feed path of one 250-node body in process; ``fast`` applies :func:`fast_path` first."""
+    with fast_path() if fast else contextlib.nullcontext():
+        return _profile_feed(seconds, loss)
+
+
+def _profile_feed(seconds: float, loss: str) -> dict:
+    import wsnmocap.streaming.receiver as rmod
+    from wsnmocap.hybrid import LossTolerantEstimator
+    from wsnmocap.streaming import Receiver, VirtualClock
+    from wsnmocap.streaming.session import warm_up
+    from wsnmocap.streaming.wire import SensorConfig
+
+    body = make_bodies(MAX_NODES_PER_BODY)[0]
+    warm_up(body)
+    items = _stream(body, seconds, loss)
+    n_warm = START_PACKETS * MAX_NODES_PER_BODY
+
+    class Sink:
+        def on_segment(self, u):
+            pass
+
+        def on_joint(self, u):
+            pass
+
+    def fresh():
+        clock = VirtualClock()
+        rx = Receiver(body, clock=clock, listeners=[Sink()])
+        for t, b in items[:n_warm]:
+            clock.advance_to(t)
+            rx.feed(b, t)
+        return rx, clock
+
+    # 1. plain timing (best of two)
+    per_packet = math.inf
+    for _ in range(2):
+        rx, clock = fresh()
+        t = time.perf_counter()
+        for tt, b in items[n_warm:]:
+            clock.advance_to(tt)
+            rx.feed(b, tt)
+        per_packet = min(per_packet, (time.perf_counter() - t) / (len(items) - n_warm))
+
+    # 2. exclusive stage timers (wrappers cost ~0.5 µs each; reported as measured)
+    st = _Stages()
+    patches = [
+        (Receiver, "feed", "receiver.feed (rest)"),
+        (rmod, "decode_packet", "decode"),
+        (rmod._NodeChannel, "accept", "sequencing (accept, jitter buffer)"),
+        (rmod._NodeChannel, "_release", "release (bookkeeping, SegmentUpdate)"),
+        (SensorConfig, "to_si", "to_si"),
+        (SensorConfig, "saturated", "saturation flags"),
+        (LossTolerantEstimator, "push_packet", "push_packet (estimator)"),
+        (rmod._Track, "append", "track append (incl. pitch)"),
+        (Receiver, "_update_joint", "joints"),
+        (Receiver, "_call", "listeners (dispatch)"),
+    ]
+    saved = [(obj, attr, getattr(obj, attr)) for obj, attr, _ in patches]
+    try:
+        for obj, attr, name in patches:
+            setattr(obj, attr, st.wrap(name, getattr(obj, attr)))
+        rx, clock = fresh()
+        st.total.clear()
+        st.calls.clear()
+        t = time.perf_counter()
+        for tt, b in items[n_warm:]:
+            clock.advance_to(tt)
+            rx.feed(b, tt)
+        timed_total = time.perf_counter() - t
+    finally:
+        for obj, attr, fn in saved:
+            setattr(obj, attr, fn)
+    n = len(items) - n_warm
+    stages = {k: {"us_per_packet": 1e6 * v / n, "share": v / timed_total} for k, v in sorted(st.total.items(), key=lambda kv: -kv[1])}
+
+    # 3. cProfile top functions
+    rx, clock = fresh()
+    pr = cProfile.Profile()
+    pr.enable()
+    for tt, b in items[n_warm:]:
+        clock.advance_to(tt)
+        rx.feed(b, tt)
+    pr.disable()
+    s = io.StringIO()
+    pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(18)
+    top = "\n".join(line for line in s.getvalue().splitlines() if line.strip())[:6000]
+    return {"packets": n, "us_per_packet": 1e6 * per_packet, "max_pps_one_core": 1.0 / per_packet,
+            "stages": stages, "timed_us_per_packet": 1e6 * timed_total / n, "cprofile_top": top}
+
+
+# ------------------------------------------------------------------ proposed speed-ups, measured
+def _best(fn, n=2000, repeat=5) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t) / n)
+    return best
+
+
+def measure_proposals() -> dict:
+    from numba import njit
+
+    from wsnmocap import joints as jt
+    from wsnmocap.estimators import estimate
+    from wsnmocap.hybrid import LossTolerantEstimator
+    from wsnmocap.hybrid.kernel import run_recovery
+    from wsnmocap.streaming.wire import SensorConfig
+
+    @njit(cache=False)
+    def joint_kernel(qp, qc, angle, pitch_p, pitch_c):
+        # Per row: angle of qc ⊗ qp* (2·atan2(|vec|, |w|)) and both ZYX pitches asin(2(wy − xz)).
+        for i in range(qp.shape[0]):
+            pw, px, py, pz = qp[i, 0], -qp[i, 1], -qp[i, 2], -qp[i, 3]
+            cw, cx, cy, cz = qc[i, 0], qc[i, 1], qc[i, 2], qc[i, 3]
+            w = cw * pw - cx * px - cy * py - cz * pz
+            x = cw * px + cx * pw + cy * pz - cz * py
+            y = cw * py - cx * pz + cy * pw + cz * px
+            z = cw * pz + cx * py - cy * px + cz * pw
+            angle[i] = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
+            for q, out in ((qp, pitch_p), (qc, pitch_c)):
+                s = 2.0 * (q[i, 0] * q[i, 2] - q[i, 1] * q[i, 3]) / (q[i, 0] ** 2 + q[i, 1] ** 2 + q[i, 2] ** 2 + q[i, 3] ** 2)
+                out[i] = math.asin(min(1.0, max(-1.0, s)))
+
+    rng = np.random.default_rng(0)
+    qp = rng.normal(size=(6, 4))
+    qp /= np.linalg.norm(qp, axis=1, keepdims=True)
+    qc = rng.normal(size=(6, 4))
+    qc /= np.linalg.norm(qc, axis=1, keepdims=True)
+    angle, pp, pc = np.empty(6), np.empty(6), np.empty(6)
+    joint_kernel(qp, qc, angle, pp, pc)
+    exact = {
+        "angle_max_abs_diff": float(np.max(np.abs(angle - jt.relative_rotation_angle(qp, qc)))),
+        "pitch_max_abs_diff": float(max(np.max(np.abs(pp - jt.pitch(qp))), np.max(np.abs(pc - jt.pitch(qc))))),
+    }
+    numpy_joint = _best(lambda: (jt.relative_rotation_angle(qp, qc), jt.pitch(qp), jt.pitch(qc)))
+    numba_joint = _best(lambda: joint_kernel(qp, qc, angle, pp, pc))
+    pitch_only = _best(lambda: jt.pitch(qc))
+
+    # push_packet: the numba kernel alone versus the Python around it.
+    sc = SensorConfig()
+    raw = np.tile(np.array([60, -30, 10, 120, 40, 980, 2000, 300, -4000], np.int16), (6, 1))
+    gyr, acc, mag = sc.to_si(raw)
+    est = LossTolerantEstimator()
+    est.push_packet(gyr, acc, mag, dt=0.02)
+    full = _best(lambda: est.push_packet(gyr, acc, mag, dt=0.02))
+    single = _best(lambda: estimate(acc, mag, method="triad"))
+    f, s = est.filter, est.settings
+    q_s = estimate(acc, mag, method="triad")
+    d = np.full(6, 0.02)
+    rec = np.ones(6, bool)
+    oq, og, ol, om = np.empty((6, 4)), np.empty(6, bool), np.empty(6, np.int64), np.empty(6)
+    gp = s.gate_params()
+    kernel = _best(lambda: run_recovery(f.kind, f._state, f._params, gyr, acc, mag, d, rec, q_s, est.flags, float(s.rho),
+                                        float(s.tau), s.gap_output == "predict", s.interp_accmag, s.gain_boost,
+                                        s.gain_decay, s.gap_rate, gp, est._carry, oq, og, ol, om))
+    to_si = _best(lambda: sc.to_si(raw))
+    sat = _best(lambda: sc.saturated(raw))
+    return {
+        "joint_numpy_us": 1e6 * numpy_joint, "joint_numba_us": 1e6 * numba_joint, "pitch_numpy_us": 1e6 * pitch_only,
+        "joint_kernel_check": exact,
+        "push_packet_us": 1e6 * full, "triad_6_rows_us": 1e6 * single, "run_recovery_kernel_us": 1e6 * kernel,
+        "to_si_us": 1e6 * to_si, "saturated_us": 1e6 * sat,
+    }
+
+
+# ------------------------------------------------------------------ a prototype of the proposed fast path
+def _fast_kernels():
+    from numba import njit
+
+    @njit(cache=False)
+    def pitch_rows(q, out):
+        # to_euler(q, 'ZYX')[..., 1] for unit scalar-first quaternions: asin(2(wy − xz)).
+        for i in range(q.shape[0]):
+            w, x, y, z = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+            s = 2.0 * (w * y - x * z) / (w * w + x * x + y * y + z * z)
+            out[i] = math.asin(min(1.0, max(-1.0, s)))
+
+    @njit(cache=False)
+    def angle_rows(qp, qc, out):
+        # angle_between(qc, qp): 2·atan2(|vec(qc ⊗ qp*)|, |w(qc ⊗ qp*)|).
+        for i in range(qp.shape[0]):
+            pw, px, py, pz = qp[i, 0], -qp[i, 1], -qp[i, 2], -qp[i, 3]
+            cw, cx, cy, cz = qc[i, 0], qc[i, 1], qc[i, 2], qc[i, 3]
+            w = cw * pw - cx * px - cy * py - cz * pz
+            x = cw * px + cx * pw + cy * pz - cz * py
+            y = cw * py - cx * pz + cy * pw + cz * px
+            z = cw * pz + cx * py - cy * px + cz * pw
+            out[i] = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
+
+    return pitch_rows, angle_rows
+
+
+@contextlib.contextmanager
+def fast_path():
+    """Patch, in this process only, the three costliest stages with what the report proposes.
+
+    * ``joints.pitch`` / ``relative_rotation_angle`` as the receiver calls them → numba row loops;
+    * ``LossTolerantEstimator.push_packet`` of an initialised TRIAD/ENU estimator → preallocated
+      arrays, the TRIAD kernel and the recovery kernel called directly (no vstack, validation,
+      ``estimate`` dispatch); anything else falls back to the original.
+    """
+    import types
+
+    import wsnmocap.streaming.receiver as rmod
+    from wsnmocap import frames
+    from wsnmocap.estimators._common import PARALLEL_SIN_TOL
+    from wsnmocap.estimators._triad import _triad_kernel
+    from wsnmocap.hybrid import LossTolerantEstimator, RecoveryResult
+    from wsnmocap.hybrid.kernel import run_recovery
+    from wsnmocap.hybrid.strategy import SLERP_OUTPUT, SLERP_STATE
+
+    pitch_rows, angle_rows = _fast_kernels()
+    up, north = frames.gravity_reference("ENU"), frames.magnetic_reference(0.0, "ENU")
+
+    def pitch(q):
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        out = np.empty(q.shape[0])
+        pitch_rows(q, out)
+        return out
+
+    def relative_rotation_angle(qp, qc):
+        out = np.empty(qp.shape[0])
+        angle_rows(np.ascontiguousarray(qp), np.ascontiguousarray(qc), out)
+        return out
+
+    original_push = LossTolerantEstimator.push_packet
+
+    def push_packet(self, gyr, acc, mag=None, *, dt, lost_before=0):
+        f = self.filter
+        if not f.initialized or mag is None or self.single_frame != "triad" or f.frame != "ENU":
+            return original_push(self, gyr, acc, mag, dt=dt, lost_before=lost_before)
+        k, p = int(lost_before), gyr.shape[0]
+        n = k + p
+        g = np.empty((n, 3))
+        a = np.empty((n, 3))
+        m = np.empty((n, 3))
+        g[:k] = a[:k] = m[:k] = np.nan
+        g[k:], a[k:], m[k:] = gyr, acc, mag
+        rec = np.zeros(n, np.bool_)
+        rec[k:] = True
+        q_s = np.empty((n, 4))
+        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and f.use_mag:
+            _triad_kernel(a, m, up, north, PARALLEL_SIN_TOL, q_s)
+        else:
+            q_s[:] = np.nan
+        out_q = np.full((n, 4), np.nan)
+        in_gap = ~rec
+        lam = np.zeros(n, np.int64)
+        mu = np.full(n, np.nan)
+        s = self.settings
+        run_recovery(f.kind, f._state, f._params, g, a, m, np.full(n, float(dt)), rec, q_s, self.flags, float(s.rho),
+                     float(s.tau), s.gap_output == "predict", s.interp_accmag, s.gain_boost, s.gain_decay, s.gap_rate,
+                     s.gate_params(), self._carry, out_q, in_gap, lam, mu)
+        return RecoveryResult(out_q, in_gap, lam, mu)
+
+    pitch(np.array([[1.0, 0, 0, 0]]))
+    relative_rotation_angle(np.array([[1.0, 0, 0, 0]]), np.array([[1.0, 0, 0, 0]]))
+    saved_jt = rmod.jt
+    rmod.jt = types.SimpleNamespace(pitch=pitch, relative_rotation_angle=relative_rotation_angle)
+    LossTolerantEstimator.push_packet = push_packet
+    try:
+        yield
+    finally:
+        rmod.jt = saved_jt
+        LossTolerantEstimator.push_packet = original_push
+
+
+def fast_path_prototype(seconds: float = 8.0) -> dict:
+    """The same stream through the receiver as it is and with :func:`fast_path`: time and output compared."""
+    from wsnmocap.streaming import Receiver, UpdateCollector, VirtualClock
+    from wsnmocap.streaming.session import warm_up
+
+    body = make_bodies(MAX_NODES_PER_BODY)[0]
+    warm_up(body)
+    items = _stream(body, seconds)
+    n_warm = START_PACKETS * MAX_NODES_PER_BODY
+
+    def run():
+        clock = VirtualClock()
+        col = UpdateCollector()
+        rx = Receiver(body, clock=clock, listeners=[col])
+        for t, b in items[:n_warm]:
+            clock.advance_to(t)
+            rx.feed(b, t)
+        t0 = time.perf_counter()
+        for t, b in items[n_warm:]:
+            clock.advance_to(t)
+            rx.feed(b, t)
+        return (time.perf_counter() - t0) / (len(items) - n_warm), col
+
+    base_t, base = min((run() for _ in range(2)), key=lambda r: r[0])
+    with fast_path():
+        fast_t, fast = min((run() for _ in range(2)), key=lambda r: r[0])
+    same_q = all(np.array_equal(a.q, b.q, equal_nan=True) for a, b in zip(base.segments, fast.segments))
+    ja = np.concatenate([u.angle_rad for u in base.joints])
+    jb = np.concatenate([u.angle_rad for u in fast.joints])
+    pa = np.concatenate([u.pitch_difference_rad for u in base.joints])
+    pb = np.concatenate([u.pitch_difference_rad for u in fast.joints])
+    return {
+        "baseline_us_per_packet": 1e6 * base_t, "prototype_us_per_packet": 1e6 * fast_t,
+        "baseline_pps": 1 / base_t, "prototype_pps": 1 / fast_t,
+        "segment_q_bit_identical": bool(same_q and len(base.segments) == len(fast.segments)),
+        "joint_angle_max_abs_diff": float(np.max(np.abs(ja - jb))) if len(ja) == len(jb) else math.nan,
+        "pitch_difference_max_abs_diff": float(np.max(np.abs(pa - pb))) if len(pa) == len(pb) else math.nan,
+    }
+
+
+# ------------------------------------------------------------------ report
+def _table(rows) -> str:
+    head = ("nodes", "rx", "offered/s", "processed/s", "kernel drop", "queue drop", "rx CPU", "arr→pub p50 ms",
+            "p99 ms", "max ms", "sent→pub p50 ms", "p99 ms", "sender late p99 ms", "goal met")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        ok = r["kernel_dropped"] == 0 and r["queue_dropped"] == 0 and r["lat_p99_ms"] < 5.0 and r["e2e_p99_ms"] < 5.0
+        lines.append("| " + " | ".join([
+            str(r["nodes"]), str(r["receivers"]), f"{r['offered_pps']:.0f}", f"{r['processed_pps']:.0f}",
+            f"{r['kernel_dropped']} ({100 * r['kernel_dropped'] / max(r['sent'], 1):.1f}%)", str(r["queue_dropped"]),
+            f"{100 * r['receiver_cpu']:.0f}%", f"{r['lat_p50_ms']:.2f}", f"{r['lat_p99_ms']:.2f}", f"{r['lat_max_ms']:.1f}",
+            f"{r['e2e_p50_ms']:.2f}", f"{r['e2e_p99_ms']:.1f}", f"{r['sender_late_p99_ms']:.2f}", "yes" if ok else "no",
+        ]) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--nodes", default="20,200,2000", help="comma-separated node counts")
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds of traffic per node count")
+    ap.add_argument("--warmup", type=float, default=2.0, help="seconds left out of the measurement")
+    ap.add_argument("--no-profile", action="store_true", help="skip the in-process profile")
+    args = ap.parse_args(argv)
+    counts = [int(x) for x in args.nodes.split(",") if x.strip()]
+    load0 = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load0[0]:.2f} "
+          "(other processes compete for the cores; numbers scale with what is left)")
+    rows = []
+    for n in counts:
+        print(f"loopback: {n} nodes ({n * RATE / P:.0f} packets/s) for {args.seconds:g} s ...", flush=True)
+        rows.append(run_loopback(n, args.seconds, args.warmup))
+        r = rows[-1]
+        print(f"  processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
+              f"{r['queue_dropped']}, arrival→published p50 {r['lat_p50_ms']:.2f} ms p99 {r['lat_p99_ms']:.2f} ms, "
+              f"sent→published p99 {r['e2e_p99_ms']:.1f} ms, receiver CPU {100 * r['receiver_cpu']:.0f}%", flush=True)
+    print()
+    print(_table(rows))
+    out = {"loopback": rows}
+    if not args.no_profile:
+        out["profile"] = {}
+        for loss, fast in (("none", False), ("ge:p=0.028,r=0.25", False), ("none", True)):
+            label = f"{loss}{' with the fast-path prototype' if fast else ''}"
+            print(f"\nin-process feed path, one 250-node body (arms), loss {label}:")
+            prof = profile_feed(loss=loss, fast=fast)
+            out["profile"][label] = prof
+            print(f"  {prof['us_per_packet']:.1f} µs/packet → {prof['max_pps_one_core']:.0f} packets/s on one core "
+                  f"(with stage timers: {prof['timed_us_per_packet']:.1f} µs/packet)")
+            for k, v in prof["stages"].items():
+                print(f"  {k:40s} {v['us_per_packet']:7.1f} µs  {100 * v['share']:5.1f}%")
+            print("\n" + prof["cprofile_top"])
+        prop = measure_proposals()
+        out["proposals"] = prop
+        print("\nproposed speed-ups (µs per call, 6-row packet):")
+        for k, v in prop.items():
+            print(f"  {k:28s} {v if isinstance(v, dict) else round(v, 2)}")
+        proto = fast_path_prototype()
+        out["prototype"] = proto
+        print("\nprototype of the fast path (numba joints/pitch, direct push_packet), same stream:")
+        for k, v in proto.items():
+            print(f"  {k:32s} {round(v, 2) if isinstance(v, float) else v}")
+    out["load_average"] = {"start": load0[0], "end": os.getloadavg()[0]}
+    print(f"\nload average at the end: {out['load_average']['end']:.2f}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(out, indent=2, default=float))
+    print(f"\nwritten: {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,559 @@
+"""Virtual IMU nodes: replay recorded or simulated samples as radio packets, in real time, with loss.
+
+Each node of a body configuration gets a stream of raw ``(N, 9)`` int16
+counts (:func:`load_source`), cut into packets exactly as its firmware would
+(:func:`~.wire.packets_from_counts`). A seeded loss model per node
+(:func:`~wsnmocap.loss.parse_profile` profiles) decides in advance which
+packets the radio drops; optionally some packets are duplicated (a MAC
+retransmission whose acknowledgement was lost) or corrupted (one reading
+byte flipped, so the receiver sees a CRC error). :class:`Emulator` then sends
+the rest at their deadlines through any ``send(bytes)`` callable (a
+:class:`~.transports.UdpSender`, a :class:`~.transports.SerialSender`, ...).
+
+Pacing: node ``i`` of ``n`` sends packet ``k`` at ``start + (φᵢ + (k + 1)·T)
+/ speed`` with ``T = P / rate`` (0.12 s for 6 samples at 50 Hz) and phase
+``φᵢ = i·T/n`` (nodes are not synchronised, so their packets interleave).
+Deadlines are absolute, so a late send does not delay the following ones (no
+drift); packets whose deadlines have passed are sent at once, in order.
+
+Sources
+-------
+``sim`` (or ``sim:random``): :func:`~wsnmocap.simulation.simulate_arm` with a
+:class:`~wsnmocap.simulation.RandomMotion`; ``sim:extension`` the paper's arm
+extension, ``sim:elbow`` elbow flexion cycles. The humerus and forearm
+signals go to the nodes on those segments; nodes on other segments take them
+in turn (node ``i`` the ``i mod 2``-th).
+``broad:TRIAL``: a BROAD trial (file or name in the BROAD folder) resampled
+to the body's rate (:func:`~wsnmocap.resample.resample_trial`), the same
+signals for every node.
+``FILE``: a wsnmocap recording (nodes matched by segment, then in turn; a
+sample the recording lost makes its packet absent from the source: it is
+never sent and is counted in ``source_gaps``) or a BROAD-format HDF5 file.
+SI signals are turned into counts with each node's
+:class:`~.wire.SensorConfig` (rounded, clipped to int16; simulator counts are
+used as they are when the scaling matches).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..loss import LossModel, NoLoss, parse_profile
+from .body import BodyConfig
+from .wire import SensorConfig, encode_packet, packets_from_counts
+
+__all__ = [
+    "SOURCE_KINDS",
+    "NodeSignal",
+    "load_source",
+    "parse_loss_options",
+    "NodePlan",
+    "NodeEmulation",
+    "EmulatorResult",
+    "Emulator",
+]
+
+#: What ``--source`` accepts.
+SOURCE_KINDS = ("sim", "sim:random", "sim:extension", "sim:elbow", "broad:TRIAL", "FILE")
+#: Default length of a simulated source, s.
+DEFAULT_SIM_DURATION = 20.0
+# Bytes a corruption may hit: the readings (the header's node byte stays, so the
+# receiver attributes the CRC error to the right node).
+_READINGS_OFFSET = 6
+
+
+@dataclass(frozen=True, eq=False)
+class NodeSignal:
+    """What one virtual node sends: ``counts`` (N, 9) int16 ``[g a m]`` and which samples exist.
+
+    ``present`` (N,) bool is False for samples the source does not have (lost
+    in a replayed recording); a packet with any absent sample is never sent.
+    """
+
+    node_id: int
+    segment: str
+    counts: np.ndarray
+    present: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.counts.shape[0])
+
+
+def _sim_motion(kind: str, duration: float, seed: int):
+    from ..simulation import ArmExtension, ElbowFlexion, RandomMotion
+
+    if kind in ("", "random"):
+        return RandomMotion(seed=seed, length=duration)
+    if kind == "extension":
+        return ArmExtension()
+    if kind == "elbow":
+        return ElbowFlexion()
+    raise ValueError(f"source 'sim:{kind}': unknown motion; expected one of random, extension, elbow")
+
+
+def _counts_for(sensors: SensorConfig, gyr, acc, mag) -> tuple[np.ndarray, np.ndarray]:
+    g, a, m = (np.asarray(x, dtype=np.float64) for x in (gyr, acc, mag))
+    present = np.all(np.isfinite(np.hstack([g, a, m])), axis=1)
+    return sensors.to_counts(g, a, m), present
+
+
+def _assign(body: BodyConfig, signals: dict[str, tuple], what: str) -> dict[int, NodeSignal]:
+    """Node id → its signal: a node on a segment the source has gets that one, the others take them in turn."""
+    names = list(signals)
+    if not names:
+        raise ValueError(f"source {what} has no signals")
+    out = {}
+    for i, n in enumerate(body.nodes):
+        name = n.segment if n.segment in signals else names[i % len(names)]
+        make = signals[name]
+        counts, present = make(n.sensors)
+        out[n.node_id] = NodeSignal(n.node_id, n.segment, counts, present)
+    return out
+
+
+def _is_recording(path: Path) -> bool:
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            fmt = f.attrs.get("format")
+    except OSError:
+        return False
+    if isinstance(fmt, bytes):
+        fmt = fmt.decode("utf-8", "replace")
+    return fmt == "wsnmocap-recording"
+
+
+def _trial_signals(trial, rate: float, duration: float | None):
+    from ..resample import resample_trial
+
+    r = resample_trial(trial, rate) if abs(trial.rate - rate) > 1e-9 else trial
+    n = len(r.gyr) if duration is None else min(len(r.gyr), int(round(duration * rate)))
+    if n < 1:
+        raise ValueError(f"trial {getattr(trial, 'name', '')!r} has no samples at {rate} Hz")
+    mag = r.mag if getattr(r, "mag", None) is not None else np.zeros_like(r.gyr)
+    gyr, acc, mag = r.gyr[:n], r.acc[:n], mag[:n]
+    return {"trial": lambda s: _counts_for(s, gyr, acc, mag)}
+
+
+def load_source(source: str, body: BodyConfig, *, duration: float | None = None, seed: int = 0) -> dict[int, NodeSignal]:
+    """Per node id of ``body``, the counts its virtual node sends (sources: module docstring).
+
+    ``duration`` (s) cuts the source (a simulation is generated that long,
+    default 20 s); ``seed`` seeds the simulation. Raises ``ValueError``
+    naming the source for anything unusable, ``FileNotFoundError`` for a
+    missing file.
+    """
+    if not isinstance(source, str) or not source.strip():
+        raise ValueError(f"source must be one of {', '.join(SOURCE_KINDS)}, got {source!r}")
+    if duration is not None and not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    src = source.strip()
+    rate = body.rate
+    if src == "sim" or src.startswith("sim:"):
+        from ..simulation import PAPER_PLATFORM, simulate_arm
+
+        d = DEFAULT_SIM_DURATION if duration is None else float(duration)
+        motion = _sim_motion(src[4:].strip().lower(), d, seed)
+        rec = simulate_arm(motion, duration=d, rate=rate, seed=seed)
+        paper = SensorConfig.from_sensor_set(PAPER_PLATFORM)
+
+        def sim_signal(seg):
+            node = rec[seg]
+
+            def make(sensors: SensorConfig):
+                if sensors == paper:
+                    # The simulator's register values, exactly.
+                    c = np.hstack([node.gyr_counts, node.acc_counts, node.mag_counts]).astype(np.int16)
+                    return c, np.ones(len(c), bool)
+                return _counts_for(sensors, node.gyr, node.acc, node.mag)
+
+            return make
+
+        return _assign(body, {seg: sim_signal(seg) for seg in rec.nodes}, f"{src!r}")
+    if src.startswith("broad:"):
+        from ..io import load_broad_trial
+
+        name = src[6:].strip()
+        if not name:
+            raise ValueError("source 'broad:' needs a trial name or file, e.g. broad:02_undisturbed_slow_rotation_B")
+        trial = load_broad_trial(name)
+        return _assign(body, _trial_signals(trial, rate, duration), f"{src!r}")
+    path = Path(src)
+    if not path.is_file():
+        raise FileNotFoundError(f"source {src!r}: no such file (sources: {', '.join(SOURCE_KINDS)})")
+    if _is_recording(path):
+        return _assign(body, _recording_signals(path, rate, duration), f"{src!r}")
+    from ..io import load_broad_trial
+
+    try:
+        trial = load_broad_trial(path)
+    except ValueError as exc:
+        raise ValueError(f"source {src!r} is neither a wsnmocap recording nor a BROAD-format trial: {exc}") from None
+    return _assign(body, _trial_signals(trial, rate, duration), f"{src!r}")
+
+
+def _recording_signals(path: Path, rate: float, duration: float | None):
+    from ..io import read_recording
+
+    rec = read_recording(path)
+    out = {}
+    for nid, node in rec.nodes.items():
+        if abs(node.rate - rate) > 1e-9:
+            raise ValueError(f"source {str(path)!r}: node {nid!r} was recorded at {node.rate} Hz, the body runs at {rate} Hz")
+        tl = node.timeline()
+        n = len(tl) if duration is None else min(len(tl), int(round(duration * rate)))
+        mag = tl.mag if tl.mag is not None else np.zeros_like(tl.gyr)
+        g, a, m, ok = tl.gyr[:n], tl.acc[:n], mag[:n], tl.received[:n]
+
+        def make(sensors, g=g, a=a, m=m, ok=ok):
+            counts, present = _counts_for(sensors, np.nan_to_num(g), np.nan_to_num(a), np.nan_to_num(m))
+            return counts, present & ok
+
+        out[node.segment or nid] = make
+    return out
+
+
+def parse_loss_options(options, body: BodyConfig) -> dict[int, LossModel]:
+    """Loss model per node id from ``--loss`` texts: ``PROFILE`` (every node) or ``NODE=PROFILE``.
+
+    ``NODE`` is a segment name or node id of ``body``; a later option for the
+    same node wins, node-specific options win over a global one. Nodes no
+    option names get no loss. Raises ``ValueError`` naming the bad option.
+    """
+    seg_to_id = {n.segment: n.node_id for n in body.nodes}
+    ids = {n.node_id for n in body.nodes}
+    default: LossModel = NoLoss()
+    per_node: dict[int, LossModel] = {}
+    for text in options or ():
+        if not isinstance(text, str):
+            raise ValueError(f"loss option must be text, got {text!r}")
+        head, sep, rest = text.partition("=")
+        key = head.strip()
+        target = None
+        if sep and ":" not in key:
+            if key in seg_to_id:
+                target = seg_to_id[key]
+            elif key.isdigit() and int(key) in ids:
+                target = int(key)
+            elif key.lower() not in ("bernoulli", "ge", "burst", "lognormal", "trace", "none"):
+                raise ValueError(f"loss option {text!r}: {key!r} is no segment or node id of the body "
+                                 f"(segments: {', '.join(seg_to_id)})")
+        try:
+            model = parse_profile(rest if target is not None else text)
+        except ValueError as exc:
+            raise ValueError(f"loss option {text!r}: {exc}") from None
+        if target is None:
+            default = model
+        else:
+            per_node[target] = model
+    return {n.node_id: per_node.get(n.node_id, default) for n in body.nodes}
+
+
+@dataclass(frozen=True, eq=False)
+class NodePlan:
+    """What one virtual node will do, decided before the first send.
+
+    ``packets`` the encoded packets in order; ``exists`` False where the
+    source lacks a sample of the packet; ``dropped`` True where the loss model
+    drops it; ``corrupt`` and ``duplicate`` where it is sent corrupted or twice.
+    """
+
+    node_id: int
+    segment: str
+    packets: list
+    exists: np.ndarray
+    dropped: np.ndarray
+    corrupt: np.ndarray
+    duplicate: np.ndarray
+    corrupt_bytes: np.ndarray = field(repr=False)
+    model: LossModel = field(default_factory=NoLoss)
+
+    def __len__(self) -> int:
+        return len(self.packets)
+
+
+@dataclass
+class NodeEmulation:
+    """Counts of one virtual node after a run.
+
+    packets
+        Packet slots whose deadline came (the rest were not reached).
+    sent
+        Datagrams sent (corrupted ones and duplicates included).
+    dropped
+        Slots the loss model dropped (not sent).
+    corrupted, duplicates
+        Slots sent corrupted (the receiver sees a CRC error); extra copies sent.
+    source_gaps
+        Slots not sent because the source lacks a sample of them.
+    delivered
+        Slots sent intact.
+    lost_between
+        Slots not delivered intact between the first and the last delivered
+        one: what the receiver can know of, its ``lost`` count.
+    """
+
+    node_id: int
+    segment: str
+    profile: str
+    packets: int = 0
+    sent: int = 0
+    dropped: int = 0
+    corrupted: int = 0
+    duplicates: int = 0
+    source_gaps: int = 0
+    delivered: int = 0
+    lost_between: int = 0
+
+    @property
+    def loss_rate(self) -> float:
+        """Dropped slots / slots reached (the loss model's realised rate)."""
+        return self.dropped / self.packets if self.packets else math.nan
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("node_id", "segment", "profile", "packets", "sent", "dropped", "corrupted",
+                                              "duplicates", "source_gaps", "delivered", "lost_between")}
+
+
+@dataclass
+class EmulatorResult:
+    """What an :class:`Emulator` run did: per node id a :class:`NodeEmulation`, and timing.
+
+    ``late_max`` is the largest delay (s, wall clock) of a send behind its
+    deadline; ``elapsed`` the wall time of the run; ``stopped`` True when
+    stopped before the end of the source.
+    """
+
+    nodes: dict[int, NodeEmulation]
+    elapsed: float = 0.0
+    late_max: float = 0.0
+    speed: float = 1.0
+    stopped: bool = False
+
+    @property
+    def sent(self) -> int:
+        return sum(n.sent for n in self.nodes.values())
+
+    @property
+    def dropped(self) -> dict[int, int]:
+        """Node id → packets the loss model dropped."""
+        return {nid: n.dropped for nid, n in self.nodes.items()}
+
+    def as_dict(self) -> dict:
+        return {"nodes": {str(k): v.as_dict() for k, v in self.nodes.items()}, "sent": self.sent,
+                "elapsed_s": self.elapsed, "late_max_s": self.late_max, "speed": self.speed, "stopped": self.stopped}
+
+
+def _probability(v, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
+        raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
+    return float(v)
+
+
+class Emulator:
+    """Virtual nodes of ``body`` sending ``signals`` (from :func:`load_source`) as packets, paced in real time.
+
+    Parameters
+    ----------
+    body : BodyConfig
+        Rate, samples per packet and the nodes (ids, segments).
+    signals : dict
+        Node id → :class:`NodeSignal` (every node of the body that should send).
+    loss : LossModel, str or dict
+        One model or profile for every node, or node id → model/profile
+        (:func:`parse_loss_options` builds that from ``--loss`` options).
+    seed : int
+        Seeds every random draw (per node: loss, duplicates, corruption).
+    speed : float
+        1.0 is real time; 10 sends ten times faster (the receiver's
+        real-time checks, e.g. ``jump_tolerance``, then see sample time run
+        faster than wall time after a loss burst).
+    duplicate, corrupt : float
+        Probability that a packet sent is also sent a second time, or that a
+        packet is sent with one reading byte flipped.
+    seq0 : int
+        First sequence number of every node (to exercise the 65535 → 0 wrap).
+    """
+
+    def __init__(
+        self,
+        body: BodyConfig,
+        signals: Mapping[int, NodeSignal],
+        *,
+        loss: LossModel | str | Mapping = "none",
+        seed: int = 0,
+        speed: float = 1.0,
+        duplicate: float = 0.0,
+        corrupt: float = 0.0,
+        seq0: int = 0,
+    ):
+        if not isinstance(body, BodyConfig):
+            raise ValueError(f"body must be a BodyConfig, got {type(body).__name__}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be a positive number (1.0 = real time), got {speed!r}")
+        if isinstance(seq0, bool) or not isinstance(seq0, (int, np.integer)) or not 0 <= seq0 <= 0xFFFF:
+            raise ValueError(f"seq0 must be an integer in [0, 65535], got {seq0!r}")
+        self.body = body
+        self.seed = int(seed)
+        self.speed = float(speed)
+        self.duplicate = _probability(duplicate, "duplicate")
+        self.corrupt = _probability(corrupt, "corrupt")
+        self.seq0 = int(seq0)
+        if not signals:
+            raise ValueError("signals must name at least one node")
+        for nid, sig in signals.items():
+            if body.node(nid) is None:
+                raise ValueError(f"signals: node {nid!r} is not in the body (node ids: {[n.node_id for n in body.nodes]})")
+            if not isinstance(sig, NodeSignal):
+                raise ValueError(f"signals[{nid}] must be a NodeSignal, got {type(sig).__name__}")
+        if isinstance(loss, Mapping):
+            models = {nid: parse_profile(loss.get(nid, "none")) for nid in signals}
+        else:
+            m = parse_profile(loss)
+            models = {nid: m for nid in signals}
+        self.period = body.samples_per_packet / body.rate
+        self.plans = [self._plan(signals[nid], models[nid]) for nid in signals]
+
+    def _plan(self, sig: NodeSignal, model: LossModel) -> NodePlan:
+        P = self.body.samples_per_packet
+        pks = packets_from_counts(sig.node_id, sig.counts, P, seq0=self.seq0)
+        n = len(pks)
+        exists = sig.present[: n * P].reshape(n, P).all(axis=1) if n else np.zeros(0, bool)
+        ss = np.random.SeedSequence([self.seed, sig.node_id])
+        loss_seed, dup_seed, cor_seed = ss.spawn(3)
+        dropped = model.sample(n, np.random.default_rng(loss_seed), samples_per_packet=P)
+        dropped = ~np.asarray(dropped, bool)
+        rng_d = np.random.default_rng(dup_seed)
+        duplicate = rng_d.random(n) < self.duplicate
+        rng_c = np.random.default_rng(cor_seed)
+        corrupt = rng_c.random(n) < self.corrupt
+        size = 8 + 18 * P
+        pos = rng_c.integers(_READINGS_OFFSET, size - 2, n) if n else np.zeros(0, np.int64)
+        bit = rng_c.integers(0, 8, n) if n else np.zeros(0, np.int64)
+        return NodePlan(sig.node_id, sig.segment, [encode_packet(p) for p in pks], exists, dropped,
+                        corrupt & ~dropped & exists, duplicate & ~dropped & exists & ~corrupt,
+                        np.stack([pos, bit], axis=1) if n else np.zeros((0, 2), np.int64), model)
+
+    @property
+    def n_packets(self) -> int:
+        return max((len(p) for p in self.plans), default=0)
+
+    @property
+    def duration(self) -> float:
+        """Wall-clock length of a full run, s."""
+        return self.n_packets * self.period / self.speed
+
+    def schedule(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(offset_s, plan_index, packet_index)`` of every slot, by deadline (wall-clock offsets from start)."""
+        n_nodes = len(self.plans)
+        offs, who, which = [], [], []
+        for i, plan in enumerate(self.plans):
+            k = np.arange(len(plan))
+            offs.append((i * self.period / n_nodes + (k + 1) * self.period) / self.speed)
+            who.append(np.full(len(plan), i))
+            which.append(k)
+        off = np.concatenate(offs) if offs else np.zeros(0)
+        order = np.argsort(off, kind="stable")
+        return off[order], np.concatenate(who)[order], np.concatenate(which)[order]
+
+    def run(
+        self,
+        send: Callable[[bytes], None],
+        *,
+        stop: threading.Event | None = None,
+        duration: float | None = None,
+        start: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        on_send: Callable[[int, int, float], None] | None = None,
+    ) -> EmulatorResult:
+        """Send every planned packet at its deadline through ``send(bytes)``; return the counts.
+
+        Stops early when ``stop`` is set; ``duration`` (s of *source* time,
+        i.e. sample time) sends only the packets whose samples lie in each
+        node's first ``duration`` s.
+        ``start`` is the wall-clock time (``clock``) of slot 0's period start
+        (default: now). ``on_send(node_id, packet_index, deadline)`` is called
+        after each intact packet is sent (benchmarks use it).
+        A ``send`` that raises ``OSError`` (e.g. nobody listening on a
+        connected socket) counts the datagram as not sent and goes on.
+        """
+        off, who, which = self.schedule()
+        if duration is not None:
+            if not (isinstance(duration, (int, float)) and duration > 0):
+                raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+            # Whole packets within the first ``duration`` s of every node's samples.
+            keep = (which + 1) * self.period <= duration + 1e-9
+            off, who, which = off[keep], who[keep], which[keep]
+        t0 = clock() if start is None else float(start)
+        counts = {p.node_id: NodeEmulation(p.node_id, p.segment, p.model.to_string()) for p in self.plans}
+        reached = [0] * len(self.plans)
+        late_max = 0.0
+        stopped = False
+        i, n = 0, len(off)
+        plans = self.plans
+        while i < n:
+            if stop is not None and stop.is_set():
+                stopped = True
+                break
+            now = clock()
+            wait = t0 + off[i] - now
+            if wait > 0:
+                # Short sleeps keep a stop request responsive.
+                sleep(min(wait, 0.05))
+                continue
+            # Everything due now goes out in order.
+            while i < n and t0 + off[i] <= now:
+                late_max = max(late_max, now - (t0 + off[i]))
+                plan = plans[who[i]]
+                k = int(which[i])
+                c = counts[plan.node_id]
+                c.packets += 1
+                reached[who[i]] = k + 1
+                if not plan.exists[k]:
+                    c.source_gaps += 1
+                elif plan.dropped[k]:
+                    c.dropped += 1
+                elif plan.corrupt[k]:
+                    b = bytearray(plan.packets[k])
+                    pos, bit = plan.corrupt_bytes[k]
+                    b[int(pos)] ^= 1 << int(bit)
+                    if self._send(send, bytes(b)):
+                        c.sent += 1
+                    c.corrupted += 1
+                else:
+                    data = plan.packets[k]
+                    if self._send(send, data):
+                        c.sent += 1
+                    if on_send is not None:
+                        on_send(plan.node_id, k, t0 + off[i])
+                    if plan.duplicate[k]:
+                        if self._send(send, data):
+                            c.sent += 1
+                        c.duplicates += 1
+                i += 1
+        for j, plan in enumerate(plans):
+            c = counts[plan.node_id]
+            m = reached[j]
+            ok = plan.exists[:m] & ~plan.dropped[:m] & ~plan.corrupt[:m]
+            c.delivered = int(ok.sum())
+            idx = np.flatnonzero(ok)
+            c.lost_between = int((idx[-1] - idx[0] + 1) - len(idx)) if len(idx) else 0
+        return EmulatorResult(counts, clock() - t0, late_max, self.speed, stopped)
+
+    @staticmethod
+    def _send(send, data: bytes) -> bool:
+        try:
+            send(data)
+        except OSError:
+            return False
+        return True

@@ -1,0 +1,616 @@
+"""The serve loop: transports → receiver → outputs, recorder and live status, with a clean shutdown.
+
+:class:`Session` wires the existing pieces on one asyncio event loop:
+
+* UDP endpoints (:func:`~.transports.open_udp_receiver`) and serial readers
+  (:class:`~.transports.SerialReader`, in their own threads) put datagrams in
+  one :class:`~.transports.DatagramQueue`;
+* :func:`~.receiver.consume` feeds the :class:`~.receiver.Receiver` from it
+  and polls it (reorder timeouts during silence);
+* the receiver's listeners: a :class:`~wsnmocap.outputs.SinkListener` over a
+  :class:`~wsnmocap.outputs.FanOut` of the chosen outputs (LSL, OSC,
+  WebSocket), a :class:`~.recorder.Recorder`, the
+  :class:`~.status.StatusBoard`, and any extra listener given;
+* a ticker (every ``status_interval``, 0.25 s) that refreshes the status,
+  flushes the recorder once a second (quiet periods included) and ends the
+  session after ``duration``.
+
+Stopping (:meth:`Session.request_stop`, thread-safe; SIGINT/SIGTERM when the
+loop runs in the main thread; or ``duration``): the transports are closed, the
+datagrams already queued are processed, the receiver is flushed (held
+packets released, the missing ones declared lost), the recording gets the
+final statistics and is closed, the outputs are closed. Every step runs even
+if an earlier one failed.
+
+Listening sockets bind 127.0.0.1 unless another ``host`` is given
+explicitly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import math
+import signal
+import socket
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .body import BodyConfig, BodyConfigError, EstimatorConfig, arm_body, body_from_dict
+from .receiver import Receiver, consume
+from .recorder import Recorder
+from .status import StatusBoard
+from .transports import DatagramQueue, SerialReader, open_serial, open_udp_receiver
+
+__all__ = ["OUTPUT_KEYS", "ServeConfig", "SessionResult", "Session", "load_serve_file", "warm_up", "run_session", "with_strategy"]
+
+log = logging.getLogger(__name__)
+
+#: Keys of the optional ``[outputs]`` table of a serve configuration file (see :func:`load_serve_file`).
+OUTPUT_KEYS = ("udp", "host", "serial", "framing", "baudrate", "lsl", "osc", "ws", "record")
+
+
+def _parse_host_port(text: str, what: str) -> tuple[str, int]:
+    host, sep, port = str(text).rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{what} must be HOST:PORT with a port in 1..65535, got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+def _port(v, what: str, allow_zero: bool = True) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (0 if allow_zero else 1) <= v <= 65535:
+        raise ValueError(f"{what} must be a port number in {'0' if allow_zero else '1'}..65535, got {v!r}")
+    return int(v)
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """Everything a serve session needs.
+
+    body
+        The body configuration (nodes, joints, estimators, receiver settings).
+    udp_ports
+        UDP ports to listen on (0: any free port; read :attr:`Session.udp_addresses`).
+    host
+        Address the UDP and WebSocket servers bind (127.0.0.1 by default: this
+        machine only).
+    serial, framing, baudrate
+        Serial ports or pyserial URLs to read COBS/SLIP-framed packets from.
+    lsl
+        LSL stream name prefix (``<name>-segments``, ``<name>-joints``), or None.
+    osc
+        ``(host, port)`` to send OSC bundles to, or None.
+    ws
+        WebSocket port (0: any free one), or None.
+    record, overwrite
+        Recording file (HDF5) to write, and whether to replace an existing one.
+    duration
+        Seconds after which the session ends by itself (None: until stopped).
+    status, status_interval
+        Show the live status table; its refresh period (s).
+    flush_interval
+        The recorder writes at least this often (s).
+    poll_interval
+        Longest wait of the receive loop between polls (s).
+    queue_size
+        Datagrams that may wait for the receiver before the oldest are dropped.
+    receive_buffer
+        Socket receive buffer asked for on each UDP endpoint (bytes; the
+        kernel caps it at ``net.core.rmem_max``), so a burst or a short stall
+        of the loop does not overflow the default ~200 kB (about 200
+        datagrams); None keeps the system default.
+    progress
+        Print one progress line a second to stderr (for non-interactive runs).
+    metadata
+        Extra metadata for the recording.
+    """
+
+    body: BodyConfig = field(default_factory=arm_body)
+    udp_ports: tuple[int, ...] = (5005,)
+    host: str = "127.0.0.1"
+    serial: tuple[str, ...] = ()
+    framing: str = "cobs"
+    baudrate: int = 115200
+    lsl: str | None = None
+    osc: tuple[str, int] | None = None
+    ws: int | None = None
+    record: Path | None = None
+    overwrite: bool = False
+    duration: float | None = None
+    status: bool = True
+    status_interval: float = 0.25
+    flush_interval: float = 1.0
+    poll_interval: float = 0.05
+    queue_size: int = 65536
+    receive_buffer: int | None = 4 << 20
+    progress: bool = False
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.body, BodyConfig):
+            raise ValueError(f"body must be a BodyConfig, got {type(self.body).__name__}")
+        object.__setattr__(self, "udp_ports", tuple(_port(p, "udp port") for p in self.udp_ports))
+        object.__setattr__(self, "serial", tuple(str(s) for s in self.serial))
+        if not self.udp_ports and not self.serial:
+            raise ValueError("a session needs an input: at least one UDP port or serial port")
+        if not isinstance(self.host, str) or not self.host:
+            raise ValueError(f"host must be an address to bind, got {self.host!r}")
+        if self.lsl is not None and (not isinstance(self.lsl, str) or not self.lsl.strip()):
+            raise ValueError(f"lsl must be a stream name, got {self.lsl!r}")
+        if self.osc is not None:
+            osc = _parse_host_port(self.osc, "osc") if isinstance(self.osc, str) else tuple(self.osc)
+            if len(osc) != 2 or not isinstance(osc[0], str):
+                raise ValueError(f"osc must be (host, port), got {self.osc!r}")
+            object.__setattr__(self, "osc", (osc[0], _port(osc[1], "osc port", allow_zero=False)))
+        if self.ws is not None:
+            object.__setattr__(self, "ws", _port(self.ws, "ws port"))
+        if self.record is not None:
+            object.__setattr__(self, "record", Path(self.record))
+        for name in ("status_interval", "flush_interval", "poll_interval"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+        if self.duration is not None and not (isinstance(self.duration, (int, float)) and self.duration > 0):
+            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
+        if isinstance(self.queue_size, bool) or not isinstance(self.queue_size, int) or self.queue_size < 1:
+            raise ValueError(f"queue_size must be a positive integer, got {self.queue_size!r}")
+        rb = self.receive_buffer
+        if rb is not None and (isinstance(rb, bool) or not isinstance(rb, int) or rb < 1):
+            raise ValueError(f"receive_buffer must be a positive number of bytes or None, got {rb!r}")
+
+
+def load_serve_file(path) -> tuple[BodyConfig, dict]:
+    """Read a body configuration TOML file that may carry an ``[outputs]`` table.
+
+    ``[outputs]`` keys (all optional): ``udp`` (port or list of ports),
+    ``host``, ``serial`` (URL or list), ``framing``, ``baudrate``, ``lsl``
+    (stream name, or true for "wsnmocap"), ``osc`` ("HOST:PORT"), ``ws``
+    (port), ``record`` (file). Returns the body and the outputs as
+    :class:`ServeConfig` keyword arguments (command-line flags override them).
+    Raises :class:`~.body.BodyConfigError` naming the file and key.
+    """
+    p = Path(path)
+    try:
+        d = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BodyConfigError(f"{p}: cannot read body configuration: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise BodyConfigError(f"{p}: invalid TOML: {exc}") from None
+    out = d.pop("outputs", {})
+    if not isinstance(out, dict):
+        raise BodyConfigError(f"{p}: outputs: must be a table")
+    for k in out:
+        if k not in OUTPUT_KEYS:
+            raise BodyConfigError(f"{p}: outputs.{k}: unknown key; expected one of {', '.join(OUTPUT_KEYS)}")
+    body = body_from_dict(d, str(p))
+    kw: dict = {}
+    try:
+        if "udp" in out:
+            ports = out["udp"] if isinstance(out["udp"], list) else [out["udp"]]
+            kw["udp_ports"] = tuple(_port(v, "udp") for v in ports)
+        if "host" in out:
+            kw["host"] = str(out["host"])
+        if "serial" in out:
+            kw["serial"] = tuple(out["serial"] if isinstance(out["serial"], list) else [out["serial"]])
+        for k in ("framing", "baudrate"):
+            if k in out:
+                kw[k] = out[k]
+        if "lsl" in out:
+            v = out["lsl"]
+            kw["lsl"] = ("wsnmocap" if v is True else None) if isinstance(v, bool) else str(v)
+        if "osc" in out:
+            kw["osc"] = _parse_host_port(out["osc"], "osc")
+        if "ws" in out:
+            kw["ws"] = _port(out["ws"], "ws")
+        if "record" in out:
+            kw["record"] = Path(out["record"])
+    except ValueError as exc:
+        raise BodyConfigError(f"{p}: outputs: {exc}") from None
+    return body, kw
+
+
+def warm_up(body: BodyConfig) -> float:
+    """Run each distinct estimator recipe of ``body`` once on a synthetic packet (numba compile / cache load).
+
+    Without it the first packet of a session can take a second, during which
+    datagrams pile up. Returns the seconds it took.
+    """
+    t0 = time.perf_counter()
+    seen: list[EstimatorConfig] = []
+    P = body.samples_per_packet
+    gyr = np.full((P, 3), 0.01)
+    acc = np.tile([0.3, 0.2, 9.7], (P, 1))
+    mag = np.tile([20.0, 1.0, -40.0], (P, 1))
+    for n in body.nodes:
+        if any(n.estimator == e for e in seen):
+            continue
+        seen.append(n.estimator)
+        est = n.estimator.build()
+        try:
+            est.push_packet(gyr, acc, mag, dt=body.dt)
+            est.push_packet(gyr, acc, mag, dt=body.dt, lost_before=P)
+        except Exception:
+            log.exception("warm-up of estimator %r failed", n.estimator)
+    from .. import joints as jt
+
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (P, 1))
+    jt.pitch(q)
+    jt.relative_rotation_angle(q, q)
+    return time.perf_counter() - t0
+
+
+@dataclass
+class SessionResult:
+    """What a finished session reports.
+
+    ``statistics`` is :meth:`Receiver.statistics` after the final flush;
+    ``queue_dropped`` datagrams dropped because the receiver fell
+    ``queue_size`` behind; ``outputs`` per sink label its counters;
+    ``recording`` the file written (or None) and ``recorded_datagrams`` its
+    datagram rows; ``errors`` what went wrong (empty when clean); ``started``
+    False when the session could not open its inputs and outputs.
+    """
+
+    statistics: dict
+    elapsed: float
+    queue_dropped: int = 0
+    outputs: dict = field(default_factory=dict)
+    recording: Path | None = None
+    recorded_datagrams: int = 0
+    udp_addresses: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+    started: bool = True
+
+    def as_dict(self) -> dict:
+        return {
+            "started": self.started,
+            "statistics": self.statistics, "elapsed_s": self.elapsed, "queue_dropped": self.queue_dropped,
+            "outputs": self.outputs, "recording": str(self.recording) if self.recording else None,
+            "recorded_datagrams": self.recorded_datagrams,
+            "udp_addresses": [f"{h}:{p}" for h, p in self.udp_addresses], "errors": self.errors,
+        }
+
+
+class Session:
+    """One serve session (see the module docstring). Build, then ``await run()`` (or :func:`run_session`).
+
+    ``listeners`` are added to the receiver after the built-in ones.
+    ``console`` (a :class:`rich.console.Console`) shows the live status
+    (default: a console on stderr). ``install_signals`` makes SIGINT and
+    SIGTERM request a clean stop when the loop runs in the main thread.
+
+    ``ready`` (a :class:`threading.Event`) is set once every input and output
+    is open; then :attr:`udp_addresses`, :attr:`receiver`, :attr:`sinks` and
+    :attr:`recorder` are in place.
+    """
+
+    def __init__(self, config: ServeConfig, *, listeners: Iterable = (), console=None, install_signals: bool = True):
+        if not isinstance(config, ServeConfig):
+            raise ValueError(f"config must be a ServeConfig, got {type(config).__name__}")
+        self.config = config
+        self.extra_listeners = list(listeners)
+        self.console = console
+        self.install_signals = install_signals
+        self.ready = threading.Event()
+        self.finished = threading.Event()
+        self.udp_addresses: list[tuple[str, int]] = []
+        #: Effective receive buffer of each UDP endpoint (bytes, as the kernel reports it).
+        self.receive_buffers: list[int] = []
+        self.receiver: Receiver | None = None
+        self.recorder: Recorder | None = None
+        self.outputs = None
+        self.sinks: dict = {}
+        self.board: StatusBoard | None = None
+        self.queue: DatagramQueue | None = None
+        self.warm_up_seconds = 0.0
+        self.started = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._stop_requested = False
+        self._udp: list = []
+        self._serial: list[SerialReader] = []
+        self._t_start = 0.0
+
+    # -- control -------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Ask the session to end cleanly; safe from any thread and from signal handlers."""
+        self._stop_requested = True
+        loop, ev = self._loop, self._stop
+        if loop is None or ev is None:
+            return
+        try:
+            if threading.current_thread() is threading.main_thread() and _running_loop() is loop:
+                ev.set()
+            else:
+                loop.call_soon_threadsafe(ev.set)
+        except RuntimeError:
+            pass  # the loop already closed: the session is over
+
+    # -- wiring ----------------------------------------------------------------
+    def _build_sinks(self) -> list:
+        from ..outputs import LslSink, OscSink, WebSocketSink
+
+        c = self.config
+        sinks = []
+        if c.lsl is not None:
+            # One frame per sample row of each segment: the stream's real rate is a multiple of the body's.
+            self.sinks["lsl"] = LslSink(c.lsl, nominal_rate=0.0)
+        if c.osc is not None:
+            self.sinks["osc"] = OscSink(c.osc[0], c.osc[1])
+        if c.ws is not None:
+            self.sinks["ws"] = WebSocketSink(c.host, c.ws)
+        sinks = list(self.sinks.values())
+        return sinks
+
+    def _open_outputs(self) -> list:
+        from ..outputs import FanOut, SinkListener
+
+        sinks = self._build_sinks()
+        if not sinks:
+            return []
+        body = self.config.body
+        self.outputs = FanOut(sinks)
+        self.outputs.open(list(body.segments), [j.name for j in body.joints])
+        for s, reason in self.outputs.disabled_sinks:
+            log.error("output %s could not be opened: %s", s.label, reason)
+        # time.monotonic and pylsl.local_clock read the same clock on Linux; elsewhere measure the offset.
+        offset = 0.0
+        if "lsl" in self.sinks and not sys.platform.startswith("linux"):
+            import pylsl
+
+            offset = pylsl.local_clock() - time.monotonic()
+        return [SinkListener(self.outputs, clock_offset=offset)]
+
+    def _info(self) -> dict:
+        out = {}
+        if self.queue is not None and self.queue.dropped:
+            out["queue dropped"] = str(self.queue.dropped)
+        if self.outputs is not None:
+            active = {id(s) for s in self.outputs.active_sinks}
+            parts = []
+            for name, s in self.sinks.items():
+                state = f"{s.frames_sent}" if id(s) in active else "off"
+                if name == "ws" and id(s) in active:
+                    state += f" ({s.clients} clients)"
+                parts.append(f"{name} {state}")
+            out["outputs"] = ", ".join(parts)
+        if self.recorder is not None:
+            out["recording"] = f"{self.recorder.path.name} ({self.recorder.flushed_datagrams} flushed)"
+        return out
+
+    async def _open_inputs(self, loop) -> None:
+        c = self.config
+        for port in c.udp_ports:
+            udp = await open_udp_receiver(self.queue.put, c.host, port)
+            self._udp.append(udp)
+            self.udp_addresses.append(tuple(udp.address))
+            sock = udp.transport.get_extra_info("socket")
+            if c.receive_buffer is not None and sock is not None:
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, c.receive_buffer)
+                except OSError as exc:
+                    log.warning("cannot set the UDP receive buffer to %d bytes: %s", c.receive_buffer, exc)
+            if sock is not None:
+                self.receive_buffers.append(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+        for url in c.serial:
+            port = open_serial(url, c.baudrate)
+            self._serial.append(SerialReader(port, self.queue.put_threadsafe, framing=c.framing, name=url).start())
+
+    def _install_signal_handlers(self, loop) -> list:
+        if not self.install_signals or threading.current_thread() is not threading.main_thread():
+            return []
+        installed = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.request_stop)
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+        return installed
+
+    # -- the loop ----------------------------------------------------------------
+    async def run(self) -> SessionResult:
+        """Run until stopped; return the final :class:`SessionResult`."""
+        c = self.config
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        self._stop = asyncio.Event()
+        if self._stop_requested:
+            self._stop.set()
+        errors: list[str] = []
+        installed: list = []
+        live = None
+        consume_stop = asyncio.Event()
+        consumer = None
+        try:
+            self.warm_up_seconds = warm_up(c.body)
+            self.receiver = rx = Receiver(c.body)
+            # Inputs first (a port in use fails before any file or output is created); what arrives
+            # meanwhile waits in the queue until the receive loop starts.
+            self.queue = DatagramQueue(c.queue_size, loop=loop)
+            await self._open_inputs(loop)
+            listeners = self._open_outputs()
+            if c.record is not None:
+                self.recorder = Recorder(
+                    c.record, c.body, metadata={"source": "wsnmocap serve", **c.metadata},
+                    flush_interval=c.flush_interval, auto_flush_after=2 * c.flush_interval,
+                    overwrite=c.overwrite, statistics=rx.statistics,
+                )
+                listeners.append(self.recorder)
+            if c.status:
+                self.board = StatusBoard(rx, info=self._info)
+                listeners.append(self.board)
+            for lis in listeners + self.extra_listeners:
+                rx.add_listener(lis)
+            installed = self._install_signal_handlers(loop)
+            if self.board is not None:
+                from rich.console import Console
+                from rich.live import Live
+
+                console = self.console or Console(stderr=True)
+                live = Live(self.board.render(), console=console, auto_refresh=False, transient=False)
+                live.start()
+            self._t_start = time.monotonic()
+            self.started = True
+            self.ready.set()
+            consumer = asyncio.ensure_future(consume(self.queue, rx, poll_interval=c.poll_interval, stop=consume_stop))
+            await self._tick(consumer, live)
+        except (OSError, ValueError) as exc:
+            # Expected failures (port in use, file exists, serial port missing): the message says it all.
+            errors.append(f"session failed: {exc}")
+            log.debug("serve session failed: %s", exc)  # reported in SessionResult.errors
+        except Exception as exc:
+            errors.append(f"session failed: {exc!r}")
+            log.exception("serve session failed")
+        finally:
+            self.ready.set()
+            await self._shutdown(consumer, consume_stop, live, installed, errors)
+        return self._result(errors)
+
+    async def _tick(self, consumer, live) -> None:
+        c = self.config
+        last_progress = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                await asyncio.wait_for(self._stop.wait(), c.status_interval)
+            except asyncio.TimeoutError:
+                pass
+            if consumer.done():
+                consumer.result()  # raises what ended the receive loop
+                return
+            now = time.monotonic()
+            if c.duration is not None and now - self._t_start >= c.duration:
+                self._stop.set()
+            rec = self.recorder
+            if rec is not None:
+                try:
+                    rec.maybe_flush(slack=c.status_interval / 2)
+                except Exception:
+                    log.exception("recording flush failed")
+            for r in self._serial:
+                if r.error is not None and not getattr(r, "_reported", False):
+                    log.error("serial input %s stopped: %s", r.source, r.error)
+                    r._reported = True
+            if live is not None:
+                try:
+                    live.update(self.board.render(), refresh=True)
+                except Exception:
+                    log.exception("status refresh failed")
+            if c.progress and now - last_progress >= 1.0:
+                last_progress = now
+                s = self.receiver.stats
+                flushed = f" flushed={self.recorder.flushed_datagrams}" if rec is not None else ""
+                print(f"serve: t={now - self._t_start:.1f}s datagrams={s.datagrams} updates={s.segment_updates}{flushed}",
+                      file=sys.stderr, flush=True)
+
+    async def _shutdown(self, consumer, consume_stop, live, installed, errors) -> None:
+        loop = self._loop
+        for sig in installed:
+            try:
+                loop.remove_signal_handler(sig)
+            except Exception:
+                pass
+        for udp in self._udp:
+            try:
+                udp.close()
+            except Exception as exc:
+                errors.append(f"closing UDP: {exc!r}")
+        for r in self._serial:
+            try:
+                r.stop()
+                r.port.close()
+            except Exception as exc:
+                errors.append(f"closing serial {r.source}: {exc!r}")
+        rx = self.receiver
+        if consumer is not None:
+            # Let the receive loop take what is already queued, then stop it (it flushes the receiver).
+            deadline = time.monotonic() + 2.0
+            while not consumer.done() and self.queue.qsize() and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            consume_stop.set()
+            try:
+                await asyncio.wait_for(consumer, 5.0)
+            except Exception as exc:
+                errors.append(f"receive loop: {exc!r}")
+        if rx is not None:
+            try:
+                while self.queue is not None and (d := self.queue.get_nowait()) is not None:
+                    rx.feed_datagram(d)
+                rx.flush()
+            except Exception as exc:
+                errors.append(f"final flush: {exc!r}")
+        if live is not None:
+            try:
+                live.update(self.board.render(), refresh=True)
+                live.stop()
+            except Exception as exc:
+                errors.append(f"status: {exc!r}")
+        if self.recorder is not None:
+            try:
+                self.recorder.close(rx.statistics() if rx is not None else None)
+            except Exception as exc:
+                errors.append(f"closing the recording: {exc!r}")
+                log.exception("closing the recording failed")
+        if self.outputs is not None:
+            try:
+                self.outputs.close()
+            except Exception as exc:
+                errors.append(f"closing outputs: {exc!r}")
+        self.finished.set()
+
+    def _result(self, errors) -> SessionResult:
+        rx = self.receiver
+        outputs = {}
+        if self.outputs is not None:
+            disabled = {id(s): r for s, r in self.outputs.disabled_sinks}
+            for name, s in self.sinks.items():
+                outputs[name] = {"label": s.label, "frames_sent": s.frames_sent, "errors": s.errors,
+                                 "disabled": disabled.get(id(s))}
+        rec = self.recorder
+        return SessionResult(
+            statistics=rx.statistics() if rx is not None else {},
+            elapsed=time.monotonic() - self._t_start if self._t_start else 0.0,
+            queue_dropped=self.queue.dropped if self.queue is not None else 0,
+            outputs=outputs,
+            recording=rec.path if rec is not None else None,
+            recorded_datagrams=rec.flushed_datagrams if rec is not None else 0,
+            udp_addresses=list(self.udp_addresses),
+            errors=list(errors),
+            started=self.started,
+        )
+
+
+def _running_loop():
+    try:
+        return asyncio.get_running_loop()
+    except RuntimeError:
+        return None
+
+
+def run_session(config: ServeConfig, **kwargs) -> SessionResult:
+    """Run a :class:`Session` to its end on a new event loop (blocking); keyword arguments go to :class:`Session`."""
+    return asyncio.run(Session(config, **kwargs).run())
+
+
+def with_strategy(body: BodyConfig, strategy: str | None = None, filter: str | None = None) -> BodyConfig:
+    """``body`` with every node's estimator strategy (and/or filter) replaced."""
+    if strategy is None and filter is None:
+        return body
+    nodes = []
+    for n in body.nodes:
+        changes = {}
+        if strategy is not None:
+            changes["strategy"] = strategy
+        if filter is not None and filter != n.estimator.filter:
+            changes["filter"] = filter
+            changes["filter_options"] = {}
+        nodes.append(dataclasses.replace(n, estimator=dataclasses.replace(n.estimator, **changes)))
+    return dataclasses.replace(body, nodes=tuple(nodes))

@@ -1,0 +1,326 @@
+"""Recorder: every datagram and estimate written, flushed on schedule, statistics, and offline re-evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from wsnmocap.hybrid import RecoverySettings
+from wsnmocap.io import read_recording, recording_to_node_data
+from wsnmocap.loss import inject
+from wsnmocap.simulation import RandomMotion, simulate_arm
+from wsnmocap.streaming import (
+    EstimatorConfig,
+    NodeConfig,
+    Packet,
+    Receiver,
+    ReceiverSettings,
+    SensorConfig,
+    UpdateCollector,
+    VirtualClock,
+    arm_body,
+    body_from_dict,
+    encode_packet,
+    load_body,
+    packets_from_counts,
+)
+from wsnmocap.streaming.recorder import (
+    DATAGRAM_BYTES,
+    Recorder,
+    _fit_statistics,
+    body_from_recording,
+    body_to_dict,
+    read_datagrams,
+    reevaluate,
+)
+
+RATE, P = 50.0, 6
+PERIOD = P / RATE
+DOCS = __import__("pathlib").Path(__file__).resolve().parents[1] / "docs"
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return simulate_arm(RandomMotion(seed=3, length=16.0), seed=7)  # 800 samples, 133 packets per node
+
+
+def counts_of(rec, seg):
+    n = rec[seg]
+    c = np.hstack([n.gyr_counts, n.acc_counts, n.mag_counts])
+    return c[: len(c) // P * P]  # whole packets
+
+
+def lossy_stream(rec, seeds=(21, 22), profile="ge:p=0.08,r=0.3"):
+    """(arrival, bytes) of both nodes with loss, plus a duplicate, a corrupt, an unknown-node and a junk datagram."""
+    items, keeps = [], {}
+    for nid, seg, seed in ((1, "humerus", seeds[0]), (2, "forearm", seeds[1])):
+        pks = packets_from_counts(nid, counts_of(rec, seg))
+        keep = inject(len(pks) * P, profile, seed=seed).packet_received
+        keep[0] = keep[-1] = True
+        keeps[nid] = keep
+        items += [(100.0 + 0.01 * nid + (k + 1) * PERIOD, encode_packet(p)) for k, p in enumerate(pks) if keep[k]]
+    items.sort(key=lambda x: x[0])
+    dup = items[10]
+    bad = bytearray(items[20][1])
+    bad[30] ^= 0x10
+    extras = [
+        (items[10][0] + 0.001, dup[1]),                                    # MAC retransmission
+        (items[20][0] + 0.001, bytes(bad)),                                # CRC error
+        (items[30][0] + 0.001, encode_packet(Packet(9, 0, 0, np.zeros((6, 9), np.int16)))),  # unknown node
+        (items[40][0] + 0.001, b"\x01\x02junk"),                           # too short
+        (items[50][0] + 0.001, bytes(range(256)) * 2),                     # too long, cut to 117 bytes in the log
+        (items[60][0] + 0.001, encode_packet(Packet(1, 4000, 4000 * 6 % 65536, np.zeros((3, 9), np.int16)))),  # P = 3
+    ]
+    items = sorted(items + extras, key=lambda x: x[0])
+    return items, keeps
+
+
+def run_live(body, items, path, **kw):
+    clock = VirtualClock()
+    col = UpdateCollector()
+    rx = Receiver(body, clock=clock, listeners=[col])
+    recorder = Recorder(path, body, clock=clock, statistics=rx.statistics, **kw)
+    rx.add_listener(recorder)
+    for t, b in items:
+        clock.advance_to(t)
+        rx.feed(b, t)
+    rx.flush()
+    recorder.close(rx.statistics())
+    return rx, col, recorder
+
+
+def test_every_datagram_estimate_joint_and_the_statistics_are_recorded(rec, tmp_path):
+    body = load_body(DOCS / "body-arm.toml")
+    items, _ = lossy_stream(rec)
+    path = tmp_path / "r.h5"
+    rx, col, recorder = run_live(body, items, path)
+    log = read_datagrams(path)
+    assert len(log) == len(items) == rx.stats.datagrams
+    assert np.array_equal(log.arrival_time, [t for t, _ in items])
+    assert np.array_equal(log.size, [len(b) for _, b in items])
+    for i, (_, b) in enumerate(items):
+        assert log.payload(i) == b[:DATAGRAM_BYTES]
+    r = read_recording(path, require_complete=True)
+    live = rx.statistics()
+    assert r.statistics["datagrams"] == live["datagrams"] and r.statistics["decode_errors"] == live["decode_errors"]
+    assert r.statistics["unknown_nodes"] == {"9": 1}
+    for nid, n in live["nodes"].items():
+        got = r.statistics["nodes"][str(nid)]
+        assert {k: got[k] for k in ("received", "lost", "duplicates", "wrong_size", "crc_errors")} == \
+               {k: n[k] for k in ("received", "lost", "duplicates", "wrong_size", "crc_errors")}
+    assert live["nodes"][1]["duplicates"] + live["nodes"][2]["duplicates"] == 1
+    assert live["nodes"][1]["wrong_size"] == 1 and live["decode_errors"]["crc"] == 1
+    assert r.metadata["body_exact"] and body_from_recording(path).nodes == body.nodes
+    assert recorder.unmatched_updates == 0 and recorder.packets_logged == len(col.segments)
+    for nid, seg in ((1, "humerus"), (2, "forearm")):
+        node = r.nodes[str(nid)]
+        # The packets released to the estimator, in release order, with their arrival times.
+        ups = [u for u in col.segments if u.node_id == nid]
+        assert len(node.packets) == len(ups)
+        assert np.array_equal(node.packets.arrival_time, [u.arrival_time for u in ups])
+        assert np.array_equal(node.packets.seq, [u.seq for u in ups])
+        assert np.all(node.packets.status == 0)
+        got = col.segment_arrays(seg)
+        assert np.array_equal(node.estimates.t, got["t"])
+        assert np.array_equal(node.estimates.q, got["q"], equal_nan=True)
+        assert np.array_equal(node.estimates.in_gap, got["in_gap"])
+        assert node.estimates.lam.sum() == rx.node_stats(nid).lost * P
+    j = col.joint_arrays("elbow")
+    assert np.array_equal(r.joints["elbow"].t, j["t"])
+    assert np.array_equal(r.joints["elbow"].angle, np.column_stack([j["angle_rad"], j["pitch_difference_rad"]]), equal_nan=True)
+    assert recorder.write_errors == 0
+
+
+def test_samples_in_the_recording_rebuild_the_counts_exactly(rec, tmp_path):
+    body = arm_body()
+    items, keeps = lossy_stream(rec)
+    path = tmp_path / "r.h5"
+    run_live(body, items, path)
+    r = read_recording(path)
+    for nid, seg in ((1, "humerus"), (2, "forearm")):
+        gyr, acc, mag, received, _ = recording_to_node_data(r, str(nid))
+        keep = keeps[nid]
+        assert np.array_equal(received, np.repeat(keep, P))
+        counts = SensorConfig().to_counts(*(np.nan_to_num(x) for x in (gyr, acc, mag)))
+        assert np.array_equal(counts[received], counts_of(rec, seg)[received])
+
+
+@pytest.mark.parametrize("strategy", ["hold", "interp+slerp", "adaptive-gain"])
+def test_reevaluation_with_another_strategy_equals_the_batch_estimator(rec, tmp_path, strategy):
+    body = arm_body()
+    items, keeps = lossy_stream(rec)
+    path = tmp_path / "r.h5"
+    run_live(body, items, path)
+    replay = reevaluate(path, strategy)
+    batch = reevaluate(path, strategy, method="batch")
+    for nid, seg in ((1, "humerus"), (2, "forearm")):
+        gyr, acc, mag = SensorConfig().to_si(counts_of(rec, seg))
+        want = EstimatorConfig(strategy=strategy).build().run(gyr, acc, mag, dt=1 / RATE, received=np.repeat(keeps[nid], P))
+        for r in (replay, batch):
+            got = r.segments[seg]
+            assert np.array_equal(got["q"], want.q, equal_nan=True), (r.method, seg)
+            assert np.array_equal(got["in_gap"], want.in_gap)
+            assert np.array_equal(got["lam"], want.lam)
+    assert replay.body.nodes[0].estimator.strategy == strategy
+    assert len(replay.joints["elbow"]["t"]) > 0
+
+
+def test_replay_with_the_recorded_strategy_reproduces_the_live_session(rec, tmp_path):
+    body = load_body(DOCS / "body-arm.toml")
+    items, _ = lossy_stream(rec)
+    path = tmp_path / "r.h5"
+    rx, col, _ = run_live(body, items, path)
+    again = reevaluate(path, poll_interval=None)  # run_live never polls either
+    assert again.statistics == rx.statistics()
+    for seg in body.segments:
+        live = col.segment_arrays(seg)
+        for k in ("t", "q", "in_gap", "sample_index", "session"):
+            assert np.array_equal(again.segments[seg][k], live[k], equal_nan=True), (seg, k)
+    assert np.array_equal(again.joints["elbow"]["angle_rad"], col.joint_arrays("elbow")["angle_rad"], equal_nan=True)
+
+
+def test_without_the_datagram_table_the_packets_are_rebuilt_from_the_node_tables(rec, tmp_path):
+    body = arm_body()
+    items, _ = lossy_stream(rec)
+    path = tmp_path / "r.h5"
+    rx, col, _ = run_live(body, items, path)
+    with h5py.File(path, "a") as f:
+        del f["datagrams"]
+    with pytest.raises(ValueError, match="no /datagrams table"):
+        read_datagrams(path)
+    again = reevaluate(path)
+    for seg in body.segments:
+        assert np.array_equal(again.segments[seg]["q"], col.segment_arrays(seg)["q"], equal_nan=True)
+    for nid in (1, 2):
+        a, b = again.statistics["nodes"][nid], rx.statistics()["nodes"][nid]
+        # The node tables hold the released packets only: no duplicates or other rejects to count again.
+        assert (a["received"], a["lost"], a["duplicates"], a["wrong_size"]) == (b["received"], b["lost"], 0, 0)
+
+
+def test_flush_schedule_and_what_a_reader_sees_before_close(rec, tmp_path):
+    body = arm_body()
+    items, _ = lossy_stream(rec)
+    clock = VirtualClock(items[0][0])
+    rx = Receiver(body, clock=clock)
+    path = tmp_path / "r.h5"
+    recorder = Recorder(path, body, clock=clock, flush_interval=1.0, auto_flush_after=2.0, statistics=rx.statistics,
+                        statistics_interval=5.0)
+    rx.add_listener(recorder)
+    flushed_at = []
+    for t, b in items:
+        clock.advance_to(t)
+        before = recorder.flushes
+        rx.feed(b, t)
+        if recorder.flushes > before:
+            flushed_at.append(t)
+        # Nothing buffered is older than auto_flush_after.
+        assert recorder.seconds_since_flush() < 2.0 or recorder.pending_datagrams == 0
+    assert len(flushed_at) >= 2 and np.all(np.diff(flushed_at) >= 2.0)
+    # The timer's schedule: maybe_flush writes once flush_interval has passed, not before.
+    assert not recorder.maybe_flush() or recorder.pending_datagrams == 0
+    clock.advance_to(clock.now + 0.5)
+    assert not recorder.maybe_flush()
+    clock.advance_to(clock.now + 0.6)
+    assert recorder.maybe_flush() and recorder.pending_datagrams == 0
+    mid = read_recording(path)
+    assert not mid.complete and len(read_datagrams(path)) == recorder.flushed_datagrams == len(items)
+    # Statistics of a running session are stored every statistics_interval (here 5 s of the 16 s stream).
+    assert 0 < mid.statistics["datagrams"] <= len(items)
+    recorder.close()
+    recorder.close()  # idempotent
+    assert read_recording(path).complete
+
+
+def test_a_killed_writer_leaves_the_last_flush(rec, tmp_path):
+    """Rows appended after the last flush are lost and nothing else (the file is abandoned, never closed)."""
+    body = arm_body()
+    items, _ = lossy_stream(rec)
+    path = tmp_path / "r.h5"
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    recorder = Recorder(path, body, clock=clock, auto_flush_after=1e9)
+    rx.add_listener(recorder)
+    half = len(items) // 2
+    for t, b in items[:half]:
+        rx.feed(b, t)
+    recorder.flush()
+    flushed_packets = recorder.packets_logged
+    for t, b in items[half:]:
+        rx.feed(b, t)
+    # Simulate the kill: the HDF5 file is flushed to disk at each flush; drop the process's view of it.
+    recorder.writer._f.id.close()
+    r = read_recording(path)
+    assert not r.complete and len(read_datagrams(path)) == half
+    assert sum(len(n.packets) for n in r.nodes.values()) == flushed_packets > 0
+
+
+def test_statistics_of_many_nodes_are_compacted_to_fit():
+    node = {"segment": "s", "packets": 1, "received": 1, "lost": 0, "duplicates": 0, "late": 0, "stale": 0, "reordered": 0,
+            "restarts": 0, "crc_errors": 0, "burst_lengths": {str(k): k for k in range(30)}, "latency_p50_s": 0.001}
+    big = {"datagrams": 5, "nodes": {i: dict(node) for i in range(250)}}
+    small = _fit_statistics(big)
+    assert small["nodes_compacted"] and set(small["nodes"][0]) < set(node)
+    huge = {"datagrams": 5, "nodes": {i: dict(node) for i in range(5000)}}
+    tiny = _fit_statistics(huge)
+    assert tiny["nodes_omitted"] and tiny["node_totals"]["packets"] == 5000 and tiny["datagrams"] == 5
+    assert _fit_statistics({"datagrams": 1}) == {"datagrams": 1}
+
+
+def test_body_round_trips_through_its_dict():
+    est = EstimatorConfig(filter="mahony", filter_options={"kp": 2.0}, strategy="hold",
+                          settings=RecoverySettings(rho=2, gap_output="predict"))
+    base = arm_body()
+    odd = NodeConfig(7, "hand", SensorConfig(gyr_lsb=1e-3, acc_lsb=(1e-2, 2e-2, 3e-2)), est)
+    body = dataclasses.replace(base, nodes=base.nodes + (odd,), receiver=ReceiverSettings(reorder_timeout=None, jump_tolerance=0.5))
+    for b in (body, load_body(DOCS / "body-arm.toml"), base):
+        again = body_from_dict(body_to_dict(b))
+        assert again.nodes == b.nodes and again.joints == b.joints and again.receiver == b.receiver and again.rate == b.rate
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.binary(min_size=0, max_size=300), min_size=1, max_size=40))
+def test_any_bytes_are_logged_and_never_break_the_recording(tmp_path_factory, blobs):
+    body = arm_body()
+    path = tmp_path_factory.mktemp("h") / "x.h5"
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    recorder = Recorder(path, body, clock=clock)
+    rx.add_listener(recorder)
+    for i, b in enumerate(blobs):
+        rx.feed(b, 1.0 + 0.01 * i)
+    recorder.close(rx.statistics())
+    log = read_datagrams(path)
+    assert len(log) == len(blobs)
+    assert [log.payload(i) for i in range(len(blobs))] == [b[:DATAGRAM_BYTES] for b in blobs]
+    assert list(log.size) == [len(b) for b in blobs]
+    assert recorder.write_errors == 0 and rx.stats.listener_errors == 0
+    assert read_recording(path, require_complete=True).statistics["datagrams"] == len(blobs)
+
+
+def test_bad_arguments_are_value_errors(tmp_path):
+    body = arm_body()
+    with pytest.raises(ValueError, match="body"):
+        Recorder(tmp_path / "a.h5", "arm")
+    with pytest.raises(ValueError, match="flush_interval"):
+        Recorder(tmp_path / "a.h5", body, flush_interval=0)
+    Recorder(tmp_path / "a.h5", body).close()
+    with pytest.raises(ValueError, match="exists"):
+        Recorder(tmp_path / "a.h5", body)
+    Recorder(tmp_path / "a.h5", body, overwrite=True).close()
+    with pytest.raises(ValueError, match="method"):
+        reevaluate(tmp_path / "a.h5", method="nope")
+    with pytest.raises(ValueError, match="strategy|unknown"):
+        reevaluate(tmp_path / "a.h5", "no-such-strategy")
+    with pytest.raises(FileNotFoundError):
+        reevaluate(tmp_path / "missing.h5")
+    from wsnmocap.io import write_recording
+    from wsnmocap.io.recording import Recording
+
+    write_recording(tmp_path / "plain.h5", Recording(metadata={}, nodes={}))
+    with pytest.raises(ValueError, match="body"):
+        reevaluate(tmp_path / "plain.h5")
