@@ -54,7 +54,7 @@ def test_example_file_is_the_papers_arm():
     assert h.estimator.strategy == "slerp" and f.estimator.strategy == "interp+slerp"
     assert h.estimator.filter_options == {"beta": 0.1} == f.estimator.filter_options
     assert h.estimator.settings == RecoverySettings(rho=4, tau=1, gap_output="hold")
-    assert body.receiver == ReceiverSettings(reorder_packets=4, reorder_timeout=0.25, resync_after=30.0, jump_tolerance=2.0)
+    assert body.receiver == ReceiverSettings(reorder_packets=4, reorder_timeout=0.05, resync_after=30.0, jump_tolerance=2.0)
     rx = Receiver(body)
     assert rx.node_ids == (1, 2) and rx.estimator(2).strategy == strategy_name(parse_strategy("interp+slerp"))
 

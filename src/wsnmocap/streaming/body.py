@@ -151,7 +151,11 @@ class ReceiverSettings:
         0 releases every packet at once (no reordering).
     reorder_timeout : float s > 0, or None
         ... or until the earliest-arrived held packet has waited this long
-        (receiver clock). None: only ``reorder_packets`` decides.
+        (receiver clock). None: only ``reorder_packets`` decides. Default
+        0.05 s: every packet after a loss waits this long before it is
+        estimated, so the default trades a little reordering tolerance (a
+        single-hop 802.15.4 link rarely reorders, and a node sends every
+        0.12 s) for latency.
     resync_after : float, s
         A node silent for longer than this (or a sequence jump implying a
         longer gap) starts a new session: estimator reset, clock re-anchored.
@@ -170,7 +174,7 @@ class ReceiverSettings:
     """
 
     reorder_packets: int = 4
-    reorder_timeout: float | None = 0.25
+    reorder_timeout: float | None = 0.05
     resync_after: float = 30.0
     jump_tolerance: float | None = 2.0
     history_packets: int = 256
