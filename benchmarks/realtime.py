@@ -31,9 +31,10 @@ In-process profile: the same datagrams of one 250-node body fed to
 ``Receiver.feed`` on a virtual clock (no network), with exclusive timers on
 the stages of the feed path (decode, sequencing, to_si/saturation,
 push_packet, orientation track incl. pitch, joints, publishing to listeners),
-a cProfile top list, and measurements of two proposed speed-ups (a numba
-kernel for the per-packet joint angles and pitch; the Python overhead around
-the numba recovery kernel in ``push_packet``).
+a cProfile top list, the per-packet parts timed alone (the numba joint/pitch
+kernels of :mod:`wsnmocap.joints` against the NumPy functions, ``push_packet``'s
+fast path against the generic path and the recovery kernel alone), and a check
+that the receiver's quaternions are bit-identical with the fast path declined.
 
 Quaternions are Hamilton, scalar first, sensor→ENU.
 """
@@ -42,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import cProfile
 import io
 import json
@@ -301,13 +301,8 @@ def _stream(body, seconds: float, loss: str = "none"):
     return items
 
 
-def profile_feed(seconds: float = 8.0, loss: str = "none", fast: bool = False) -> dict:
-    """Time the feed path of one 250-node body in process; ``fast`` applies :func:`fast_path` first."""
-    with fast_path() if fast else contextlib.nullcontext():
-        return _profile_feed(seconds, loss)
-
-
-def _profile_feed(seconds: float, loss: str) -> dict:
+def profile_feed(seconds: float = 8.0, loss: str = "none") -> dict:
+    """Time the feed path of one 250-node body in process."""
     import wsnmocap.streaming.receiver as rmod
     from wsnmocap.hybrid import LossTolerantEstimator
     from wsnmocap.streaming import Receiver, VirtualClock
@@ -391,7 +386,7 @@ def _profile_feed(seconds: float, loss: str) -> dict:
             "stages": stages, "timed_us_per_packet": 1e6 * timed_total / n, "cprofile_top": top}
 
 
-# ------------------------------------------------------------------ proposed speed-ups, measured
+# ------------------------------------------------------------------ the per-packet parts, measured
 def _best(fn, n=2000, repeat=5) -> float:
     best = math.inf
     for _ in range(repeat):
@@ -402,29 +397,15 @@ def _best(fn, n=2000, repeat=5) -> float:
     return best
 
 
-def measure_proposals() -> dict:
-    from numba import njit
-
+def measure_parts() -> dict:
+    """µs per call on one 6-row packet: the receiver's numba joint/pitch kernels against the NumPy
+    functions they replace, and ``push_packet`` (its fast path) against the generic path and the
+    recovery kernel alone."""
     from wsnmocap import joints as jt
     from wsnmocap.estimators import estimate
     from wsnmocap.hybrid import LossTolerantEstimator
     from wsnmocap.hybrid.kernel import run_recovery
     from wsnmocap.streaming.wire import SensorConfig
-
-    @njit(cache=False)
-    def joint_kernel(qp, qc, angle, pitch_p, pitch_c):
-        # Per row: angle of qc ⊗ qp* (2·atan2(|vec|, |w|)) and both ZYX pitches asin(2(wy − xz)).
-        for i in range(qp.shape[0]):
-            pw, px, py, pz = qp[i, 0], -qp[i, 1], -qp[i, 2], -qp[i, 3]
-            cw, cx, cy, cz = qc[i, 0], qc[i, 1], qc[i, 2], qc[i, 3]
-            w = cw * pw - cx * px - cy * py - cz * pz
-            x = cw * px + cx * pw + cy * pz - cz * py
-            y = cw * py - cx * pz + cy * pw + cz * px
-            z = cw * pz + cx * py - cy * px + cz * pw
-            angle[i] = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
-            for q, out in ((qp, pitch_p), (qc, pitch_c)):
-                s = 2.0 * (q[i, 0] * q[i, 2] - q[i, 1] * q[i, 3]) / (q[i, 0] ** 2 + q[i, 1] ** 2 + q[i, 2] ** 2 + q[i, 3] ** 2)
-                out[i] = math.asin(min(1.0, max(-1.0, s)))
 
     rng = np.random.default_rng(0)
     qp = rng.normal(size=(6, 4))
@@ -432,30 +413,37 @@ def measure_proposals() -> dict:
     qc = rng.normal(size=(6, 4))
     qc /= np.linalg.norm(qc, axis=1, keepdims=True)
     angle, pp, pc = np.empty(6), np.empty(6), np.empty(6)
-    joint_kernel(qp, qc, angle, pp, pc)
+
+    def kernels():
+        jt.relative_rotation_angle_rows(qp, qc, angle)
+        jt.pitch_rows(qp, pp)
+        jt.pitch_rows(qc, pc)
+
+    kernels()
     exact = {
         "angle_max_abs_diff": float(np.max(np.abs(angle - jt.relative_rotation_angle(qp, qc)))),
         "pitch_max_abs_diff": float(max(np.max(np.abs(pp - jt.pitch(qp))), np.max(np.abs(pc - jt.pitch(qc))))),
     }
     numpy_joint = _best(lambda: (jt.relative_rotation_angle(qp, qc), jt.pitch(qp), jt.pitch(qc)))
-    numba_joint = _best(lambda: joint_kernel(qp, qc, angle, pp, pc))
+    numba_joint = _best(kernels)
     pitch_only = _best(lambda: jt.pitch(qc))
 
-    # push_packet: the numba kernel alone versus the Python around it.
     sc = SensorConfig()
     raw = np.tile(np.array([60, -30, 10, 120, 40, 980, 2000, 300, -4000], np.int16), (6, 1))
     gyr, acc, mag = sc.to_si(raw)
     est = LossTolerantEstimator()
     est.push_packet(gyr, acc, mag, dt=0.02)
-    full = _best(lambda: est.push_packet(gyr, acc, mag, dt=0.02))
+    fast = _best(lambda: est.push_packet(gyr, acc, mag, dt=0.02))
+    rec6 = np.ones(6, bool)
+    generic = _best(lambda: est.run(gyr, acc, mag, dt=0.02, received=rec6))
     single = _best(lambda: estimate(acc, mag, method="triad"))
     f, s = est.filter, est.settings
     q_s = estimate(acc, mag, method="triad")
     d = np.full(6, 0.02)
-    rec = np.ones(6, bool)
+    g, a, m = (np.ascontiguousarray(x) for x in (gyr, acc, mag))
     oq, og, ol, om = np.empty((6, 4)), np.empty(6, bool), np.empty(6, np.int64), np.empty(6)
     gp = s.gate_params()
-    kernel = _best(lambda: run_recovery(f.kind, f._state, f._params, gyr, acc, mag, d, rec, q_s, est.flags, float(s.rho),
+    kernel = _best(lambda: run_recovery(f.kind, f._state, f._params, g, a, m, d, rec6, q_s, est.flags, float(s.rho),
                                         float(s.tau), s.gap_output == "predict", s.interp_accmag, s.gain_boost,
                                         s.gain_decay, s.gap_rate, gp, est._carry, oq, og, ol, om))
     to_si = _best(lambda: sc.to_si(raw))
@@ -463,115 +451,15 @@ def measure_proposals() -> dict:
     return {
         "joint_numpy_us": 1e6 * numpy_joint, "joint_numba_us": 1e6 * numba_joint, "pitch_numpy_us": 1e6 * pitch_only,
         "joint_kernel_check": exact,
-        "push_packet_us": 1e6 * full, "triad_6_rows_us": 1e6 * single, "run_recovery_kernel_us": 1e6 * kernel,
-        "to_si_us": 1e6 * to_si, "saturated_us": 1e6 * sat,
+        "push_packet_us": 1e6 * fast, "run_generic_us": 1e6 * generic, "triad_6_rows_us": 1e6 * single,
+        "run_recovery_kernel_us": 1e6 * kernel, "to_si_us": 1e6 * to_si, "saturated_us": 1e6 * sat,
     }
 
 
-# ------------------------------------------------------------------ a prototype of the proposed fast path
-def _fast_kernels():
-    from numba import njit
-
-    @njit(cache=False)
-    def pitch_rows(q, out):
-        # to_euler(q, 'ZYX')[..., 1] for unit scalar-first quaternions: asin(2(wy − xz)).
-        for i in range(q.shape[0]):
-            w, x, y, z = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
-            s = 2.0 * (w * y - x * z) / (w * w + x * x + y * y + z * z)
-            out[i] = math.asin(min(1.0, max(-1.0, s)))
-
-    @njit(cache=False)
-    def angle_rows(qp, qc, out):
-        # angle_between(qc, qp): 2·atan2(|vec(qc ⊗ qp*)|, |w(qc ⊗ qp*)|).
-        for i in range(qp.shape[0]):
-            pw, px, py, pz = qp[i, 0], -qp[i, 1], -qp[i, 2], -qp[i, 3]
-            cw, cx, cy, cz = qc[i, 0], qc[i, 1], qc[i, 2], qc[i, 3]
-            w = cw * pw - cx * px - cy * py - cz * pz
-            x = cw * px + cx * pw + cy * pz - cz * py
-            y = cw * py - cx * pz + cy * pw + cz * px
-            z = cw * pz + cx * py - cy * px + cz * pw
-            out[i] = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
-
-    return pitch_rows, angle_rows
-
-
-@contextlib.contextmanager
-def fast_path():
-    """Patch, in this process only, the three costliest stages with what the report proposes.
-
-    * ``joints.pitch`` / ``relative_rotation_angle`` as the receiver calls them → numba row loops;
-    * ``LossTolerantEstimator.push_packet`` of an initialised TRIAD/ENU estimator → preallocated
-      arrays, the TRIAD kernel and the recovery kernel called directly (no vstack, validation,
-      ``estimate`` dispatch); anything else falls back to the original.
-    """
-    import types
-
-    import wsnmocap.streaming.receiver as rmod
-    from wsnmocap import frames
-    from wsnmocap.estimators._common import PARALLEL_SIN_TOL
-    from wsnmocap.estimators._triad import _triad_kernel
-    from wsnmocap.hybrid import LossTolerantEstimator, RecoveryResult
-    from wsnmocap.hybrid.kernel import run_recovery
-    from wsnmocap.hybrid.strategy import SLERP_OUTPUT, SLERP_STATE
-
-    pitch_rows, angle_rows = _fast_kernels()
-    up, north = frames.gravity_reference("ENU"), frames.magnetic_reference(0.0, "ENU")
-
-    def pitch(q):
-        q = np.ascontiguousarray(q, dtype=np.float64)
-        out = np.empty(q.shape[0])
-        pitch_rows(q, out)
-        return out
-
-    def relative_rotation_angle(qp, qc):
-        out = np.empty(qp.shape[0])
-        angle_rows(np.ascontiguousarray(qp), np.ascontiguousarray(qc), out)
-        return out
-
-    original_push = LossTolerantEstimator.push_packet
-
-    def push_packet(self, gyr, acc, mag=None, *, dt, lost_before=0):
-        f = self.filter
-        if not f.initialized or mag is None or self.single_frame != "triad" or f.frame != "ENU":
-            return original_push(self, gyr, acc, mag, dt=dt, lost_before=lost_before)
-        k, p = int(lost_before), gyr.shape[0]
-        n = k + p
-        g = np.empty((n, 3))
-        a = np.empty((n, 3))
-        m = np.empty((n, 3))
-        g[:k] = a[:k] = m[:k] = np.nan
-        g[k:], a[k:], m[k:] = gyr, acc, mag
-        rec = np.zeros(n, np.bool_)
-        rec[k:] = True
-        q_s = np.empty((n, 4))
-        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and f.use_mag:
-            _triad_kernel(a, m, up, north, PARALLEL_SIN_TOL, q_s)
-        else:
-            q_s[:] = np.nan
-        out_q = np.full((n, 4), np.nan)
-        in_gap = ~rec
-        lam = np.zeros(n, np.int64)
-        mu = np.full(n, np.nan)
-        s = self.settings
-        run_recovery(f.kind, f._state, f._params, g, a, m, np.full(n, float(dt)), rec, q_s, self.flags, float(s.rho),
-                     float(s.tau), s.gap_output == "predict", s.interp_accmag, s.gain_boost, s.gain_decay, s.gap_rate,
-                     s.gate_params(), self._carry, out_q, in_gap, lam, mu)
-        return RecoveryResult(out_q, in_gap, lam, mu)
-
-    pitch(np.array([[1.0, 0, 0, 0]]))
-    relative_rotation_angle(np.array([[1.0, 0, 0, 0]]), np.array([[1.0, 0, 0, 0]]))
-    saved_jt = rmod.jt
-    rmod.jt = types.SimpleNamespace(pitch=pitch, relative_rotation_angle=relative_rotation_angle)
-    LossTolerantEstimator.push_packet = push_packet
-    try:
-        yield
-    finally:
-        rmod.jt = saved_jt
-        LossTolerantEstimator.push_packet = original_push
-
-
-def fast_path_prototype(seconds: float = 8.0) -> dict:
-    """The same stream through the receiver as it is and with :func:`fast_path`: time and output compared."""
+def fast_path_check(seconds: float = 8.0) -> dict:
+    """The same stream through the receiver as it is and with ``push_packet``'s fast path declined
+    (the generic validating path): time per packet and whether the quaternions are bit-identical."""
+    from wsnmocap.hybrid import LossTolerantEstimator
     from wsnmocap.streaming import Receiver, UpdateCollector, VirtualClock
     from wsnmocap.streaming.session import warm_up
 
@@ -593,20 +481,19 @@ def fast_path_prototype(seconds: float = 8.0) -> dict:
             rx.feed(b, t)
         return (time.perf_counter() - t0) / (len(items) - n_warm), col
 
-    base_t, base = min((run() for _ in range(2)), key=lambda r: r[0])
-    with fast_path():
-        fast_t, fast = min((run() for _ in range(2)), key=lambda r: r[0])
-    same_q = all(np.array_equal(a.q, b.q, equal_nan=True) for a, b in zip(base.segments, fast.segments))
-    ja = np.concatenate([u.angle_rad for u in base.joints])
-    jb = np.concatenate([u.angle_rad for u in fast.joints])
-    pa = np.concatenate([u.pitch_difference_rad for u in base.joints])
-    pb = np.concatenate([u.pitch_difference_rad for u in fast.joints])
+    lib_t, lib = min((run() for _ in range(2)), key=lambda r: r[0])
+    fast = LossTolerantEstimator._push_fast
+    LossTolerantEstimator._push_fast = lambda self, *a: None
+    try:
+        gen_t, gen = min((run() for _ in range(2)), key=lambda r: r[0])
+    finally:
+        LossTolerantEstimator._push_fast = fast
+    same_q = len(lib.segments) == len(gen.segments) and all(
+        np.array_equal(a.q, b.q, equal_nan=True) for a, b in zip(lib.segments, gen.segments))
     return {
-        "baseline_us_per_packet": 1e6 * base_t, "prototype_us_per_packet": 1e6 * fast_t,
-        "baseline_pps": 1 / base_t, "prototype_pps": 1 / fast_t,
-        "segment_q_bit_identical": bool(same_q and len(base.segments) == len(fast.segments)),
-        "joint_angle_max_abs_diff": float(np.max(np.abs(ja - jb))) if len(ja) == len(jb) else math.nan,
-        "pitch_difference_max_abs_diff": float(np.max(np.abs(pa - pb))) if len(pa) == len(pb) else math.nan,
+        "library_us_per_packet": 1e6 * lib_t, "generic_push_us_per_packet": 1e6 * gen_t,
+        "library_pps": 1 / lib_t, "generic_push_pps": 1 / gen_t,
+        "segment_q_bit_identical": bool(same_q),
     }
 
 
@@ -650,25 +537,24 @@ def main(argv=None) -> int:
     out = {"loopback": rows}
     if not args.no_profile:
         out["profile"] = {}
-        for loss, fast in (("none", False), ("ge:p=0.028,r=0.25", False), ("none", True)):
-            label = f"{loss}{' with the fast-path prototype' if fast else ''}"
-            print(f"\nin-process feed path, one 250-node body (arms), loss {label}:")
-            prof = profile_feed(loss=loss, fast=fast)
-            out["profile"][label] = prof
+        for loss in ("none", "ge:p=0.028,r=0.25"):
+            print(f"\nin-process feed path, one 250-node body (arms), loss {loss}:")
+            prof = profile_feed(loss=loss)
+            out["profile"][loss] = prof
             print(f"  {prof['us_per_packet']:.1f} µs/packet → {prof['max_pps_one_core']:.0f} packets/s on one core "
                   f"(with stage timers: {prof['timed_us_per_packet']:.1f} µs/packet)")
             for k, v in prof["stages"].items():
                 print(f"  {k:40s} {v['us_per_packet']:7.1f} µs  {100 * v['share']:5.1f}%")
             print("\n" + prof["cprofile_top"])
-        prop = measure_proposals()
-        out["proposals"] = prop
-        print("\nproposed speed-ups (µs per call, 6-row packet):")
-        for k, v in prop.items():
+        parts = measure_parts()
+        out["parts"] = parts
+        print("\nper-packet parts (µs per call, 6-row packet):")
+        for k, v in parts.items():
             print(f"  {k:28s} {v if isinstance(v, dict) else round(v, 2)}")
-        proto = fast_path_prototype()
-        out["prototype"] = proto
-        print("\nprototype of the fast path (numba joints/pitch, direct push_packet), same stream:")
-        for k, v in proto.items():
+        check = fast_path_check()
+        out["fast_path_check"] = check
+        print("\npush_packet fast path against the generic path, same stream through the receiver:")
+        for k, v in check.items():
             print(f"  {k:32s} {round(v, 2) if isinstance(v, float) else v}")
     out["load_average"] = {"start": load0[0], "end": os.getloadavg()[0]}
     print(f"\nload average at the end: {out['load_average']['end']:.2f}")

@@ -371,3 +371,63 @@ def test_any_loss_pattern_gives_unit_quaternions_and_consistent_records(packets,
     np.testing.assert_allclose(np.linalg.norm(res.q[started], axis=1), 1.0, atol=1e-12)
     assert np.all(res.in_gap[~rec])
     assert res.lam.sum() <= np.sum(~rec)
+
+
+def _generic_push(est, gyr, acc, mag, dt, lost_before):
+    """What push_packet computes without its fast path: run() on the gap rows plus the packet."""
+    nan = np.full((lost_before, 3), np.nan)
+    rec = np.r_[np.zeros(lost_before, bool), np.ones(len(gyr), bool)]
+    return est.run(np.vstack([nan, gyr]), np.vstack([nan, acc]), np.vstack([nan, mag]), dt=dt, received=rec)
+
+
+@pytest.mark.parametrize("strategy", ALL)
+@pytest.mark.parametrize("single_frame,frame", [("triad", "ENU"), ("quest", "ENU"), ("triad", "NED")])
+def test_push_packet_fast_path_equals_run_bit_for_bit(strategy, single_frame, frame):
+    n = 600
+    _, gyr, acc, mag = motion(n, noise=0.05, seed=2)
+    # Column slices of one (N, 9) block, as the wire decoder hands them over, and a few bad rows.
+    block = np.hstack([gyr, acc, mag])
+    block[100, 3:6] = np.nan
+    block[101, 6:9] = 0.0
+    block[250, 0] = np.inf
+    g, a, m = block[:, 0:3], block[:, 3:6], block[:, 6:9]
+    rng = np.random.default_rng(7)
+    packet_ok = rng.random(n // P) > 0.3
+    kw = dict(frame=frame) if frame != "ENU" else {}
+    fast = LossTolerantEstimator(filter_for(strategy, **kw), strategy, single_frame=single_frame)
+    slow = LossTolerantEstimator(filter_for(strategy, **kw), strategy, single_frame=single_frame)
+    lost, took_fast = 0, 0
+    for i, ok in enumerate(packet_ok):
+        if not ok:
+            lost += P
+            continue
+        sl = slice(i * P, (i + 1) * P)
+        took_fast += fast.filter.initialized
+        r_fast = fast.push_packet(g[sl], a[sl], m[sl], dt=DT, lost_before=lost)
+        r_slow = _generic_push(slow, g[sl], a[sl], m[sl], DT, lost)
+        for name in ("q", "in_gap", "lam", "mu"):
+            np.testing.assert_array_equal(getattr(r_fast, name), getattr(r_slow, name), err_msg=f"{name} packet {i}")
+        np.testing.assert_array_equal(fast.filter._state, slow.filter._state)
+        np.testing.assert_array_equal(fast._carry, slow._carry)
+        lost = 0
+    assert took_fast > len(packet_ok) // 2
+
+
+def test_push_packet_fast_path_is_taken_only_for_plain_inputs():
+    _, gyr, acc, mag = motion(12)
+    est = LossTolerantEstimator()
+    assert est._push_fast(gyr[:6], acc[:6], mag[:6], DT, 0) is None  # filter not started yet
+    est.push_packet(gyr[:6], acc[:6], mag[:6], dt=DT)
+    assert est._push_fast(gyr[6:], acc[6:], mag[6:], DT, 6) is not None
+    for args in [(gyr[6:].tolist(), acc[6:], mag[6:], DT, 0), (gyr[6:], acc[6:], None, DT, 0),
+                 (gyr[6:], acc[6:].astype(np.float32), mag[6:], DT, 0), (gyr[6:], acc[6:], mag[6:], 1, 0),
+                 (gyr[6:], acc[6:], mag[6:], DT, True), (gyr[6:], acc[6:], mag[6:], -DT, 0),
+                 (gyr[6:], acc[:5], mag[6:], DT, 0), (gyr[6:], acc[6:], mag[6:], DT, -1)]:
+        assert est._push_fast(*args) is None
+    # ... and the generic path still validates what the fast path declined.
+    with pytest.raises(ValueError, match="lost_before"):
+        est.push_packet(gyr[6:], acc[6:], mag[6:], dt=DT, lost_before=-1)
+    with pytest.raises(ValueError, match="dt"):
+        est.push_packet(gyr[6:], acc[6:], mag[6:], dt=-DT)
+    with pytest.raises(ValueError, match="acc"):
+        est.push_packet(gyr[6:], acc[:5], mag[6:], dt=DT)

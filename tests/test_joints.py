@@ -129,3 +129,55 @@ def test_bad_input_names_parameter():
         joints.pitch_difference_angle(qt.identity(3), np.zeros(5))
     with pytest.raises(ValueError, match="q_parent and q_child"):
         joints.relative_rotation_angle(qt.identity(3), qt.identity(4))
+
+
+def _near_gimbal_lock(seed, n):
+    """Quaternions with pitch within ~1e-6 rad (and some exactly at) ±π/2, any yaw and roll."""
+    rng = np.random.default_rng(seed)
+    off = np.where(rng.random(n) < 0.2, 0.0, rng.normal(size=n) * 10.0 ** rng.uniform(-12, -6, n))
+    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    eul = np.column_stack([rng.uniform(-np.pi, np.pi, n), sign * (np.pi / 2 - np.abs(off)), rng.uniform(-np.pi, np.pi, n)])
+    return qt.from_euler("ZYX", eul)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pitch_rows_kernel_equals_pitch(seed):
+    q = np.vstack([random_quats(seed, 5000), _near_gimbal_lock(seed, 2000), -random_quats(seed + 10, 500),
+                   [[1.0, 0, 0, 0], [np.sqrt(0.5), 0, np.sqrt(0.5), 0], [np.sqrt(0.5), 0, -np.sqrt(0.5), 0]]])
+    out = np.full(len(q), -7.0)
+    joints.pitch_rows(q, out)
+    np.testing.assert_allclose(out, joints.pitch(q), rtol=0, atol=1e-15)
+    assert all(abs(joints.pitch_s(*row) - p) <= 1e-15 for row, p in zip(q[:50], out[:50]))
+    # A view as output (the receiver writes into its window) and a non-finite row.
+    buf = np.full(12, -7.0)
+    bad = q[:10].copy()
+    bad[3] = np.nan
+    joints.pitch_rows(bad, buf[1:11])
+    assert buf[0] == -7.0 and buf[11] == -7.0 and np.isnan(buf[4])
+    np.testing.assert_allclose(np.delete(buf[1:11], 3), np.delete(joints.pitch(bad), 3), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_relative_rotation_angle_rows_kernel_equals_numpy(seed):
+    qp = np.vstack([random_quats(seed, 4000), _near_gimbal_lock(seed, 1000)])
+    qc = np.vstack([random_quats(seed + 100, 4000), _near_gimbal_lock(seed + 100, 1000)])
+    # Nearly equal, equal and opposite-sign (same rotation) pairs, where the angle is tiny.
+    qc[:300] = qt.normalize(qp[:300] + 1e-9 * np.random.default_rng(seed).normal(size=(300, 4)))
+    qc[300:400] = qp[300:400]
+    qc[400:500] = -qp[400:500]
+    out = np.empty(len(qp))
+    joints.relative_rotation_angle_rows(qp, qc, out)
+    np.testing.assert_allclose(out, joints.relative_rotation_angle(qp, qc), rtol=0, atol=1e-15)
+    assert np.all(out[300:500] < 1e-15)
+    assert abs(joints.relative_angle_s(*qp[7], *qc[7]) - out[7]) <= 1e-15
+
+
+@SETTINGS
+@given(st.integers(0, 2**32 - 1))
+def test_fast_kernels_property(seed):
+    qp, qc = random_quats(seed, 8), random_quats(seed ^ 1, 8)
+    p, a = np.empty(8), np.empty(8)
+    joints.pitch_rows(qc, p)
+    joints.relative_rotation_angle_rows(qp, qc, a)
+    np.testing.assert_allclose(p, joints.pitch(qc), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a, joints.relative_rotation_angle(qp, qc), rtol=0, atol=1e-15)

@@ -32,9 +32,11 @@ vertical, where pitch folds back.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from . import quaternion as qt
 
@@ -46,6 +48,10 @@ __all__ = [
     "pitch_difference_angle",
     "relative_rotation_angle",
     "euler_decomposition",
+    "pitch_s",
+    "relative_angle_s",
+    "pitch_rows",
+    "relative_rotation_angle_rows",
 ]
 
 
@@ -117,6 +123,61 @@ def euler_decomposition(q_parent, q_child, seq: str = "ZXY") -> np.ndarray:
     order ``seq`` names the axes. Quaternions are unit, scalar first.
     """
     return qt.to_euler(relative_orientation(q_parent, q_child), seq)
+
+
+# ----------------------------------------------------------------- numba kernels
+# The kernels repeat the NumPy functions' arithmetic operation for operation (same products, same
+# order of additions, same atan2/hypot), so they agree with pitch() and relative_rotation_angle()
+# to the last bit or within an ulp; the streaming receiver uses them to avoid the NumPy temporaries.
+@njit(cache=True, inline="always")
+def pitch_s(w, x, y, z):
+    """Pitch (rad) of one scalar-first sensor-to-ENU quaternion given as scalars, like :func:`pitch`.
+
+    ``to_euler``'s ZYX middle angle from the rotation matrix, ``atan2(-R[2,0], hypot(R[2,2], R[2,1]))``,
+    which stays accurate near ±π/2 where ``asin`` loses half its digits.
+    """
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    return math.atan2(-1.0 * r20, math.hypot(r22, r21))
+
+
+@njit(cache=True, inline="always")
+def relative_angle_s(pw, px, py, pz, cw, cx, cy, cz):
+    """Angle (rad, ``[0, π]``) of ``q_parent⁻¹ ⊗ q_child`` for scalar-first quaternions given as scalars.
+
+    Like :func:`relative_rotation_angle`: ``2·atan2(|vec(q_c ⊗ q_p*)|, |w(q_c ⊗ q_p*)|)``.
+    """
+    qx, qy, qz = -px, -py, -pz
+    w = cw * pw - cx * qx - cy * qy - cz * qz
+    x = cw * qx + cx * pw + cy * qz - cz * qy
+    y = cw * qy - cx * qz + cy * pw + cz * qx
+    z = cw * qz + cx * qy - cy * qx + cz * pw
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
+
+
+@njit(cache=True)
+def pitch_rows(q, out):
+    """``out[i] = pitch(q[i])`` (rad) for float64 ``(N, 4)`` scalar-first sensor-to-ENU quaternions.
+
+    ``out`` is a float64 ``(N,)`` array (a view is fine), written in place; only the first
+    ``min(len(q), len(out))`` rows are computed. Non-finite rows give NaN, never an error.
+    """
+    for i in range(min(q.shape[0], out.shape[0])):
+        out[i] = pitch_s(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+
+
+@njit(cache=True)
+def relative_rotation_angle_rows(q_parent, q_child, out):
+    """``out[i]`` = angle (rad) of ``q_parent[i]⁻¹ ⊗ q_child[i]``, as :func:`relative_rotation_angle`.
+
+    Float64 ``(N, 4)`` scalar-first quaternions in a common earth frame (no broadcasting), ``out``
+    float64 ``(N,)`` written in place; only the first ``min`` of the three lengths rows are computed.
+    Non-finite rows give NaN, never an error.
+    """
+    for i in range(min(q_parent.shape[0], q_child.shape[0], out.shape[0])):
+        out[i] = relative_angle_s(q_parent[i, 0], q_parent[i, 1], q_parent[i, 2], q_parent[i, 3],
+                                  q_child[i, 0], q_child[i, 1], q_child[i, 2], q_child[i, 3])
 
 
 @dataclass(frozen=True)

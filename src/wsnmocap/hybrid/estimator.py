@@ -7,12 +7,15 @@ with another ``frame``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import frames
 from ..estimators import METHODS, estimate
+from ..estimators._common import PARALLEL_SIN_TOL
+from ..estimators._triad import _triad_kernel
 from ..filters import FusionFilter, layout, make_filter, time_steps
 from ..arrays import as_bool_mask
 from ..filters.base import _rows
@@ -45,6 +48,19 @@ class RecoveryResult:
     def concatenate(parts: list["RecoveryResult"]) -> "RecoveryResult":
         """Join the results of consecutive calls (streaming) into one."""
         return RecoveryResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("q", "in_gap", "lam", "mu")))
+
+
+# estimate(..., method="triad") in its default frame (ENU) calls _triad_kernel with these references.
+_ENU_UP = frames.gravity_reference("ENU")
+_ENU_NORTH = frames.magnetic_reference(0.0, "ENU")
+
+
+def _is_rows3(x, n: int) -> bool:
+    """True when ``x`` is a float64 ``(n, 3)`` ndarray, which ``_rows`` would pass on with the same values.
+
+    Strided views (the wire decoder's column slices) qualify: the fast path copies the rows anyway.
+    """
+    return type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n, 3)
 
 
 class LossTolerantEstimator:
@@ -156,6 +172,9 @@ class LossTolerantEstimator:
         Returns the result for the ``lost_before`` gap samples (held or
         predicted outputs) followed by the packet's samples.
         """
+        fast = self._push_fast(gyr, acc, mag, dt, lost_before)
+        if fast is not None:
+            return fast
         if isinstance(lost_before, bool) or int(lost_before) != lost_before or lost_before < 0:
             raise ValueError(f"lost_before must be an integer >= 0, got {lost_before!r}")
         g = _rows(gyr, "gyr")
@@ -165,6 +184,56 @@ class LossTolerantEstimator:
         nan = np.full((k, 3), np.nan)
         rec = np.concatenate([np.zeros(k, dtype=bool), np.ones(g.shape[0], dtype=bool)])
         return self.run(np.vstack([nan, g]), np.vstack([nan, a]), np.vstack([nan, mm]), dt=dt, received=rec)
+
+    def _push_fast(self, gyr, acc, mag, dt, lost_before) -> RecoveryResult | None:
+        """:meth:`push_packet` of an initialised filter on arrays that need no conversion, else None.
+
+        The receiver's case, once per packet: skips the generic validation, ``vstack`` and
+        ``estimate`` dispatch but builds the same arrays and calls the same kernels in the same
+        order as :meth:`run`, so the result is bit for bit the same. Anything unusual (filter not
+        started, ``mag`` None, lists, other dtypes, non-float ``dt``, bad ``lost_before``) returns
+        None and takes the generic path, which validates and raises as before.
+        """
+        f = self.filter
+        if not f.initialized or type(lost_before) is not int or lost_before < 0 or type(dt) is not float:
+            return None
+        if not (math.isfinite(dt) and dt > 0.0) or type(gyr) is not np.ndarray:
+            return None
+        p = gyr.shape[0] if gyr.ndim == 2 else -1
+        if p < 1 or not (_is_rows3(gyr, p) and _is_rows3(acc, p) and _is_rows3(mag, p)):
+            return None
+        k = lost_before
+        n = k + p
+        g = np.empty((n, 3))
+        a = np.empty((n, 3))
+        m = np.empty((n, 3))
+        g[:k] = np.nan
+        a[:k] = np.nan
+        m[:k] = np.nan
+        g[k:] = gyr
+        a[k:] = acc
+        m[k:] = mag
+        rec = np.ones(n, dtype=np.bool_)
+        rec[:k] = False
+        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and f.use_mag:
+            if self.single_frame == "triad":
+                q_s = np.empty((n, 4))
+                _triad_kernel(a, m, _ENU_UP, _ENU_NORTH, PARALLEL_SIN_TOL, q_s)
+            else:
+                q_s = np.ascontiguousarray(estimate(a, m, method=self.single_frame))
+        else:
+            q_s = np.full((n, 4), np.nan)
+        out_q = np.full((n, 4), np.nan)
+        in_gap = ~rec
+        lam = np.zeros(n, dtype=np.int64)
+        mu = np.full(n, np.nan)
+        s = self.settings
+        run_recovery(
+            f.kind, f._state, f._params, g, a, m, np.full(n, dt), rec, q_s,
+            self.flags, float(s.rho), float(s.tau), s.gap_output == "predict", s.interp_accmag,
+            s.gain_boost, s.gain_decay, s.gap_rate, s.gate_params(), self._carry, out_q, in_gap, lam, mu,
+        )
+        return self._result(out_q, in_gap, lam, mu)
 
     def _remember(self, g, a, m) -> None:
         self._carry[0:3] = g

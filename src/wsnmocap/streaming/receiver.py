@@ -237,7 +237,11 @@ class _Track:
         self._t[self._hi : e] = t
         self._q[self._hi : e] = q
         self._g[self._hi : e] = gap
-        self._p[self._hi : e] = jt.pitch(q) if self.with_pitch else np.nan
+        if self.with_pitch:
+            # The rows just stored are a C-contiguous float64 view: the kernel writes the pitches in place.
+            jt.pitch_rows(self._q[self._hi : e], self._p[self._hi : e])
+        else:
+            self._p[self._hi : e] = np.nan
         self._hi = e
         self._lo = max(self._lo, e - self.keep)
 
@@ -552,6 +556,11 @@ class Receiver:
             self._joints_of[js.joint.child].append(js)
         for lis in listeners:
             self.add_listener(lis)
+        if in_joint:
+            # Compile (or load from numba's cache) the joint kernels now, not on the first packet.
+            one = np.array([[1.0, 0.0, 0.0, 0.0]])
+            jt.pitch_rows(one, np.empty(1))
+            jt.relative_rotation_angle_rows(one, one, np.empty(1))
 
     # -- listeners -------------------------------------------------------------------------
 
@@ -695,9 +704,13 @@ class Receiver:
         ip = ip[ok]
         q_child = qc[lo:hi][ok]
         q_parent = qp[ip]
+        # = joints.relative_rotation_angle(q_parent, q_child) (to ≤ 1e-15), without NumPy temporaries;
+        # both index results are fresh C-contiguous float64 (M, 4) arrays.
+        angle = np.empty(q_child.shape[0])
+        jt.relative_rotation_angle_rows(q_parent, q_child, angle)
         update = JointUpdate(
             name=j.name, parent=j.parent, child=j.child, t=times.copy(),
-            angle_rad=jt.relative_rotation_angle(q_parent, q_child),
+            angle_rad=angle,
             # = joints.pitch_difference_angle(q_parent, q_child), from the pitches kept per segment
             pitch_difference_rad=pc[lo:hi][ok] - pp[ip],
             in_gap=gc[lo:hi][ok] | gp[ip], published_time=self.clock(),
