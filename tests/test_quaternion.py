@@ -231,3 +231,8 @@ def test_scalar_kernels_match_vectorised():
     np.testing.assert_allclose(qt.mul_s(*p, *q), qt.multiply(p, q), atol=1e-15)
     np.testing.assert_allclose(qt.rotate_s(*p, *v), qt.rotate(p, v), atol=1e-14)
     np.testing.assert_allclose(qt.normalize_s(*(3 * p)), p, atol=1e-15)
+
+
+def test_rotvec_kernel_matches_vectorised():
+    for rv in ([0.3, -1.2, 2.0], [1e-13, 0.0, -2e-13], [0.0, 0.0, 0.0], [np.pi, 0.0, 0.0]):
+        np.testing.assert_allclose(qt.from_rotvec_s(*rv), qt.from_rotvec(np.array(rv)), atol=1e-15)

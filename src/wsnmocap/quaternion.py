@@ -443,6 +443,20 @@ def mul_s(pw, px, py, pz, qw, qx, qy, qz):
 
 
 @njit(cache=True, inline="always")
+def from_rotvec_s(rx, ry, rz):
+    """Scalar-first quaternion of the rotation vector ``(rx, ry, rz)`` (rad), as a 4-tuple.
+
+    The exact exponential map, with its first-order form below 1e-12 rad where
+    sin(θ/2)/θ would divide by a vanishing θ.
+    """
+    ang = np.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang > 1e-12:
+        s = np.sin(0.5 * ang) / ang
+        return np.cos(0.5 * ang), rx * s, ry * s, rz * s
+    return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+
+
+@njit(cache=True, inline="always")
 def normalize_s(w, x, y, z):
     """Unit-normalise a scalar-first quaternion given as scalars; NaNs if its norm is 0."""
     n = np.sqrt(w * w + x * x + y * y + z * z)

@@ -10,7 +10,7 @@ from numba import njit
 
 from ..filters import layout
 from ..filters.dispatch import sample_usable, step_any
-from ..quaternion import slerp_s
+from ..quaternion import from_rotvec_s, mul_s, slerp_s
 from .strategy import ADAPTIVE_GAIN, COV_INFLATE, DT_STRETCH, GATED, INTERP, SLERP_OUTPUT, SLERP_STATE
 
 # Virtual gaps (samples) whose prediction error ``gated`` learns from received data, and the
@@ -341,20 +341,10 @@ def run_recovery(
             carry[C_GAPT] += h
             if predict and carry[C_HAVE] != 0.0 and h > 0.0:
                 # Propagate the held output with the last angular rate (exact exponential map).
-                rx = carry[C_GYR] * h
-                ry = carry[C_GYR + 1] * h
-                rz = carry[C_GYR + 2] * h
-                ang = np.sqrt(rx * rx + ry * ry + rz * rz)
-                if ang > 1e-12:
-                    s = np.sin(0.5 * ang) / ang
-                    dw, dx, dy, dz = np.cos(0.5 * ang), rx * s, ry * s, rz * s
-                else:
-                    dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-                w, x, y, z = carry[C_GAPQ], carry[C_GAPQ + 1], carry[C_GAPQ + 2], carry[C_GAPQ + 3]
-                carry[C_GAPQ] = w * dw - x * dx - y * dy - z * dz
-                carry[C_GAPQ + 1] = w * dx + x * dw + y * dz - z * dy
-                carry[C_GAPQ + 2] = w * dy - x * dz + y * dw + z * dx
-                carry[C_GAPQ + 3] = w * dz + x * dy - y * dx + z * dw
+                dw, dx, dy, dz = from_rotvec_s(carry[C_GYR] * h, carry[C_GYR + 1] * h, carry[C_GYR + 2] * h)
+                (carry[C_GAPQ], carry[C_GAPQ + 1], carry[C_GAPQ + 2], carry[C_GAPQ + 3]) = mul_s(
+                    carry[C_GAPQ], carry[C_GAPQ + 1], carry[C_GAPQ + 2], carry[C_GAPQ + 3], dw, dx, dy, dz
+                )
             for c in range(4):
                 out_q[k, c] = carry[C_GAPQ + c]
             out_in_gap[k] = True
@@ -392,20 +382,8 @@ def run_recovery(
                 # Constant-rate assumption: the rate of this first sample held over the whole
                 # gap, applied as an exact rotation (a single Euler step over (1 + λ)Δt would
                 # turn by 2·atan(θ/2) instead of θ), then the normal step over Δt.
-                rx = gyr[k, 0] * gap_t
-                ry = gyr[k, 1] * gap_t
-                rz = gyr[k, 2] * gap_t
-                ang = np.sqrt(rx * rx + ry * ry + rz * rz)
-                if ang > 1e-12:
-                    s = np.sin(0.5 * ang) / ang
-                    dw, dx, dy, dz = np.cos(0.5 * ang), rx * s, ry * s, rz * s
-                else:
-                    dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-                w, x, y, z = state[0], state[1], state[2], state[3]
-                nw = w * dw - x * dx - y * dy - z * dz
-                nx = w * dx + x * dw + y * dz - z * dy
-                ny = w * dy - x * dz + y * dw + z * dx
-                nz = w * dz + x * dy - y * dx + z * dw
+                dw, dx, dy, dz = from_rotvec_s(gyr[k, 0] * gap_t, gyr[k, 1] * gap_t, gyr[k, 2] * gap_t)
+                nw, nx, ny, nz = mul_s(state[0], state[1], state[2], state[3], dw, dx, dy, dz)
                 nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
                 if nn > 0.0 and np.isfinite(nn):
                     state[0] = nw / nn
