@@ -1012,6 +1012,20 @@ def _read_node(f: h5py.File, node_id: str, path: Path) -> NodeData:
     )
 
 
+def open_recording_file(path) -> h5py.File:
+    """Open a recording read-only without HDF5 file locking, so a live writer may keep it open.
+
+    ``FileNotFoundError`` if absent, ``ValueError`` naming the file if it is not HDF5.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"recording file not found: {p}")
+    try:
+        return h5py.File(p, "r", locking=False)
+    except OSError as exc:
+        raise ValueError(f"recording {p}: not a readable HDF5 file ({exc})") from exc
+
+
 def read_recording(path, *, require_complete: bool = False) -> Recording:
     """Read a recording written by :class:`RecordingWriter` or :func:`write_recording`.
 
@@ -1022,12 +1036,7 @@ def read_recording(path, *, require_complete: bool = False) -> Recording:
     ``require_complete=True``). Safe to call while a writer has the file open.
     """
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"recording file not found: {p}")
-    try:
-        f = h5py.File(p, "r", locking=False)
-    except OSError as exc:
-        raise ValueError(f"recording {p}: not a readable HDF5 file ({exc})") from exc
+    f = open_recording_file(p)
     label = f"recording {p}"
     try:
         with f:

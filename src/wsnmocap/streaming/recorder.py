@@ -69,7 +69,7 @@ import h5py
 import numpy as np
 
 from ..hybrid import RecoverySettings
-from ..io.recording import RecordingWriter, read_recording, recording_to_node_data
+from ..io.recording import RecordingWriter, open_recording_file, read_recording, recording_to_node_data
 from .body import BodyConfig, EstimatorConfig, NodeConfig, ReceiverSettings, body_from_dict
 from .receiver import Receiver
 from .transports import Datagram, Replay
@@ -174,13 +174,8 @@ def body_from_recording(recording_path) -> BodyConfig:
 
 def _read_metadata(path) -> dict:
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"recording file not found: {p}")
-    try:
-        with h5py.File(p, "r", locking=False) as f:
-            text = f.attrs.get("metadata", "{}")
-    except OSError as exc:
-        raise ValueError(f"recording {p}: not a readable HDF5 file ({exc})") from exc
+    with open_recording_file(p) as f:
+        text = f.attrs.get("metadata", "{}")
     if isinstance(text, bytes):
         text = text.decode("utf-8", errors="replace")
     try:
@@ -265,13 +260,7 @@ class DatagramLog:
 def read_datagrams(recording_path) -> DatagramLog:
     """The ``/datagrams`` table of a recording (rows of its last flush). ``ValueError`` if it has none."""
     p = Path(recording_path)
-    if not p.is_file():
-        raise FileNotFoundError(f"recording file not found: {p}")
-    try:
-        f = h5py.File(p, "r", locking=False)
-    except OSError as exc:
-        raise ValueError(f"recording {p}: not a readable HDF5 file ({exc})") from exc
-    with f:
+    with open_recording_file(p) as f:
         if _DATAGRAMS not in f or not isinstance(f[_DATAGRAMS], h5py.Group):
             raise ValueError(f"recording {p}: no {_DATAGRAMS} table (not written by wsnmocap.streaming.Recorder)")
         g = f[_DATAGRAMS]

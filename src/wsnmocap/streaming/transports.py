@@ -406,16 +406,21 @@ class Replay:
                 self.yielded += 1
                 yield Datagram(data, t, self.source)
             return
+        for data, delay in self._paced():
+            if delay > 0:
+                self._sleep(delay)
+            self.yielded += 1
+            yield Datagram(data, self._wall(), self.source)
+
+    def _paced(self) -> Iterator[tuple[bytes, float]]:
+        """Real-time pacing shared by the sync and async paths: each payload with the
+        wall-clock wait still due before it (computed when it is handed out)."""
         start_wall = None
         start_rec = 0.0
         for t, data in self._valid():
             if start_wall is None:
                 start_wall, start_rec = self._wall(), t
-            delay = start_wall + (t - start_rec) / self.speed - self._wall()
-            if delay > 0:
-                self._sleep(delay)
-            self.yielded += 1
-            yield Datagram(data, self._wall(), self.source)
+            yield data, start_wall + (t - start_rec) / self.speed - self._wall()
 
     async def run(self, callback: DatagramCallback) -> int:
         """Hand every datagram to ``callback`` from the event loop (pacing with ``asyncio.sleep``); return the count."""
@@ -427,12 +432,7 @@ class Replay:
                 if n % 256 == 0:
                     await asyncio.sleep(0)
             return n
-        start_wall = None
-        start_rec = 0.0
-        for t, data in self._valid():
-            if start_wall is None:
-                start_wall, start_rec = self._wall(), t
-            delay = start_wall + (t - start_rec) / self.speed - self._wall()
+        for data, delay in self._paced():
             if delay > 0:
                 await asyncio.sleep(delay)
             self.yielded += 1
