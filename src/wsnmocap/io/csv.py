@@ -312,6 +312,82 @@ def _bool_values(rows, idx: int, label: str, path: Path) -> np.ndarray:
     return out
 
 
+def _check_arguments(p: Path, columns, units, rate, time_column, delimiter, skip_rows):
+    """(columns, units, SI factors, rate or None) of :func:`load_csv`'s arguments, checked in order."""
+    if not p.is_file():
+        raise FileNotFoundError(f"CSV file not found: {p}")
+    cols = _check_columns(columns)
+    units = _check_units(units)
+    factors = {key: _unit_factor(key, units) for key in ("gyr", "acc", "mag", "time")}
+    if rate is None and time_column is None:
+        raise ValueError("give rate (Hz) or time_column (timestamps); neither was given")
+    if rate is not None:
+        try:
+            rate = float(rate)
+        except (TypeError, ValueError):
+            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}") from None
+        if not (np.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+    if not isinstance(delimiter, str) or len(delimiter) != 1:
+        raise ValueError(f"delimiter must be one character, got {delimiter!r}")
+    if not isinstance(skip_rows, int) or skip_rows < 0:
+        raise ValueError(f"skip_rows must be an integer >= 0, got {skip_rows!r}")
+    return cols, units, factors, rate
+
+
+def _quantities(cols: dict, rows, head, p: Path, factors: dict) -> dict:
+    """Quantity -> SI array of every column group in ``cols``."""
+    data = {}
+    for key, names in cols.items():
+        resolved = [_resolve_column(c, head, p, key) for c in names]
+        if key == "movement":
+            data[key] = _bool_values(rows, *resolved[0], p)
+            continue
+        allow_empty = key in ("quat_ref", "pos")
+        arr = np.column_stack([_column_values(rows, i, label, p, allow_empty) for i, label in resolved])
+        if key in factors:
+            arr = arr * factors[key]
+        if key == "quat_ref":
+            # Partially missing rows mean no reference at that sample.
+            bad = ~np.all(np.isfinite(arr), axis=1)
+            arr[bad] = np.nan
+        data[key] = arr
+    return data
+
+
+def _sample_times(time_column, rows, head, p: Path, rate, factor: float, units: dict) -> np.ndarray:
+    """Times (s) of the time column: finite, strictly increasing, agreeing with ``rate`` if given.
+
+    Without a time column the samples are evenly spaced at ``rate`` from t = 0.
+    """
+    n = len(rows)
+    if time_column is None:
+        return np.arange(n) / rate
+    ti, tlabel = _resolve_column(time_column, head, p, "time")
+    t = _column_values(rows, ti, tlabel, p, allow_empty=False) * factor
+    bad = ~np.isfinite(t)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(f"{p}: line {rows[k][0]}, column {tlabel!r}: time {t[k]} is not finite")
+    step = np.diff(t)
+    if np.any(step <= 0):
+        k = int(np.argmax(step <= 0)) + 1
+        raise ValueError(
+            f"{p}: line {rows[k][0]}, column {tlabel!r}: time is not increasing "
+            f"({t[k]} s after {t[k - 1]} s on line {rows[k - 1][0]})"
+        )
+    if rate is not None and n > 1:
+        median = float(np.median(step))
+        if abs(median * rate - 1.0) > 0.1:
+            raise ValueError(
+                f"{p}: column {tlabel!r}: median interval {median:g} s does not match rate {rate:g} Hz; "
+                f"check units['time'] (now {units.get('time', 's')!r}) or rate"
+            )
+    if rate is None and n < 2:
+        raise ValueError(f"{p}: one data row: give rate to know its sampling rate")
+    return t
+
+
 def load_csv(
     path,
     columns: dict,
@@ -363,81 +439,11 @@ def load_csv(
     is returned unless the whole file was read.
     """
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"CSV file not found: {p}")
-    cols = _check_columns(columns)
-    units = _check_units(units)
-    factors = {key: _unit_factor(key, units) for key in ("gyr", "acc", "mag", "time")}
-    if rate is None and time_column is None:
-        raise ValueError("give rate (Hz) or time_column (timestamps); neither was given")
-    if rate is not None:
-        try:
-            rate = float(rate)
-        except (TypeError, ValueError):
-            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}") from None
-        if not (np.isfinite(rate) and rate > 0):
-            raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
-    if not isinstance(delimiter, str) or len(delimiter) != 1:
-        raise ValueError(f"delimiter must be one character, got {delimiter!r}")
-    if not isinstance(skip_rows, int) or skip_rows < 0:
-        raise ValueError(f"skip_rows must be an integer >= 0, got {skip_rows!r}")
-
+    cols, units, factors, rate = _check_arguments(p, columns, units, rate, time_column, delimiter, skip_rows)
     head, rows = _read_rows(p, delimiter, comment, skip_rows, header)
     if not rows:
         raise ValueError(f"{p}: no data rows")
-
-    data = {}
-    for key, names in cols.items():
-        resolved = [_resolve_column(c, head, p, key) for c in names]
-        if key == "movement":
-            data[key] = _bool_values(rows, *resolved[0], p)
-            continue
-        allow_empty = key in ("quat_ref", "pos")
-        arr = np.column_stack([_column_values(rows, i, label, p, allow_empty) for i, label in resolved])
-        if key in factors:
-            arr = arr * factors[key]
-        if key == "quat_ref":
-            # Partially missing rows mean no reference at that sample.
-            bad = ~np.all(np.isfinite(arr), axis=1)
-            arr[bad] = np.nan
-        data[key] = arr
-
-    n = len(rows)
-    if time_column is not None:
-        ti, tlabel = _resolve_column(time_column, head, p, "time")
-        t = _column_values(rows, ti, tlabel, p, allow_empty=False) * factors["time"]
-        bad = ~np.isfinite(t)
-        if np.any(bad):
-            k = int(np.argmax(bad))
-            raise ValueError(f"{p}: line {rows[k][0]}, column {tlabel!r}: time {t[k]} is not finite")
-        step = np.diff(t)
-        if np.any(step <= 0):
-            k = int(np.argmax(step <= 0)) + 1
-            raise ValueError(
-                f"{p}: line {rows[k][0]}, column {tlabel!r}: time is not increasing "
-                f"({t[k]} s after {t[k - 1]} s on line {rows[k - 1][0]})"
-            )
-        if rate is not None and n > 1:
-            median = float(np.median(step))
-            if abs(median * rate - 1.0) > 0.1:
-                raise ValueError(
-                    f"{p}: column {tlabel!r}: median interval {median:g} s does not match rate {rate:g} Hz; "
-                    f"check units['time'] (now {units.get('time', 's')!r}) or rate"
-                )
-        if rate is None and n < 2:
-            raise ValueError(f"{p}: one data row: give rate to know its sampling rate")
-    else:
-        t = np.arange(n) / rate
-
-    return ImuRecording(
-        name=p.stem if name is None else str(name),
-        t=t,
-        gyr=data["gyr"],
-        acc=data["acc"],
-        mag=data.get("mag"),
-        quat_ref=data.get("quat_ref"),
-        movement=data.get("movement"),
-        rate=rate,
-        pos=data.get("pos"),
-        path=p,
-    )
+    data = _quantities(cols, rows, head, p, factors)
+    t = _sample_times(time_column, rows, head, p, rate, factors["time"], units)
+    # data holds gyr, acc and whichever of mag, quat_ref, movement, pos the columns name.
+    return ImuRecording(name=p.stem if name is None else str(name), t=t, rate=rate, path=p, **data)

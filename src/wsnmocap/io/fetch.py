@@ -23,6 +23,7 @@ again. The destination defaults to :func:`default_cache_dir`; point
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass, field
@@ -146,6 +147,35 @@ def _url(name: str, base_url: str, flat: bool) -> str:
     return base + (name if flat else BROAD_FILES[name][0])
 
 
+@contextlib.contextmanager
+def _quiet_pooch(pooch):
+    """Pooch's own logger at WARNING while we fetch (we report per file through ``progress``)."""
+    logger = pooch.get_logger()
+    level = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def _fetch_one(pooch, store, downloader, name: str, target: Path, url: str) -> tuple[bool, Path]:
+    """(whether ``name`` was already cached, its local path), fetched by ``store`` and checked."""
+    import requests
+
+    sha = BROAD_FILES[name][1]
+    was_cached = target.is_file() and pooch.file_hash(str(target), alg="sha256") == sha
+    try:
+        return was_cached, Path(store.fetch(name, downloader=downloader))
+    except ValueError as exc:
+        raise ValueError(
+            f"BROAD file {name} from {url} does not match its registered SHA-256 {sha}; "
+            f"rejected and not saved ({exc})"
+        ) from exc
+    except requests.exceptions.RequestException as exc:
+        raise OSError(f"cannot download BROAD file {name} from {url}: {exc}") from exc
+
+
 def fetch_broad(
     dest=None,
     base_url: str | None = None,
@@ -170,7 +200,6 @@ def fetch_broad(
     be downloaded.
     """
     import pooch
-    import requests
 
     names = broad_file_names(files)
     directory = Path(dest).expanduser() if dest is not None else default_cache_dir()
@@ -187,27 +216,11 @@ def fetch_broad(
         allow_updates=True,
     )
     downloader = pooch.HTTPDownloader(timeout=timeout, progressbar=False)
-    logger = pooch.get_logger()
-    level = logger.level
-    logger.setLevel(logging.WARNING)
     paths, downloaded, cached = {}, [], []
-    try:
+    with _quiet_pooch(pooch):
         for n in names:
-            target = directory / n
-            sha = BROAD_FILES[n][1]
-            was_cached = target.is_file() and pooch.file_hash(str(target), alg="sha256") == sha
-            try:
-                paths[n] = Path(store.fetch(n, downloader=downloader))
-            except ValueError as exc:
-                raise ValueError(
-                    f"BROAD file {n} from {urls[n]} does not match its registered SHA-256 {sha}; "
-                    f"rejected and not saved ({exc})"
-                ) from exc
-            except requests.exceptions.RequestException as exc:
-                raise OSError(f"cannot download BROAD file {n} from {urls[n]}: {exc}") from exc
+            was_cached, paths[n] = _fetch_one(pooch, store, downloader, n, directory / n, urls[n])
             (cached if was_cached else downloaded).append(n)
             if progress is not None:
                 progress(n, "cached" if was_cached else "downloaded")
-    finally:
-        logger.setLevel(level)
     return FetchResult(directory=directory, files=paths, downloaded=tuple(downloaded), cached=tuple(cached))

@@ -301,6 +301,65 @@ def _sensor_sets(sensors) -> dict[str, SensorSet]:
     raise ValueError(f"sensors must be a SensorSet or a mapping node -> SensorSet, got {type(sensors).__name__}")
 
 
+def _checked_sample_count(motion, duration, rate, seed, gyro_sampling, field_intensity) -> tuple[int, int]:
+    """(sample count, seed) of :func:`simulate_arm`'s arguments, each checked with an error naming it."""
+    if not isinstance(motion, Motion):
+        raise ValueError(f"motion must be a wsnmocap.simulation Motion, got {type(motion).__name__}")
+    duration = motion.duration if duration is None else duration
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration}")
+    if not (np.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be a positive sampling rate in Hz, got {rate}")
+    n = int(round(duration * rate))
+    if n < 1:
+        raise ValueError(f"duration · rate must give at least one sample, got {duration} s at {rate} Hz")
+    if isinstance(seed, (bool, np.bool_)) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed}")
+    if gyro_sampling not in GYRO_SAMPLING:
+        raise ValueError(f"gyro_sampling must be one of {GYRO_SAMPLING}, got {gyro_sampling!r}")
+    if not (np.isfinite(field_intensity) and field_intensity > 0):
+        raise ValueError(f"field_intensity must be a positive field in µT, got {field_intensity}")
+    return n, int(seed)
+
+
+def _true_signals(motion, t, rate, arm, kin, m_ref, g_up, gyro_sampling) -> dict:
+    """Segment -> (sensor orientation q_s, {"gyr", "acc", "mag": noise-free sensor-frame signal})."""
+    n = len(t)
+    dt = 1.0 / rate
+    if gyro_sampling != "instant":
+        shift = dt if gyro_sampling == "forward" else -dt
+        q_other = motion.orientations(t + shift)
+    truth = {}
+    for s in SEGMENTS:
+        mount = arm.mounting(s)
+        q_s = qt.multiply(kin.q_segment[s], mount)
+        q_s_inv = qt.conjugate(q_s)
+        if gyro_sampling == "instant":
+            gyr_true = qt.rotate(qt.conjugate(mount), kin.omega[s])
+        else:
+            q_o = qt.multiply(q_other[s], mount)
+            gyr_true = _interval_rate(q_s, q_o, dt) if gyro_sampling == "forward" else _interval_rate(q_o, q_s, dt)
+        acc_true = qt.rotate(q_s_inv, kin.acceleration[s] + g_up)
+        mag_true = qt.rotate(q_s_inv, np.broadcast_to(m_ref, (n, 3)))
+        truth[s] = (q_s, {"gyr": gyr_true, "acc": acc_true, "mag": mag_true})
+    return truth
+
+
+def _measured_node(s: str, i: int, truth, sensor_set, kin, rate, seed: int, ideal: bool) -> NodeRecording:
+    """Node ``s`` (the ``i``-th segment): its true signals measured by ``sensor_set``, one random stream per sensor."""
+    q_s, true_signals = truth
+    out = {}
+    for j, (kind, true) in enumerate(true_signals.items()):
+        spec = getattr(sensor_set, kind)
+        rng = np.random.default_rng([seed, i, j])
+        meas = measure(spec.noiseless() if ideal else spec, true, rate, rng)
+        out[kind] = true.copy() if ideal else meas.values
+        out[f"{kind}_counts"] = meas.counts
+        out[f"{kind}_true"] = true
+        out[f"{kind}_bias"] = meas.bias
+    return NodeRecording(name=s, q=q_s, q_segment=kin.q_segment[s], position=kin.position[s], **out)
+
+
 def simulate_arm(
     motion: Motion,
     duration: float | None = None,
@@ -339,77 +398,20 @@ def simulate_arm(
     Returns an :class:`ArmRecording`; quaternions in it are Hamilton, scalar
     first, sensor (or segment) to ENU.
     """
-    if not isinstance(motion, Motion):
-        raise ValueError(f"motion must be a wsnmocap.simulation Motion, got {type(motion).__name__}")
-    duration = motion.duration if duration is None else duration
-    if not (np.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration}")
-    if not (np.isfinite(rate) and rate > 0):
-        raise ValueError(f"rate must be a positive sampling rate in Hz, got {rate}")
-    n = int(round(duration * rate))
-    if n < 1:
-        raise ValueError(f"duration · rate must give at least one sample, got {duration} s at {rate} Hz")
-    if isinstance(seed, (bool, np.bool_)) or int(seed) != seed or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed}")
-    seed = int(seed)
-    if gyro_sampling not in GYRO_SAMPLING:
-        raise ValueError(f"gyro_sampling must be one of {GYRO_SAMPLING}, got {gyro_sampling!r}")
-    if not (np.isfinite(field_intensity) and field_intensity > 0):
-        raise ValueError(f"field_intensity must be a positive field in µT, got {field_intensity}")
+    n, seed = _checked_sample_count(motion, duration, rate, seed, gyro_sampling, field_intensity)
     arm = ArmModel() if arm is None else arm
     sets = _sensor_sets(sensors)
-
     t = np.arange(n) / rate
-    dt = 1.0 / rate
     kin = arm_kinematics(motion, t, arm)
     m_ref = magnetic_reference(dip, "ENU", field_intensity)
     g_up = gravity_reference("ENU", STANDARD_GRAVITY)  # = −g_vec: specific force at rest
-
-    if gyro_sampling != "instant":
-        shift = dt if gyro_sampling == "forward" else -dt
-        q_other = motion.orientations(t + shift)
-
-    nodes = {}
-    for i, s in enumerate(SEGMENTS):
-        mount = arm.mounting(s)
-        q_seg = kin.q_segment[s]
-        q_s = qt.multiply(q_seg, mount)
-        q_s_inv = qt.conjugate(q_s)
-        if gyro_sampling == "instant":
-            gyr_true = qt.rotate(qt.conjugate(mount), kin.omega[s])
-        else:
-            q_o = qt.multiply(q_other[s], mount)
-            gyr_true = _interval_rate(q_s, q_o, dt) if gyro_sampling == "forward" else _interval_rate(q_o, q_s, dt)
-        acc_true = qt.rotate(q_s_inv, kin.acceleration[s] + g_up)
-        mag_true = qt.rotate(q_s_inv, np.broadcast_to(m_ref, (n, 3)))
-
-        out = {}
-        for j, (kind, true) in enumerate((("gyr", gyr_true), ("acc", acc_true), ("mag", mag_true))):
-            spec = getattr(sets[s], kind)
-            rng = np.random.default_rng([seed, i, j])
-            meas = measure(spec.noiseless() if ideal else spec, true, rate, rng)
-            out[kind] = true.copy() if ideal else meas.values
-            out[f"{kind}_counts"] = meas.counts
-            out[f"{kind}_true"] = true
-            out[f"{kind}_bias"] = meas.bias
-        nodes[s] = NodeRecording(name=s, q=q_s, q_segment=q_seg, position=kin.position[s], **out)
-
+    truth = _true_signals(motion, t, rate, arm, kin, m_ref, g_up, gyro_sampling)
+    nodes = {s: _measured_node(s, i, truth[s], sets[s], kin, rate, seed, ideal) for i, s in enumerate(SEGMENTS)}
     return ArmRecording(
-        t=t,
-        rate=float(rate),
-        nodes=nodes,
+        t=t, rate=float(rate), nodes=nodes,
         elbow_angle=ELBOW.pitch_difference_angle(kin.q_segment),
         elbow_rotation_angle=ELBOW.relative_rotation_angle(kin.q_segment),
-        elbow_position=kin.elbow,
-        wrist_position=kin.wrist,
-        gravity_reference=g_up,
-        mag_reference=m_ref,
-        dip=float(dip),
-        field_intensity=float(field_intensity),
-        gyro_sampling=gyro_sampling,
-        ideal=bool(ideal),
-        seed=seed,
-        arm=arm,
-        motion=motion,
-        sensors=sets,
+        elbow_position=kin.elbow, wrist_position=kin.wrist,
+        gravity_reference=g_up, mag_reference=m_ref, dip=float(dip), field_intensity=float(field_intensity),
+        gyro_sampling=gyro_sampling, ideal=bool(ideal), seed=seed, arm=arm, motion=motion, sensors=sets,
     )

@@ -516,13 +516,7 @@ class Emulator:
         A ``send`` that raises ``OSError`` (e.g. nobody listening on a
         connected socket) counts the datagram as not sent and goes on.
         """
-        off, who, which = self.schedule()
-        if duration is not None:
-            if not (isinstance(duration, (int, float)) and duration > 0):
-                raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
-            # Whole packets within the first ``duration`` s of every node's samples.
-            keep = (which + 1) * self.period <= duration + 1e-9
-            off, who, which = off[keep], who[keep], which[keep]
+        off, who, which = self._schedule_within(duration)
         t0 = clock() if start is None else float(start)
         counts = {p.node_id: NodeEmulation(p.node_id, p.segment, p.model.to_string()) for p in self.plans}
         reached = [0] * len(self.plans)
@@ -545,39 +539,56 @@ class Emulator:
                 late_max = max(late_max, now - (t0 + off[i]))
                 plan = plans[who[i]]
                 k = int(which[i])
-                c = counts[plan.node_id]
-                c.packets += 1
                 reached[who[i]] = k + 1
-                if not plan.exists[k]:
-                    c.source_gaps += 1
-                elif plan.dropped[k]:
-                    c.dropped += 1
-                elif plan.corrupt[k]:
-                    b = bytearray(plan.packets[k])
-                    pos, bit = plan.corrupt_bytes[k]
-                    b[int(pos)] ^= 1 << int(bit)
-                    if self._send(send, bytes(b)):
-                        c.sent += 1
-                    c.corrupted += 1
-                else:
-                    data = plan.packets[k]
-                    if self._send(send, data):
-                        c.sent += 1
-                    if on_send is not None:
-                        on_send(plan.node_id, k, t0 + off[i])
-                    if plan.duplicate[k]:
-                        if self._send(send, data):
-                            c.sent += 1
-                        c.duplicates += 1
+                self._emit(plan, k, send, counts[plan.node_id], on_send, t0 + off[i])
                 i += 1
-        for j, plan in enumerate(plans):
+        self._count_delivered(counts, reached)
+        return EmulatorResult(counts, clock() - t0, late_max, self.speed, stopped)
+
+    def _schedule_within(self, duration: float | None):
+        """:meth:`schedule`, cut to the whole packets within each node's first ``duration`` s of samples."""
+        off, who, which = self.schedule()
+        if duration is not None:
+            if not (isinstance(duration, (int, float)) and duration > 0):
+                raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+            keep = (which + 1) * self.period <= duration + 1e-9
+            off, who, which = off[keep], who[keep], which[keep]
+        return off, who, which
+
+    def _emit(self, plan: NodePlan, k: int, send, c: NodeEmulation, on_send, deadline: float) -> None:
+        """Packet ``k`` of ``plan`` as planned: a source gap, dropped, corrupted, or sent (and maybe again)."""
+        c.packets += 1
+        if not plan.exists[k]:
+            c.source_gaps += 1
+        elif plan.dropped[k]:
+            c.dropped += 1
+        elif plan.corrupt[k]:
+            b = bytearray(plan.packets[k])
+            pos, bit = plan.corrupt_bytes[k]
+            b[int(pos)] ^= 1 << int(bit)
+            if self._send(send, bytes(b)):
+                c.sent += 1
+            c.corrupted += 1
+        else:
+            data = plan.packets[k]
+            if self._send(send, data):
+                c.sent += 1
+            if on_send is not None:
+                on_send(plan.node_id, k, deadline)
+            if plan.duplicate[k]:
+                if self._send(send, data):
+                    c.sent += 1
+                c.duplicates += 1
+
+    def _count_delivered(self, counts: dict, reached: list[int]) -> None:
+        """Delivered and lost-between counts of the packets each node reached."""
+        for j, plan in enumerate(self.plans):
             c = counts[plan.node_id]
             m = reached[j]
             ok = plan.exists[:m] & ~plan.dropped[:m] & ~plan.corrupt[:m]
             c.delivered = int(ok.sum())
             idx = np.flatnonzero(ok)
             c.lost_between = int((idx[-1] - idx[0] + 1) - len(idx)) if len(idx) else 0
-        return EmulatorResult(counts, clock() - t0, late_max, self.speed, stopped)
 
     @staticmethod
     def _send(send, data: bytes) -> bool:

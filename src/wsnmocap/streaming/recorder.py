@@ -43,7 +43,6 @@ naming a real node cannot grow memory; what the bound sheds is counted
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import math
@@ -54,17 +53,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..arrays import json_default_or_str
-from ..calibration import bodyfile
-from ..hybrid import RecoverySettings
 from ..io.recording import RecordingWriter
-from .body import BodyConfig, EstimatorConfig, NodeConfig, body_from_dict
+from .body import BodyConfig, NodeConfig, body_from_dict, body_to_dict, sensor_table
 from .datagrams import DATAGRAM_BYTES, DATAGRAMS_GROUP, DatagramLog, read_datagrams
 from .record_process import WriterProcess
 from .record_writer import DEFAULT_MIN_FREE_BYTES, BatchWriter, InlineWriter, RecordBatch, WriterThread
 from .reevaluate import Reevaluation, body_from_recording, reevaluate
 from .transports import Datagram
 from .updates import JointUpdate, SegmentUpdate
-from .wire import SensorConfig
 
 __all__ = [
     "DATAGRAM_BYTES",
@@ -89,63 +85,6 @@ _STATS_LIMIT = 59000
 DEFAULT_RECENT_BYTES = 8 << 20
 # What one entry of the index costs beyond its bytes (key tuple, list, dict slot), for the byte bound.
 _ENTRY_OVERHEAD = 200
-
-
-# ------------------------------------------------------------------ body <-> dict
-def _sensor_dict(s: SensorConfig) -> dict:
-    return {
-        "gyr_lsb": list(s.gyr_lsb), "acc_lsb": list(s.acc_lsb), "mag_lsb": list(s.mag_lsb),
-        "gyr_full_scale": s.gyr_full_scale, "acc_full_scale": s.acc_full_scale, "mag_full_scale": s.mag_full_scale,
-    }
-
-
-def _recovery_dict(settings: RecoverySettings, keep=()) -> dict:
-    # Only what differs from the defaults (plus ``keep``), so a recording survives new or renamed fields.
-    default = RecoverySettings()
-    return {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)
-            if f.name in keep or getattr(settings, f.name) != getattr(default, f.name)}
-
-
-def _estimator_dict(e: EstimatorConfig, keep=()) -> dict:
-    return {"filter": e.filter, "filter_options": dict(e.filter_options), "strategy": e.strategy,
-            "single_frame": e.single_frame, "recovery": _recovery_dict(e.settings, keep)}
-
-
-def body_to_dict(body: BodyConfig) -> dict:
-    """The body configuration as the tables of its TOML file (``body_from_dict(body_to_dict(b))`` rebuilds it).
-
-    The first node's sensors and estimator become the defaults; other nodes
-    list only what differs. Recovery settings list only non-default values.
-    """
-    if not isinstance(body, BodyConfig):
-        raise ValueError(f"body must be a BodyConfig, got {type(body).__name__}")
-    first = body.nodes[0]
-    est0, sens0 = first.estimator, first.sensors
-    top_recovery = _recovery_dict(est0.settings)
-    nodes = []
-    for n in body.nodes:
-        d = {"id": n.node_id, "segment": n.segment}
-        if n.source is not None:
-            d["source"] = n.source
-        if n.sensors != sens0:
-            d["sensors"] = _sensor_dict(n.sensors)
-        if n.estimator != est0:
-            # Node tables merge over the defaults (recovery key by key, hence ``keep``); a node whose
-            # filter options drop a default key cannot be expressed, which Recorder detects.
-            d["estimator"] = _estimator_dict(n.estimator, keep=top_recovery)
-        nodes.append(d)
-    extra = bodyfile.biomechanics_tables(body.biomechanics) if body.biomechanics is not None else {}
-    return {
-        **extra,
-        "name": body.name,
-        "rate": body.rate,
-        "samples_per_packet": body.samples_per_packet,
-        "estimator": _estimator_dict(est0),
-        "sensors": _sensor_dict(sens0),
-        "receiver": dataclasses.asdict(body.receiver),
-        "nodes": nodes,
-        "joints": [{"name": j.name, "parent": j.parent, "child": j.child} for j in body.joints],
-    }
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -331,7 +270,7 @@ class Recorder:
         return {
             "rate": self.body.rate, "samples_per_packet": self.body.samples_per_packet,
             "counter_modulus": 1 << 16, "seq_modulus": 1 << 16, "mag": True, "node_id": n.node_id,
-            **_sensor_dict(n.sensors),
+            **sensor_table(n.sensors),
         }
 
     # -- listener ------------------------------------------------------------

@@ -1,63 +1,23 @@
-"""Body configuration: which node sits on which segment, joints, sensor scaling, estimators.
+"""The body configuration's types: nodes, segments, joints, estimator recipes, receiver settings.
 
-A body file is TOML (read with :mod:`tomllib`); ``docs/body-arm.toml`` is a
-complete example. Layout (every key optional except ``nodes``)::
-
-    name = "right arm"
-    rate = 50.0                 # Hz, every node's sample rate
-    samples_per_packet = 6      # 1..6, what the nodes put in one packet
-
-    [estimator]                 # default for every node
-    filter = "madgwick"         # madgwick | mahony | ekf | vqf | basicvqf (vqf: pip install wsnmocap[vqf])
-    strategy = "slerp"          # see wsnmocap.hybrid.strategy ("interp+slerp", "hold", ...)
-    single_frame = "triad"
-    [estimator.filter_options]  # keyword settings of the filter (beta = 0.1, use_mag = true, ...)
-    [estimator.recovery]        # RecoverySettings fields: rho, tau, gap_output, ...
-
-    [sensors]                   # default scaling for every node (defaults: the paper's platform)
-    gyr_full_scale_dps = 250    # or gyr_full_scale (rad/s)
-    gyr_lsb_mdps = 8.75         # or gyr_lsb (rad/s per count; one number or [x, y, z])
-    acc_full_scale_g = 2        # or acc_full_scale (m/s²)
-    acc_lsb_mg = 1              # or acc_lsb (m/s²)
-    mag_full_scale_gauss = 1.3  # or mag_full_scale (µT)
-    mag_gain_lsb_per_gauss = [1100, 1100, 980]   # or mag_lsb (µT per count)
-
-    [receiver]                  # ReceiverSettings fields (jitter buffer, restart detection)
-
-    [[nodes]]
-    id = 1                      # the node id byte of its packets, 0..255
-    segment = "humerus"
-    source = "udp:10.0.0.5"     # optional: accept this node's id only from there (udp:HOST[:PORT], serial:NAME)
-    [nodes.sensors]             # overrides of [sensors], quantity by quantity
-    [nodes.estimator]           # overrides of [estimator]; recovery merges key by key,
-                                # filter_options only when the filter is not changed
-
-    [[joints]]
-    name = "elbow"
-    parent = "humerus"          # the proximal segment
-    child = "forearm"
-
-    [body_model]                # optional: body model, [segment_lengths], [calibration];
-                                # see wsnmocap.calibration.bodyfile
-
-Errors are :class:`BodyConfigError` (a ``ValueError``) naming the file and
-the key, e.g. ``body.toml: nodes[1].segment: ...``.
+:class:`BodyConfig` and its parts check themselves on construction, each
+error naming the field; :class:`Limit` rows hold every numeric bound in one
+table. Reading and writing them as TOML tables is :mod:`.tables`; the file
+layout is described in :mod:`wsnmocap.streaming.body`.
 """
 
 from __future__ import annotations
 
 import math
 import re
-import tomllib
-from dataclasses import dataclass, field, fields
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..calibration import bodyfile
-from ..hybrid import LossTolerantEstimator, RecoverySettings
-from ..joints import Joint
-from .wire import MAX_SAMPLES_PER_PACKET, SensorConfig
+from ...calibration import bodyfile
+from ...hybrid import LossTolerantEstimator, RecoverySettings
+from ...joints import Joint
+from ..wire import MAX_SAMPLES_PER_PACKET, SensorConfig
 
 __all__ = [
     "BodyConfigError",
@@ -65,20 +25,15 @@ __all__ = [
     "NodeConfig",
     "ReceiverSettings",
     "BodyConfig",
-    "load_body",
-    "parse_body",
-    "body_from_dict",
     "arm_body",
     "Limit",
     "BODY_LIMITS",
     "MAX_RATE",
+    "MAX_TRACK_SAMPLES",
 ]
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 _SOURCE = re.compile(r"^(udp:[^\s]+|serial:[^\s]+)$")
-_DPS = math.pi / 180.0
-_G = 9.80665
-_GAUSS = 100.0  # µT
 
 
 class BodyConfigError(ValueError):
@@ -362,218 +317,3 @@ def arm_body(
         receiver=receiver or ReceiverSettings(),
         name="arm",
     )
-
-
-# -- TOML ----------------------------------------------------------------------------
-
-_TOP_KEYS = {"name", "rate", "samples_per_packet", "estimator", "sensors", "receiver", "nodes", "joints", *bodyfile.TABLES}
-_EST_KEYS = {"filter", "filter_options", "strategy", "single_frame", "recovery"}
-_NODE_KEYS = {"id", "segment", "sensors", "estimator", "source"}
-_JOINT_KEYS = {"name", "parent", "child"}
-# quantity -> (SI key, datasheet-unit key, factor datasheet -> SI, per-axis allowed)
-_SENSOR_KEYS = {
-    "gyr_lsb": ("gyr_lsb", "gyr_lsb_mdps", 1e-3 * _DPS, True),
-    "gyr_full_scale": ("gyr_full_scale", "gyr_full_scale_dps", _DPS, False),
-    "acc_lsb": ("acc_lsb", "acc_lsb_mg", 1e-3 * _G, True),
-    "acc_full_scale": ("acc_full_scale", "acc_full_scale_g", _G, False),
-    "mag_lsb": ("mag_lsb", "mag_gain_lsb_per_gauss", None, True),  # gain: µT per count = 100 / gain
-    "mag_full_scale": ("mag_full_scale", "mag_full_scale_gauss", _GAUSS, False),
-}
-
-
-def _err(where: str, msg: str) -> BodyConfigError:
-    return BodyConfigError(f"{where}: {msg}")
-
-
-def _field_err(where: str, exc: Exception, names) -> BodyConfigError:
-    """An error from a dataclass check, pointed at the field its message starts with."""
-    msg = str(exc)
-    for name in sorted(names, key=len, reverse=True):
-        if msg.startswith(name + " ") or msg.startswith(name + ":"):
-            return _err(f"{where}.{name}", msg)
-    return _err(where, msg)
-
-
-def _table(v, where: str) -> dict:
-    if not isinstance(v, dict):
-        raise _err(where, f"must be a table, got {type(v).__name__} {v!r}")
-    return v
-
-
-def _check_keys(d: dict, allowed: set, where: str) -> None:
-    for k in d:
-        if k not in allowed:
-            key = f"{where} {k}" if where.endswith(":") else f"{where}.{k}"
-            raise BodyConfigError(f"{key}: unknown key; expected one of {', '.join(sorted(allowed))}")
-
-
-def _positive_values(v, where: str, per_axis: bool) -> float | tuple:
-    vals = v if isinstance(v, list) else [v]
-    if isinstance(v, list) and (not per_axis or len(v) != 3):
-        raise _err(where, f"must be one number{' or a list of three (x, y, z)' if per_axis else ''}, got {v!r}")
-    for x in vals:
-        if not _is_number(x) or not (math.isfinite(x) and x > 0):
-            raise _err(where, f"must be positive finite number(s), got {v!r}")
-    return tuple(float(x) for x in vals) if isinstance(v, list) else float(v)
-
-
-def _sensor_quantities(d: dict, where: str) -> dict:
-    """SI values of the quantities a [sensors] table names."""
-    d = _table(d, where)
-    allowed = {k for q in _SENSOR_KEYS.values() for k in q[:2]}
-    _check_keys(d, allowed, where)
-    out = {}
-    for q, (si, alt, factor, per_axis) in _SENSOR_KEYS.items():
-        if si in d and alt in d:
-            raise _err(f"{where}.{alt}", f"give either {si} (SI) or {alt}, not both")
-        if si in d:
-            out[q] = _positive_values(d[si], f"{where}.{si}", per_axis)
-        elif alt in d:
-            v = _positive_values(d[alt], f"{where}.{alt}", per_axis)
-            if factor is None:
-                out[q] = tuple(_GAUSS / x for x in v) if isinstance(v, tuple) else _GAUSS / v
-            else:
-                out[q] = tuple(x * factor for x in v) if isinstance(v, tuple) else v * factor
-    return out
-
-
-def _sensor_config(q: dict, where: str) -> SensorConfig:
-    try:
-        return SensorConfig(**q)
-    except ValueError as exc:
-        raise _field_err(where, exc, q) from None
-
-
-def _estimator_fields(d: dict, where: str) -> dict:
-    d = _table(d, where)
-    _check_keys(d, _EST_KEYS, where)
-    out = {}
-    for k in ("filter", "strategy", "single_frame"):
-        if k in d:
-            if not isinstance(d[k], str):
-                raise _err(f"{where}.{k}", f"must be a string, got {d[k]!r}")
-            out[k] = d[k]
-    if "filter_options" in d:
-        out["filter_options"] = dict(_table(d["filter_options"], f"{where}.filter_options"))
-    if "recovery" in d:
-        rec = _table(d["recovery"], f"{where}.recovery")
-        _check_keys(rec, {f.name for f in fields(RecoverySettings)}, f"{where}.recovery")
-        out["recovery"] = dict(rec)
-    return out
-
-
-def _merge_estimator(base: dict, over: dict) -> dict:
-    out = dict(base)
-    if "filter" in over and over["filter"] != base.get("filter", "madgwick"):
-        out.pop("filter_options", None)
-    for k, v in over.items():
-        if k == "recovery":
-            out["recovery"] = {**base.get("recovery", {}), **v}
-        elif k == "filter_options" and "filter_options" in out:
-            out["filter_options"] = {**out["filter_options"], **v}
-        else:
-            out[k] = v
-    return out
-
-
-def _estimator_config(f: dict, where: str) -> EstimatorConfig:
-    try:
-        settings = RecoverySettings(**f.get("recovery", {}))
-    except (TypeError, ValueError) as exc:
-        raise _field_err(f"{where}.recovery", exc, f.get("recovery", {})) from None
-    try:
-        return EstimatorConfig(
-            filter=f.get("filter", "madgwick"),
-            filter_options=f.get("filter_options", {}),
-            strategy=f.get("strategy", "slerp"),
-            single_frame=f.get("single_frame", "triad"),
-            settings=settings,
-        )
-    except (TypeError, ValueError) as exc:
-        raise _err(where, str(exc)) from None
-
-
-def body_from_dict(d: dict, source: str = "<body>") -> BodyConfig:
-    """Build a :class:`BodyConfig` from the parsed TOML tables (layout: module docstring)."""
-    d = _table(d, source)
-    _check_keys(d, _TOP_KEYS, f"{source}:")
-    rd = _table(d.get("receiver", {}), f"{source}: receiver")
-    _check_keys(rd, {f.name for f in fields(ReceiverSettings)}, f"{source}: receiver")
-    try:
-        receiver = ReceiverSettings(**rd)
-    except ValueError as exc:
-        raise _field_err(f"{source}: receiver", exc, rd) from None
-    est_default = _estimator_fields(d.get("estimator", {}), f"{source}: estimator")
-    sens_default = _sensor_quantities(d.get("sensors", {}), f"{source}: sensors")
-    # The defaults must stand on their own, so their errors point at the default tables.
-    _estimator_config(est_default, f"{source}: estimator")
-    _sensor_config(sens_default, f"{source}: sensors")
-    raw_nodes = d.get("nodes")
-    if not isinstance(raw_nodes, list) or not raw_nodes:
-        raise _err(f"{source}: nodes", "a body needs at least one [[nodes]] entry (id, segment)")
-    nodes = []
-    for i, nd in enumerate(raw_nodes):
-        where = f"{source}: nodes[{i}]"
-        nd = _table(nd, where)
-        _check_keys(nd, _NODE_KEYS, where)
-        for k in ("id", "segment"):
-            if k not in nd:
-                raise _err(f"{where}.{k}", "missing")
-        sens = {**sens_default, **_sensor_quantities(nd.get("sensors", {}), f"{where}.sensors")}
-        est = _merge_estimator(est_default, _estimator_fields(nd.get("estimator", {}), f"{where}.estimator"))
-        sensors = _sensor_config(sens, f"{where}.sensors")
-        estimator = _estimator_config(est, f"{where}.estimator")
-        try:
-            nodes.append(NodeConfig(nd["id"], nd["segment"], sensors, estimator, nd.get("source")))
-        except ValueError as exc:
-            key = next((k for k in ("node_id", "segment", "source") if str(exc).startswith(k)), "segment")
-            key = "id" if key == "node_id" else key
-            raise _err(f"{where}.{key}", str(exc).replace("node_id", "id")) from None
-    joints = []
-    raw_joints = d.get("joints", [])
-    if not isinstance(raw_joints, list):
-        raise _err(f"{source}: joints", "must be an array of tables [[joints]]")
-    for i, jd in enumerate(raw_joints):
-        where = f"{source}: joints[{i}]"
-        jd = _table(jd, where)
-        _check_keys(jd, _JOINT_KEYS, where)
-        for k in ("name", "parent", "child"):
-            if k not in jd:
-                raise _err(f"{where}.{k}", "missing")
-            if not isinstance(jd[k], str):
-                raise _err(f"{where}.{k}", f"must be a string, got {jd[k]!r}")
-        joints.append(Joint(jd["name"], jd["parent"], jd["child"]))
-    kw = {k: d[k] for k in ("name", "rate", "samples_per_packet") if k in d}
-    try:
-        kw["biomechanics"] = bodyfile.biomechanics_from_tables(d, source, [n.segment for n in nodes], joints)
-    except ValueError as exc:
-        raise BodyConfigError(str(exc)) from None
-    try:
-        return BodyConfig(nodes=tuple(nodes), joints=tuple(joints), receiver=receiver, **kw)
-    except ValueError as exc:
-        msg = str(exc)
-        key = next((k for k in ("rate", "samples_per_packet", "name") if msg.startswith(k)), None)
-        if key is None:
-            key = "joints" if msg.startswith("joint") else "nodes"
-        raise _err(f"{source}: {key}", msg) from None
-
-
-def parse_body(text: str, source: str = "<string>") -> BodyConfig:
-    """Parse body-configuration TOML ``text``; ``source`` names it in error messages."""
-    if not isinstance(text, str):
-        raise BodyConfigError(f"{source}: body configuration must be TOML text, got {type(text).__name__}")
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise BodyConfigError(f"{source}: invalid TOML: {exc}") from None
-    return body_from_dict(d, source)
-
-
-def load_body(path) -> BodyConfig:
-    """Read a body-configuration TOML file (see the module docstring and ``docs/body-arm.toml``)."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BodyConfigError(f"{p}: cannot read body configuration: {exc}") from None
-    return parse_body(text, str(p))
