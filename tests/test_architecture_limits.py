@@ -31,11 +31,6 @@ LONG_FUNCTION_ALLOWED = {
     ("hybrid/kernel.py", "_gated_update"): "split pending (kern, issue 15)",
     # Owned by helper "live" (cli/realtime.py): 61 lines, split pending there.
     ("cli/realtime.py", "emulate_command"): "split pending (live)",
-    # ref3 (issue 10) is splitting these into inline numba steps, checked bit-identical and as fast.
-    ("filters/ekf_kernel.py", "ekf_update"): "split pending (ref3)",
-    ("filters/ekf_kernel.py", "_vector_update"): "split pending (ref3)",
-    ("filters/mahony_kernel.py", "mahony_update"): "split pending (ref3)",
-    ("filters/madgwick_kernel.py", "madgwick_update"): "split pending (ref3)",
 }
 
 

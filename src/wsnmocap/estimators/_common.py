@@ -33,6 +33,53 @@ from ..arrays import as_row_or_rows
 #: argument: numba would freeze a global into the on-disk cache of other modules.
 PARALLEL_SIN_TOL = 1e-4
 
+# Docstring sections the acc+mag estimators share, put in by :func:`shared_doc`.
+_DOC_SECTIONS = {
+    "acc_mag_frame": """acc : array_like, (N, 3) or (3,)
+        Accelerometer, sensor frame, any unit (m/s²); at rest +g up. Direction only.
+    mag : array_like, same shape as ``acc``
+        Magnetometer, sensor frame, any unit (µT). Direction only.
+    frame : {'ENU', 'NED', 'NWU'}
+        Earth frame of the result (default ENU); references are
+        :func:`wsnmocap.frames.gravity_reference` and
+        :func:`wsnmocap.frames.magnetic_reference` of that frame.""",
+    "wahba_dip_weights": """dip : float or None
+        Magnetic dip of the reference field (rad, positive down, strictly
+        within (-π/2, π/2)). ``None`` takes each sample's own dip (angle between
+        acc and mag), which makes the problem consistent so the solution maps
+        both measured directions exactly (it then equals :func:`triad`).
+    weights : (float, float)
+        Positive weights ``(acc_w, mag_w)`` of the two observations (only their
+        ratio matters; they matter only with a fixed ``dip``). Ratios beyond
+        ~1e6 shrink the eigenvalue gap and cost accuracy (~1e-16 × ratio rad).""",
+    "returns": """Returns
+    -------
+    numpy.ndarray, (N, 4) or (4,)
+        Unit quaternions, Hamilton, scalar first, ``w >= 0``, sensor to
+        ``frame`` (``v_earth = q ⊗ v_sensor ⊗ q*``). Degenerate rows (non-finite,
+        zero vector, acc ∥ mag) are all-NaN; see
+        :func:`wsnmocap.estimators.valid_mask`.""",
+}
+_DOC_SECTIONS["wahba_parameters_returns"] = (
+    "Parameters\n    ----------\n    " + _DOC_SECTIONS["acc_mag_frame"] + "\n    " + _DOC_SECTIONS["wahba_dip_weights"]
+    + "\n\n    " + _DOC_SECTIONS["returns"]
+)
+
+
+def shared_doc(fn):
+    """Fill the ``%(name)s`` placeholders of ``fn``'s docstring with the shared sections above.
+
+    One wording of the parameters and results every estimator has (acc, mag,
+    frame, the Wahba solvers' dip and weights, the returned quaternions).
+    """
+    doc = fn.__doc__
+    for name, text in _DOC_SECTIONS.items():
+        doc = doc.replace(f"%({name})s", text)
+    if "%(" in doc:
+        raise ValueError(f"{fn.__name__}: unknown docstring placeholder in {doc[doc.index('%('):][:40]!r}")
+    fn.__doc__ = doc
+    return fn
+
 
 def prepare(acc, mag, frame, dip):
     """Validate the common arguments.
@@ -62,6 +109,15 @@ def prepare(acc, mag, frame, dip):
             raise ValueError(f"dip must be None or a finite angle strictly within (-pi/2, pi/2) rad, got {dip!r}")
         fixed, sd, cd = True, float(np.sin(d)), float(np.cos(d))
     return a2, m2, single, f, up, north, fixed, sd, cd
+
+
+def run_wahba_kernel(kernel, acc, mag, frame, dip, weights) -> np.ndarray:
+    """Check the inputs and run a Wahba solver's kernel that writes ``(N, 4)`` quaternions (scalar first, sensor→``frame``)."""
+    a, m, single, _, up, north, fixed, sd, cd = prepare(acc, mag, frame, dip)
+    wa, wm = check_weights(weights)
+    out = np.empty((a.shape[0], 4))
+    kernel(a, m, up, north, fixed, sd, cd, wa, wm, PARALLEL_SIN_TOL, out)
+    return finish(out, single)
 
 
 def check_weights(weights) -> tuple[float, float]:

@@ -5,17 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._common import (
-    PARALLEL_SIN_TOL,
-    check_weights,
-    finish,
-    mag_reference_s,
-    prepare,
-    profile_matrix_s,
-    store_canonical_s,
-    store_nan_s,
-    unit_pair_s,
-)
+from ._common import mag_reference_s, profile_matrix_s, run_wahba_kernel, shared_doc, store_canonical_s, store_nan_s, unit_pair_s
 
 
 @njit(cache=True, error_model="numpy")
@@ -45,6 +35,7 @@ def _davenport_kernel(acc, mag, up, north, fixed_dip, sin_dip, cos_dip, wa, wm, 
         store_canonical_s(out, i, v[0, 3], v[1, 3], v[2, 3], v[3, 3])
 
 
+@shared_doc
 def davenport(acc, mag, frame: str = "ENU", dip=None, weights=(1.0, 1.0)) -> np.ndarray:
     """Orientation from accelerometer and magnetometer rows by Davenport's q-method.
 
@@ -58,33 +49,6 @@ def davenport(acc, mag, frame: str = "ENU", dip=None, weights=(1.0, 1.0)) -> np.
     largest eigenvalue, found with a symmetric eigen-solver (LAPACK via
     ``np.linalg.eigh``). No singularity at 180°.
 
-    Parameters
-    ----------
-    acc : array_like, (N, 3) or (3,)
-        Accelerometer, sensor frame, any unit (m/s²); at rest +g up. Direction only.
-    mag : array_like, same shape as ``acc``
-        Magnetometer, sensor frame, any unit (µT). Direction only.
-    frame : {'ENU', 'NED', 'NWU'}
-        Earth frame of the result (default ENU).
-    dip : float or None
-        Magnetic dip of the reference field (rad, positive down, strictly
-        within (-π/2, π/2)); ``None`` takes each sample's own dip, making the
-        problem consistent (the solution then equals :func:`triad`).
-    weights : (float, float)
-        Positive weights ``(acc_w, mag_w)``; only the ratio matters, and only
-        with a fixed ``dip``. Ratios beyond ~1e6 shrink the eigenvalue
-        gap and cost accuracy (~1e-16 × ratio rad).
-
-    Returns
-    -------
-    numpy.ndarray, (N, 4) or (4,)
-        Unit quaternions, Hamilton, scalar first, ``w >= 0``, sensor to
-        ``frame`` (``v_earth = q ⊗ v_sensor ⊗ q*``). Degenerate rows (non-finite,
-        zero vector, acc ∥ mag) are all-NaN; see
-        :func:`wsnmocap.estimators.valid_mask`.
+    %(wahba_parameters_returns)s
     """
-    a, m, single, _, up, north, fixed, sd, cd = prepare(acc, mag, frame, dip)
-    wa, wm = check_weights(weights)
-    out = np.empty((a.shape[0], 4))
-    _davenport_kernel(a, m, up, north, fixed, sd, cd, wa, wm, PARALLEL_SIN_TOL, out)
-    return finish(out, single)
+    return run_wahba_kernel(_davenport_kernel, acc, mag, frame, dip, weights)

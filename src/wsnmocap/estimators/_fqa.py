@@ -8,7 +8,7 @@ from numba import njit
 from .. import frames
 from .. import quaternion as qt
 from ..quaternion import mul_s, rotate_s
-from ._common import PARALLEL_SIN_TOL, finish, half_angle_s, prepare, store_canonical_s, store_nan_s, unit_pair_s
+from ._common import PARALLEL_SIN_TOL, finish, half_angle_s, prepare, shared_doc, store_canonical_s, store_nan_s, unit_pair_s
 
 
 @njit(cache=True, error_model="numpy")
@@ -42,6 +42,7 @@ def _fqa_ned_kernel(acc, mag, tol, out):
         store_canonical_s(out, i, w, x, y, z)
 
 
+@shared_doc
 def fqa(acc, mag, frame: str = "ENU", dip=None) -> np.ndarray:
     """Orientation from one accelerometer and one magnetometer sample per row by FQA.
 
@@ -63,24 +64,13 @@ def fqa(acc, mag, frame: str = "ENU", dip=None) -> np.ndarray:
 
     Parameters
     ----------
-    acc : array_like, (N, 3) or (3,)
-        Accelerometer, sensor frame, any unit (m/s²); at rest +g up. Direction only.
-    mag : array_like, same shape as ``acc``
-        Magnetometer, sensor frame, any unit (µT). Direction only.
-    frame : {'ENU', 'NED', 'NWU'}
-        Earth frame of the result (default ENU).
+    %(acc_mag_frame)s
     dip : float or None
         Magnetic dip (rad, positive down) within (-π/2, π/2); validated but
         without effect: only the horizontal (north) direction of the reference
         field enters FQA.
 
-    Returns
-    -------
-    numpy.ndarray, (N, 4) or (4,)
-        Unit quaternions, Hamilton, scalar first, ``w >= 0``, sensor to
-        ``frame`` (``v_earth = q ⊗ v_sensor ⊗ q*``). Degenerate rows (non-finite,
-        zero vector, acc ∥ mag) are all-NaN; see
-        :func:`wsnmocap.estimators.valid_mask`.
+    %(returns)s
     """
     a, m, single, f, _, _, _, _, _ = prepare(acc, mag, frame, dip)
     out = np.empty((a.shape[0], 4))

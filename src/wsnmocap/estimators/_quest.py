@@ -6,17 +6,7 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import mul_s
-from ._common import (
-    PARALLEL_SIN_TOL,
-    check_weights,
-    finish,
-    mag_reference_s,
-    prepare,
-    profile_matrix_s,
-    store_canonical_s,
-    store_nan_s,
-    unit_pair_s,
-)
+from ._common import mag_reference_s, profile_matrix_s, run_wahba_kernel, shared_doc, store_canonical_s, store_nan_s, unit_pair_s
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _optimal_vector_s(B, s0, s1, s2, lam):
@@ -129,6 +119,7 @@ def _quest_kernel(acc, mag, up, north, fixed_dip, sin_dip, cos_dip, wa, wm, tol,
         store_canonical_s(out, i, g, x0, x1, x2)
 
 
+@shared_doc
 def quest(acc, mag, frame: str = "ENU", dip=None, weights=(1.0, 1.0)) -> np.ndarray:
     """Orientation from accelerometer and magnetometer rows by QUEST.
 
@@ -156,36 +147,6 @@ def quest(acc, mag, frame: str = "ENU", dip=None, weights=(1.0, 1.0)) -> np.ndar
       four frames (largest ``γ``; one always has ``q_k² >= 1/4``) is used, and
       the half turn is undone.
 
-    Parameters
-    ----------
-    acc : array_like, (N, 3) or (3,)
-        Accelerometer, sensor frame, any unit (m/s²); at rest +g up. Direction only.
-    mag : array_like, same shape as ``acc``
-        Magnetometer, sensor frame, any unit (µT). Direction only.
-    frame : {'ENU', 'NED', 'NWU'}
-        Earth frame of the result (default ENU); references are
-        :func:`wsnmocap.frames.gravity_reference` and
-        :func:`wsnmocap.frames.magnetic_reference` of that frame.
-    dip : float or None
-        Magnetic dip of the reference field (rad, positive down, strictly
-        within (-π/2, π/2)). ``None`` takes each sample's own dip (angle between
-        acc and mag), which makes the problem consistent so the solution maps
-        both measured directions exactly (it then equals :func:`triad`).
-    weights : (float, float)
-        Positive weights ``(acc_w, mag_w)`` of the two observations (only their
-        ratio matters; they matter only with a fixed ``dip``). Ratios beyond
-        ~1e6 shrink the eigenvalue gap and cost accuracy (~1e-16 × ratio rad).
-
-    Returns
-    -------
-    numpy.ndarray, (N, 4) or (4,)
-        Unit quaternions, Hamilton, scalar first, ``w >= 0``, sensor to
-        ``frame`` (``v_earth = q ⊗ v_sensor ⊗ q*``). Degenerate rows (non-finite,
-        zero vector, acc ∥ mag) are all-NaN; see
-        :func:`wsnmocap.estimators.valid_mask`.
+    %(wahba_parameters_returns)s
     """
-    a, m, single, _, up, north, fixed, sd, cd = prepare(acc, mag, frame, dip)
-    wa, wm = check_weights(weights)
-    out = np.empty((a.shape[0], 4))
-    _quest_kernel(a, m, up, north, fixed, sd, cd, wa, wm, PARALLEL_SIN_TOL, out)
-    return finish(out, single)
+    return run_wahba_kernel(_quest_kernel, acc, mag, frame, dip, weights)

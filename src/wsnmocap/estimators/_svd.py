@@ -13,6 +13,7 @@ from ._common import (
     mag_reference_s,
     prepare,
     profile_matrix_s,
+    shared_doc,
     store_nan_s,
     unit_pair_s,
 )
@@ -49,6 +50,7 @@ def _svd_kernel(acc, mag, up, north, fixed_dip, sin_dip, cos_dip, wa, wm, tol, o
                 out[i, r, c] = vh[0, r] * u[c, 0] + vh[1, r] * u[c, 1] + d * vh[2, r] * u[c, 2]
 
 
+@shared_doc
 def svd(acc, mag, frame: str = "ENU", dip=None, weights=(1.0, 1.0)) -> np.ndarray:
     """Orientation from accelerometer and magnetometer rows by the SVD method.
 
@@ -60,30 +62,7 @@ def svd(acc, mag, frame: str = "ENU", dip=None, weights=(1.0, 1.0)) -> np.ndarra
     makes it a proper rotation), converted with
     :func:`wsnmocap.quaternion.from_matrix`.
 
-    Parameters
-    ----------
-    acc : array_like, (N, 3) or (3,)
-        Accelerometer, sensor frame, any unit (m/s²); at rest +g up. Direction only.
-    mag : array_like, same shape as ``acc``
-        Magnetometer, sensor frame, any unit (µT). Direction only.
-    frame : {'ENU', 'NED', 'NWU'}
-        Earth frame of the result (default ENU).
-    dip : float or None
-        Magnetic dip of the reference field (rad, positive down, strictly
-        within (-π/2, π/2)); ``None`` takes each sample's own dip, making the
-        problem consistent (the solution then equals :func:`triad`).
-    weights : (float, float)
-        Positive weights ``(acc_w, mag_w)``; only the ratio matters, and only
-        with a fixed ``dip``. Ratios beyond ~1e6 shrink the eigenvalue
-        gap and cost accuracy (~1e-16 × ratio rad).
-
-    Returns
-    -------
-    numpy.ndarray, (N, 4) or (4,)
-        Unit quaternions, Hamilton, scalar first, ``w >= 0``, sensor to
-        ``frame`` (``v_earth = q ⊗ v_sensor ⊗ q*``). Degenerate rows (non-finite,
-        zero vector, acc ∥ mag) are all-NaN; see
-        :func:`wsnmocap.estimators.valid_mask`.
+    %(wahba_parameters_returns)s
     """
     a, m, single, _, up, north, fixed, sd, cd = prepare(acc, mag, frame, dip)
     wa, wm = check_weights(weights)

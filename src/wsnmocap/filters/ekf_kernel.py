@@ -54,79 +54,58 @@ def _mul(a, b):
     )
 
 
+@njit(cache=True, inline="always")
+def _transpose(b):
+    """``b.T`` for a row-major 3×3 9-tuple."""
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
+    return (b00, b10, b20, b01, b11, b21, b02, b12, b22)
+
+
 @njit(cache=True)
 def _mul_t(a, b):
-    """``a @ b.T`` for row-major 3×3 9-tuples."""
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
-    b00, b01, b02, b10, b11, b12, b20, b21, b22 = b
-    return (
-        a00 * b00 + a01 * b01 + a02 * b02,
-        a00 * b10 + a01 * b11 + a02 * b12,
-        a00 * b20 + a01 * b21 + a02 * b22,
-        a10 * b00 + a11 * b01 + a12 * b02,
-        a10 * b10 + a11 * b11 + a12 * b12,
-        a10 * b20 + a11 * b21 + a12 * b22,
-        a20 * b00 + a21 * b01 + a22 * b02,
-        a20 * b10 + a21 * b11 + a22 * b12,
-        a20 * b20 + a21 * b21 + a22 * b22,
-    )
+    """``a @ b.T`` for row-major 3×3 9-tuples (the same products and sums as :func:`_mul`)."""
+    return _mul(a, _transpose(b))
 
 
-@njit(cache=True)
-def _vector_update(q, p, m0, m1, m2, v0, v1, v2, var):
-    """Kalman update of ``q`` (4-tuple) and ``P`` (9-tuple) for the unit measurement ``m`` predicted as ``v``.
+@njit(cache=True, inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    """``a × b``: every product with a skew matrix ``[v×]`` below is a set of these."""
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
-    Returns the new ``(q, P)``.
-    """
+
+@njit(cache=True, inline="always")
+def _gain_terms(p, v0, v1, v2, var):
+    """``M = P Hᵀ`` and ``S = H P Hᵀ + r I`` for ``H = [v×]``, both as row-major 9-tuples."""
     p00, p01, p02, p10, p11, p12, p20, p21, p22 = p
-    # M = P Hᵀ with H = [v×]: row i of M is v × (row i of P), no multiplications by H's zeros.
-    m00 = v1 * p02 - v2 * p01
-    m01 = v2 * p00 - v0 * p02
-    m02 = v0 * p01 - v1 * p00
-    m10 = v1 * p12 - v2 * p11
-    m11 = v2 * p10 - v0 * p12
-    m12 = v0 * p11 - v1 * p10
-    m20 = v1 * p22 - v2 * p21
-    m21 = v2 * p20 - v0 * p22
-    m22 = v0 * p21 - v1 * p20
+    # M = P Hᵀ: row i of M is v × (row i of P), no multiplications by H's zeros.
+    m00, m01, m02 = _cross(v0, v1, v2, p00, p01, p02)
+    m10, m11, m12 = _cross(v0, v1, v2, p10, p11, p12)
+    m20, m21, m22 = _cross(v0, v1, v2, p20, p21, p22)
     # S = H M + r I: column j of H M is v × (column j of M).
-    s00 = v1 * m20 - v2 * m10 + var
-    s01 = v1 * m21 - v2 * m11
-    s02 = v1 * m22 - v2 * m12
-    s10 = v2 * m00 - v0 * m20
-    s11 = v2 * m01 - v0 * m21 + var
-    s12 = v2 * m02 - v0 * m22
-    s20 = v0 * m10 - v1 * m00
-    s21 = v0 * m11 - v1 * m01
-    s22 = v0 * m12 - v1 * m02 + var
-    # S⁻¹ = adj(S) / det(S), the general (not the symmetric) adjugate, as S
-    # carries P's round-off asymmetry between the two updates. S ⪰ r I, so
-    # det(S) ≥ r³ > 0 unless r³ underflows (noise settings below ~1e-100).
-    c00 = s11 * s22 - s12 * s21
-    c01 = s02 * s21 - s01 * s22
-    c02 = s01 * s12 - s02 * s11
-    c10 = s12 * s20 - s10 * s22
-    c11 = s00 * s22 - s02 * s20
-    c12 = s02 * s10 - s00 * s12
-    c20 = s10 * s21 - s11 * s20
-    c21 = s01 * s20 - s00 * s21
-    c22 = s00 * s11 - s01 * s10
+    s00, s10, s20 = _cross(v0, v1, v2, m00, m10, m20)
+    s01, s11, s21 = _cross(v0, v1, v2, m01, m11, m21)
+    s02, s12, s22 = _cross(v0, v1, v2, m02, m12, m22)
+    return ((m00, m01, m02, m10, m11, m12, m20, m21, m22),
+            (s00 + var, s01, s02, s10, s11 + var, s12, s20, s21, s22 + var))
+
+
+@njit(cache=True, inline="always")
+def _adjugate(s):
+    """``(adj(S), det(S))`` of a row-major 3×3 9-tuple (the general, not the symmetric, adjugate).
+
+    Column j of adj(S) is the cross product of the two rows of S other than j.
+    """
+    s00, s01, s02, s10, s11, s12, s20, s21, s22 = s
+    c00, c10, c20 = _cross(s10, s11, s12, s20, s21, s22)
+    c01, c11, c21 = _cross(s20, s21, s22, s00, s01, s02)
+    c02, c12, c22 = _cross(s00, s01, s02, s10, s11, s12)
     det = s00 * c00 + s01 * c10 + s02 * c20
-    if not det > 0.0:
-        # Degenerate S (noise variance underflowed to zero): no information to fuse;
-        # skip rather than divide by zero, which numba would raise.
-        return q, p
-    inv_det = 1.0 / det
-    s_inv = (c00 * inv_det, c01 * inv_det, c02 * inv_det,
-             c10 * inv_det, c11 * inv_det, c12 * inv_det,
-             c20 * inv_det, c21 * inv_det, c22 * inv_det)
-    k = _mul((m00, m01, m02, m10, m11, m12, m20, m21, m22), s_inv)
-    k00, k01, k02, k10, k11, k12, k20, k21, k22 = k
-    r0, r1, r2 = m0 - v0, m1 - v1, m2 - v2
-    d0 = k00 * r0 + k01 * r1 + k02 * r2
-    d1 = k10 * r0 + k11 * r1 + k12 * r2
-    d2 = k20 * r0 + k21 * r1 + k22 * r2
-    # q ← q ⊗ [1, δθ/2], normalised.
+    return (c00, c01, c02, c10, c11, c12, c20, c21, c22), det
+
+
+@njit(cache=True, inline="always")
+def _rotate_by_error(q, d0, d1, d2):
+    """``q ⊗ [1, δθ/2]``, normalised."""
     w, x, y, z = q
     hx, hy, hz = 0.5 * d0, 0.5 * d1, 0.5 * d2
     nw = w - x * hx - y * hy - z * hz
@@ -134,20 +113,54 @@ def _vector_update(q, p, m0, m1, m2, v0, v1, v2, var):
     ny = y + w * hy - x * hz + z * hx
     nz = z + w * hz + x * hy - y * hx
     n = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return nw * n, nx * n, ny * n, nz * n
+
+
+@njit(cache=True, inline="always")
+def _joseph(p, k, v0, v1, v2, var):
+    """``(I − K H) P (I − K H)ᵀ + r K Kᵀ`` for ``H = [v×]`` (stays symmetric positive definite)."""
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = k
     # A = I − K H: row i of K H is (row i of K) × v.
-    a = (
-        1.0 - (k01 * v2 - k02 * v1), -(k02 * v0 - k00 * v2), -(k00 * v1 - k01 * v0),
-        -(k11 * v2 - k12 * v1), 1.0 - (k12 * v0 - k10 * v2), -(k10 * v1 - k11 * v0),
-        -(k21 * v2 - k22 * v1), -(k22 * v0 - k20 * v2), 1.0 - (k20 * v1 - k21 * v0),
-    )
+    h00, h01, h02 = _cross(k00, k01, k02, v0, v1, v2)
+    h10, h11, h12 = _cross(k10, k11, k12, v0, v1, v2)
+    h20, h21, h22 = _cross(k20, k21, k22, v0, v1, v2)
+    a = (1.0 - h00, -h01, -h02, -h10, 1.0 - h11, -h12, -h20, -h21, 1.0 - h22)
     apa = _mul_t(_mul(a, p), a)
     kk = _mul_t(k, k)
-    p_new = (
+    return (
         apa[0] + var * kk[0], apa[1] + var * kk[1], apa[2] + var * kk[2],
         apa[3] + var * kk[3], apa[4] + var * kk[4], apa[5] + var * kk[5],
         apa[6] + var * kk[6], apa[7] + var * kk[7], apa[8] + var * kk[8],
     )
-    return (nw * n, nx * n, ny * n, nz * n), p_new
+
+
+@njit(cache=True, inline="always")
+def _vector_update(q, p, m0, m1, m2, v0, v1, v2, var):
+    """Kalman update of ``q`` (4-tuple) and ``P`` (9-tuple) for the unit measurement ``m`` predicted as ``v``.
+
+    Returns the new ``(q, P)``.
+    """
+    m, s = _gain_terms(p, v0, v1, v2, var)
+    # S⁻¹ = adj(S) / det(S), the general adjugate, as S carries P's round-off
+    # asymmetry between the two updates. S ⪰ r I, so det(S) ≥ r³ > 0 unless r³
+    # underflows (noise settings below ~1e-100).
+    c, det = _adjugate(s)
+    if not det > 0.0:
+        # Degenerate S (noise variance underflowed to zero): no information to fuse;
+        # skip rather than divide by zero, which numba would raise.
+        return q, p
+    inv_det = 1.0 / det
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = c
+    s_inv = (c00 * inv_det, c01 * inv_det, c02 * inv_det,
+             c10 * inv_det, c11 * inv_det, c12 * inv_det,
+             c20 * inv_det, c21 * inv_det, c22 * inv_det)
+    k = _mul(m, s_inv)
+    k00, k01, k02, k10, k11, k12, k20, k21, k22 = k
+    r0, r1, r2 = m0 - v0, m1 - v1, m2 - v2
+    d0 = k00 * r0 + k01 * r1 + k02 * r2
+    d1 = k10 * r0 + k11 * r1 + k12 * r2
+    d2 = k20 * r0 + k21 * r1 + k22 * r2
+    return _rotate_by_error(q, d0, d1, d2), _joseph(p, k, v0, v1, v2, var)
 
 
 @njit(cache=True)
@@ -167,19 +180,9 @@ def _huge_rotation(gx, gy, gz, dt):
     return np.cos(half), ux * s, uy * s, uz * s
 
 
-@njit(cache=True)
-def ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, gyr_noise, acc_noise, mag_noise, use_mag):
-    """One EKF step (predict with the gyro, update with acc and mag) on ``state`` in place.
-
-    ``state`` is the filter state vector (:mod:`.layout`): q at 0:4 (Hamilton,
-    scalar first, sensor→ENU), P at 7:16 (3×3 row-major, rad²). ``gyr_noise``
-    in rad/s (per-sample standard deviation of the rate), ``acc_noise`` and
-    ``mag_noise`` dimensionless (on the unit vectors). A NaN acc row skips both
-    updates, a NaN mag row (or ``use_mag`` false) the magnetometer one. The
-    gyro row must be finite and ``dt`` > 0 (callers skip other samples).
-    """
-    p = (state[7], state[8], state[9], state[10], state[11], state[12], state[13], state[14], state[15])
-    # Prediction.
+@njit(cache=True, inline="always")
+def _predict(state, p, gx, gy, gz, dt, gyr_noise):
+    """``(q ⊗ exp(ω·dt/2), F P Fᵀ + (σ_g·dt)² I)`` from the state's q and ``p``, with ``F = R(ω·dt)ᵀ``."""
     rx, ry, rz = gx * dt, gy * dt, gz * dt
     ang2 = rx * rx + ry * ry + rz * rz
     if ang2 <= 1e300:
@@ -208,35 +211,27 @@ def ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, gyr_noise, acc_noi
     # Capped at π² rad²: beyond that the attitude is unknown anyway, and an
     # unbounded value would make P infinite and then NaN for good.
     qn = min((gyr_noise * dt) ** 2, np.pi * np.pi)
-    p = (fpf[0] + qn, fpf[1], fpf[2], fpf[3], fpf[4] + qn, fpf[5], fpf[6], fpf[7], fpf[8] + qn)
+    return q, (fpf[0] + qn, fpf[1], fpf[2], fpf[3], fpf[4] + qn, fpf[5], fpf[6], fpf[7], fpf[8] + qn)
 
-    an = np.sqrt(ax * ax + ay * ay + az * az)
-    if an > 0.0 and np.isfinite(an):
-        w, x, y, z = q
-        q, p = _vector_update(
-            q, p, ax / an, ay / an, az / an,
-            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
-            acc_noise * acc_noise,
-        )
-        mn = np.sqrt(mx * mx + my * my + mz * mz)
-        if use_mag and mn > 0.0 and np.isfinite(mn):
-            w, x, y, z = q
-            m0, m1, m2 = mx / mn, my / mn, mz / mn
-            # Field in the earth frame; its horizontal part defines north.
-            hx = (1 - 2 * (y * y + z * z)) * m0 + 2 * (x * y - w * z) * m1 + 2 * (x * z + w * y) * m2
-            hy = 2 * (x * y + w * z) * m0 + (1 - 2 * (x * x + z * z)) * m1 + 2 * (y * z - w * x) * m2
-            hz = 2 * (x * z - w * y) * m0 + 2 * (y * z + w * x) * m1 + (1 - 2 * (x * x + y * y)) * m2
-            by = np.sqrt(hx * hx + hy * hy)
-            bz = hz
-            q, p = _vector_update(
-                q, p, m0, m1, m2,
-                2 * (x * y + w * z) * by + 2 * (x * z - w * y) * bz,
-                (1 - 2 * (x * x + z * z)) * by + 2 * (y * z + w * x) * bz,
-                2 * (y * z - w * x) * by + (1 - 2 * (x * x + y * y)) * bz,
-                mag_noise * mag_noise,
-            )
+
+@njit(cache=True, inline="always")
+def _field_direction(q, m0, m1, m2):
+    """``Rᵀ b``: the unit field ``m`` predicted from ``q``, ``b`` its earth-frame value with the horizontal part on north."""
+    w, x, y, z = q
+    hx = (1 - 2 * (y * y + z * z)) * m0 + 2 * (x * y - w * z) * m1 + 2 * (x * z + w * y) * m2
+    hy = 2 * (x * y + w * z) * m0 + (1 - 2 * (x * x + z * z)) * m1 + 2 * (y * z - w * x) * m2
+    hz = 2 * (x * z - w * y) * m0 + 2 * (y * z + w * x) * m1 + (1 - 2 * (x * x + y * y)) * m2
+    by = np.sqrt(hx * hx + hy * hy)
+    bz = hz
+    return (2 * (x * y + w * z) * by + 2 * (x * z - w * y) * bz,
+            (1 - 2 * (x * x + z * z)) * by + 2 * (y * z + w * x) * bz,
+            2 * (y * z - w * x) * by + (1 - 2 * (x * x + y * y)) * bz)
+
+
+@njit(cache=True, inline="always")
+def _store(state, q, p):
+    """q into state[0:4], P symmetrised (against round-off drift) into state[7:16]."""
     state[0], state[1], state[2], state[3] = q
-    # Symmetrise against round-off drift.
     p00, p01, p02, p10, p11, p12, p20, p21, p22 = p
     state[7] = p00
     state[8] = 0.5 * (p01 + p10)
@@ -247,3 +242,32 @@ def ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, gyr_noise, acc_noi
     state[13] = 0.5 * (p20 + p02)
     state[14] = 0.5 * (p21 + p12)
     state[15] = p22
+
+
+@njit(cache=True)
+def ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, gyr_noise, acc_noise, mag_noise, use_mag):
+    """One EKF step (predict with the gyro, update with acc and mag) on ``state`` in place.
+
+    ``state`` is the filter state vector (:mod:`.layout`): q at 0:4 (Hamilton,
+    scalar first, sensor→ENU), P at 7:16 (3×3 row-major, rad²). ``gyr_noise``
+    in rad/s (per-sample standard deviation of the rate), ``acc_noise`` and
+    ``mag_noise`` dimensionless (on the unit vectors). A NaN acc row skips both
+    updates, a NaN mag row (or ``use_mag`` false) the magnetometer one. The
+    gyro row must be finite and ``dt`` > 0 (callers skip other samples).
+    """
+    p = (state[7], state[8], state[9], state[10], state[11], state[12], state[13], state[14], state[15])
+    q, p = _predict(state, p, gx, gy, gz, dt, gyr_noise)
+    an = np.sqrt(ax * ax + ay * ay + az * az)
+    if an > 0.0 and np.isfinite(an):
+        w, x, y, z = q
+        q, p = _vector_update(
+            q, p, ax / an, ay / an, az / an,
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
+            acc_noise * acc_noise,
+        )
+        mn = np.sqrt(mx * mx + my * my + mz * mz)
+        if use_mag and mn > 0.0 and np.isfinite(mn):
+            m0, m1, m2 = mx / mn, my / mn, mz / mn
+            v0, v1, v2 = _field_direction(q, m0, m1, m2)
+            q, p = _vector_update(q, p, m0, m1, m2, v0, v1, v2, mag_noise * mag_noise)
+    _store(state, q, p)

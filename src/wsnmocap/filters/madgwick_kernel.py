@@ -76,6 +76,20 @@ def _marg_gradient(q1, q2, q3, q4, f1, f2, f3, g1, g2, g3, mx, my, mz):
             (a3 + bx2 * c3j) + bx * (b3 + d3), (a4 + bx2 * c4j) + bx * (b4 + d4))
 
 
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt):
+    """p = q + ½ q ⊗ [0, ω] dt (not normalised)."""
+    hdt = 0.5 * dt
+    return (w0 + hdt * ((-w1 * gx - w2 * gy) - w3 * gz), w1 + hdt * ((w0 * gx + w2 * gz) - w3 * gy),
+            w2 + hdt * ((w0 * gy - w1 * gz) + w3 * gx), w3 + hdt * ((w0 * gz + w1 * gy) - w2 * gx))
+
+
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _nwu(w0, w1, w2, w3):
+    """The NWU form r ⊗ q of the ENU state: q1..q4 in the paper's notation."""
+    return _RW * w0 - _RZ * w3, _RW * w1 - _RZ * w2, _RW * w2 + _RZ * w1, _RW * w3 + _RZ * w0
+
+
 @njit(cache=True, fastmath=_FAST)
 def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag):
     """One Madgwick step on ``state[0:4]`` (scalar-first sensor→ENU quaternion), in place.
@@ -89,21 +103,12 @@ def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag
     w1 = state[1]
     w2 = state[2]
     w3 = state[3]
-    # Gyro prediction p = q + ½ q ⊗ [0, ω] dt.
-    hdt = 0.5 * dt
-    p0 = w0 + hdt * ((-w1 * gx - w2 * gy) - w3 * gz)
-    p1 = w1 + hdt * ((w0 * gx + w2 * gz) - w3 * gy)
-    p2 = w2 + hdt * ((w0 * gy - w1 * gz) + w3 * gx)
-    p3 = w3 + hdt * ((w0 * gz + w1 * gy) - w2 * gx)
+    p0, p1, p2, p3 = _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt)
     n2 = (p0 * p0 + p1 * p1) + (p2 * p2 + p3 * p3)
     an = np.sqrt(ax * ax + ay * ay + az * az)
     if an > 0.0 and np.isfinite(an):
         ia = 1.0 / an
-        # NWU form of the state: q1..q4 in the paper's notation (r ⊗ q).
-        q1 = _RW * w0 - _RZ * w3
-        q2 = _RW * w1 - _RZ * w2
-        q3 = _RW * w2 + _RZ * w1
-        q4 = _RW * w3 + _RZ * w0
+        q1, q2, q3, q4 = _nwu(w0, w1, w2, w3)
         # Rᵀ's up column g and the gravity objective f_g = g - â (paper eq. 25).
         g1 = 2.0 * (q2 * q4 - q1 * q3)
         g2 = 2.0 * (q1 * q2 + q3 * q4)

@@ -11,6 +11,30 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, inline="always")
+def _gravity_error(w, x, y, z, ax, ay, az):
+    """â × v̂ for the unit specific force â and v̂ = Rᵀ e_z, the up direction seen from the sensor."""
+    vx = 2.0 * (x * z - w * y)
+    vy = 2.0 * (y * z + w * x)
+    vz = 1.0 - 2.0 * (x * x + y * y)
+    return ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
+
+
+@njit(cache=True, inline="always")
+def _field_error(w, x, y, z, mx, my, mz):
+    """m̂ × ŵ for the unit field m̂ and ŵ = Rᵀ b, b the measured field with its horizontal part on north."""
+    # h = R m (earth frame), b = [0, √(hx²+hy²), hz] (ENU: north is y).
+    hx = (1 - 2 * (y * y + z * z)) * mx + 2 * (x * y - w * z) * my + 2 * (x * z + w * y) * mz
+    hy = 2 * (x * y + w * z) * mx + (1 - 2 * (x * x + z * z)) * my + 2 * (y * z - w * x) * mz
+    hz = 2 * (x * z - w * y) * mx + 2 * (y * z + w * x) * my + (1 - 2 * (x * x + y * y)) * mz
+    by = np.sqrt(hx * hx + hy * hy)
+    bz = hz
+    wx = 2 * (x * y + w * z) * by + 2 * (x * z - w * y) * bz
+    wy = (1 - 2 * (x * x + z * z)) * by + 2 * (y * z + w * x) * bz
+    wz = 2 * (y * z - w * x) * by + (1 - 2 * (x * x + y * y)) * bz
+    return my * wz - mz * wy, mz * wx - mx * wz, mx * wy - my * wx
+
+
 @njit(cache=True)
 def mahony_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, kp, ki, use_mag):
     """One Mahony step on ``state`` (q = state[0:4] scalar-first sensor→ENU, bias = state[4:7] rad/s)."""
@@ -23,34 +47,13 @@ def mahony_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, kp, ki, use_mag
     ez = 0.0
     an = np.sqrt(ax * ax + ay * ay + az * az)
     if an > 0.0 and np.isfinite(an):
-        ax /= an
-        ay /= an
-        az /= an
-        # v̂ = Rᵀ e_z: the up direction seen from the sensor.
-        vx = 2.0 * (x * z - w * y)
-        vy = 2.0 * (y * z + w * x)
-        vz = 1.0 - 2.0 * (x * x + y * y)
-        ex = ay * vz - az * vy
-        ey = az * vx - ax * vz
-        ez = ax * vy - ay * vx
+        ex, ey, ez = _gravity_error(w, x, y, z, ax / an, ay / an, az / an)
         mn = np.sqrt(mx * mx + my * my + mz * mz)
         if use_mag and mn > 0.0 and np.isfinite(mn):
-            mx /= mn
-            my /= mn
-            mz /= mn
-            # h = R m (earth frame), b = [0, √(hx²+hy²), hz] (ENU: north is y).
-            hx = (1 - 2 * (y * y + z * z)) * mx + 2 * (x * y - w * z) * my + 2 * (x * z + w * y) * mz
-            hy = 2 * (x * y + w * z) * mx + (1 - 2 * (x * x + z * z)) * my + 2 * (y * z - w * x) * mz
-            hz = 2 * (x * z - w * y) * mx + 2 * (y * z + w * x) * my + (1 - 2 * (x * x + y * y)) * mz
-            by = np.sqrt(hx * hx + hy * hy)
-            bz = hz
-            # ŵ = Rᵀ b.
-            wx = 2 * (x * y + w * z) * by + 2 * (x * z - w * y) * bz
-            wy = (1 - 2 * (x * x + z * z)) * by + 2 * (y * z + w * x) * bz
-            wz = 2 * (y * z - w * x) * by + (1 - 2 * (x * x + y * y)) * bz
-            ex += my * wz - mz * wy
-            ey += mz * wx - mx * wz
-            ez += mx * wy - my * wx
+            fx, fy, fz = _field_error(w, x, y, z, mx / mn, my / mn, mz / mn)
+            ex += fx
+            ey += fy
+            ez += fz
     bx = state[4]
     by_ = state[5]
     bz_ = state[6]
