@@ -18,6 +18,7 @@ LAYERS = {
     "quaternion": 0,
     "arrays": -1,  # plain-array checks, below everything (quaternion validates with them)
     "extras": -1,  # optional-dependency imports with an "install the extra" message
+    "setting": -1,  # a settings field's meaning/unit/provenance (dataclass metadata), read by settings_doc
     "frames": 1,
     "loss": 1,
     "joints": 1,
@@ -38,6 +39,7 @@ LAYERS = {
     "evaluation": 5,
     "experiments": 5,
     "view": 5,
+    "settings_doc": 5,  # generates docs/settings.md from the filters' and recovery's settings
     "cli": 6,
 }
 

@@ -14,29 +14,26 @@ import numpy as np
 
 from . import layout
 from .base import FusionFilter
+from ..setting import documented, setting
 from .batch import run_ekf
 
 
+_NOT_TUNED = "no evaluation: the filter's starting value since it was written (commit 9c503bc)"
+
+
+@documented
 @dataclass(frozen=True)
 class EKFSettings:
-    """Settings of :class:`EKF`.
+    """Settings of :class:`EKF`."""
 
-    gyr_noise : float, rad/s
-        Standard deviation of the gyro rate error per sample (process noise
-        ``(gyr_noise·dt)²`` rad² per step). Default 0.05.
-    acc_noise : float, dimensionless
-        Standard deviation on the unit specific-force direction (covers
-        sensor noise and body acceleration). Default 0.15.
-    mag_noise : float, dimensionless
-        Standard deviation on the unit field direction. Default 0.3.
-    initial_std : float, rad
-        Standard deviation of the initial attitude error (P0 = initial_std²·I). Default 0.1.
-    """
-
-    gyr_noise: float = 0.05
-    acc_noise: float = 0.15
-    mag_noise: float = 0.3
-    initial_std: float = 0.1
+    gyr_noise: float = setting(0.05, "rad/s", chosen_by=_NOT_TUNED,
+                               meaning="Standard deviation of the gyro rate error per sample (process noise ``(gyr_noise·dt)²`` rad² per step).")
+    acc_noise: float = setting(0.15, "", chosen_by=_NOT_TUNED,
+                               meaning="Standard deviation on the unit specific-force direction (covers sensor noise and body acceleration).")
+    mag_noise: float = setting(0.3, "", chosen_by=_NOT_TUNED,
+                               meaning="Standard deviation on the unit field direction.")
+    initial_std: float = setting(0.1, "rad", chosen_by=_NOT_TUNED,
+                                 meaning="Standard deviation of the initial attitude error (P0 = initial_std²·I).")
 
     def __post_init__(self):
         for name in ("gyr_noise", "acc_noise", "mag_noise", "initial_std"):

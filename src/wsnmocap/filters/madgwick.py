@@ -13,20 +13,21 @@ from dataclasses import dataclass
 
 from . import layout
 from .base import FusionFilter
+from ..setting import documented, setting
 from .batch import run_madgwick
 
+_BETA_CHOSEN_BY = ("no evaluation: the filter's starting value since it was written (commit 9c503bc); "
+                   "BROAD's tuned value for this class of filter is 0.12, which the BROAD evaluations pass (--beta 0.12, "
+                   "docs/evaluation.md)")
 
+
+@documented
 @dataclass(frozen=True)
 class MadgwickSettings:
-    """Settings of :class:`Madgwick`.
+    """Settings of :class:`Madgwick`."""
 
-    beta : float, rad/s
-        Gradient-descent step: the rate at which accelerometer and
-        magnetometer pull the estimate (paper: β = √(3/4)·ω̃ for gyro error
-        ω̃). Default 0.1; BROAD's tuned value for this class of filter is 0.12.
-    """
-
-    beta: float = 0.1
+    beta: float = setting(0.1, "rad/s", chosen_by=_BETA_CHOSEN_BY,
+                          meaning="Gradient-descent step: how fast acc and mag pull the estimate (paper: β = √(3/4)·ω̃ for gyro error ω̃).")
 
     def __post_init__(self):
         if not (self.beta >= 0.0) or self.beta != self.beta or self.beta == float("inf"):

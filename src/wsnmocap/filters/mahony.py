@@ -11,21 +11,22 @@ from dataclasses import dataclass
 
 from . import layout
 from .base import FusionFilter
+from ..setting import documented, setting
 from .batch import run_mahony
 
 
+_NOT_TUNED = "no evaluation: the filter's starting value since it was written (commit 9c503bc)"
+
+
+@documented
 @dataclass(frozen=True)
 class MahonySettings:
-    """Settings of :class:`Mahony`.
+    """Settings of :class:`Mahony`."""
 
-    kp : float, rad/s
-        Proportional gain on the vector-measurement error. Default 1.0.
-    ki : float, rad/s²
-        Integral gain building the gyro-bias estimate; 0 disables it. Default 0.01.
-    """
-
-    kp: float = 1.0
-    ki: float = 0.01
+    kp: float = setting(1.0, "rad/s", chosen_by=_NOT_TUNED,
+                        meaning="Proportional gain on the vector-measurement error.")
+    ki: float = setting(0.01, "rad/s²", chosen_by=_NOT_TUNED,
+                        meaning="Integral gain building the gyro-bias estimate; 0 disables it.")
 
     def __post_init__(self):
         for name in ("kp", "ki"):

@@ -52,11 +52,15 @@ from .. import frames
 from .. import quaternion as qt
 from ..quaternion import mul_s, normalize_s
 from ..arrays import as_bool_mask, as_rows
+from ..setting import documented, setting
 from . import layout
 from .base import FilterResult, FilterState, FusionFilter, time_steps
 
 #: Relative tolerance between a sample's dt and VQF's fixed sample time.
 TS_RTOL = 1e-6
+
+
+_VQF_DEFAULT = "the vqf package's own default (VQFParams; Laidig & Seel 2023), not re-tuned here"
 
 
 def _import_vqf():
@@ -67,20 +71,15 @@ def _import_vqf():
     return vqf
 
 
+@documented
 @dataclass(frozen=True)
 class BasicVQFSettings:
-    """Settings of :class:`BasicVQFFilter` (names as VQF's, in snake case; VQF's units).
+    """Settings of :class:`BasicVQFFilter` (names as VQF's, in snake case; VQF's units)."""
 
-    tau_acc : float, s
-        Time constant of the accelerometer low-pass (2nd-order Butterworth,
-        cut-off √2/(2π·τ)): small trusts acc, large trusts the gyro. Default 3.0.
-    tau_mag : float, s
-        Time constant of the heading (magnetometer) correction, a first-order
-        low-pass of cut-off 1/(2π·τ). Default 9.0.
-    """
-
-    tau_acc: float = 3.0
-    tau_mag: float = 9.0
+    tau_acc: float = setting(3.0, "s", chosen_by=_VQF_DEFAULT,
+                             meaning="Time constant of the acc low-pass (2nd-order Butterworth, cut-off √2/(2π·τ)): small trusts acc, large the gyro.")
+    tau_mag: float = setting(9.0, "s", chosen_by=_VQF_DEFAULT,
+                             meaning="Time constant of the heading (magnetometer) correction, a first-order low-pass of cut-off 1/(2π·τ).")
 
     def __post_init__(self):
         for f in fields(self):
@@ -96,85 +95,62 @@ class BasicVQFSettings:
         return {_camel(k): v for k, v in asdict(self).items()}
 
 
+@documented
 @dataclass(frozen=True)
 class VQFSettings(BasicVQFSettings):
     """Settings of :class:`VQFFilter`: VQF's ``VQFParams``, same defaults and units.
 
     The units are VQF's (°/s and ° where its documentation says so) so every
     value reads as in the paper and the package; the defaults are the
-    package's. ``tau_acc`` and ``tau_mag`` as in :class:`BasicVQFSettings`.
-
-    motion_bias_est_enabled : bool
-        Gyro bias estimation during motion, from the inclination correction only. Default True.
-    rest_bias_est_enabled : bool
-        Rest detection and bias estimation at rest. Default True.
-    mag_dist_rejection_enabled : bool
-        Magnetic disturbance detection and rejection. Default True.
-    bias_sigma_init : °/s
-        Standard deviation of the initial bias uncertainty. Default 0.5.
-    bias_forgetting_time : s
-        Time in which the bias uncertainty grows from 0 to 0.1 °/s (process noise). Default 100.
-    bias_clip : °/s
-        Largest expected bias; clips the estimate and keeps constant fast turns from counting as rest. Default 2.0.
-    bias_sigma_motion : °/s
-        Converged bias uncertainty in motion (small: fast convergence). Default 0.1.
-    bias_vertical_forgetting_factor : dimensionless
-        Weight of an artificial zero measurement on the unobservable vertical bias in motion. Default 1e-4.
-    bias_sigma_rest : °/s
-        Converged bias uncertainty at rest. Default 0.03.
-    rest_min_t : s
-        How long the signals must stay near their low-passed values for rest. Default 1.5.
-    rest_filter_tau : s
-        Time constant of that low-pass. Default 0.5.
-    rest_th_gyr : °/s
-        Gyro deviation threshold of rest detection. Default 2.0.
-    rest_th_acc : m/s²
-        Accelerometer deviation threshold of rest detection. Default 0.5.
-    mag_current_tau : s
-        Low-pass of the current field norm and dip for disturbance detection (−1 disables). Default 0.05.
-    mag_ref_tau : s
-        Time constant with which the field reference follows the undisturbed field. Default 20.
-    mag_norm_th : dimensionless
-        Relative field-norm threshold of disturbance detection. Default 0.1.
-    mag_dip_th : °
-        Dip-angle threshold of disturbance detection. Default 10.
-    mag_new_time : s
-        Time within the thresholds (while moving) before a different field is accepted. Default 20.
-    mag_new_first_time : s
-        The same for the first field reference. Default 5.
-    mag_new_min_gyr : °/s
-        Rate below which that time does not count. Default 20.
-    mag_min_undisturbed_time : s
-        Time within the thresholds before the field counts as undisturbed again. Default 0.5.
-    mag_max_rejection_time : s
-        Longest full rejection of a disturbed field; afterwards heading is corrected slower. Default 60.
-    mag_rejection_factor : dimensionless
-        How much slower (and how fast the rejection time recovers). Default 2.0.
+    package's.
     """
 
-    motion_bias_est_enabled: bool = True
-    rest_bias_est_enabled: bool = True
-    mag_dist_rejection_enabled: bool = True
-    bias_sigma_init: float = 0.5
-    bias_forgetting_time: float = 100.0
-    bias_clip: float = 2.0
-    bias_sigma_motion: float = 0.1
-    bias_vertical_forgetting_factor: float = 0.0001
-    bias_sigma_rest: float = 0.03
-    rest_min_t: float = 1.5
-    rest_filter_tau: float = 0.5
-    rest_th_gyr: float = 2.0
-    rest_th_acc: float = 0.5
-    mag_current_tau: float = 0.05
-    mag_ref_tau: float = 20.0
-    mag_norm_th: float = 0.1
-    mag_dip_th: float = 10.0
-    mag_new_time: float = 20.0
-    mag_new_first_time: float = 5.0
-    mag_new_min_gyr: float = 20.0
-    mag_min_undisturbed_time: float = 0.5
-    mag_max_rejection_time: float = 60.0
-    mag_rejection_factor: float = 2.0
+    motion_bias_est_enabled: bool = setting(True, "", chosen_by=_VQF_DEFAULT,
+                                            meaning="Gyro bias estimation during motion, from the inclination correction only.")
+    rest_bias_est_enabled: bool = setting(True, "", chosen_by=_VQF_DEFAULT,
+                                          meaning="Rest detection and bias estimation at rest.")
+    mag_dist_rejection_enabled: bool = setting(True, "", chosen_by=_VQF_DEFAULT,
+                                               meaning="Magnetic disturbance detection and rejection.")
+    bias_sigma_init: float = setting(0.5, "°/s", chosen_by=_VQF_DEFAULT,
+                                     meaning="Standard deviation of the initial bias uncertainty.")
+    bias_forgetting_time: float = setting(100.0, "s", chosen_by=_VQF_DEFAULT,
+                                          meaning="Time in which the bias uncertainty grows from 0 to 0.1 °/s (process noise).")
+    bias_clip: float = setting(2.0, "°/s", chosen_by=_VQF_DEFAULT,
+                               meaning="Largest expected bias; clips the estimate and keeps constant fast turns from counting as rest.")
+    bias_sigma_motion: float = setting(0.1, "°/s", chosen_by=_VQF_DEFAULT,
+                                       meaning="Converged bias uncertainty in motion (small: fast convergence).")
+    bias_vertical_forgetting_factor: float = setting(0.0001, "", chosen_by=_VQF_DEFAULT,
+                                                     meaning="Weight of an artificial zero measurement on the unobservable vertical bias in motion.")
+    bias_sigma_rest: float = setting(0.03, "°/s", chosen_by=_VQF_DEFAULT,
+                                     meaning="Converged bias uncertainty at rest.")
+    rest_min_t: float = setting(1.5, "s", chosen_by=_VQF_DEFAULT,
+                                meaning="How long the signals must stay near their low-passed values for rest.")
+    rest_filter_tau: float = setting(0.5, "s", chosen_by=_VQF_DEFAULT,
+                                     meaning="Time constant of that low-pass.")
+    rest_th_gyr: float = setting(2.0, "°/s", chosen_by=_VQF_DEFAULT,
+                                 meaning="Gyro deviation threshold of rest detection.")
+    rest_th_acc: float = setting(0.5, "m/s²", chosen_by=_VQF_DEFAULT,
+                                 meaning="Accelerometer deviation threshold of rest detection.")
+    mag_current_tau: float = setting(0.05, "s", chosen_by=_VQF_DEFAULT,
+                                     meaning="Low-pass of the current field norm and dip for disturbance detection (−1 disables).")
+    mag_ref_tau: float = setting(20.0, "s", chosen_by=_VQF_DEFAULT,
+                                 meaning="Time constant with which the field reference follows the undisturbed field.")
+    mag_norm_th: float = setting(0.1, "", chosen_by=_VQF_DEFAULT,
+                                 meaning="Relative field-norm threshold of disturbance detection.")
+    mag_dip_th: float = setting(10.0, "°", chosen_by=_VQF_DEFAULT,
+                                meaning="Dip-angle threshold of disturbance detection.")
+    mag_new_time: float = setting(20.0, "s", chosen_by=_VQF_DEFAULT,
+                                  meaning="Time within the thresholds (while moving) before a different field is accepted.")
+    mag_new_first_time: float = setting(5.0, "s", chosen_by=_VQF_DEFAULT,
+                                        meaning="The same for the first field reference.")
+    mag_new_min_gyr: float = setting(20.0, "°/s", chosen_by=_VQF_DEFAULT,
+                                     meaning="Rate below which that time does not count.")
+    mag_min_undisturbed_time: float = setting(0.5, "s", chosen_by=_VQF_DEFAULT,
+                                              meaning="Time within the thresholds before the field counts as undisturbed again.")
+    mag_max_rejection_time: float = setting(60.0, "s", chosen_by=_VQF_DEFAULT,
+                                            meaning="Longest full rejection of a disturbed field; afterwards heading is corrected slower.")
+    mag_rejection_factor: float = setting(2.0, "", chosen_by=_VQF_DEFAULT,
+                                          meaning="How much slower (and how fast the rejection time recovers).")
 
 
 def _camel(name: str) -> str:

@@ -107,6 +107,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
+from ..setting import documented, setting
+
 # Bit flags understood by the compiled recovery loop.
 SLERP_STATE = 1
 SLERP_OUTPUT = 2
@@ -213,120 +215,84 @@ def _check_positive_int(name: str, v) -> None:
         raise ValueError(f"{name} must be a positive integer, got {v!r}")
 
 
+_TUNE_RECOVERY = ("benchmarks/tune_recovery.py (docs/recovery-defaults.md): simulated forearm node, 50 Hz, "
+                  "ge:p=0.028,r=0.25, post-gap RMSE over 6 seeds × 90 s")
+_BROAD_GATED = ("wsnmocap eval / sweep on BROAD at 50 Hz with 10 % loss (docs/evaluation.md): noise model fitted to "
+                "TRIAD's inclination error, then swept; in-sample. Sensitivity (halved/doubled): "
+                "benchmarks/tune_recovery.py --broad, docs/recovery-defaults.md")
+_WINDOW_SMOOTH = ("held fixed in the BROAD cross-validation (a smoothness trade-off): 0.1 s gives 23.3° post-gap and 2.5× the lossless hand-over jerk, "
+                  "0.2 s 24.1° and 1.67× (docs/recovery-defaults.md)")
+_BROAD_WINDOW = ("leave-one-group-out cross-validation on BROAD, 11 trials, 50 Hz, ge:p=0.028,r=0.25, 5 seeds "
+                 "(benchmarks/tune_recovery.py --broad; in- and out-of-sample in docs/evaluation.md)")
+
+
+@documented
 @dataclass(frozen=True)
 class RecoverySettings:
-    """Parameters of the recovery strategies.
+    """Parameters of the recovery strategies (the ``gated`` and ``window`` equations: module docstring).
 
-    Defaults were chosen by evaluation. All but the ``gate_*`` ones come from
-    ``benchmarks/tune_recovery.py`` (output in ``docs/recovery-defaults.md``):
-    simulated arm motion, 10 % Gilbert–Elliott loss in 4-packet bursts,
-    post-gap RMSE averaged over seeds.
-
-    rho, tau : int
-        ``μ_λ = ρ / (λ/τ + ρ) = ρτ / (λ + ρτ)``: only the product ρτ matters.
-        Defaults ρ = 4, τ = 1 (ρτ = 4 scored best; the paper's ρ = τ = 1 is
-        about 8 % worse there).
-    gap_output : ``"hold"`` or ``"predict"``
-        Output at lost sample times: the last orientation, or the last one
-        propagated with the last received angular rate.
-    interp_accmag : bool
-        ``interp`` also rebuilds accelerometer and magnetometer samples (else
-        the rebuilt samples are gyro-only steps).
-    gain_boost : float, dimensionless
-        ``adaptive-gain``: the gain is multiplied by ``1 + gain_boost·(1 - μ_λ)``
-        right after a gap. Default 100 (the evaluation favoured a near-reset:
-        β·100 pulls the estimate onto acc/mag within a few samples).
-    gain_decay : float, s
-        ``adaptive-gain``: time constant of the boost's exponential decay. Default 0.5.
-    gap_rate : float, rad/s
-        ``ekf``: standard deviation of the unknown angular rate during a gap;
-        P grows by ``(gap_rate·λ·Δt)²`` per axis. Default 1.0.
-
-    The ``gated`` parameters (see the module docstring for the equations).
-    Their defaults come from ``wsnmocap eval`` / ``wsnmocap sweep`` on the
-    BROAD trials resampled to 50 Hz with 10 % loss (docs/evaluation.md): the
-    noise model was first fitted to the TRIAD inclination error against
-    ``|ω|`` and ``| |acc|/g − 1 |``, then swept. They were chosen on the same
-    recordings the evaluation reports, so expect them to be somewhat
-    optimistic there.
-
-    gate_rate : float, rad/s
-        Floor of the unknown rate in a gap: P grows by at least
-        ``(gate_rate·T)²`` for a gap of T s. Default 0.1.
-    gate_noise : float, rad
-        Standard deviation of one accelerometer / magnetometer direction
-        sample when nothing disturbs it. Default 0.09.
-    gate_acc : float, rad
-        Growth of the inclination noise per unit of ``| |acc|/g_ref − 1 |``. Default 3.5.
-    gate_gyr : float, s
-        Growth of the inclination noise (rad) per rad/s of rotation rate. Default 0.05.
-    gate_disp : float
-        Growth of the inclination noise (rad) per rad of spread of the
-        measured up direction in the earth frame (0 ignores the spread). Default 5.0.
-    gate_window : float, s
-        Time constant of that spread. Default 0.2.
-    gate_mag : float, rad
-        Growth of the heading noise per unit of relative ``|mag|`` deviation
-        plus dip deviation (rad). Default 2.0.
-    gate_sigma : float
-        Innovation gate in standard deviations (0 disables it). Default 3.0.
-    gate_wmin : float in [0, 1]
-        Minimum Kalman weight for a sample to be used (0: every sample). Default 0.0.
-    gate_learn : float, s
-        Time constant of the running virtual-gap statistics (shrink factor and
-        gap uncertainty). Default 10.0.
-    gate_ref_tau : float, s
-        Time constant of the running references of ``|acc|``, ``|mag|`` and
-        the dip angle. Default 20.0.
-    gate_min : float, rad
-        The correction ends when both standard deviations fall below it. Default 0.01.
-
-    The ``window`` parameters (equations in :mod:`wsnmocap.hybrid.window`;
-    defaults from leave-one-group-out cross-validation on BROAD,
-    docs/evaluation.md).
-
-    window_noise : float, rad
-        Noise floor of a mean direction. Default 0.1.
-    window_spread : float
-        Weight of the angular spread of the rotated samples. Default 2.0.
-    window_tau : float, s
-        Evidence time: the noise of the means falls as ``1 / (1 + T/window_tau)``. Default 0.1.
-    window_acc : float
-        Weight of the mean ``| |acc|/g_ref − 1 |``. Default 3.5.
-    window_mag : float
-        Weight of the mean ``|mag|`` deviation plus the dip deviation of the means. Default 5.0.
-    window_tmax : float, s
-        The filter carries on alone this long after the gap. Default 3.0.
-    window_smooth : float, s
-        Time constant of the low-pass through which the correction is applied (0: none). Default 0.2.
+    Every field's meaning, unit, default and the evaluation that chose it is
+    declared with it (:func:`wsnmocap.setting.setting`) and listed below and
+    in docs/settings.md. In short: ``rho``, ``tau``, ``gain_*`` and
+    ``gap_rate`` come from ``benchmarks/tune_recovery.py`` on simulated arm
+    motion (docs/recovery-defaults.md); the ``gate_*`` ones from ``wsnmocap
+    eval`` / ``sweep`` on BROAD, chosen on the recordings the evaluation
+    reports (expect them to be somewhat optimistic there); the ``window_*``
+    ones from leave-one-group-out cross-validation on BROAD.
     """
 
-    rho: int = 4
-    tau: int = 1
-    gap_output: str = "hold"
-    interp_accmag: bool = False
-    gain_boost: float = 100.0
-    gain_decay: float = 0.5
-    gap_rate: float = 1.0
-    gate_rate: float = 0.1
-    gate_noise: float = 0.09
-    gate_acc: float = 3.5
-    gate_mag: float = 2.0
-    gate_sigma: float = 3.0
-    gate_ref_tau: float = 20.0
-    gate_min: float = 0.01
-    gate_gyr: float = 0.05
-    gate_learn: float = 10.0
-    gate_disp: float = 5.0
-    gate_window: float = 0.2
-    gate_wmin: float = 0.0
-    window_noise: float = 0.1
-    window_spread: float = 2.0
-    window_tau: float = 0.1
-    window_acc: float = 3.5
-    window_mag: float = 5.0
-    window_tmax: float = 3.0
-    window_smooth: float = 0.2
+    rho: int = setting(4, "", chosen_by=_TUNE_RECOVERY + ": ρτ = 4 best (7.63° post-gap; the paper's ρ = τ = 1 gives 8.29°)",
+                       meaning="Weight of the filter's state after λ lost samples: μ_λ = ρτ / (λ + ρτ) (only ρτ matters).")
+    tau: int = setting(1, "", chosen_by=_TUNE_RECOVERY + ": ρτ = 4 best (with rho)",
+                       meaning="Second factor of μ_λ (see rho).")
+    gap_output: str = setting("hold", "", chosen_by="no sweep; 'predict' was worse on BROAD (59.9° against 53.4° in-gap, 3-seed sweep, docs/evaluation.md)",
+                              meaning="Output at lost sample times: 'hold' the last orientation, or 'predict' it with the last received angular rate.")
+    interp_accmag: bool = setting(False, "", chosen_by="no evaluation: off, so only measured acc/mag correct the filter",
+                                  meaning="``interp`` also rebuilds accelerometer and magnetometer samples (else the rebuilt samples are gyro-only steps).")
+    gain_boost: float = setting(100.0, "", chosen_by=_TUNE_RECOVERY + ": 100 best of 5-100 (13.6°), effectively a reset onto acc/mag",
+                                meaning="``adaptive-gain``: the gain is multiplied by 1 + gain_boost·(1 − μ_λ) right after a gap.")
+    gain_decay: float = setting(0.5, "s", chosen_by=_TUNE_RECOVERY + ": 0.5 s best with gain_boost 100",
+                                meaning="``adaptive-gain``: time constant of the boost's exponential decay.")
+    gap_rate: float = setting(1.0, "rad/s", chosen_by=_TUNE_RECOVERY + ": 1.0 best (12.43°), flat from 0.5 to 4",
+                              meaning="``ekf``: standard deviation of the unknown angular rate during a gap; P grows by (gap_rate·λ·Δt)² per axis.")
+    gate_rate: float = setting(0.1, "rad/s", chosen_by=_BROAD_GATED,
+                               meaning="``gated``: floor of the unknown rate in a gap: P grows by at least ``(gate_rate·T)²`` for a gap of T s.")
+    gate_noise: float = setting(0.09, "rad", chosen_by=_BROAD_GATED,
+                                meaning="``gated``: standard deviation of one accelerometer / magnetometer direction sample when nothing disturbs it.")
+    gate_acc: float = setting(3.5, "rad", chosen_by=_BROAD_GATED,
+                              meaning="``gated``: growth of the inclination noise per unit of ``| |acc|/g_ref − 1 |``.")
+    gate_mag: float = setting(2.0, "rad", chosen_by=_BROAD_GATED,
+                              meaning="``gated``: growth of the heading noise per unit of relative ``|mag|`` deviation plus dip deviation (rad).")
+    gate_sigma: float = setting(3.0, "", chosen_by=_BROAD_GATED,
+                                meaning="``gated``: innovation gate in standard deviations (0 disables it).")
+    gate_ref_tau: float = setting(20.0, "s", chosen_by=_BROAD_GATED,
+                                  meaning="``gated``: time constant of the running references of ``|acc|``, ``|mag|`` and the dip angle.")
+    gate_min: float = setting(0.01, "rad", chosen_by=_BROAD_GATED,
+                              meaning="``gated``: the correction ends when both standard deviations fall below it.")
+    gate_gyr: float = setting(0.05, "s", chosen_by=_BROAD_GATED,
+                              meaning="``gated``: growth of the inclination noise (rad) per rad/s of rotation rate.")
+    gate_learn: float = setting(10.0, "s", chosen_by=_BROAD_GATED,
+                                meaning="``gated``: time constant of the running virtual-gap statistics (shrink factor and gap uncertainty).")
+    gate_disp: float = setting(5.0, "", chosen_by=_BROAD_GATED,
+                               meaning="``gated``: inclination noise (rad) per rad of spread of the measured up direction, earth frame (0: ignored).")
+    gate_window: float = setting(0.2, "s", chosen_by=_BROAD_GATED,
+                                 meaning="``gated``: time constant of that spread.")
+    gate_wmin: float = setting(0.0, "", chosen_by=_BROAD_GATED,
+                               meaning="``gated``: minimum Kalman weight for a sample to be used (0: every sample).")
+    window_noise: float = setting(0.1, "rad", chosen_by=_BROAD_WINDOW,
+                                  meaning="``window``: noise floor of a mean direction.")
+    window_spread: float = setting(2.0, "", chosen_by=_BROAD_WINDOW,
+                                   meaning="``window``: weight of the angular spread of the rotated samples.")
+    window_tau: float = setting(0.1, "s", chosen_by=_BROAD_WINDOW,
+                                meaning="``window``: evidence time: the noise of the means falls as ``1 / (1 + T/window_tau)``.")
+    window_acc: float = setting(3.5, "", chosen_by=_BROAD_WINDOW,
+                                meaning="``window``: weight of the mean ``| |acc|/g_ref − 1 |``.")
+    window_mag: float = setting(5.0, "", chosen_by=_BROAD_WINDOW,
+                                meaning="``window``: weight of the mean ``|mag|`` deviation plus the dip deviation of the means.")
+    window_tmax: float = setting(3.0, "s", chosen_by=_BROAD_WINDOW,
+                                 meaning="``window``: the filter carries on alone this long after the gap.")
+    window_smooth: float = setting(0.2, "s", chosen_by=_WINDOW_SMOOTH,
+                                   meaning="``window``: time constant of the low-pass through which the correction is applied (0: none).")
 
     def __post_init__(self):
         _check_positive_int("rho", self.rho)
