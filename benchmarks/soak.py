@@ -54,32 +54,64 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-class _Tap:
-    """Listener keeping arrival → published of every segment update."""
+class _Rows:
+    """Rows of floats in an array allocated (and touched) up front: recording them does not grow the RSS measured."""
 
-    def __init__(self):
-        self.t: list[float] = []
-        self.lat: list[float] = []
+    def __init__(self, n: int, width: int):
+        self.a = np.full((n, width), np.nan)
+        self.n = 0
+
+    def add(self, *row) -> None:
+        if self.n < len(self.a):
+            self.a[self.n] = row
+            self.n += 1
+
+    def rows(self) -> np.ndarray:
+        return self.a[: self.n].copy()
+
+
+class _Tap:
+    """Listener keeping (arrival, arrival → published) of every segment update."""
+
+    def __init__(self, n: int):
+        self.rows = _Rows(n, 2)
 
     def on_segment(self, u) -> None:
-        self.t.append(u.arrival_time)
-        self.lat.append(u.published_time - u.arrival_time)
+        self.rows.add(u.arrival_time, u.published_time - u.arrival_time)
 
 
-async def _probe(stop: asyncio.Event, out: list) -> None:
+class _GcTimer:
+    """gc.callbacks: (time, generation, pause s) of every collection of the receiver process."""
+
+    def __init__(self, n: int):
+        self.rows = _Rows(n, 3)
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.rows.add(time.monotonic(), info["generation"], time.perf_counter() - self._t0)
+
+
+async def _probe(stop: asyncio.Event, out: _Rows) -> None:
     """Wake every TICK s and record (time, lateness): the loop's stalls."""
     loop = asyncio.get_running_loop()
     while not stop.is_set():
         t = loop.time()
         await asyncio.sleep(TICK)
-        out.append((time.monotonic(), loop.time() - t - TICK))
+        out.add(time.monotonic(), loop.time() - t - TICK)
 
 
-def _receiver_main(n_nodes: int, record: str, conn) -> None:
+def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
+    import gc
+    import resource
+
     from wsnmocap.streaming import ServeConfig, Session
 
     (body,) = make_bodies(n_nodes)
-    tap = _Tap()
+    tap = _Tap(int(1.2 * n_nodes * (seconds + 10) / PERIOD) + 1000)
+    gc_timer = _GcTimer(1_000_000)
     session = Session(ServeConfig(body=body, udp_ports=(0,), status=False, record=Path(record)), listeners=[tap],
                       install_signals=False)
 
@@ -90,18 +122,25 @@ def _receiver_main(n_nodes: int, record: str, conn) -> None:
         conn.send(session.udp_addresses[0][1])
         loop = asyncio.get_running_loop()
         t_end = await loop.run_in_executor(None, conn.recv)
-        stop, stalls, rss = asyncio.Event(), [], []
+        stop, stalls, rss = asyncio.Event(), _Rows(int(1.5 * (seconds + 10) / TICK), 2), []
+        gc.callbacks.append(gc_timer)
         probe = asyncio.ensure_future(_probe(stop, stalls))
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
         while time.monotonic() < t_end:
             rss.append((time.monotonic(), _rss_mb()))
             await asyncio.sleep(1.0)
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
         await asyncio.sleep(1.0)  # the last packets through the jitter buffer
         stop.set()
         await probe
+        gc.callbacks.remove(gc_timer)
         session.request_stop()
         result = await task
-        conn.send({"result": result.as_dict(), "stalls": np.array(stalls), "rss": np.array(rss),
-                   "tap_t": np.array(tap.t), "tap_lat": np.array(tap.lat)})
+        rc = resource.getrusage(resource.RUSAGE_CHILDREN)  # the recording process, ended by now
+        conn.send({"result": result.as_dict(), "stalls": stalls.rows(), "rss": np.array(rss), "tap": tap.rows.rows(),
+                   "gc": gc_timer.rows.rows(),
+                   "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
+                   "recorder_cpu_s": rc.ru_utime + rc.ru_stime})
 
     asyncio.run(main())
 
@@ -159,7 +198,7 @@ def _processes(args, record):
     ctx = mp.get_context("spawn")
     pipes = [ctx.Pipe() for _ in range(3)]
     # Not a daemon: the receiver's recorder writes from a child process of its own.
-    procs = [ctx.Process(target=_receiver_main, args=(args.nodes, record, pipes[0][1]), daemon=False),
+    procs = [ctx.Process(target=_receiver_main, args=(args.nodes, args.seconds, record, pipes[0][1]), daemon=False),
              ctx.Process(target=_sender_main, args=(args.nodes, args.seconds, pipes[1][1]), daemon=True),
              ctx.Process(target=_junk_main, args=(args.nodes, args.junk, pipes[2][1]), daemon=True)]
     for p in procs:
@@ -203,7 +242,9 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
     stalls, rss = res["stalls"], res["rss"]
     st = stalls[stalls[:, 0] >= warm, 1] if len(stalls) else np.zeros(0)
     rs = rss[rss[:, 0] >= warm, 1] if len(rss) else np.zeros(0)
-    lat = res["tap_lat"][res["tap_t"] >= warm]
+    tap, gcs = res["tap"], res["gc"]
+    lat = tap[tap[:, 0] >= warm, 1]
+    gcs = gcs[gcs[:, 0] >= warm]
     nodes = r["statistics"]["nodes"].values()
     received = sum(n["received"] for n in nodes)
     pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
@@ -220,6 +261,11 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
         "lat_p50_ms": 1e3 * pct(lat, 50), "lat_p99_ms": 1e3 * pct(lat, 99), "lat_max_ms": 1e3 * float(lat.max()) if len(lat) else math.nan,
         "stall_p99_ms": 1e3 * pct(st, 99), "stall_max_ms": 1e3 * float(st.max()) if len(st) else math.nan,
         "recorder": r["recorder"], "recording_bytes": size, "errors": r["errors"],
+        # Why the loop stalls (issue 9): collections after warm-up, per generation; CPU of the measured window.
+        "gc_after_warmup": {f"gen{g}": {"count": int((gcs[:, 1] == g).sum()),
+                                        "max_ms": 1e3 * float(gcs[gcs[:, 1] == g, 2].max()) if (gcs[:, 1] == g).any() else 0.0,
+                                        "total_s": float(gcs[gcs[:, 1] == g, 2].sum())} for g in range(3)},
+        "receiver_cpu_s": res["cpu_s"], "recorder_process_cpu_s": res["recorder_cpu_s"],
     }
 
 
@@ -234,7 +280,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not (1 <= args.nodes <= 250 and 0 < args.seconds <= 3600 and 0 <= args.warmup < args.seconds):
         ap.error("--nodes 1..250, --seconds in (0, 3600], --warmup below --seconds")
+    load_start = os.getloadavg()
     out = run(args)
+    out["load_average_at_start"] = load_start
     out["goals"] = GOALS
     out["met"] = {"good_lost": out["good_lost"] <= 0, "rss_dev_mb": out["rss_dev_mb"] <= GOALS["rss_dev_mb"],
                   "lat_p99_ms": out["lat_p99_ms"] <= GOALS["lat_p99_ms"], "stall_max_ms": out["stall_max_ms"] <= GOALS["stall_max_ms"]}

@@ -412,3 +412,53 @@ def test_live_writer_and_batch_view_agree(tmp_path_factory, lost, spp, modulus):
         np.testing.assert_array_equal(tl.gyr, ref.gyr)
         np.testing.assert_array_equal(tl.received, received[first : first + len(tl)])
         np.testing.assert_allclose(tl.t - tl.t[0], ref.t - ref.t[0], atol=1e-12)
+
+
+# ------------------------------------------------------------------ bulk appends (the live recorder's path)
+def _tables(path):
+    with h5py.File(path, "r") as f:
+        out = {}
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[: int(f[name.rsplit("/", 1)[0]].attrs["n_rows"])])
+                     if isinstance(obj, h5py.Dataset) else None)
+        return out
+
+
+@pytest.mark.parametrize("raw", [False, True])
+def test_append_packets_writes_what_append_packet_writes_one_by_one(tmp_path, raw):
+    # Wraps, a duplicate (late), a rejected jump and lost packets, in two bulk calls split mid-stream.
+    order = [0, 1, 2, 4, 3, 7, 8, 9, 9, 40, 10, 11] + list(range(12, 70))
+    cfg = {"rate": RATE, "counter_modulus": 256, "seq_modulus": 8, "max_jump_s": 0.5}
+    if raw:
+        cfg["scale"] = {"gyr": 0.01, "acc": 0.01, "mag": 0.1}
+    rng = np.random.default_rng(4)
+    samples = rng.integers(-300, 300, size=(len(order), 3, 6, 3))
+    args = [(10.0 + 0.12 * i, k % 8, (6 * k) % 256) for i, k in enumerate(order)]
+    one, bulk = tmp_path / "one.h5", tmp_path / "bulk.h5"
+    with RecordingWriter(one, created="x") as w:
+        w.add_node("n", "humerus", cfg)
+        single = [w.append_packet("n", t, s, c, *samples[i]) for i, (t, s, c) in enumerate(args)]
+    with RecordingWriter(bulk, created="x") as w:
+        w.add_node("n", "humerus", cfg)
+        statuses = []
+        for part in (slice(0, 5), slice(5, None)):
+            t, s, c = (list(x) for x in zip(*args[part]))
+            statuses += w.append_packets("n", t, s, c, *(samples[part, j] for j in range(3))).tolist()
+    assert statuses == single and {PACKET_LATE, PACKET_REJECTED} <= set(single)
+    a, b = _tables(one), _tables(bulk)
+    assert sorted(a) == sorted(b) and any(k.endswith("samples/index") for k in a)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_append_packets_checks_everything_before_logging_anything(tmp_path):
+    with RecordingWriter(tmp_path / "c.h5") as w:
+        w.add_node("n", "humerus", {"rate": RATE, "seq_modulus": 8})
+        g = np.zeros((2, 6, 3))
+        with pytest.raises(ValueError, match="seqs of node 'n' must be 2 integers in \\[0, 8\\)"):
+            w.append_packets("n", [1.0, 2.0], [1, 8], [0, 6], g, g, g)
+        with pytest.raises(ValueError, match="arrival_times must be finite"):
+            w.append_packets("n", [1.0, np.nan], [1, 2], [0, 6], g, g, g)
+        with pytest.raises(ValueError, match=r"samples_acc of node 'n' must have shape \(2, k, 3\)"):
+            w.append_packets("n", [1.0, 2.0], [1, 2], [0, 6], g, g[:1], g)
+        assert w.append_packets("n", [1.0, 2.0], [1, 2], [0, 6], g, g, g).tolist() == [PACKET_IN_ORDER] * 2
+    assert len(read_recording(tmp_path / "c.h5").nodes["n"].packets) == 2

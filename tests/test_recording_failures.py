@@ -142,12 +142,12 @@ def test_an_enospc_at_the_write_layer_stops_the_recording_and_the_session_goes_o
     real_flush = datagrams_module.DatagramTable.flush
     calls = []
 
-    def failing_flush(self, f, times=(), blobs=()):
+    def failing_flush(self, f, times=(), sizes=(), data=b""):
         if len(times):
             calls.append(len(times))
             if len(calls) == 3:
                 raise OSError(errno.ENOSPC, "No space left on device (injected)")
-        return real_flush(self, f, times, blobs)
+        return real_flush(self, f, times, sizes, data)
 
     monkeypatch.setattr(datagrams_module.DatagramTable, "flush", failing_flush)
     col = UpdateCollector()

@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 
 from ..io.recording import open_recording_file
+from ..io.recording.writer import append_rows, set_row_count
 from .wire import MAX_PACKET_SIZE
 
 __all__ = ["DATAGRAM_BYTES", "DATAGRAMS_GROUP", "DatagramTable", "DatagramLog", "read_datagrams", "datagram_rows"]
@@ -32,15 +33,22 @@ DATAGRAMS_GROUP = "/datagrams"
 _DATAGRAMS = DATAGRAMS_GROUP
 
 
-def datagram_rows(blobs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """``size`` (int32) and ``data`` ``(D, 117)`` uint8 rows of ``blobs`` (first 117 bytes, zero padded)."""
-    n = len(blobs)
-    sizes = np.fromiter((len(b) for b in blobs), np.int32, n)
+def datagram_rows(sizes: np.ndarray, data: bytes) -> np.ndarray:
+    """``data`` ``(D, 117)`` uint8 rows of the datagrams joined in ``data`` (lengths ``sizes``): first 117 bytes, zero padded."""
+    n = len(sizes)
+    if n and np.all(sizes == DATAGRAM_BYTES - 1):
+        # Every datagram a packet-sized one (the common case): one reshape and a pad column.
+        buf = np.zeros((n, DATAGRAM_BYTES), np.uint8)
+        buf[:, :-1] = np.frombuffer(data, np.uint8).reshape(n, DATAGRAM_BYTES - 1)
+        return buf
     buf = np.zeros((n, DATAGRAM_BYTES), np.uint8)
-    for i, b in enumerate(blobs):
-        k = min(len(b), DATAGRAM_BYTES)
-        buf[i, :k] = np.frombuffer(b, np.uint8, k)
-    return sizes, buf
+    flat = np.frombuffer(data, np.uint8)
+    start = 0
+    for i, size in enumerate(sizes.tolist()):
+        k = min(size, DATAGRAM_BYTES)
+        buf[i, :k] = flat[start : start + k]
+        start += size
+    return buf
 
 
 class DatagramTable:
@@ -49,8 +57,10 @@ class DatagramTable:
     def __init__(self, chunk_rows: int = 4096):
         self.chunk_rows = chunk_rows
         self.n_committed = 0
+        self._group = None
+        self._file_id = None
 
-    def flush(self, f: h5py.File, times: list[float] = (), blobs: list[bytes] = ()) -> None:
+    def _open(self, f: h5py.File):
         g = f.require_group(_DATAGRAMS)
         if "data" not in g:
             g.create_dataset("arrival_time", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(self.chunk_rows,))
@@ -59,17 +69,31 @@ class DatagramTable:
                              chunks=(self.chunk_rows, DATAGRAM_BYTES))
             g.attrs["n_rows"] = np.int64(0)
             g.attrs["row_bytes"] = np.int64(DATAGRAM_BYTES)
+        self._group = g
+        self._datasets = [g[k] for k in ("arrival_time", "size", "data")]
+        self._capacity = self._datasets[0].shape[0]
+        self._file_id = f.id
+
+    def flush(self, f: h5py.File, times: np.ndarray = np.empty(0), sizes: np.ndarray = np.empty(0, np.int32),
+              data: bytes = b"") -> None:
+        """Append the datagrams (arrival ``times``, true ``sizes``, their bytes joined in ``data``) and commit them."""
+        if self._group is None or self._file_id != f.id:
+            self._open(f)
         n = len(times)
         if not n:
             return
-        sizes, buf = datagram_rows(blobs)
         total = self.n_committed + n
-        for name, arr in (("arrival_time", np.asarray(times, np.float64)), ("size", sizes), ("data", buf)):
-            ds = g[name]
-            ds.resize(total, axis=0)
-            ds[self.n_committed : total] = arr
+        grow = total > self._capacity
+        if grow:
+            # Grow by whole chunks, at least doubling, as the other tables do.
+            self._capacity = max(total, 2 * self._capacity, self.chunk_rows)
+        for ds, arr in zip(self._datasets, (np.asarray(times, np.float64), np.asarray(sizes, np.int32),
+                                            datagram_rows(np.asarray(sizes), data))):
+            if grow:
+                ds.id.set_extent((self._capacity, *arr.shape[1:]))
+            append_rows(ds.id, self.n_committed, arr)
         # Written last: a reader trusts only rows below n_rows.
-        g.attrs["n_rows"] = np.int64(total)
+        set_row_count(self._group.id, total)
         self.n_committed = total
 
 

@@ -6,8 +6,9 @@
 
 * the child has its own interpreter, so h5py's work (hundreds of small
   dataset writes a second for 200 nodes, all of them holding the GIL) never
-  takes the event loop's turn; the parent only pickles batches, in pieces of
-  at most :data:`PIECE_ROWS` rows from the queue's feeder thread;
+  takes the event loop's turn; the parent only pickles batches, each packed
+  into a few flat arrays (:class:`~.record_batch.PackedBatch`), so the
+  queue's feeder thread copies buffers instead of walking objects;
 * at most ``max_pending`` batches are in flight (sent, not yet acknowledged);
   another one is dropped and counted, so a slow disk costs recording rows,
   never packets;
@@ -33,28 +34,15 @@ import queue
 import time
 from pathlib import Path
 
-from .record_writer import BatchWriter, InlineWriter, RecordBatch
+from .record_batch import PackedBatch
+from .record_writer import BatchWriter, InlineWriter
 
-__all__ = ["WriterProcess", "PIECE_ROWS"]
+__all__ = ["WriterProcess"]
 
 log = logging.getLogger(__name__)
 
-#: Rows (datagrams, or updates) per pickled piece of a batch: keeps each pickling step short.
-PIECE_ROWS = 1024
-
-
-def _pieces(batch: RecordBatch):
-    """The batch cut into RecordBatch pieces of at most PIECE_ROWS rows per list (statistics on the last)."""
-    lists = ("times", "blobs", "released", "segments", "joints")
-    n = max([len(getattr(batch, k)) for k in lists] + [1])
-    for i in range(0, n, PIECE_ROWS):
-        last = i + PIECE_ROWS >= n
-        yield RecordBatch(**{k: getattr(batch, k)[i : i + PIECE_ROWS] for k in lists},
-                          statistics=batch.statistics if last else None), last
-
-
 def _child(spec: dict, inbox, outbox) -> None:
-    """The child: open the file, then write every batch (pieces until the last) and report after each."""
+    """The child: open the file, then write every batch and report after each."""
     from ..io.recording import RecordingWriter
 
     try:
@@ -68,7 +56,6 @@ def _child(spec: dict, inbox, outbox) -> None:
         outbox.put(("failed", f"{exc}"))
         return
     outbox.put(("ready", writing.counts()))
-    acc = RecordBatch()
     parent = mp.parent_process()
     while True:
         try:
@@ -83,15 +70,8 @@ def _child(spec: dict, inbox, outbox) -> None:
             writing.close(item)
             outbox.put(("closed", writing.counts()))
             return
-        piece, last = item
-        for k in ("times", "blobs", "released", "segments", "joints"):
-            getattr(acc, k).extend(getattr(piece, k))
-        if piece.statistics is not None:
-            acc.statistics = piece.statistics
-        if last:
-            writing.submit(acc)
-            acc = RecordBatch()
-            outbox.put(("written", writing.counts()))
+        writing.submit(item)
+        outbox.put(("written", writing.counts()))
 
 
 class WriterProcess:
@@ -157,15 +137,14 @@ class WriterProcess:
         c["error"] = c.get("error") or self._died
         return c
 
-    def submit(self, batch: RecordBatch) -> bool:
-        """Send ``batch`` (in pieces, without blocking); False and counted if too many are in flight or it stopped."""
+    def submit(self, batch: PackedBatch) -> bool:
+        """Send ``batch`` (without blocking); False and counted if too many are in flight or it stopped."""
         if self.error is None and self._submitted - self._acked < self.max_pending:
-            for piece in _pieces(batch):
-                self._inbox.put(("batch", piece))
+            self._inbox.put(("batch", batch))
             self._submitted += 1
             return True
         self._local_dropped[0] += 1
-        self._local_dropped[1] += len(batch.times)
+        self._local_dropped[1] += batch.n_datagrams
         return False
 
     def wait(self, timeout: float | None = None) -> bool:

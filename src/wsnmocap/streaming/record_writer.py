@@ -1,7 +1,8 @@
 """The writing side of a :class:`~.recorder.Recorder`: batches of rows written off the live path.
 
 The recorder's listener methods only collect rows; at each flush it hands them
-over as one :class:`RecordBatch`. :class:`BatchWriter` turns a batch into the
+over as one :class:`~.record_batch.RecordBatch`, packed into flat arrays
+(:class:`~.record_batch.PackedBatch`). :class:`BatchWriter` turns a batch into the
 recording's tables (decoding each released packet, stacking estimates) and
 writes them with h5py; :class:`WriterThread` does that in its own thread
 behind a bounded queue, and :class:`~.record_process.WriterProcess` (what
@@ -32,18 +33,17 @@ import os
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..io.recording import RecordingWriter
-from .datagrams import DATAGRAM_BYTES, DatagramTable
 from .body import NodeConfig
-from .updates import JointUpdate, SegmentUpdate
+from .datagrams import DatagramTable
+from .record_batch import PackedBatch, RecordBatch, pack, split_joined  # noqa: F401 (RecordBatch, pack: re-exported)
 from .wire import Packet, try_decode_packet
 
-__all__ = ["RecordBatch", "BatchWriter", "WriterThread", "InlineWriter", "RecordingStopped", "free_bytes", "DEFAULT_MIN_FREE_BYTES"]
+__all__ = ["RecordBatch", "PackedBatch", "pack", "BatchWriter", "WriterThread", "InlineWriter", "RecordingStopped", "free_bytes", "DEFAULT_MIN_FREE_BYTES"]
 
 log = logging.getLogger(__name__)
 
@@ -62,28 +62,8 @@ def free_bytes(path: Path) -> int:
     return st.f_bavail * st.f_frsize
 
 
-@dataclass(eq=False)
-class RecordBatch:
-    """Rows collected between two flushes (all of them plain Python objects, owned by the writer once handed over)."""
-
-    times: list[float] = field(default_factory=list)
-    blobs: list[bytes] = field(default_factory=list)
-    released: list[tuple[int, float, list[bytes]]] = field(default_factory=list)
-    segments: list[SegmentUpdate] = field(default_factory=list)
-    joints: list[JointUpdate] = field(default_factory=list)
-    statistics: dict | None = None
-
-    def __len__(self) -> int:
-        return len(self.times) + len(self.released) + len(self.segments) + len(self.joints)
-
-    def nbytes(self) -> int:
-        """A bound on what the batch adds to the file (rows; HDF5 chunks come on top)."""
-        samples = sum(len(u) for u in self.segments) + sum(len(u) for u in self.joints)
-        return len(self.times) * (DATAGRAM_BYTES + 12) + len(self.released) * 512 + samples * 64
-
-
 class BatchWriter:
-    """Writes :class:`RecordBatch` es into a :class:`~wsnmocap.io.recording.RecordingWriter` (h5py side)."""
+    """Writes :class:`~.record_batch.PackedBatch` es into a :class:`~wsnmocap.io.recording.RecordingWriter` (h5py side)."""
 
     def __init__(self, writer: RecordingWriter, nodes: dict[int, NodeConfig], *, min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
                  fit_statistics=lambda s: s):
@@ -97,7 +77,7 @@ class BatchWriter:
         self.write_errors = 0
         self.flushes = 0
 
-    def check_space(self, batch: RecordBatch) -> None:
+    def check_space(self, batch: PackedBatch) -> None:
         """Raise :class:`RecordingStopped` (ENOSPC) if the batch would eat into the free-space reserve."""
         need = self.min_free_bytes + batch.nbytes()
         free = free_bytes(self.writer.path.parent)
@@ -105,16 +85,16 @@ class BatchWriter:
             raise RecordingStopped(errno.ENOSPC, f"disk almost full: {free} bytes free on the recording's file system, "
                                                  f"{need} needed (reserve {self.min_free_bytes})")
 
-    def write(self, batch: RecordBatch) -> None:
+    def write(self, batch: PackedBatch) -> None:
         """Check the free space, then append and flush the batch's rows (errors propagate: the caller stops)."""
         self.check_space(batch)
-        self._log_packets(batch.released)
-        self._log_estimates(batch.segments)
-        self._log_joints(batch.joints)
+        self._log_packets(batch)
+        self._log_estimates(batch)
+        self._log_joints(batch)
         if batch.statistics is not None:
             self.set_statistics(batch.statistics)
         f = self.writer._f  # RecordingWriter has no public way to add a table of another kind
-        self.datagrams.flush(f, batch.times, batch.blobs)
+        self.datagrams.flush(f, batch.times, batch.sizes, batch.data)
         self.writer.flush()
         self.flushes += 1
 
@@ -125,56 +105,65 @@ class BatchWriter:
             self.write_errors += 1
             log.exception("statistics not stored")
 
-    def _log_packets(self, released) -> None:
-        w = self.writer
-        for nid, t, candidates in released:
+    def _released_packets(self, batch: PackedBatch) -> dict[int, list[tuple[float, Packet]]]:
+        """Node id -> (arrival, packet) of each released packet, in release order."""
+        cands = split_joined(batch.rel_sizes, batch.rel_data)
+        by_node: dict[int, list[tuple[float, Packet]]] = {}
+        k = 0
+        for nid, t, n in zip(batch.rel_node.tolist(), batch.rel_t.tolist(), batch.rel_count.tolist()):
             # Several datagrams can share node, sequence number and arrival time (a corrupt copy): take the valid one.
-            pk = next((p for p in map(try_decode_packet, candidates) if isinstance(p, Packet) and p.node_id == nid), None)
+            pk = next((p for p in map(try_decode_packet, cands[k : k + n]) if isinstance(p, Packet) and p.node_id == nid), None)
+            k += n
             if pk is None:
                 self.unmatched_updates += 1
-                continue
-            gyr, acc, mag = self.nodes[nid].sensors.to_si(pk.raw)
-            try:
-                w.append_packet(str(nid), t, pk.seq, pk.counter, gyr, acc, mag)
-                self.packets_logged += 1
-            except ValueError:
-                # A recording must never stop a session; the datagram itself is in /datagrams.
-                self.write_errors += 1
-                log.exception("packet of node %d not logged", nid)
+            else:
+                by_node.setdefault(nid, []).append((t, pk))
+        return by_node
 
-    def _log_estimates(self, segments) -> None:
-        by_node: dict[int, list[SegmentUpdate]] = {}
-        for u in segments:
-            by_node.setdefault(u.node_id, []).append(u)
-        for nid, ups in by_node.items():
+    def _log_packets(self, batch: PackedBatch) -> None:
+        for nid, rows in self._released_packets(batch).items():
+            sizes = {len(pk.raw) for _, pk in rows}
+            # One call per node and batch (packets of one size; a node's size never changes within a session).
+            groups = [rows] if len(sizes) == 1 else [[r] for r in rows]
+            for group in groups:
+                raw = np.concatenate([pk.raw for _, pk in group])
+                gyr, acc, mag = self.nodes[nid].sensors.to_si(raw)
+                k = len(group[0][1].raw)
+                shape = (len(group), k, 3)
+                try:
+                    self.writer.append_packets(
+                        str(nid), [t for t, _ in group], [pk.seq for _, pk in group], [pk.counter for _, pk in group],
+                        gyr.reshape(shape), acc.reshape(shape), mag.reshape(shape))
+                    self.packets_logged += len(group)
+                except ValueError:
+                    # A recording must never stop a session; the datagrams themselves are in /datagrams.
+                    self.write_errors += 1
+                    log.exception("packets of node %d not logged", nid)
+
+    def _log_estimates(self, batch: PackedBatch) -> None:
+        row_node = np.repeat(batch.seg_node, batch.seg_len)
+        lam = batch.estimate_rows()
+        order = np.argsort(row_node, kind="stable")
+        nodes, first, counts = np.unique(row_node[order], return_index=True, return_counts=True)
+        for nid, a, c in zip(nodes.tolist(), first.tolist(), counts.tolist()):
             if nid not in self.nodes:
                 continue
-            t = np.concatenate([u.t for u in ups])
-            q = np.concatenate([u.q for u in ups])
-            gap = np.concatenate([u.in_gap for u in ups])
-            lam = np.zeros(len(t), np.int64)
-            start = 0
-            for u in ups:
-                if u.lam and u.lam < len(u):
-                    # As the batch estimator reports it: at the first sample after the gap.
-                    lam[start + u.lam] = u.lam
-                start += len(u)
+            sel = order[a : a + c]
             try:
-                self.writer.append_estimates(str(nid), t, q, gap, lam)
+                self.writer.append_estimates(str(nid), batch.t[sel], batch.q[sel], batch.in_gap[sel], lam[sel])
             except ValueError:
                 self.write_errors += 1
                 log.exception("estimates of node %d not logged", nid)
 
-    def _log_joints(self, joints) -> None:
-        by_joint: dict[str, list[JointUpdate]] = {}
-        for u in joints:
-            by_joint.setdefault(u.name, []).append(u)
-        for name, ups in by_joint.items():
-            t = np.concatenate([u.t for u in ups])
-            ang = np.column_stack([np.concatenate([u.angle_rad for u in ups]),
-                                   np.concatenate([u.pitch_difference_rad for u in ups])])
+    def _log_joints(self, batch: PackedBatch) -> None:
+        row_joint = np.repeat(batch.joint_index, batch.joint_len)
+        order = np.argsort(row_joint, kind="stable")
+        idx, first, counts = np.unique(row_joint[order], return_index=True, return_counts=True)
+        for j, a, c in zip(idx.tolist(), first.tolist(), counts.tolist()):
+            sel = order[a : a + c]
+            name = batch.joint_names[j]
             try:
-                self.writer.append_joint(name, t, ang)
+                self.writer.append_joint(name, batch.joint_t[sel], np.column_stack([batch.joint_angle[sel], batch.joint_pitch[sel]]))
             except ValueError:
                 self.write_errors += 1
                 log.exception("joint %s not logged", name)
@@ -213,11 +202,11 @@ class _Writing:
                 "written_batches": self.written_batches, "dropped_batches": self.dropped_batches,
                 "dropped_datagrams": self.dropped_datagrams, "write_seconds": self.write_seconds, "error": self.error}
 
-    def _drop(self, batch: RecordBatch) -> None:
+    def _drop(self, batch: PackedBatch) -> None:
         self.dropped_batches += 1
-        self.dropped_datagrams += len(batch.times)
+        self.dropped_datagrams += batch.n_datagrams
 
-    def _write(self, batch: RecordBatch) -> bool:
+    def _write(self, batch: PackedBatch) -> bool:
         if self.error is not None:
             self._drop(batch)
             return False
@@ -252,7 +241,7 @@ class InlineWriter(_Writing):
 
     pending = 0
 
-    def submit(self, batch: RecordBatch) -> bool:
+    def submit(self, batch: PackedBatch) -> bool:
         return self._write(batch)
 
     def wait(self, timeout: float | None = None) -> bool:
@@ -285,7 +274,7 @@ class WriterThread(_Writing):
         """Batches waiting to be written."""
         return self._queue.qsize()
 
-    def submit(self, batch: RecordBatch) -> bool:
+    def submit(self, batch: PackedBatch) -> bool:
         """Queue ``batch`` for writing; False (and counted) if the queue is full or the recording stopped."""
         if self.error is None and self._thread.is_alive():
             with self._idle:
@@ -294,7 +283,7 @@ class WriterThread(_Writing):
                     self._submitted += 1
                     return True
                 except queue.Full:
-                    log.warning("recording behind the disk: a batch of %d datagrams dropped", len(batch.times))
+                    log.warning("recording behind the disk: a batch of %d datagrams dropped", batch.n_datagrams)
         self._drop(batch)
         return False
 

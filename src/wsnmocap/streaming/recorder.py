@@ -57,7 +57,8 @@ from ..io.recording import RecordingWriter
 from .body import BodyConfig, NodeConfig, body_from_dict, body_to_dict, sensor_table
 from .datagrams import DATAGRAM_BYTES, DATAGRAMS_GROUP, DatagramLog, read_datagrams
 from .record_process import WriterProcess
-from .record_writer import DEFAULT_MIN_FREE_BYTES, BatchWriter, InlineWriter, RecordBatch, WriterThread
+from .record_batch import RecordBatch, pack
+from .record_writer import DEFAULT_MIN_FREE_BYTES, BatchWriter, InlineWriter, WriterThread
 from .reevaluate import Reevaluation, body_from_recording, reevaluate
 from .transports import Datagram
 from .updates import JointUpdate, SegmentUpdate
@@ -382,7 +383,7 @@ class Recorder:
             except Exception:
                 self._statistics_errors += 1
                 log.exception("statistics source failed")
-        self._writing.submit(batch)
+        self._writing.submit(pack(batch))
         self._last_flush = self._clock()
         self.flushes += 1
         if wait:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import logging
 import math
 import signal
@@ -323,6 +324,7 @@ class Session:
                 live.start()
             self._t_start = time.monotonic()
             self.started = True
+            _freeze_start_up_objects()
             self.ready.set()
             consumer = asyncio.ensure_future(consume(self.queue, pins, poll_interval=c.poll_interval, stop=consume_stop))
             await self._tick(consumer, live)
@@ -431,6 +433,8 @@ class Session:
                 self.outputs.close()
             except Exception as exc:
                 errors.append(f"closing outputs: {exc!r}")
+        if self.started:
+            gc.unfreeze()
         self.finished.set()
 
     def _result(self, errors) -> SessionResult:
@@ -455,6 +459,19 @@ class Session:
             errors=list(errors),
             started=self.started,
         )
+
+
+def _freeze_start_up_objects() -> None:
+    """Collect once, then move every object alive now (modules, compiled kernels, estimators, the body) out of the GC's view.
+
+    A full collection walks every tracked object: with a few hundred nodes'
+    receiver, estimators and numba's dispatchers that stalled the loop for
+    0.1-0.3 s every few tens of seconds (benchmarks/soak.py). Frozen
+    objects are not walked; the session's own garbage is collected as
+    before. :meth:`Session._shutdown` unfreezes them.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 _LSL_CONFIG_DIR: list[str] = []

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from h5py import h5a, h5s
 
 from ... import __version__
 from .schema import (
@@ -36,6 +37,28 @@ from .schema import (
 
 
 # ------------------------------------------------------------------ writer
+def append_rows(ds_id, start: int, data: np.ndarray) -> None:
+    """Write ``data`` as rows ``start:start + len(data)`` of the (already large enough) dataset ``ds_id`` (low level).
+
+    h5py's ``ds[a:b] = data`` builds its selection in Python (shape queries,
+    broadcasting checks): for the small per-second writes of a live recording
+    of many nodes that, not the bytes, was most of a flush's time.
+    """
+    data = np.ascontiguousarray(data)
+    fspace = ds_id.get_space()
+    fspace.select_hyperslab((start,) + (0,) * (data.ndim - 1), data.shape)
+    ds_id.write(h5s.create_simple(data.shape), fspace, data)
+
+
+def set_row_count(group_id, total: int) -> None:
+    """Set the ``n_rows`` attribute (int64) of the group ``group_id`` (low level; the attribute exists)."""
+    attr = h5a.open(group_id, b"n_rows")
+    try:
+        attr.write(np.array(total, dtype=np.int64))
+    finally:
+        attr.close()
+
+
 class _Table:
     """A group of equally long, resizable, chunked datasets, buffered in memory between flushes."""
 
@@ -48,6 +71,8 @@ class _Table:
         self.n_committed = 0
         self._group = None
         self._datasets = None
+        self._file_id = None
+        self._capacity = 0
 
     def add(self, **arrays) -> None:
         n = len(next(iter(arrays.values())))
@@ -58,22 +83,26 @@ class _Table:
         self.n_pending += n
 
     def flush(self, f: h5py.File) -> None:
-        # The group and datasets are looked up once: a live recording of many nodes flushes hundreds of
-        # tables a second, and h5py's path lookups, not the bytes, were most of a flush's time.
-        if self._datasets is None or self._group.file.id != f.id:
+        # Datasets are looked up once and written at the low level, the length kept here: a live recording
+        # of many nodes flushes hundreds of tables a second.
+        if self._datasets is None or self._file_id != f.id:
             self._open(f)
         if not self.n_pending:
             return
         total = self.n_committed + self.n_pending
+        grow = total > self._capacity
+        if grow:
+            # Grow by whole chunks, at least doubling: few resizes; readers trust n_rows, not the length.
+            self._capacity = max(total, 2 * self._capacity, self.chunk_rows)
         for k, ds in self._datasets.items():
-            data = np.concatenate(self.pending[k])
-            if ds.shape[0] < total:
-                # Grow by whole chunks, at least doubling: few resizes; readers trust n_rows, not the length.
-                ds.resize(max(total, 2 * ds.shape[0], self.chunk_rows), axis=0)
-            ds[self.n_committed : total] = data
+            pending = self.pending[k]
+            data = pending[0] if len(pending) == 1 else np.concatenate(pending)
+            if grow:
+                ds.id.set_extent((self._capacity, *self.columns[k][1]))
+            append_rows(ds.id, self.n_committed, data)
             self.pending[k] = []
         # Written last: a reader trusts only rows below n_rows.
-        self._group.attrs.modify("n_rows", np.int64(total))
+        set_row_count(self._group.id, total)
         self.n_committed = total
         self.n_pending = 0
 
@@ -88,6 +117,8 @@ class _Table:
             g.attrs["n_rows"] = np.int64(0)
         self._group = g
         self._datasets = {k: g[k] for k in self.columns}
+        self._file_id = f.id  # (group.file builds a File object each time it is read)
+        self._capacity = min(ds.shape[0] for ds in self._datasets.values())
 
 
 class _NodeState:
@@ -232,15 +263,18 @@ class RecordingWriter:
         self._maybe_flush()
 
     # -- data ----------------------------------------------------------------
-    def _packet_samples(self, st: _NodeState, samples, q: str, k: int | None):
+    def _packet_samples(self, st: _NodeState, samples, q: str, k: int | None, n: int | None = None):
+        """``samples`` of quantity ``q`` checked: ``(k, 3)`` (one packet) or, with ``n``, ``(n, k, 3)`` (n packets)."""
         what = f"samples_{q} of node {st.node_id!r}"
         if samples is None:
             raise ValueError(f"{what} is missing")
         a = np.asarray(samples)
-        if a.ndim != 2 or a.shape[1] != 3 or not (1 <= a.shape[0] <= _MAX_PACKET_SAMPLES):
-            raise ValueError(f"{what} must have shape (k, 3) with 1 <= k <= {_MAX_PACKET_SAMPLES}, got {a.shape}")
-        if k is not None and a.shape[0] != k:
-            raise ValueError(f"{what} has {a.shape[0]} samples but samples_gyr has {k}")
+        lead = () if n is None else (n,)
+        if a.ndim != 2 + len(lead) or a.shape[:len(lead)] != lead or a.shape[-1] != 3 or not (1 <= a.shape[-2] <= _MAX_PACKET_SAMPLES):
+            dims = "(k, 3)" if n is None else f"({n}, k, 3)"
+            raise ValueError(f"{what} must have shape {dims} with 1 <= k <= {_MAX_PACKET_SAMPLES}, got {a.shape}")
+        if k is not None and a.shape[-2] != k:
+            raise ValueError(f"{what} has {a.shape[-2]} samples but samples_gyr has {k}")
         if st.raw:
             if a.dtype.kind not in "iu":
                 if a.dtype.kind != "f" or not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
@@ -317,19 +351,59 @@ class RecordingWriter:
                 raise ValueError(f"node {node_id!r} was added with sensor_config['mag'] = False but the packet has samples_mag")
             m = np.zeros((k, 3), np.int16) if st.raw else np.full((k, 3), np.nan)
         seq, counter = int(seq), None if counter is None else int(counter)
-        self._first_arrival = arrival
-        first, status = self._place(st, seq, counter, k)
-        row = st.n_packets
+        return int(self._log_checked(st, [arrival], [seq], None if counter is None else [counter], g[None], a[None], m[None])[0])
+
+    def append_packets(self, node_id: str, arrival_times, seqs, counters, samples_gyr, samples_acc, samples_mag=None) -> np.ndarray:
+        """Log ``n`` packets of one node as received, in that order: :meth:`append_packet` for each, in one call.
+
+        ``arrival_times``, ``seqs`` and ``counters`` (or None) are ``(n,)``;
+        ``samples_*`` ``(n, k, 3)``. Everything is checked before any packet is
+        logged. Returns the statuses ``(n,)`` int8.
+        """
+        self._check_open()
+        st = self._node(node_id)
+        arrival = np.asarray(arrival_times)
+        if arrival.ndim != 1 or arrival.dtype.kind not in "iuf" or not np.all(np.isfinite(arrival)):
+            raise ValueError(f"arrival_times must be finite numbers of seconds (n,), got {arrival_times!r}")
+        n = len(arrival)
+        ints = {}
+        for name, v, modulus in (("seqs", seqs, st.config["seq_modulus"]), ("counters", counters, st.config["counter_modulus"])):
+            if v is None and name == "counters":
+                continue
+            x = np.asarray(v)
+            if x.shape != (n,) or x.dtype.kind not in "iu" or np.any(x < 0) or np.any(x >= modulus):
+                raise ValueError(f"{name} of node {node_id!r} must be {n} integers in [0, {modulus}), got {v!r}")
+            ints[name] = x.tolist()
+        g = self._packet_samples(st, samples_gyr, "gyr", None, n)
+        k = g.shape[1]
+        a = self._packet_samples(st, samples_acc, "acc", k, n)
+        if st.has_mag:
+            m = self._packet_samples(st, samples_mag, "mag", k, n)
+        elif samples_mag is not None:
+            raise ValueError(f"node {node_id!r} was added with sensor_config['mag'] = False but the packets have samples_mag")
+        else:
+            m = np.zeros((n, k, 3), np.int16) if st.raw else np.full((n, k, 3), np.nan)
+        return self._log_checked(st, arrival.astype(np.float64).tolist(), ints["seqs"], ints.get("counters"), g, a, m)
+
+    def _log_checked(self, st: _NodeState, arrival: list, seq: list, counter: list | None, g, a, m) -> np.ndarray:
+        """Place and buffer checked packets (``g``, ``a``, ``m`` ``(n, k, 3)``); their statuses."""
+        n, k = g.shape[:2]
+        first = np.empty(n, np.int64)
+        status = np.empty(n, np.int8)
+        for i in range(n):
+            self._first_arrival = arrival[i]
+            first[i], status[i] = self._place(st, seq[i], None if counter is None else counter[i], k)
+        rows = st.n_packets + np.arange(n, dtype=np.int64)
         st.packets.add(
-            arrival_time=[arrival], seq=[seq], counter=[-1 if counter is None else counter],
-            first_index=[first], n_samples=[k], status=[status],
+            arrival_time=arrival, seq=seq, counter=np.full(n, -1) if counter is None else counter,
+            first_index=first, n_samples=np.full(n, k), status=status,
         )
-        index = np.full(k, -1, np.int64) if first < 0 else first + np.arange(k, dtype=np.int64)
-        cols = {"index": index, "packet": np.full(k, row, np.int64)}
+        index = np.where(first[:, None] < 0, -1, first[:, None] + np.arange(k, dtype=np.int64)).reshape(-1)
+        cols = {"index": index, "packet": np.repeat(rows, k)}
         for q, arr in zip(_QUANTITIES, (g, a, m)):
-            cols[f"{q}_raw" if st.raw else q] = arr
+            cols[f"{q}_raw" if st.raw else q] = arr.reshape(n * k, 3)
         st.samples.add(**cols)
-        st.n_packets += 1
+        st.n_packets += n
         self._maybe_flush()
         return status
 

@@ -1,0 +1,132 @@
+"""What a :class:`~.recorder.Recorder` hands its writer at each flush: the rows of one flush interval.
+
+The listener methods collect plain Python objects (:class:`RecordBatch`: the
+datagrams' bytes, the released packets' candidate datagrams, the published
+:class:`~.updates.SegmentUpdate` and :class:`~.updates.JointUpdate` objects).
+:func:`pack` turns a batch into a :class:`PackedBatch` of a few flat NumPy
+arrays and joined byte strings, once per flush:
+
+* pickling it for the recording process is a copy of a few buffers, not a
+  walk over thousands of small objects (at 200 nodes, pickling the objects
+  took the feeder thread ≈ 90 ms of the session's GIL every second);
+* the writer writes each node's rows with one call per table
+  (:mod:`.record_writer`), not one per packet.
+
+Quaternions are scalar first ``[w, x, y, z]``, sensor→ENU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .datagrams import DATAGRAM_BYTES
+from .updates import JointUpdate, SegmentUpdate
+
+__all__ = ["RecordBatch", "PackedBatch", "pack", "split_joined"]
+
+
+@dataclass(eq=False)
+class RecordBatch:
+    """Rows collected between two flushes (all of them plain Python objects, owned by the writer once handed over)."""
+
+    times: list[float] = field(default_factory=list)
+    blobs: list[bytes] = field(default_factory=list)
+    released: list[tuple[int, float, list[bytes]]] = field(default_factory=list)
+    segments: list[SegmentUpdate] = field(default_factory=list)
+    joints: list[JointUpdate] = field(default_factory=list)
+    statistics: dict | None = None
+
+    def __len__(self) -> int:
+        return len(self.times) + len(self.released) + len(self.segments) + len(self.joints)
+
+
+def _i64(values) -> np.ndarray:
+    return np.fromiter(values, np.int64)
+
+
+def _cat(arrays: list, dtype, trail=()) -> np.ndarray:
+    return np.concatenate(arrays).astype(dtype, copy=False) if arrays else np.empty((0, *trail), dtype)
+
+
+@dataclass(eq=False)
+class PackedBatch:
+    """A :class:`RecordBatch` as flat arrays (see the module docstring).
+
+    Datagrams: ``times`` (D,) s, ``sizes`` (D,) int32, ``data`` their bytes
+    joined. Released packets: ``rel_node``, ``rel_t`` (R,), ``rel_count`` (R,)
+    candidate datagrams each, ``rel_sizes`` and ``rel_data`` those candidates
+    joined. Segment updates: ``seg_node``, ``seg_len``, ``seg_lam`` (U,) and
+    the rows ``t`` (S,), ``q`` (S, 4) scalar first sensor→ENU, ``in_gap`` (S,).
+    Joint updates: ``joint_names`` and, per update, ``joint_index`` into them
+    and ``joint_len``; rows ``joint_t``, ``joint_angle``, ``joint_pitch`` (rad).
+    """
+
+    times: np.ndarray
+    sizes: np.ndarray
+    data: bytes
+    rel_node: np.ndarray
+    rel_t: np.ndarray
+    rel_count: np.ndarray
+    rel_sizes: np.ndarray
+    rel_data: bytes
+    seg_node: np.ndarray
+    seg_len: np.ndarray
+    seg_lam: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    in_gap: np.ndarray
+    joint_names: list[str]
+    joint_index: np.ndarray
+    joint_len: np.ndarray
+    joint_t: np.ndarray
+    joint_angle: np.ndarray
+    joint_pitch: np.ndarray
+    statistics: dict | None = None
+
+    @property
+    def n_datagrams(self) -> int:
+        return int(self.times.shape[0])
+
+    def nbytes(self) -> int:
+        """A bound on what the batch adds to the file (rows; HDF5 chunks come on top)."""
+        samples = int(self.t.shape[0]) + int(self.joint_t.shape[0])
+        return self.n_datagrams * (DATAGRAM_BYTES + 12) + int(self.rel_node.shape[0]) * 512 + samples * 64
+
+    def estimate_rows(self) -> np.ndarray:
+        """``lam`` per estimate row, as the batch estimator reports it: λ at the first sample after the gap, else 0."""
+        lam = np.zeros(self.t.shape[0], np.int64)
+        starts = np.cumsum(self.seg_len) - self.seg_len
+        hit = (self.seg_lam > 0) & (self.seg_lam < self.seg_len)
+        lam[starts[hit] + self.seg_lam[hit]] = self.seg_lam[hit]
+        return lam
+
+
+def split_joined(sizes: np.ndarray, data: bytes) -> list[bytes]:
+    """The byte strings that ``b"".join`` made ``data`` of, given their ``sizes``."""
+    ends = np.cumsum(sizes).tolist()
+    starts = [0] + ends[:-1]
+    return [data[a:b] for a, b in zip(starts, ends)]
+
+
+def pack(batch: RecordBatch) -> PackedBatch:
+    """``batch`` as a :class:`PackedBatch` (the same rows; the objects are not kept)."""
+    segs, joints, rel = batch.segments, batch.joints, batch.released
+    names: dict[str, int] = {}
+    joint_index = _i64(names.setdefault(u.name, len(names)) for u in joints)
+    cands = [c for _, _, cs in rel for c in cs]
+    return PackedBatch(
+        times=np.asarray(batch.times, np.float64), sizes=np.fromiter(map(len, batch.blobs), np.int32, len(batch.blobs)),
+        data=b"".join(batch.blobs),
+        rel_node=_i64(r[0] for r in rel), rel_t=np.fromiter((r[1] for r in rel), np.float64, len(rel)),
+        rel_count=np.fromiter((len(r[2]) for r in rel), np.int32, len(rel)),
+        rel_sizes=np.fromiter(map(len, cands), np.int32, len(cands)), rel_data=b"".join(cands),
+        seg_node=_i64(u.node_id for u in segs), seg_len=_i64(len(u) for u in segs), seg_lam=_i64(u.lam for u in segs),
+        t=_cat([u.t for u in segs], np.float64), q=_cat([u.q for u in segs], np.float64, (4,)),
+        in_gap=_cat([u.in_gap for u in segs], np.bool_),
+        joint_names=list(names), joint_index=joint_index, joint_len=_i64(len(u) for u in joints),
+        joint_t=_cat([u.t for u in joints], np.float64), joint_angle=_cat([u.angle_rad for u in joints], np.float64),
+        joint_pitch=_cat([u.pitch_difference_rad for u in joints], np.float64),
+        statistics=batch.statistics,
+    )
