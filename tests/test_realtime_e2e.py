@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import queue
 import re
@@ -571,3 +572,14 @@ def test_serve_file_outputs_table_and_config_errors(tmp_path):
     with pytest.raises(ValueError, match="osc port"):
         ServeConfig(osc=("127.0.0.1", 0))
     assert ServeConfig().host == "127.0.0.1"
+
+
+def test_cli_json_uses_the_one_encoder_numpy_values_paths_and_non_finite_numbers():
+    from pathlib import Path
+
+    from wsnmocap.cli.realtime import _dump
+
+    got = json.loads(_dump({"n": np.int64(3), "q": np.array([1.0, 0.5]), "p": Path("/tmp/x.h5"), "bad": math.nan,
+                            7: [math.inf, np.float64(2.5)], "o": object}))
+    # Arrays as lists (not their repr), numpy scalars as numbers, paths as text, NaN/inf as null, keys as text.
+    assert got == {"n": 3, "q": [1.0, 0.5], "p": "/tmp/x.h5", "bad": None, "7": [None, 2.5], "o": str(object)}

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import click
 
+from ..arrays import json_default_or_str
 from ._common import CONTEXT as _CONTEXT
 
 __all__ = ["emulate_command", "serve_command", "EXIT_RECORDING_FAILED"]
@@ -36,19 +37,6 @@ def _body(path):
         raise click.BadParameter(str(exc), param_hint="--body") from None
 
 
-def _json_default(o):
-    try:
-        import numpy as np
-
-        if isinstance(o, np.generic):
-            return o.item()
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(o, Path):
-        return str(o)
-    return str(o)
-
-
 def _dump(obj) -> str:
     def clean(x):
         if isinstance(x, float) and not math.isfinite(x):
@@ -59,7 +47,7 @@ def _dump(obj) -> str:
             return [clean(v) for v in x]
         return x
 
-    return json.dumps(clean(obj), default=_json_default)
+    return json.dumps(clean(obj), default=json_default_or_str)
 
 
 def _console():
@@ -113,7 +101,6 @@ def emulate_command(body_file, source, duration, speed, losses, seed, host, port
     first or after its last delivered packet are invisible to it).
     """
     from ..streaming.emulator import Emulator, load_source, parse_loss_options
-    from ..streaming.transports import SerialSender, UdpSender, open_serial
 
     body, _ = _body(body_file)
     try:
@@ -126,15 +113,7 @@ def emulate_command(body_file, source, duration, speed, losses, seed, host, port
         raise click.BadParameter(str(exc), param_hint="--source") from None
     emu = Emulator(body, signals, loss=models, seed=seed, speed=speed, duplicate=duplicate, corrupt=corrupt, seq0=seq0,
                    packet_format=packet_format)
-    if serial_url is not None:
-        try:
-            port_ = open_serial(serial_url)
-        except Exception as exc:
-            raise click.ClickException(f"cannot open serial port {serial_url!r}: {exc}") from None
-        sender, close, where = SerialSender(port_), port_.close, f"serial {serial_url}"
-    else:
-        udp = UdpSender(host, port)
-        sender, close, where = udp, udp.close, f"udp://{host}:{port}"
+    sender, close, where = _open_sender(serial_url, host, port)
     if not as_json:
         click.echo(f"emulate: {len(emu.plans)} node(s) → {where}, {emu.n_packets} packets each, "
                    f"{emu.duration:.1f} s at speed {speed:g}", err=True)
@@ -151,17 +130,35 @@ def emulate_command(body_file, source, duration, speed, losses, seed, host, port
     if as_json:
         click.echo(_dump(result.as_dict()))
     else:
-        from rich.table import Table
-
-        t = Table(title=f"emulator: {result.sent} datagrams in {result.elapsed:.2f} s (latest send {1e3 * result.late_max:.1f} ms behind)")
-        for c in ("node", "segment", "profile", "packets", "sent", "dropped", "loss", "corrupted", "duplicates", "lost between"):
-            t.add_column(c, justify="left" if c in ("segment", "profile") else "right")
-        for n in result.nodes.values():
-            rate = "–" if not n.packets else f"{100 * n.loss_rate:.1f}%"
-            t.add_row(str(n.node_id), n.segment, n.profile, str(n.packets), str(n.sent), str(n.dropped), rate,
-                      str(n.corrupted), str(n.duplicates), str(n.lost_between))
-        _console().print(t)
+        _print_emulation(result)
     return result
+
+
+def _open_sender(serial_url, host: str, port: int):
+    """(sender with ``send(bytes)``, its close function, where it sends) for ``--serial`` or UDP."""
+    from ..streaming.transports import SerialSender, UdpSender, open_serial
+
+    if serial_url is not None:
+        try:
+            port_ = open_serial(serial_url)
+        except Exception as exc:
+            raise click.ClickException(f"cannot open serial port {serial_url!r}: {exc}") from None
+        return SerialSender(port_), port_.close, f"serial {serial_url}"
+    udp = UdpSender(host, port)
+    return udp, udp.close, f"udp://{host}:{port}"
+
+
+def _print_emulation(result) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"emulator: {result.sent} datagrams in {result.elapsed:.2f} s (latest send {1e3 * result.late_max:.1f} ms behind)")
+    for c in ("node", "segment", "profile", "packets", "sent", "dropped", "loss", "corrupted", "duplicates", "lost between"):
+        t.add_column(c, justify="left" if c in ("segment", "profile") else "right")
+    for n in result.nodes.values():
+        rate = "–" if not n.packets else f"{100 * n.loss_rate:.1f}%"
+        t.add_row(str(n.node_id), n.segment, n.profile, str(n.packets), str(n.sent), str(n.dropped), rate,
+                  str(n.corrupted), str(n.duplicates), str(n.lost_between))
+    _console().print(t)
 
 
 # ------------------------------------------------------------------ serve
