@@ -360,10 +360,11 @@ class _NodeChannel:
         self.pending_lost = 0
         P = self.P
         sensors = self.cfg.sensors
-        gyr, acc, mag = sensors.to_si(packet.raw)
-        sat = np.zeros(lam + P, dtype=bool)
-        sat[lam:] = sensors.saturated(packet.raw)
-        st.saturated_samples += int(sat.sum())
+        gyr, acc, mag, sat = sensors.to_si_saturated(packet.raw)
+        n_sat = int(np.count_nonzero(sat))
+        if lam:
+            sat = np.concatenate((np.zeros(lam, dtype=bool), sat))
+        st.saturated_samples += n_sat
         est = self.estimator
         try:
             res = est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=lam)

@@ -68,32 +68,51 @@ class SourcePinning:
         self._last_seen: dict[int, float] = {}
         self._configured = configured
         self._release_after = float(body.receiver.resync_after)
+        self._conflicts = {nid: receiver.node_stats(nid) for nid in configured}  # where conflicts are counted
+        self._match_cache: dict[tuple[str, str], bool] = {}
 
     def owner(self, node_id: int) -> str | None:
         """The source node ``node_id`` is pinned to, or None."""
         return self.fixed.get(node_id) or self.learned.get(node_id)
 
     def _verdict(self, datagram: Datagram) -> str:
-        """"pass" (to the receiver), "drop" (a conflict, counted) or "learn" (an unpinned node: feed it alone)."""
+        """"pass" (to the receiver), "drop" (a conflict, counted) or "learn" (an unpinned node: feed it alone).
+
+        Called for every datagram (10,000 junk datagrams a second in the soak benchmark): dictionary
+        look-ups first, the owner's exact source before the host-only rule.
+        """
         data = datagram.data
-        nid = data[1] if len(data) >= 2 else None
-        if nid is None or nid not in self._configured:
-            return "pass"  # short or unknown id: the receiver counts it
-        t = float(datagram.arrival_time)
+        if len(data) < 2:
+            return "pass"  # too short to name a node: the receiver counts it
+        nid = data[1]
         pin = self.fixed.get(nid)
-        if pin is None:
+        learned = pin is None
+        if learned:
             pin = self.learned.get(nid)
             if pin is None:
-                return "learn"
-            if not source_matches(pin, datagram.source) and t - self._last_seen[nid] > self._release_after:
-                del self.learned[nid]  # the owner went silent: the next valid packet pins anew
-                return "learn"
-        if not source_matches(pin, datagram.source):
-            self.receiver.node_stats(nid).conflicts += 1
-            return "drop"
-        if math.isfinite(t):
-            self._last_seen[nid] = max(t, self._last_seen.get(nid, t))
-        return "pass"
+                return "learn" if nid in self._configured else "pass"  # an unknown id: the receiver counts it
+        t = float(datagram.arrival_time)
+        src = datagram.source
+        if src == pin or self._matches(pin, src):
+            if math.isfinite(t):
+                last = self._last_seen.get(nid, t)
+                self._last_seen[nid] = t if t > last else last
+            return "pass"
+        if learned and t - self._last_seen[nid] > self._release_after:
+            del self.learned[nid]  # the owner went silent: the next valid packet pins anew
+            return "learn"
+        self._conflicts[nid].conflicts += 1
+        return "drop"
+
+    def _matches(self, pin: str, source: str) -> bool:
+        """:func:`source_matches`, remembered per (pin, source) pair (bounded)."""
+        key = (pin, source)
+        hit = self._match_cache.get(key)
+        if hit is None:
+            if len(self._match_cache) > 4096:
+                self._match_cache.clear()
+            hit = self._match_cache[key] = source_matches(pin, source)
+        return hit
 
     def _learn(self, datagram: Datagram) -> int:
         nid = datagram.data[1]

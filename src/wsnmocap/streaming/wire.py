@@ -310,8 +310,15 @@ class SensorConfig:
 
     def saturated(self, raw) -> np.ndarray:
         """``(N,)`` bool: some axis of the sample is at or beyond its nominal full scale."""
+        return self.to_si_saturated(raw)[3]
+
+    def to_si_saturated(self, raw) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`to_si` and :meth:`saturated` of the same counts from one conversion (the receiver's per-packet step)."""
         r = np.asarray(raw)
-        return np.any(np.abs(r.astype(np.float64) * self._scale) >= self._limit, axis=1)
+        if r.ndim != 2 or r.shape[1] != 9:
+            raise ValueError(f"raw must have shape (N, 9), got {r.shape}")
+        v = r.astype(np.float64) * self._scale
+        return v[:, 0:3], v[:, 3:6], v[:, 6:9], (np.abs(v) >= self._limit).any(axis=1)
 
     def to_counts(self, gyr, acc, mag) -> np.ndarray:
         """SI samples (each ``(N, 3)``) → ``(N, 9)`` int16 counts, rounded and clipped to int16.
