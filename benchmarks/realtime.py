@@ -29,6 +29,10 @@ receiver process's CPU use, and latency
   that packet (same CLOCK_MONOTONIC in both processes): includes the kernel's
   socket buffer, i.e. what a consumer sees when the receiver falls behind.
 
+In-process figure: :func:`profile_nodes`, the receiver process's CPU per
+packet at 250 and 2,000 nodes (the issue-15 goal is ≤ 15 µs at 2,000), fed
+through source pinning with recording, as a session feeds it.
+
 In-process profile: the same datagrams of one 250-node body fed to
 ``Receiver.feed`` on a virtual clock (no network) and to
 ``Receiver.feed_batch`` in batches of 1, 16 and 64 (µs per packet: the
@@ -450,6 +454,74 @@ def profile_batches(seconds: float = 8.0, sizes=(1, 16, 64)) -> dict:
     return out
 
 
+def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, record: bool = True) -> dict:
+    """The in-process figure at ``n_nodes``: CPU µs of this process per packet, as one serve process runs them.
+
+    One receiver per body of at most 250 nodes (as the loopback rows), each
+    behind its source pinning and, with ``record``, recording through its
+    own recording process (``background="process"``: the HDF5 work is in the
+    children, so it is not in this process's CPU time; packing and handing
+    over the batches is). The bodies' datagrams, merged in arrival order, are
+    cut into runs of ``batch`` and each run is fed per body with
+    ``feed_batch`` (a session's wake-up), then ``poll`` and the recorder's
+    flush timer, on a virtual clock. No network; bounded by ``seconds`` of
+    traffic.
+    """
+    import shutil
+    import tempfile
+
+    from wsnmocap.streaming import Receiver, VirtualClock
+    from wsnmocap.streaming.pinning import SourcePinning
+    from wsnmocap.streaming.recorder import Recorder
+    from wsnmocap.streaming.session import warm_up
+    from wsnmocap.streaming.transports import Datagram
+
+    bodies = make_bodies(n_nodes)
+    warm_up(bodies[0])
+    clock = VirtualClock()
+    folder = Path(tempfile.mkdtemp(prefix="wsnmocap-rt-inproc-"))
+    pins, recs, merged = [], [], []
+    try:
+        for b, body in enumerate(bodies):
+            rx = Receiver(body, clock=clock)
+            pins.append(SourcePinning(rx))
+            if record:
+                recs.append(Recorder(folder / f"body{b}.h5", body, clock=clock, background="process",
+                                     statistics=pins[-1].statistics))
+                rx.add_listener(recs[-1])
+            src = f"udp:127.0.0.1:{40000 + b}"
+            merged += [(t, b, Datagram(d, t, src)) for t, d in _stream(body, seconds)]
+        merged.sort(key=lambda x: x[0])
+        n_warm = START_PACKETS * n_nodes
+        packets = len(merged) - n_warm
+
+        def feed(rows):
+            for i in range(0, len(rows), batch):
+                part = rows[i : i + batch]
+                clock.advance_to(part[-1][0])
+                groups = defaultdict(list)
+                for _, b, d in part:
+                    groups[b].append(d)
+                for b, ds in groups.items():
+                    pins[b].feed_batch(ds)
+                    pins[b].poll()
+                for r in recs:
+                    r.maybe_flush()
+
+        feed(merged[:n_warm])
+        c0, t0 = time.process_time(), time.perf_counter()
+        feed(merged[n_warm:])
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        for r in recs:
+            r.close()
+        written = sum(r.packets_logged for r in recs)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return {"nodes": n_nodes, "receivers": len(bodies), "record": record, "batch": batch, "packets": packets,
+            "cpu_us_per_packet": 1e6 * cpu / packets, "wall_us_per_packet": 1e6 * wall / packets,
+            "max_pps_one_core": packets / cpu, "packets_recorded": written, "goal_us_per_packet": 15.0}
+
+
 # ------------------------------------------------------------------ the per-packet parts, measured
 def _best(fn, n=2000, repeat=5) -> float:
     best = math.inf
@@ -610,6 +682,13 @@ def main(argv=None) -> int:
             for k, v in prof["stages"].items():
                 print(f"  {k:40s} {v['us_per_packet']:7.1f} µs  {100 * v['share']:5.1f}%")
             print("\n" + prof["cprofile_top"])
+        inproc = [profile_nodes(n, record=not args.no_record) for n in (250, 2000)]
+        out["in_process"] = inproc
+        print("\nin-process figure (CPU of this process per packet; feed_batch of 64-datagram runs, recording in child processes):")
+        for r in inproc:
+            print(f"  {r['nodes']:5d} nodes ({r['receivers']} receivers): {r['cpu_us_per_packet']:.1f} µs/packet CPU, "
+                  f"{r['wall_us_per_packet']:.1f} µs wall → {r['max_pps_one_core']:.0f} packets/s on one core "
+                  f"(goal ≤ {r['goal_us_per_packet']:g} µs at 2,000 nodes)", flush=True)
         batches = profile_batches()
         out["feed_batch_us_per_packet"] = batches
         print("\nReceiver.feed_batch, one 250-node body, µs per packet by batch size:")

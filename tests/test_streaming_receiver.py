@@ -368,6 +368,19 @@ def test_unknown_nodes_and_corrupt_packets_are_counted_and_dropped(rec):
     check_invariants(rx)
 
 
+def test_statistics_without_latency_are_the_same_counters_without_the_percentiles(rec):
+    pks = packets_from_counts(H, counts_of(rec, "humerus"))[:30]
+    rx = Receiver(body())
+    for t, data in in_order(pks):
+        rx.feed(data, t)
+    full, lean = rx.statistics(), rx.statistics(latency=False)
+    assert np.isfinite(full["nodes"][H]["latency_p99_s"])
+    for d in (full, lean):
+        d["nodes"] = {nid: {k: v for k, v in n.items() if not k.startswith("latency_")} for nid, n in d["nodes"].items()}
+    assert lean == full and full["nodes"][H]["received"] > 20
+    assert not any(k.startswith("latency_") for k in rx.statistics(latency=False)["nodes"][H])
+
+
 def test_garbage_for_node_b_leaves_node_a_identical(rec):
     a_pks = packets_from_counts(H, counts_of(rec, "humerus"))[:80]
     clean = in_order(a_pks)

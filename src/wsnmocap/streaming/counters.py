@@ -79,15 +79,18 @@ class NodeStats:
             return tuple(float("nan") for _ in q)
         return tuple(float(v) for v in np.percentile(np.fromiter(self.latencies, float), q))
 
-    def as_dict(self) -> dict:
-        """Plain counters (JSON-friendly), with latency p50/p99 in seconds."""
-        p50, p99 = self.latency_percentiles()
+    def as_dict(self, latency: bool = True) -> dict:
+        """Plain counters (JSON-friendly), with latency p50/p99 in seconds unless ``latency`` is False.
+
+        The percentiles sort the node's latency window (up to 10,000 values): for
+        hundreds of nodes that is a tenth of a second, which a live loop cannot spend often.
+        """
         d = {k: getattr(self, k) for k in ("packets", "received", "lost", "duplicates", "late", "stale", "reordered", "restarts",
                                            "resyncs", "wrong_size", "crc_errors", "malformed", "saturated_samples", "filter_resets",
                                            "conflicts")}
         d["burst_lengths"] = {int(k): int(v) for k, v in sorted(self.burst_lengths.items())}
-        d["latency_p50_s"] = p50
-        d["latency_p99_s"] = p99
+        if latency:
+            d["latency_p50_s"], d["latency_p99_s"] = self.latency_percentiles()
         return d
 
 

@@ -161,9 +161,9 @@ class SourcePinning:
     def flush(self):
         return self.receiver.flush()
 
-    def statistics(self) -> dict:
-        """The receiver's statistics plus ``source_conflicts`` (total) and ``sources`` (node id → pinned source)."""
-        out = self.receiver.statistics()
+    def statistics(self, latency: bool = True) -> dict:
+        """The receiver's statistics (see :meth:`~.receiver.Receiver.statistics`) plus ``source_conflicts`` (total) and ``sources`` (node id → pinned source)."""
+        out = self.receiver.statistics(latency)
         out["source_conflicts"] = sum(int(n.get("conflicts", 0)) for n in out["nodes"].values())
         out["sources"] = {nid: self.owner(nid) for nid in self._configured if self.owner(nid)}
         return out

@@ -338,11 +338,14 @@ class Receiver:
         """The live estimator of node ``node_id`` (read it; do not drive it)."""
         return self._channels[node_id].estimator
 
-    def statistics(self) -> dict:
-        """A JSON-friendly snapshot: global counters and ``nodes`` → per-node counters (plus ``segment``, ``pending``)."""
+    def statistics(self, latency: bool = True) -> dict:
+        """A JSON-friendly snapshot: global counters and ``nodes`` → per-node counters (plus ``segment``, ``pending``).
+
+        ``latency=False`` leaves out the per-node latency percentiles (cheap enough for a live loop).
+        """
         out = self.stats.as_dict()
         out["nodes"] = {
-            nid: {"segment": ch.segment, "pending": ch.pending, "session": ch.session, **ch.stats.as_dict()}
+            nid: {"segment": ch.segment, "pending": ch.pending, "session": ch.session, **ch.stats.as_dict(latency)}
             for nid, ch in self._channels.items()
         }
         return out

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import gc
 import logging
 import math
@@ -305,7 +306,10 @@ class Session:
                 self.recorder = Recorder(
                     c.record, c.body, metadata={"source": "wsnmocap serve", **c.metadata},
                     flush_interval=c.flush_interval, auto_flush_after=2 * c.flush_interval,
-                    overwrite=c.overwrite, statistics=pins.statistics, background=c.record_writer,
+                    # The snapshots every 10 s leave out the latency percentiles (a 0.1 s stall at 200 nodes);
+                    # the final statistics at close have them.
+                    overwrite=c.overwrite, statistics=functools.partial(pins.statistics, latency=False),
+                    background=c.record_writer,
                     min_free_bytes=c.record_reserve,
                 )
                 listeners.append(self.recorder)
