@@ -9,11 +9,12 @@ Errors name the parameter the way scipy does: "Expected `acc` to have shape
 
 from __future__ import annotations
 
+import math
 from pathlib import PurePath
 
 import numpy as np
 
-__all__ = ["as_bool_mask", "as_rows", "as_row_or_rows", "json_default", "json_default_or_str"]
+__all__ = ["as_bool_mask", "as_rows", "as_row_or_rows", "json_default", "json_default_or_str", "json_safe"]
 
 
 def as_rows(x, name: str, width: int = 3, n: int | None = None, like: str = "gyr") -> np.ndarray:
@@ -94,6 +95,28 @@ def json_default_or_str(o):
         return json_default(o)
     except TypeError:
         return str(o)
+
+
+def json_safe(obj):
+    """``obj`` for strict JSON (``allow_nan=False``): non-finite floats as None, numpy scalars as Python values.
+
+    Dicts, lists and tuples are converted throughout (tuples become lists, dict
+    keys text); any other object is returned as it is.
+
+    Examples
+    --------
+    >>> json_safe({"rmse": np.float64(1.5), "peak": float("nan"), 3: (np.int64(2), np.bool_(True))})
+    {'rmse': 1.5, 'peak': None, '3': [2, True]}
+    """
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k if isinstance(k, str) else str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 def as_bool_mask(values, name: str, n: int | None = None) -> np.ndarray:

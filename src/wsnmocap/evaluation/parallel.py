@@ -17,7 +17,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .runner import Cell, json_safe, make_tasks, run_task
+from ..arrays import json_safe
+from .runner import Cell, make_tasks, run_task
 
 __all__ = ["CellStore", "ExecutionReport", "execute"]
 

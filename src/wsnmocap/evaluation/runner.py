@@ -336,19 +336,6 @@ def _lossless(cell: Cell, trial):
     return hit
 
 
-def json_safe(obj):
-    """``obj`` with every non-finite float replaced by ``None`` (strict JSON), numpy scalars as Python ones."""
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
-
-
 def _num(x):
     """JSON-safe float: NaN/inf become None."""
     if x is None:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..arrays import json_safe
 from .bounds import is_bound
-from .runner import json_safe
 
 __all__ = [
     "METRICS",

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..arrays import json_safe
+
 __all__ = [
     "TABLE_COLUMNS",
     "SECTION2_COLUMNS",
@@ -63,20 +65,6 @@ def markdown_table(rows, columns) -> str:
     sep = "|" + "|".join(":---" if f == "s" else "---:" for _, _, f in columns) + "|"
     body = ["| " + " | ".join(format_value(r.get(k), f) for k, _, f in columns) + " |" for r in rows]
     return "\n".join([head, sep, *body])
-
-
-def _json_safe(x):
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x
 
 
 def _write_csv(path: Path, rows) -> None:
@@ -294,7 +282,7 @@ def _write_results_json(result, path: Path, version: str, rel, figures, overview
         "timings_s": result.timings,
     }
     with open(path, "w") as fh:
-        json.dump(_json_safe(payload), fh, indent=2)
+        json.dump(json_safe(payload), fh, indent=2)
 
 
 def _setup_markdown(result, version: str) -> list[str]:
