@@ -29,8 +29,8 @@ LONG_FUNCTION_ALLOWED = {
     # Owned by helper "kern" (issue 15): a split into inline numba steps cost 25 % of
     # the gated strategy's speed at the last attempt; kern is splitting it with inline='always'.
     ("hybrid/kernel.py", "_gated_update"): "split pending (kern, issue 15)",
-    # Owned by helper "live" (cli/realtime.py): 61 lines, split pending there.
-    ("cli/realtime.py", "emulate_command"): "split pending (live)",
+    # Owned by helper "live": Session.run grew to 64 lines in 51eaf44 (snapshot statistics); split pending there.
+    ("streaming/session.py", "run"): "split pending (live)",
 }
 
 
