@@ -23,7 +23,7 @@ from wsnmocap.streaming import arm_body
 from wsnmocap.view import LiveFeed, Replay, ViewServer, body_layout
 from wsnmocap.view.layout import FALLBACK_LENGTH, make_layout
 from wsnmocap.view.live import node_status, rows_message
-from wsnmocap.view.server import STATIC_FILES
+from wsnmocap.view.server import STATIC_FILES, encode_messages, stamp_sent
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,15 +62,26 @@ def _get(url, headers=None):
         return r.status, r.headers.get("Content-Type"), r.read()
 
 
+def _unstamped(text: str, before: float, after: float) -> list:
+    """The messages of one feed text, checking it ends with the ``sent`` stamp taken between ``before`` and ``after``."""
+    msgs = json.loads(text)
+    *rest, stamp = msgs
+    assert stamp["type"] == "sent" and before <= stamp["wall"] <= after
+    assert all(m.get("type") != "sent" for m in rest)
+    return rest
+
+
 async def _ws_messages(url, n, origin=None, send=None):
     from websockets.asyncio.client import connect
 
     out = []
+    t0 = time.time()
     async with connect(url, origin=origin, open_timeout=5) as ws:
         if send is not None:
             await ws.send(send)
         while len(out) < n:
-            out.extend(json.loads(await asyncio.wait_for(ws.recv(), 5)))
+            text = await asyncio.wait_for(ws.recv(), 5)
+            out.extend(_unstamped(text, t0, time.time()))
     return out
 
 
@@ -102,14 +113,15 @@ def test_published_messages_reach_a_client_in_order_and_commands_reach_the_owner
             from websockets.asyncio.client import connect
 
             async with connect(f"ws://127.0.0.1:{srv.port}/feed") as ws:
-                assert json.loads(await ws.recv()) == [{"type": "hello"}]
+                t0 = time.time()
+                assert _unstamped(await ws.recv(), t0 - 5, time.time()) == [{"type": "hello"}]
                 await ws.send(json.dumps({"cmd": "pause"}))
                 await ws.send("not json")
                 for k in range(200):
                     srv.publish([{"type": "n", "k": k}])
                 texts, got_msgs = 0, []
                 while len(got_msgs) < 200:
-                    got_msgs += json.loads(await asyncio.wait_for(ws.recv(), 5))
+                    got_msgs += _unstamped(await asyncio.wait_for(ws.recv(), 5), t0, time.time())
                     texts += 1
                 return texts, got_msgs
 
@@ -120,6 +132,15 @@ def test_published_messages_reach_a_client_in_order_and_commands_reach_the_owner
     finally:
         srv.close()
     srv.close()  # twice is fine
+
+
+def test_sent_stamp_is_appended_to_the_encoded_array():
+    text = encode_messages([{"type": "a", "x": [1.5, None]}])
+    assert json.loads(stamp_sent(text, 1765859000.125)) == [{"type": "a", "x": [1.5, None]},
+                                                            {"type": "sent", "wall": 1765859000.125}]
+    for bad in ("[]", "{}", ""):
+        with pytest.raises(ValueError, match="non-empty JSON array"):
+            stamp_sent(bad, 1.0)
 
 
 def test_server_arguments_are_checked():
@@ -172,6 +193,7 @@ def test_live_feed_sends_each_update_at_once_and_status_at_its_interval():
     feed.on_segment(u)
     seg, status = srv.batches[0]
     assert seg["type"] == "seg" and seg["arrival_wall"] == pytest.approx(1e9 + 99.95)
+    assert seg["released_wall"] == pytest.approx(1e9 + 100.0)  # the feed got the rows at receiver time 100
     rows = {r["node_id"]: r for r in status["nodes"]}
     assert rows[1]["since_last_s"] == pytest.approx(0.05) and not rows[1]["in_gap"]
     assert rows[2]["in_gap"] and rows[2]["since_last_s"] is None

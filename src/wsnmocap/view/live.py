@@ -39,14 +39,18 @@ def _finite_list(x: np.ndarray) -> list:
 
 
 def rows_message(segment: str, node_id: int, t, q, in_gap, index, *, lam: int = 0,
-                 arrival_wall: float | None = None) -> dict:
-    """A ``seg`` message: rows of one segment (``q`` Hamilton, scalar first, sensor → ENU; NaN → null)."""
+                 arrival_wall: float | None = None, released_wall: float | None = None) -> dict:
+    """A ``seg`` message: rows of one segment (``q`` Hamilton, scalar first, sensor → ENU; NaN → null).
+
+    ``arrival_wall`` / ``released_wall``: epoch s when the packet arrived and
+    when the feed got the estimator's rows (the page's latency breakdown).
+    """
     t = np.asarray(t, dtype=np.float64)
     return {
         "type": "seg", "segment": segment, "node_id": int(node_id),
         "t": _finite_list(t), "q": _finite_rows(np.asarray(q, dtype=np.float64)),
         "in_gap": np.asarray(in_gap, dtype=bool).tolist(), "index": np.asarray(index, dtype=np.int64).tolist(),
-        "lam": int(lam), "arrival_wall": arrival_wall,
+        "lam": int(lam), "arrival_wall": arrival_wall, "released_wall": released_wall,
     }
 
 
@@ -122,14 +126,13 @@ class LiveFeed:
     def hello(self) -> dict:
         return {"type": "hello", "version": 1, "mode": "live", **self.layout}
 
-    def _to_wall(self, t_clock: float) -> float:
-        return float(t_clock) - self.clock() + self.wall()
-
     def on_segment(self, u) -> None:
         self._last_arrival[u.node_id] = float(u.arrival_time)
         self._lam[u.node_id] = int(u.lam)
+        now_wall = self.wall()
+        arrival_wall = float(u.arrival_time) - self.clock() + now_wall  # receiver clock → epoch
         msgs = [rows_message(u.segment, u.node_id, u.t, u.q, u.in_gap, u.sample_index, lam=u.lam,
-                             arrival_wall=self._to_wall(u.arrival_time))]
+                             arrival_wall=arrival_wall, released_wall=now_wall)]
         self._maybe_status(msgs)
         self.server.publish(msgs)
 

@@ -6,7 +6,8 @@ WebSocket: on connect the client gets the ``hello`` message (the layout, see
 :mod:`.layout`) and whatever the owner queued since; afterwards every
 :meth:`ViewServer.publish` call reaches every client as one text message, a
 JSON array of messages (``docs/view.md``); what is published while the loop
-is busy is sent together.
+is busy is sent together. Every text ends with a ``sent`` message stamped
+with the server's epoch clock as it goes to the socket (:func:`stamp_sent`).
 
 The server runs its own asyncio loop in a daemon thread, so a synchronous
 receiver thread can publish without waiting. Each client has a bounded queue;
@@ -33,7 +34,7 @@ from typing import Any
 from ..extras import import_extra
 from ..outputs.loop_thread import run_event_loop
 
-__all__ = ["ViewServer", "FEED_PATH", "STATIC_FILES"]
+__all__ = ["ViewServer", "FEED_PATH", "STATIC_FILES", "encode_messages", "stamp_sent"]
 
 #: Path of the WebSocket feed.
 FEED_PATH = "/feed"
@@ -53,6 +54,18 @@ def _static(name: str) -> bytes:
 def encode_messages(messages: list[dict]) -> str:
     """The text of one feed message: a strict-JSON array (no NaN: the producers put ``null`` there)."""
     return json.dumps(messages, allow_nan=False, separators=(",", ":"))
+
+
+def stamp_sent(text: str, wall: float) -> str:
+    """``text`` (an encoded, non-empty message array) with a last ``{"type": "sent", "wall": wall}`` message.
+
+    ``wall`` is the server's epoch clock (s) as the text goes to the socket;
+    the page measures the delivery (socket to its message handler) against
+    it. Appended to the encoded text so that one encoding serves every client.
+    """
+    if not (text.startswith("[") and text.endswith("]") and len(text) > 2):
+        raise ValueError("stamp_sent: text must be a non-empty JSON array")
+    return f'{text[:-1]},{{"type":"sent","wall":{float(wall)!r}}}]'
 
 
 class ViewServer:
@@ -234,7 +247,8 @@ class ViewServer:
 
         try:
             while True:
-                await ws.send(await queue.get())
+                text = await queue.get()
+                await ws.send(stamp_sent(text, time.time()))
         except ConnectionClosed:
             pass
 

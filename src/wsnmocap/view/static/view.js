@@ -13,11 +13,14 @@
   const MAX_LANES = 6;
   const LAT_KEEP = 20000;
   const GAP_SLACK = 0.1;        // s beyond 1.5 packet periods before a silent node is drawn grey (delivery jitter)
+  const CHART_INTERVAL = 50;    // ms: the strip chart is redrawn at most 20 times a second, and only when it changed
+  const QUERY = new URLSearchParams(location.search);
 
   const state = {
     layout: null, mode: "live", connected: false, messages: 0, framesDrawn: 0,
     segs: {}, joints: {}, status: null, statusAt: 0, replay: null,
-    latencies: [], frameTimes: [], newestT: -Infinity,
+    latencies: [], parts: [], frameTimes: [], newestT: -Infinity,
+    version: 0, chartVersion: 0, cameraVersion: 0, drawnKey: null, chartKey: null, chartAt: -Infinity,
   };
 
   // ------------------------------------------------------------------ math (column-major 4x4)
@@ -56,7 +59,9 @@
 
   // ------------------------------------------------------------------ WebGL
   const canvas = document.getElementById("scene");
-  const gl = canvas.getContext("webgl", { antialias: true, preserveDrawingBuffer: true });
+  // No multisampling unless ?antialias=1: with no GPU (SwiftShader) it costs a fifth of a core at 17 nodes and
+  // blocks the page's thread so long each frame that feed messages wait tens of ms (benchmarks/view.py).
+  const gl = canvas.getContext("webgl", { antialias: QUERY.get("antialias") === "1", preserveDrawingBuffer: false });
   const VS = "attribute vec3 pos; attribute vec3 nrm; uniform mat4 mvp; uniform mat4 model; varying vec3 vN;" +
     "void main(){ gl_Position = mvp * vec4(pos, 1.0); vN = mat3(model) * nrm; }";
   const FS = "precision mediump float; uniform vec3 color; uniform float lit; varying vec3 vN;" +
@@ -128,7 +133,7 @@
 
   // ------------------------------------------------------------------ camera
   const cam = { az: -0.75, el: 0.25, dist: 1.9, target: [0, 0.25, 1.1] };
-  function resetCamera() { Object.assign(cam, { az: -0.75, el: 0.25, dist: 1.9 }); }
+  function resetCamera() { Object.assign(cam, { az: -0.75, el: 0.25, dist: 1.9 }); state.cameraVersion++; }
   let drag = null;
   canvas.addEventListener("mousedown", (e) => { drag = [e.clientX, e.clientY]; });
   window.addEventListener("mouseup", () => { drag = null; });
@@ -137,8 +142,9 @@
     cam.az -= (e.clientX - drag[0]) * 0.008;
     cam.el = Math.max(-0.2, Math.min(1.5, cam.el + (e.clientY - drag[1]) * 0.008));
     drag = [e.clientX, e.clientY];
+    state.cameraVersion++;
   });
-  canvas.addEventListener("wheel", (e) => { e.preventDefault(); cam.dist = Math.max(0.6, Math.min(15, cam.dist * Math.exp(e.deltaY * 0.001))); }, { passive: false });
+  canvas.addEventListener("wheel", (e) => { e.preventDefault(); cam.dist = Math.max(0.6, Math.min(15, cam.dist * Math.exp(e.deltaY * 0.001))); state.cameraVersion++; }, { passive: false });
   canvas.addEventListener("dblclick", resetCamera);
   function viewProjection() {
     const ce = Math.cos(cam.el);
@@ -185,8 +191,14 @@
     return out;
   }
 
+  // Draws the scene when anything it shows changed (data, camera, size, a segment turning grey); returns
+  // whether it drew. Each segment's first drawing of a new packet records its latency (docs/view.md).
   function draw(nowPerf) {
     const w = canvas.clientWidth, h = canvas.clientHeight;
+    const P = state.layout ? poses(nowPerf) : {};
+    const key = [state.version, state.cameraVersion, w, h, Object.values(P).map((p) => (p.grey ? 1 : 0)).join("")].join(":");
+    if (key === state.drawnKey) return false;
+    state.drawnKey = key;
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
     gl.viewport(0, 0, canvas.width, canvas.height);
     gl.clearColor(0.09, 0.1, 0.12, 1); gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
@@ -195,8 +207,7 @@
     drawLines(grid, vp, [0.26, 0.29, 0.33]);
     drawLines(marks, vp, [0.9, 0.35, 0.3]);
     drawLines(stand, vp, [0.32, 0.36, 0.41]);
-    if (!state.layout) return;
-    const P = poses(nowPerf);
+    if (!state.layout) return true;
     bind(cube);
     state.layout.segments.forEach((s, i) => {
       const p = P[s.name], seg = state.segs[s.name];
@@ -207,12 +218,25 @@
       gl.drawArrays(gl.TRIANGLES, 0, cube.n);
       seg.drawn = { model: p.model, scale: p.scale, origin: p.origin, t: seg.t, index: seg.index, in_gap: seg.in_gap, grey: p.grey };
     });
-    const wall = (performance.timeOrigin + performance.now()) / 1000;
+    if (FINISH) gl.finish();  // ?finish=1: stamp after the rasteriser is done, not when the commands are issued
+    recordLatencies(wallNow());
+    return true;
+  }
+  const FINISH = QUERY.get("finish") === "1";
+  function wallNow() { return (performance.timeOrigin + performance.now()) / 1000; }
+  function keep(list, item) {
+    list.push(item);
+    if (list.length > LAT_KEEP) list.splice(0, list.length - LAT_KEEP);
+  }
+  function recordLatencies(wall) {
     for (const s of state.layout.segments) {
       const seg = state.segs[s.name];
       if (seg.fresh && seg.drawn && seg.arrival_wall !== null) {
-        state.latencies.push(wall - seg.arrival_wall);
-        if (state.latencies.length > LAT_KEEP) state.latencies.splice(0, state.latencies.length - LAT_KEEP);
+        keep(state.latencies, wall - seg.arrival_wall);
+        const f = seg.feed;
+        if (f.released !== null && f.sent !== null) {  // receiver, server, delivery, page (s)
+          keep(state.parts, [f.released - seg.arrival_wall, f.sent - f.released, f.received - f.sent, wall - f.received]);
+        }
       }
       seg.fresh = false;
     }
@@ -321,10 +345,9 @@
       if (document.activeElement !== $("speed")) $("speed").value = String(r.speed);
     }
   }
-  function fps() {
-    const ft = state.frameTimes;
-    if (ft.length < 2) return 0;
-    return (ft.length - 1) / ((ft[ft.length - 1] - ft[0]) / 1000);
+  function fps() {  // scene frames drawn in the last second
+    const now = performance.now();
+    return state.frameTimes.filter((t) => t >= now - 1000).length;
   }
 
   // ------------------------------------------------------------------ feed
@@ -339,11 +362,13 @@
     state.segs = {}; state.joints = {}; state.newestT = -Infinity;
     for (const s of state.layout.segments) {
       state.segs[s.name] = { name: s.name, node_id: s.node_id, q: null, t: null, index: null, in_gap: true,
-        arrival_wall: null, recvPerf: null, fresh: false, drawn: null };
+        arrival_wall: null, recvPerf: null, fresh: false, drawn: null, feed: null };
     }
     for (const j of state.layout.joints) state.joints[j.name] = { t: [], angle: [], gap: [] };
+    state.version++; state.chartVersion++;
   }
-  function onMessage(m, nowPerf) {
+  // m: one message; nowPerf: when its text reached the handler; text: {sent, received} epoch s of that text.
+  function onMessage(m, nowPerf, text) {
     if (m.type === "hello") {
       state.layout = m; state.mode = m.mode; resetData();
       bySegment = Object.fromEntries(m.segments.map((x) => [x.name, x]));
@@ -354,14 +379,17 @@
       const seg = state.segs[m.segment];
       if (!seg || !m.t.length) return;
       const k = m.t.length - 1;
-      Object.assign(seg, { q: m.q[k], t: m.t[k], index: m.index[k], in_gap: m.in_gap[k], arrival_wall: m.arrival_wall, recvPerf: nowPerf, fresh: true });
+      Object.assign(seg, { q: m.q[k], t: m.t[k], index: m.index[k], in_gap: m.in_gap[k], arrival_wall: m.arrival_wall, recvPerf: nowPerf, fresh: true,
+        feed: { released: m.released_wall ?? null, sent: text.sent, received: text.received } });
       state.newestT = Math.max(state.newestT, m.t[k]);
+      state.version++; state.chartVersion++;
     } else if (m.type === "joint") {
       const J = state.joints[m.name];
       if (!J) return;
       for (let i = 0; i < m.t.length; i++) { J.t.push(m.t[i]); J.angle.push(m.angle[i]); J.gap.push(m.in_gap[i]); }
       const cut = J.t.findIndex((t) => t >= state.newestT - CHART_SECONDS - 1);
       if (cut > 0) { J.t.splice(0, cut); J.angle.splice(0, cut); J.gap.splice(0, cut); }
+      state.chartVersion++;
     } else if (m.type === "status") {
       state.status = m; state.statusAt = nowPerf;
     } else if (m.type === "replay") {
@@ -375,7 +403,9 @@
     ws.onmessage = (ev) => {
       const now = performance.now();
       state.messages++;
-      for (const m of JSON.parse(ev.data)) onMessage(m, now);
+      const msgs = JSON.parse(ev.data), last = msgs[msgs.length - 1];
+      const text = { sent: last && last.type === "sent" ? last.wall : null, received: (performance.timeOrigin + now) / 1000 };
+      for (const m of msgs) onMessage(m, now, text);
     };
     ws.onclose = () => {
       state.connected = false;
@@ -386,13 +416,19 @@
 
   // ------------------------------------------------------------------ main loop and the test hook
   let lastPanel = 0;
+  // Every animation frame: the scene if it changed; the chart if it changed and CHART_INTERVAL passed; the panels
+  // every 200 ms. Nothing is redrawn for nothing: an idle page (a paused replay) leaves the CPU to the session.
   function frame() {
     const now = performance.now();  // not the callback's time stamp: that can precede the messages just handled
-    draw(now);
-    drawChart();
-    state.framesDrawn++;
-    state.frameTimes.push(now);
-    if (state.frameTimes.length > 120) state.frameTimes.shift();
+    if (draw(now)) {
+      state.framesDrawn++;
+      state.frameTimes.push(now);
+      while (state.frameTimes.length && state.frameTimes[0] < now - 1000) state.frameTimes.shift();
+    }
+    const chartKey = [state.chartVersion, chart.clientWidth, chart.clientHeight, state.drawnKey.split(":").pop()].join(":");
+    if (chartKey !== state.chartKey && now - state.chartAt >= CHART_INTERVAL) {
+      drawChart(); state.chartKey = chartKey; state.chartAt = now;
+    }
     if (now - lastPanel > 200) { updatePanels(now); lastPanel = now; }
     requestAnimationFrame(frame);
   }
@@ -406,7 +442,10 @@
     get replay() { return state.replay; },
     fps,
     latencies() { return state.latencies.slice(); },
-    clearLatencies() { state.latencies.length = 0; },
+    // Per latency with the feed's stamps: [receiver, server, delivery, page] s (docs/view.md, "Debug hook").
+    latencyParts() { return state.parts.slice(); },
+    clearLatencies() { state.latencies.length = 0; state.parts.length = 0; },
+    wallNow,
     // What the last animation frame drew, per segment: model matrix (column-major, T * R * S),
     // box scale, proximal joint, the row's time / sample index / gap flag, and whether it was drawn grey.
     segments() { const o = {}; for (const k in state.segs) o[k] = state.segs[k].drawn; return o; },
