@@ -60,6 +60,16 @@ def launch_browser(pw, tmp_path):
         headless=True, viewport={"width": 1280, "height": 760})
 
 
+def open_page(browser, url):
+    """A new page on ``url``, connected and with its layout; returns it and the list its script errors go to."""
+    page = browser.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_function("() => window.__wsnmocap && __wsnmocap.connected && __wsnmocap.layout", timeout=20000)
+    return page, errors
+
+
 def start_serve(record: Path):
     cmd = [sys.executable, "-m", "wsnmocap.cli.realtime", "serve", "--udp", "0", "--view", "0", "--no-status",
            "--record", str(record), "--duration", "60"]
@@ -115,11 +125,7 @@ def test_live_view_draws_the_estimates_and_greys_a_node_in_a_gap(tmp_path):
     try:
         with sync_playwright() as pw:
             browser = launch_browser(pw, tmp_path)
-            page = browser.new_page()
-            errors: list[str] = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(url)
-            page.wait_for_function("() => window.__wsnmocap && __wsnmocap.connected && __wsnmocap.layout", timeout=20000)
+            page, errors = open_page(browser, url)
             emu = Emulator(body, signals, loss={2: f"burst:at={GAP_AT * body.samples_per_packet},packets={GAP_PACKETS}"})
             sender = UdpSender("127.0.0.1", udp_port)
             t_start = time.monotonic()
@@ -195,3 +201,76 @@ def test_live_view_draws_the_estimates_and_greys_a_node_in_a_gap(tmp_path):
     # The strip chart holds the gap rows the receiver filled in for the lost samples.
     assert joints["elbow"]["gaps"] > 0
     assert (ARTIFACTS / "view-live.png").stat().st_size > 10_000
+
+
+def _about_z(angle):
+    a = np.asarray(angle, float)
+    return np.stack([np.cos(a / 2), 0 * a, 0 * a, np.sin(a / 2)], axis=-1)
+
+
+def _rows(node_id, segment, first, n, angle, lam=0):
+    """A receiver-like segment update: samples first … first+n-1 at 50 Hz, the first ``lam`` of them held."""
+    from types import SimpleNamespace
+
+    index = np.arange(first, first + n)
+    return SimpleNamespace(node_id=node_id, segment=segment, seq=(first + n) // 6 - 1, session=0,
+                           sample_index=index, t=100.0 + index / 50.0, q=_about_z(angle),
+                           in_gap=np.arange(n) < lam, lam=lam, arrival_time=time.monotonic())
+
+
+def test_a_late_correction_redraws_the_gap_as_rebuilt(tmp_path):
+    """Wire v2: a correction after the post-gap packet turns the chart's held gap (red) into rebuilt rows (blue)
+    with the recomputed elbow angle; the forearm is grey while silent and not once the data is back."""
+    _require_browser()
+    from types import SimpleNamespace
+
+    from playwright.sync_api import sync_playwright
+
+    from wsnmocap.cli.view import start_live_view
+
+    true_angle = lambda i: 0.9 + 0.6 * np.sin(np.asarray(i) / 15.0)  # noqa: E731  elbow angle (rad) of sample i, in (0, π)
+    server, feed = start_live_view(arm_body(), 0)
+    try:
+        with sync_playwright() as pw:
+            browser = launch_browser(pw, tmp_path)
+            page, errors = open_page(browser, server.url)
+
+            def joint(first, n, angle, gap):
+                feed.on_joint(SimpleNamespace(name="elbow", t=100.0 + np.arange(first, first + n) / 50.0,
+                                              angle_rad=np.asarray(angle, float), in_gap=np.asarray(gap)))
+
+            feed.on_segment(_rows(1, "humerus", 0, 120, np.zeros(120)))
+            feed.on_segment(_rows(2, "forearm", 0, 48, true_angle(range(48))))
+            joint(0, 48, true_angle(range(48)), np.zeros(48, bool))
+            page.wait_for_function("() => __wsnmocap.segments().forearm && __wsnmocap.segments().forearm.grey", timeout=10000)
+            # The post-gap packet: 24 lost samples (48..71) held at sample 47's value, then 6 fresh ones.
+            held = np.r_[np.full(24, true_angle(47)), true_angle(range(72, 78))]
+            feed.on_segment(_rows(2, "forearm", 48, 30, held, lam=24))
+            joint(48, 30, held, np.arange(30) < 24)
+            gap_t = 100.0 + 60 / 50.0
+            page.wait_for_function("() => !__wsnmocap.segments().forearm.grey && __wsnmocap.jointRows('elbow').t.length === 78",
+                                   timeout=10000)
+            page.wait_for_function(f"() => {{ const c = __wsnmocap.chartColour('elbow', {gap_t}); return c && c[0] > c[2] + 20; }}",
+                                   timeout=10000)  # held: red
+            before = page.evaluate("() => __wsnmocap.jointRows('elbow')")
+            feed.on_correction(SimpleNamespace(node_id=2, segment="forearm", seq=12, session=0,
+                                               sample_index=np.arange(48, 72), t=100.0 + np.arange(48, 72) / 50.0,
+                                               q=_about_z(true_angle(range(48, 72))), published_time=time.monotonic()))
+            page.wait_for_function(f"() => {{ const c = __wsnmocap.chartColour('elbow', {gap_t}); return c && c[2] > c[0] + 20; }}",
+                                   timeout=10000)  # rebuilt: blue
+            after = page.evaluate("() => __wsnmocap.jointRows('elbow')")
+            rebuilt = page.evaluate("() => __wsnmocap.rebuiltRows()")
+            page.wait_for_timeout(300)  # the link panel is refreshed every 200 ms
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "view-correction.png"))
+            browser.close()
+    finally:
+        server.close()
+    assert errors == []
+    gap = np.arange(78) >= 48
+    gap[72:] = False
+    assert before["gap"] == gap.tolist() and not any(before["rebuilt"])
+    assert np.allclose(before["angle"][48:72], true_angle(47))
+    assert after["rebuilt"] == gap.tolist() and after["gap"] == gap.tolist()  # still lost samples, now rebuilt
+    assert np.allclose(after["angle"], true_angle(range(78)), atol=1e-9)  # the recomputed elbow angle everywhere
+    assert rebuilt == {"humerus": 0, "forearm": 24}

@@ -21,7 +21,12 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-__all__ = ["LiveFeed", "node_status", "rows_message"]
+from .corrections import RecentRows, corrected_joint_rows
+
+__all__ = ["LiveFeed", "node_status", "rows_message", "correction_message"]
+
+#: Seconds of rows the feed keeps per segment for late corrections (the page's chart shows 10 s).
+CORRECTION_HORIZON_S = 12.0
 
 
 def _finite_rows(q: np.ndarray) -> list:
@@ -67,6 +72,21 @@ def joint_message(name: str, t, angle, in_gap, isb_angles=(), isb_rad=None) -> d
         cols = np.asarray(isb_rad, dtype=np.float64)
         msg["isb"] = {a: _finite_list(cols[:, k]) for k, a in enumerate(isb_angles)}
     return msg
+
+
+def correction_message(u, joints, *, released_wall: float | None = None) -> dict:
+    """A ``correction`` message: rebuilt rows of ``u`` (a receiver ``on_correction`` update) and ``joints``.
+
+    ``joints`` is ``[(name, t, angle)]``: the joint rows the correction
+    changed (rad; NaN → null). Quaternions Hamilton, scalar first, sensor → ENU.
+    """
+    return {
+        "type": "correction", "segment": u.segment, "node_id": int(u.node_id), "session": int(u.session),
+        "seq": int(u.seq), "index": np.asarray(u.sample_index, dtype=np.int64).tolist(),
+        "t": _finite_list(np.asarray(u.t, dtype=np.float64)), "q": _finite_rows(np.asarray(u.q, dtype=np.float64)),
+        "joints": [{"name": n, "t": _finite_list(t), "angle": _finite_list(a)} for n, t, a in joints],
+        "released_wall": released_wall,
+    }
 
 
 def node_status(counts: Mapping, *, since_last_s: float | None, packets_per_s: float, packet_period_s: float,
@@ -122,6 +142,10 @@ class LiveFeed:
         self._prev: tuple[float, dict[int, int]] | None = None
         self._rates: dict[int, float] = {}
         self._next_status = -math.inf
+        keep = max(1, int(CORRECTION_HORIZON_S * float(layout["rate"])))
+        self._recent = {s["name"]: RecentRows(keep) for s in layout["segments"]}
+        self._joints_of = {s["name"]: [j for j in layout["joints"] if s["name"] in (j["parent"], j["child"])]
+                           for s in layout["segments"]}
 
     def hello(self) -> dict:
         return {"type": "hello", "version": 1, "mode": "live", **self.layout}
@@ -129,12 +153,28 @@ class LiveFeed:
     def on_segment(self, u) -> None:
         self._last_arrival[u.node_id] = float(u.arrival_time)
         self._lam[u.node_id] = int(u.lam)
+        recent = self._recent.get(u.segment)
+        if recent is not None and self._joints_of[u.segment]:
+            recent.append(int(getattr(u, "session", 0)), u.t, u.q, u.sample_index)
         now_wall = self.wall()
         arrival_wall = float(u.arrival_time) - self.clock() + now_wall  # receiver clock → epoch
         msgs = [rows_message(u.segment, u.node_id, u.t, u.q, u.in_gap, u.sample_index, lam=u.lam,
                              arrival_wall=arrival_wall, released_wall=now_wall)]
         self._maybe_status(msgs)
         self.server.publish(msgs)
+
+    def on_correction(self, u) -> None:
+        """Publish a late correction (wire v2: rows the receiver rebuilt) with the joint rows it changes."""
+        recent = self._recent.get(u.segment)
+        joints = []
+        if recent is not None and self._joints_of[u.segment]:
+            changed = recent.apply(int(u.session), u.sample_index, u.q)
+            for j in self._joints_of[u.segment]:
+                mine = "child_changed" if j["child"] == u.segment else "parent_changed"
+                t, angle = corrected_joint_rows(self._recent[j["parent"]], self._recent[j["child"]], **{mine: changed})
+                if len(t):
+                    joints.append((j["name"], t, angle))
+        self.server.publish([correction_message(u, joints, released_wall=self.wall())])
 
     def on_joint(self, u) -> None:
         self.server.publish([joint_message(u.name, u.t, u.angle_rad, u.in_gap,

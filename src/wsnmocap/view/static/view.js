@@ -20,7 +20,7 @@
     layout: null, mode: "live", connected: false, messages: 0, framesDrawn: 0,
     segs: {}, joints: {}, status: null, statusAt: 0, replay: null,
     latencies: [], parts: [], frameTimes: [], newestT: -Infinity,
-    version: 0, chartVersion: 0, cameraVersion: 0, drawnKey: null, chartKey: null, chartAt: -Infinity,
+    corrections: 0, version: 0, chartVersion: 0, cameraVersion: 0, drawnKey: null, chartKey: null, chartAt: -Infinity,
   };
 
   // ------------------------------------------------------------------ math (column-major 4x4)
@@ -244,6 +244,23 @@
 
   // ------------------------------------------------------------------ strip chart
   const chart = document.getElementById("chart"), ctx = chart.getContext("2d");
+  const LOST_FILL = "rgba(255, 90, 70, 0.28)";     // lost samples, held or predicted
+  const REBUILT_FILL = "rgba(70, 200, 230, 0.25)";  // lost samples rebuilt by a late correction (wire v2)
+  // Shade each run of lost rows: red while held, blue once a correction rebuilt them.
+  function shadeGaps(J, X, left, y0, height) {
+    const half = 0.5 / state.layout.rate;
+    let start = null, kind = 0;
+    for (let i = 0; i <= J.t.length; i++) {
+      const k = i < J.t.length && J.gap[i] ? (J.filled[i] ? 2 : 1) : 0;
+      if (k === kind) continue;
+      if (kind !== 0) {
+        const a = Math.max(left, X(J.t[start] - half)), b = X(J.t[i - 1] + half);
+        ctx.fillStyle = kind === 2 ? REBUILT_FILL : LOST_FILL;
+        ctx.fillRect(a, y0, Math.max(1, b - a), height);
+      }
+      start = i; kind = k;
+    }
+  }
   function drawChart() {
     const w = chart.clientWidth, h = chart.clientHeight;
     if (chart.width !== w || chart.height !== h) { chart.width = w; chart.height = h; }
@@ -258,22 +275,15 @@
     const lanes = Math.max(1, names.length), left = 44, right = 8, laneH = (h - 18) / lanes;
     const tEnd = state.newestT, tStart = tEnd - CHART_SECONDS;
     const X = (t) => left + ((t - tStart) / CHART_SECONDS) * (w - left - right);
+    state.chartLanes = { X, lanes: Object.fromEntries(names.map((n, k) => [n, [4 + k * laneH, laneH - 4]])) };
     ctx.font = "11px system-ui"; ctx.textBaseline = "middle";
     names.forEach((name, k) => {
       const J = state.joints[name], y0 = 4 + k * laneH, Y = (deg) => y0 + laneH - 4 - (deg / 180) * (laneH - 14);
       ctx.strokeStyle = "#2b313a"; ctx.strokeRect(left, y0, w - left - right, laneH - 4);
       ctx.fillStyle = "#8a96a3"; ctx.fillText("180°", 4, Y(180)); ctx.fillText("0°", 4, Y(0)); ctx.fillText(name, left + 6, y0 + 9);
       if (!J || !J.t.length || !isFinite(tEnd)) return;
-      ctx.fillStyle = "rgba(255, 90, 70, 0.28)";  // lost intervals
-      let gapStart = null;
-      for (let i = 0; i <= J.t.length; i++) {
-        const g = i < J.t.length && J.gap[i];
-        if (g && gapStart === null) gapStart = i;
-        if (!g && gapStart !== null) {
-          const a = X(J.t[gapStart] - 0.5 / state.layout.rate), b = X(J.t[i - 1] + 0.5 / state.layout.rate);
-          ctx.fillRect(Math.max(left, a), y0, Math.max(1, b - Math.max(left, a)), laneH - 4); gapStart = null;
-        }
-      }
+      shadeGaps(J, X, left, y0, laneH - 4);
+      ctx.fillStyle = LOST_FILL;
       const jl = state.layout.joints[shown[k][1]];
       const live = [jl.parent, jl.child].some((s) => state.segs[s] && state.segs[s].drawn && state.segs[s].drawn.grey);
       if (live) {  // a gap still open: shade from the last sample to the right edge
@@ -292,7 +302,7 @@
       ctx.stroke();
     });
     ctx.fillStyle = "#8a96a3";
-    ctx.fillText(`last ${CHART_SECONDS} s · shaded: lost samples (held or predicted) · relative rotation angle` +
+    ctx.fillText(`last ${CHART_SECONDS} s · red: lost (held or predicted) · blue: lost, rebuilt late (v2) · relative rotation angle` +
       (hidden ? ` · ${hidden} more joints not shown (joints with gaps come first)` : ""), left, h - 8);
   }
 
@@ -334,7 +344,8 @@
       rows.push(`<tr class="${gap ? "gap" : ""}"><td>${seg.node_id}</td><td><span class="dot" style="background:rgb(${gap ? "140,144,150" : c})"></span>${seg.name}</td>` +
         `<td>${n ? fmt(n.packets_per_s, 1) : "–"}</td><td>${n ? fmt(n.loss_pct, 1, "%") : "–"}</td>` +
         `<td class="gapcell">${gap ? (since === null ? "no data" : fmt(gapS, 2, " s")) : "–"}</td>` +
-        `<td>${since === null ? "–" : fmt(since * 1000, 0, " ms")}</td><td>${n ? n.crc_errors : "–"}</td><td>${n ? n.conflicts : "–"}</td></tr>`);
+        `<td>${since === null ? "–" : fmt(since * 1000, 0, " ms")}</td><td>${n ? n.crc_errors : "–"}</td><td>${n ? n.conflicts : "–"}</td>` +
+        `<td>${state.segs[seg.name].filled || "–"}</td></tr>`);
     });
     tbody.innerHTML = rows.join("");
     if (state.mode === "replay" && state.replay) {
@@ -362,9 +373,9 @@
     state.segs = {}; state.joints = {}; state.newestT = -Infinity;
     for (const s of state.layout.segments) {
       state.segs[s.name] = { name: s.name, node_id: s.node_id, q: null, t: null, index: null, in_gap: true,
-        arrival_wall: null, recvPerf: null, fresh: false, drawn: null, feed: null };
+        arrival_wall: null, recvPerf: null, fresh: false, drawn: null, feed: null, filled: 0 };
     }
-    for (const j of state.layout.joints) state.joints[j.name] = { t: [], angle: [], gap: [] };
+    for (const j of state.layout.joints) state.joints[j.name] = { t: [], angle: [], gap: [], filled: [] };
     state.version++; state.chartVersion++;
   }
   // m: one message; nowPerf: when its text reached the handler; text: {sent, received} epoch s of that text.
@@ -386,15 +397,39 @@
     } else if (m.type === "joint") {
       const J = state.joints[m.name];
       if (!J) return;
-      for (let i = 0; i < m.t.length; i++) { J.t.push(m.t[i]); J.angle.push(m.angle[i]); J.gap.push(m.in_gap[i]); }
+      for (let i = 0; i < m.t.length; i++) { J.t.push(m.t[i]); J.angle.push(m.angle[i]); J.gap.push(m.in_gap[i]); J.filled.push(false); }
       const cut = J.t.findIndex((t) => t >= state.newestT - CHART_SECONDS - 1);
-      if (cut > 0) { J.t.splice(0, cut); J.angle.splice(0, cut); J.gap.splice(0, cut); }
+      if (cut > 0) { J.t.splice(0, cut); J.angle.splice(0, cut); J.gap.splice(0, cut); J.filled.splice(0, cut); }
       state.chartVersion++;
+    } else if (m.type === "correction") {
+      applyCorrection(m);
     } else if (m.type === "status") {
       state.status = m; state.statusAt = nowPerf;
     } else if (m.type === "replay") {
       state.replay = m;
     }
+  }
+  // A late correction (wire v2): the rebuilt rows replace the held ones; the chart's rows at those times take the
+  // recomputed angles and are marked rebuilt; rows the page does not have (yet) are skipped.
+  function applyCorrection(m) {
+    state.corrections++;
+    const seg = state.segs[m.segment];
+    if (seg) {
+      seg.filled += m.index.length;
+      const k = m.index.indexOf(seg.index);
+      if (k >= 0 && m.q[k] !== null) { seg.q = m.q[k]; state.version++; }
+    }
+    const tol = 0.25 / state.layout.rate;
+    for (const c of m.joints || []) {
+      const J = state.joints[c.name];
+      if (!J) continue;
+      for (let i = 0; i < c.t.length; i++) {
+        let lo = 0, hi = J.t.length;  // first row at or after c.t[i] - tol
+        while (lo < hi) { const mid = (lo + hi) >> 1; if (J.t[mid] < c.t[i] - tol) lo = mid + 1; else hi = mid; }
+        if (lo < J.t.length && J.t[lo] <= c.t[i] + tol) { J.angle[lo] = c.angle[i]; J.filled[lo] = true; }
+      }
+    }
+    state.chartVersion++;
   }
   function connect() {
     const url = (location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/feed";
@@ -449,7 +484,26 @@
     // What the last animation frame drew, per segment: model matrix (column-major, T * R * S),
     // box scale, proximal joint, the row's time / sample index / gap flag, and whether it was drawn grey.
     segments() { const o = {}; for (const k in state.segs) o[k] = state.segs[k].drawn; return o; },
-    joints() { const o = {}; for (const k in state.joints) o[k] = { n: state.joints[k].t.length, gaps: state.joints[k].gap.filter(Boolean).length }; return o; },
+    joints() {
+      const o = {};
+      for (const k in state.joints) {
+        const J = state.joints[k];
+        o[k] = { n: J.t.length, gaps: J.gap.filter(Boolean).length, rebuilt: J.filled.filter(Boolean).length };
+      }
+      return o;
+    },
+    // The chart's rows of one joint: t (s), angle (rad), gap and rebuilt flags.
+    jointRows(name) { const J = state.joints[name]; return J ? { t: J.t, angle: J.angle, gap: J.gap, rebuilt: J.filled } : null; },
+    get corrections() { return state.corrections; },
+    // Mean [r, g, b] of the chart's lane of joint `name` at time t (s) as last drawn: what a viewer sees there.
+    chartColour(name, t) {
+      const g = state.chartLanes, lane = g && g.lanes[name];
+      if (!lane) return null;
+      const px = ctx.getImageData(Math.round(g.X(t)), Math.round(lane[0]), 1, Math.round(lane[1])).data, m = [0, 0, 0];
+      for (let i = 0; i < px.length; i += 4) for (let c = 0; c < 3; c++) m[c] += px[i + c] / (px.length / 4);
+      return m;
+    },
+    rebuiltRows() { const o = {}; for (const k in state.segs) o[k] = state.segs[k].filled; return o; },
     send,
   };
   initGL();
