@@ -331,7 +331,7 @@
       $("decode-errors").textContent = `${s.decode_errors} (unknown nodes ${s.unknown_nodes})`;
       $("updates").textContent = `${s.segment_updates ?? "–"} segment, ${s.joint_updates ?? "–"} joint`;
     }
-    $("fps").textContent = `${fps().toFixed(0)} frames/s`;
+    $("fps").textContent = `redrawn ${fps()}×/s (on new data)`;
     const tbody = document.querySelector("#links tbody");
     const rows = [];
     lay.segments.forEach((seg, i) => {
