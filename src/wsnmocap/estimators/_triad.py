@@ -101,11 +101,13 @@ _ENU_UP = frames.gravity_reference("ENU")
 _ENU_NORTH = frames.magnetic_reference(0.0, "ENU")
 
 
+@njit(cache=True)
 def triad_into(acc, mag, out) -> None:
-    """:func:`triad` in ENU without its checks, written into ``out``.
+    """:func:`triad` in ENU without its checks, written into ``out``; callable from compiled code too.
 
-    ``acc``, ``mag``: C-contiguous float64 ``(N, 3)``; ``out``: float64 ``(N, 4)``,
+    ``acc``, ``mag``: float64 ``(N, 3)``; ``out``: float64 ``(N, 4)``,
     scalar-first quaternions sensor→ENU, bit for bit ``triad(acc, mag)``. For
-    callers that validated their rows already (the streaming fast path).
+    callers that validated their rows already (the streaming fast path, the
+    recovery loop's blend at a gap's end).
     """
     _triad_kernel(acc, mag, _ENU_UP, _ENU_NORTH, PARALLEL_SIN_TOL, out)

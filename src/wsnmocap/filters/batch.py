@@ -16,8 +16,9 @@ from .madgwick_kernel import madgwick_update
 from .mahony_kernel import mahony_update
 
 
-@njit(cache=True, inline="always")
-def _usable(gyr, dt, use, k):
+@njit(cache=True, _nrt=False)
+def row_usable(gyr, dt, use, k):
+    """Row ``k`` can drive a filter: ``use[k]``, a finite gyro row and a time step in (0, MAX_DT] (as ``dispatch.sample_usable``)."""
     return use[k] and np.isfinite(gyr[k, 0]) and np.isfinite(gyr[k, 1]) and np.isfinite(gyr[k, 2]) and dt[k] > 0.0 and dt[k] <= MAX_DT
 
 
@@ -27,7 +28,7 @@ def run_madgwick(state, gyr, acc, mag, dt, use, params, out_q, updated):
     beta = params[0]
     use_mag = params[7] != 0.0
     for k in range(gyr.shape[0]):
-        if _usable(gyr, dt, use, k):
+        if row_usable(gyr, dt, use, k):
             madgwick_update(state, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
                             mag[k, 0], mag[k, 1], mag[k, 2], dt[k], beta, use_mag)
             updated[k] = True
@@ -42,7 +43,7 @@ def run_mahony(state, gyr, acc, mag, dt, use, params, out_q, updated):
     ki = params[1]
     use_mag = params[7] != 0.0
     for k in range(gyr.shape[0]):
-        if _usable(gyr, dt, use, k):
+        if row_usable(gyr, dt, use, k):
             mahony_update(state, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
                           mag[k, 0], mag[k, 1], mag[k, 2], dt[k], kp, ki, use_mag)
             updated[k] = True
@@ -55,7 +56,7 @@ def run_ekf(state, gyr, acc, mag, dt, use, params, out_q, updated):
     """EKF over N samples; skipped samples hold the state (no prediction either)."""
     use_mag = params[7] != 0.0
     for k in range(gyr.shape[0]):
-        if _usable(gyr, dt, use, k):
+        if row_usable(gyr, dt, use, k):
             ekf_update(state, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
                        mag[k, 0], mag[k, 1], mag[k, 2], dt[k], params[0], params[1], params[2], use_mag)
             updated[k] = True

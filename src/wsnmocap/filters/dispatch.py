@@ -14,6 +14,22 @@ from .madgwick_kernel import madgwick_update
 from .mahony_kernel import mahony_update
 
 
+@njit(cache=True, _nrt=False)
+def step_scalars(kind, state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, params):
+    """:func:`step_any` on one sample given as nine scalars (gyro rad/s, acc, mag; sensor frame).
+
+    For compiled loops that read rows of ``(N, 3)`` arrays: building a row view per
+    sample costs numba's reference counting, measurable at millions of samples per second.
+    """
+    use_mag = params[layout.USE_MAG] != 0.0
+    if kind == layout.MADGWICK:
+        madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, params[0], use_mag)
+    elif kind == layout.MAHONY:
+        mahony_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, params[0], params[1], use_mag)
+    else:
+        ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, params[0], params[1], params[2], use_mag)
+
+
 @njit(cache=True)
 def step_any(kind, state, gyr, acc, mag, dt, params):
     """Advance ``state`` by one sample for filter ``kind`` (see :mod:`layout`).
@@ -21,13 +37,7 @@ def step_any(kind, state, gyr, acc, mag, dt, params):
     ``gyr`` (rad/s), ``acc``, ``mag`` are 3-arrays in the sensor frame; NaN
     acc/mag fall back to the reduced update; the caller skips NaN gyro rows.
     """
-    use_mag = params[layout.USE_MAG] != 0.0
-    if kind == layout.MADGWICK:
-        madgwick_update(state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params[0], use_mag)
-    elif kind == layout.MAHONY:
-        mahony_update(state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params[0], params[1], use_mag)
-    else:
-        ekf_update(state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params[0], params[1], params[2], use_mag)
+    step_scalars(kind, state, gyr[0], gyr[1], gyr[2], acc[0], acc[1], acc[2], mag[0], mag[1], mag[2], dt, params)
 
 
 @njit(cache=True)

@@ -13,14 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import frames
-from ..estimators import METHODS, estimate, triad_into
+from ..estimators import METHODS, estimate
 from ..filters import FusionFilter, layout, make_filter, time_steps
 from ..arrays import as_bool_mask, as_rows
 from ..filters.vqf import VQFFilter
-from .kernel import C_LASTQ, CARRY_SIZE, run_recovery
+from .carry import C_LASTQ, CARRY_SIZE
+from .kernel import run_recovery, run_window_recovery
 from .strategy import ADAPTIVE_GAIN, COV_INFLATE, GATED, SLERP_OUTPUT, SLERP_STATE, WINDOW, RecoverySettings, parse_strategy, strategy_name
 from .window import W_SIZE
-from .window_recovery import run_window_recovery
 from .vqf_loop import VQF_FLAGS, VQFCarry, run_vqf_recovery
 
 
@@ -49,6 +49,10 @@ class RecoveryResult:
     def concatenate(parts: list["RecoveryResult"]) -> "RecoveryResult":
         """Join the results of consecutive calls (streaming) into one."""
         return RecoveryResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("q", "in_gap", "lam", "mu")))
+
+
+# The kernel's q_single when it needs none or computes TRIAD itself (no rows: nothing to read or write).
+_NO_ROWS = np.empty((0, 4))
 
 
 def _is_rows3(x, n: int) -> bool:
@@ -170,12 +174,18 @@ class LossTolerantEstimator:
             else:
                 return self._result(out_q, in_gap, lam, mu)
         sl = slice(start, n)
-        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and f.use_mag:
-            q_s = estimate(a[sl], m[sl], method=self.single_frame)
-        else:
-            q_s = np.full((n - start, 4), np.nan)
-        self._recover(g[sl], a[sl], m[sl], d[sl], rec[sl], np.ascontiguousarray(q_s), out_q[sl], in_gap[sl], lam[sl], mu[sl])
+        self._recover(g[sl], a[sl], m[sl], d[sl], rec[sl], self._single_frame(a[sl], m[sl]), out_q[sl], in_gap[sl], lam[sl], mu[sl])
         return self._result(out_q, in_gap, lam, mu)
+
+    def _single_frame(self, a, m) -> np.ndarray:
+        """The kernel's ``q_single``: single-frame estimates of every row, or no rows when none is needed or it is TRIAD.
+
+        The kernel computes TRIAD itself at the few samples that close a gap (bit for bit
+        ``estimate(..., "triad")``), instead of at every sample here.
+        """
+        if not (self.flags & (SLERP_STATE | SLERP_OUTPUT) and self.filter.use_mag) or self.single_frame == "triad":
+            return _NO_ROWS
+        return np.ascontiguousarray(estimate(a, m, method=self.single_frame))
 
     def _recover(self, g, a, m, d, rec, q_s, out_q, in_gap, lam, mu) -> None:
         """The compiled recovery loop (with the ``window`` step when the strategy has it) on prepared arrays."""
@@ -237,14 +247,7 @@ class LossTolerantEstimator:
         m[k:] = mag
         rec = np.ones(n, dtype=np.bool_)
         rec[:k] = False
-        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and f.use_mag:
-            if self.single_frame == "triad":
-                q_s = np.empty((n, 4))
-                triad_into(a, m, q_s)
-            else:
-                q_s = np.ascontiguousarray(estimate(a, m, method=self.single_frame))
-        else:
-            q_s = np.full((n, 4), np.nan)
+        q_s = self._single_frame(a, m)
         out_q = np.full((n, 4), np.nan)
         in_gap = ~rec
         lam = np.zeros(n, dtype=np.int64)

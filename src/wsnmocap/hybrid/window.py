@@ -65,13 +65,13 @@ WP_NOISE, WP_SPREAD, WP_TAU, WP_MAG, WP_TMAX, WP_ACC, WP_SMOOTH = 0, 1, 2, 3, 4,
 WP_SIZE = 7
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def window_active(wc):
     """True while a window is open."""
     return wc[W_ON] != 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def window_start(wc, q, p_tilt, p_head):
     """Open a window at the first sample after a gap: ``q`` the prediction there, P (rad²) the gap's uncertainty.
 
@@ -96,7 +96,7 @@ def window_start(wc, q, p_tilt, p_head):
     wc[W_ON] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def window_stop(wc):
     """Close the window (a new gap or the end of its time): its posterior uncertainty becomes the next prior's floor."""
     if wc[W_ON] != 0.0:
@@ -105,37 +105,53 @@ def window_stop(wc):
     wc[W_ON] = 0.0
 
 
-@njit(cache=True)
-def _add_sample(wc, a, m, m_ref, dip_ref, g_ref):
+@njit(cache=True, _nrt=False)
+def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     qw, qx, qy, qz = wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3]
-    an = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    an = np.sqrt(ax * ax + ay * ay + az * az)
     if not (np.isfinite(an) and an > 0.0):
         return
-    ex, ey, ez = rotate_s(qw, qx, qy, qz, a[0] / an, a[1] / an, a[2] / an)
+    ex, ey, ez = rotate_s(qw, qx, qy, qz, ax / an, ay / an, az / an)
     wc[W_SA] += ex
     wc[W_SA + 1] += ey
     wc[W_SA + 2] += ez
     wc[W_N] += 1.0
     if g_ref > 0.0 and np.isfinite(g_ref):
         wc[W_DEVA] += abs(an / g_ref - 1.0)
-    mn = np.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+    mn = np.sqrt(mx * mx + my * my + mz * mz)
     if not (np.isfinite(mn) and mn > 0.0):
         return
-    mx, my, mz = rotate_s(qw, qx, qy, qz, m[0] / mn, m[1] / mn, m[2] / mn)
-    wc[W_SM] += mx
-    wc[W_SM + 1] += my
-    wc[W_SM + 2] += mz
+    ex, ey, ez = rotate_s(qw, qx, qy, qz, mx / mn, my / mn, mz / mn)
+    wc[W_SM] += ex
+    wc[W_SM + 1] += ey
+    wc[W_SM + 2] += ez
     wc[W_NM] += 1.0
     # The dip is judged on the means (in _estimate): a single sample's acc is not gravity.
     dev = abs(mn / m_ref - 1.0) if m_ref > 0.0 and np.isfinite(m_ref) else 0.0
     wc[W_DEV] += dev
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _spread2(sx, sy, sz, n):
     """Mean squared angle (rad², small-angle) of n unit vectors about their mean, from their sum."""
     r = np.sqrt(sx * sx + sy * sy + sz * sz) / n
     return max(0.0, 2.0 * (1.0 - min(r, 1.0)))
+
+
+@njit(cache=True, _nrt=False)
+def window_update_s(wc, gx, gy, gz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
+    """:func:`window_update` on a sample given as nine scalars; returns the window's orientation as a 4-tuple."""
+    if not first and np.isfinite(dt) and dt > 0.0:
+        dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
+        nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
+        nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw / nn, nx / nn, ny / nn, nz / nn
+        wc[W_T] += dt
+    _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref)
+    q = _estimate(wc, wp, dip_ref, dt)
+    if wc[W_T] >= wp[WP_TMAX]:
+        window_stop(wc)
+    return q
 
 
 @njit(cache=True)
@@ -146,47 +162,37 @@ def window_update(wc, g, a, m, dt, wp, g_ref, m_ref, dip_ref, first, out):
     that sample's prediction; its gyro was applied by the filter). The window
     closes itself after ``tmax`` s (``out`` still holds its last estimate).
     """
-    if not first and np.isfinite(dt) and dt > 0.0:
-        dw, dx, dy, dz = from_rotvec_s(g[0] * dt, g[1] * dt, g[2] * dt)
-        nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
-        nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw / nn, nx / nn, ny / nn, nz / nn
-        wc[W_T] += dt
-    _add_sample(wc, a, m, m_ref, dip_ref, g_ref)
-    _estimate(wc, wp, dip_ref, dt, out)
-    if wc[W_T] >= wp[WP_TMAX]:
-        window_stop(wc)
+    out[0], out[1], out[2], out[3] = window_update_s(wc, g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2], dt, wp,
+                                                     g_ref, m_ref, dip_ref, first)
 
 
-@njit(cache=True)
-def _cross_add(u, t, wgt, b, A):
-    """Add one direction measurement (unit u should become unit t, weight 1/R) to the normal equations."""
-    b[0] += wgt * (u[1] * t[2] - u[2] * t[1])
-    b[1] += wgt * (u[2] * t[0] - u[0] * t[2])
-    b[2] += wgt * (u[0] * t[1] - u[1] * t[0])
-    for r in range(3):
-        for c in range(3):
-            A[r, c] += wgt * ((1.0 if r == c else 0.0) - u[r] * u[c])
+@njit(cache=True, inline="always")
+def _direction_terms(u0, u1, u2, t0, t1, t2, wgt):
+    """One direction measurement (unit u should become unit t, weight 1/R) in the normal equations.
+
+    Returns its part of b (3) and of the symmetric A: the diagonal (3), then A01, A02, A12.
+    """
+    return (wgt * (u1 * t2 - u2 * t1), wgt * (u2 * t0 - u0 * t2), wgt * (u0 * t1 - u1 * t0),
+            wgt * (1.0 - u0 * u0), wgt * (1.0 - u1 * u1), wgt * (1.0 - u2 * u2),
+            wgt * (0.0 - u0 * u1), wgt * (0.0 - u0 * u2), wgt * (0.0 - u1 * u2))
 
 
-@njit(cache=True)
-def _solve3(A, b, out):
-    """``out = A⁻¹·b`` for a symmetric positive definite 3×3 A (cofactors); returns A⁻¹'s diagonal in b's place."""
-    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-    c11 = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
-    c12 = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
-    c22 = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+@njit(cache=True, inline="always")
+def _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
+    """``A⁻¹·b`` for a symmetric positive definite 3×3 A (cofactors), then A⁻¹'s diagonal: a 6-tuple."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a12 * a02 - a01 * a22
+    c02 = a01 * a12 - a11 * a02
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
     inv = 1.0 / det
-    out[0] = inv * (c00 * b[0] + c01 * b[1] + c02 * b[2])
-    out[1] = inv * (c01 * b[0] + c11 * b[1] + c12 * b[2])
-    out[2] = inv * (c02 * b[0] + c12 * b[1] + c22 * b[2])
-    return inv * c00, inv * c11, inv * c22
+    return (inv * (c00 * b0 + c01 * b1 + c02 * b2), inv * (c01 * b0 + c11 * b1 + c12 * b2),
+            inv * (c02 * b0 + c12 * b1 + c22 * b2), inv * c00, inv * c11, inv * c22)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _noises(wc, wp, dip_ref):
     """Noise variances (rad²) of the mean up and north directions, and whether each can be used."""
     n = wc[W_N]
@@ -218,56 +224,55 @@ def _noises(wc, wp, dip_ref):
     return r_a, r_m, use_a, use_m
 
 
-@njit(cache=True)
-def _estimate(wc, wp, dip_ref, dt, out):
-    """``out = exp(δ) ⊗ q_base``, δ the MAP correction from the prior P and the two mean directions.
+@njit(cache=True, _nrt=False)
+def _gauss_newton(wc, p_t, p_h, r_a, r_m, use_m, dip_ref):
+    """One Gauss–Newton step of δ (``wc[W_D:+3]``, rad) and the posterior variances it leaves (rad²)."""
+    d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
+    dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
+    # Normal equations: the prior P⁻¹ (tilt p_t on x and y, heading p_h on z), then each direction.
+    a00, a11, a22 = 1.0 / p_t, 1.0 / p_t, 1.0 / p_h
+    a01 = a02 = a12 = 0.0
+    b0, b1, b2 = -d0 / p_t, -d1 / p_t, -d2 / p_h
+    na = np.sqrt(wc[W_SA] * wc[W_SA] + wc[W_SA + 1] * wc[W_SA + 1] + wc[W_SA + 2] * wc[W_SA + 2])
+    u0, u1, u2 = rotate_s(dw, dx, dy, dz, wc[W_SA] / na, wc[W_SA + 1] / na, wc[W_SA + 2] / na)
+    e = _direction_terms(u0, u1, u2, 0.0, 0.0, 1.0, 1.0 / r_a)  # toward up
+    b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
+    a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
+    if use_m:
+        nm = np.sqrt(wc[W_SM] * wc[W_SM] + wc[W_SM + 1] * wc[W_SM + 1] + wc[W_SM + 2] * wc[W_SM + 2])
+        u0, u1, u2 = rotate_s(dw, dx, dy, dz, wc[W_SM] / nm, wc[W_SM + 1] / nm, wc[W_SM + 2] / nm)
+        e = _direction_terms(u0, u1, u2, 0.0, np.cos(dip_ref), -np.sin(dip_ref), 1.0 / r_m)  # toward north
+        b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
+        a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
+    s0, s1, s2, v0, v1, v2 = _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+    wc[W_D] = d0 + s0
+    wc[W_D + 1] = d1 + s1
+    wc[W_D + 2] = d2 + s2
+    wc[W_POST_T] = 0.5 * (v0 + v1)
+    wc[W_POST_H] = v2
+
+
+@njit(cache=True, _nrt=False)
+def _estimate(wc, wp, dip_ref, dt):
+    """``exp(δ) ⊗ q_base`` as a 4-tuple, δ the MAP correction from the prior P and the two mean directions.
 
     Gauss–Newton on ``|δ|²_P⁻¹ + |exp(δ)·u_a − up|²/R_a + |exp(δ)·u_m − north|²/R_m``
     (``north`` = (0, cos δ_ref, −sin δ_ref)), warm-started from the previous sample's δ.
     """
     r_a, r_m, use_a, use_m = _noises(wc, wp, dip_ref)
-    p_t = max(wc[W_PT], 1e-12)
-    p_h = max(wc[W_PH], 1e-12)
-    sx, sy, sz = wc[W_SA], wc[W_SA + 1], wc[W_SA + 2]
-    na = np.sqrt(sx * sx + sy * sy + sz * sz)
-    mx, my, mz = wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]
-    nmm = np.sqrt(mx * mx + my * my + mz * mz)
-    ua = np.empty(3)
-    um = np.empty(3)
-    up = np.array([0.0, 0.0, 1.0])
-    north = np.array([0.0, np.cos(dip_ref), -np.sin(dip_ref)])
-    d = wc[W_D:W_D + 3]
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    step = np.zeros(3)
-    diag = (p_t, p_t, p_h)
-    for _ in range(2):
-        if not use_a:
-            break
-        A[:, :] = 0.0
-        dw, dx, dy, dz = from_rotvec_s(d[0], d[1], d[2])
-        for c in range(3):
-            A[c, c] = 1.0 / diag[c]
-            b[c] = -d[c] / diag[c]
-        ua[0], ua[1], ua[2] = rotate_s(dw, dx, dy, dz, wc[W_SA] / na, wc[W_SA + 1] / na, wc[W_SA + 2] / na)
-        _cross_add(ua, up, 1.0 / r_a, b, A)
-        if use_m:
-            um[0], um[1], um[2] = rotate_s(dw, dx, dy, dz, wc[W_SM] / nmm, wc[W_SM + 1] / nmm, wc[W_SM + 2] / nmm)
-            _cross_add(um, north, 1.0 / r_m, b, A)
-        v0, v1, v2 = _solve3(A, b, step)
-        for c in range(3):
-            d[c] += step[c]
-        wc[W_POST_T] = 0.5 * (v0 + v1)
-        wc[W_POST_H] = v2
+    if use_a:
+        p_t = max(wc[W_PT], 1e-12)
+        p_h = max(wc[W_PH], 1e-12)
+        for _ in range(2):
+            _gauss_newton(wc, p_t, p_h, r_a, r_m, use_m, dip_ref)
     # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a first-order low-pass
     # keeps the output (and the filter re-seeded with it) smooth.
     a = 1.0
     if wp[WP_SMOOTH] > 0.0 and np.isfinite(dt) and dt > 0.0:
         a = 1.0 - np.exp(-dt / wp[WP_SMOOTH])
-    ds = wc[W_DS:W_DS + 3]
     for c in range(3):
-        ds[c] = d[c] if a >= 1.0 else ds[c] + a * (d[c] - ds[c])
-    dw, dx, dy, dz = from_rotvec_s(ds[0], ds[1], ds[2])
+        wc[W_DS + c] = wc[W_D + c] if a >= 1.0 else wc[W_DS + c] + a * (wc[W_D + c] - wc[W_DS + c])
+    dw, dx, dy, dz = from_rotvec_s(wc[W_DS], wc[W_DS + 1], wc[W_DS + 2])
     ow, ox, oy, oz = mul_s(dw, dx, dy, dz, wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
     nn = np.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
-    out[0], out[1], out[2], out[3] = ow / nn, ox / nn, oy / nn, oz / nn
+    return ow / nn, ox / nn, oy / nn, oz / nn

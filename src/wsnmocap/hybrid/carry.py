@@ -1,0 +1,41 @@
+"""Layout of the recovery loop's ``carry`` vector: everything it remembers between calls.
+
+Running a recording in one call or packet by packet in many calls gives
+identical results because the loop keeps nothing else (:mod:`.kernel`).
+Quaternions in it are scalar first, sensor→ENU; angles rad, times s.
+"""
+
+import numpy as np
+
+# Virtual gaps (samples) whose prediction error ``gated`` learns from received data, and the
+# ring of recent samples that measures them.
+VGAPS = np.array([6.0, 12.0, 24.0, 48.0])
+N_VG = 4
+RING = 50
+
+C_GYR = 0  # 0:3 last received gyro, rad/s
+C_ACC = 3  # 3:6 last received acc
+C_MAG = 6  # 6:9 last received mag
+C_HAVE = 9  # 1.0 once a sample was received
+C_BOOST = 10  # current extra gain factor (adaptive-gain)
+C_GAPQ = 11  # 11:15 output orientation during an open gap
+C_LAM = 15  # samples lost so far in the open gap
+C_GAPT = 16  # time lost so far in the open gap, s
+C_PT = 17  # gated: inclination uncertainty left by gaps, rad²
+C_PH = 18  # gated: heading uncertainty left by gaps, rad²
+C_GREF = 19  # gated: running reference of |acc|
+C_MREF = 20  # gated: running reference of |mag|
+C_DREF = 21  # gated: running reference of the dip angle, rad
+C_REFOK = 22  # gated: 1.0 once the references were set
+C_RUN = 23  # gated: consecutive received samples (capped at RING + 1)
+C_HEAD = 24  # gated: ring index of the newest sample
+C_VN = 25  # gated: 25:29 running-mean normaliser per virtual gap length
+C_VUU = 29  # gated: 29:33 running mean of |u|², u = interp's rotation over the virtual gap, rad²
+C_VUY = 33  # gated: 33:37 running mean of u·y, y = the true (gyro-integrated) rotation over it
+C_VYY = 37  # gated: 37:41 running mean of |y|²
+C_RINGS = 41  # gated: RING rows of (gyro xyz, running sum of gyro·dt xyz)
+C_ABAR = C_RINGS + 6 * RING  # gated: 3 floats, running mean of the measured up direction in the earth frame
+C_AVAR = C_ABAR + 3  # gated: its running variance (rad², about the spread angle squared)
+C_ACNT = C_ABAR + 4  # gated: samples since the last gap in that running mean
+C_LASTQ = C_ABAR + 5  # 4 floats: the last orientation emitted at a received sample
+CARRY_SIZE = C_LASTQ + 4
