@@ -26,9 +26,6 @@ MAX_FILE_LINES = 600
 # function has come within the limit fails test_allow_list_is_current, so the list
 # only shrinks. Keep it empty unless a split is really pending elsewhere.
 LONG_FUNCTION_ALLOWED = {
-    # Owned by helper "kern" (issue 15): a split into inline numba steps cost 25 % of
-    # the gated strategy's speed at the last attempt; kern is splitting it with inline='always'.
-    ("hybrid/kernel.py", "_gated_update"): "split pending (kern, issue 15)",
     # Owned by helper "live": Session.run grew to 64 lines in 51eaf44 (snapshot statistics); split pending there.
     ("streaming/session.py", "run"): "split pending (live)",
 }
