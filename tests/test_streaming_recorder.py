@@ -277,6 +277,35 @@ def test_statistics_with_numpy_values_are_sized_and_kept():
     assert _fit_statistics(stats) is stats
 
 
+def test_the_recording_process_runs_below_the_session_and_writes_everything(rec, tmp_path):
+    import os
+    import time
+
+    from wsnmocap.streaming.record_process import CHILD_NICENESS
+
+    body = arm_body()
+    clock = VirtualClock(10.0)
+    rx = Receiver(body, clock=clock)
+    recorder = Recorder(tmp_path / "p.h5", body, clock=clock, background="process")
+    rx.add_listener(recorder)
+    pid, mine = recorder._writing._proc.pid, os.getpriority(os.PRIO_PROCESS, 0)
+    deadline = time.monotonic() + 30
+    while os.getpriority(os.PRIO_PROCESS, pid) == mine and time.monotonic() < deadline:
+        time.sleep(0.05)  # the child lowers its own priority first thing
+    assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, mine + CHILD_NICENESS)
+    pks = packets_from_counts(1, counts_of(rec, "humerus"))[:40]
+    for k, p in enumerate(pks):
+        clock.advance_to(10.0 + 0.12 * (k + 1))
+        rx.feed(encode_packet(p), clock())
+        if k % 10 == 9:
+            recorder.flush(wait=False)  # several packed batches through the pipe
+    rx.flush()
+    recorder.close(rx.statistics())
+    r = read_recording(tmp_path / "p.h5")
+    assert len(read_datagrams(tmp_path / "p.h5")) == 40 and len(r.nodes["1"].packets) == 40
+    assert len(r.nodes["1"].estimates.t) == 40 * P and r.complete
+
+
 def test_body_round_trips_through_its_dict():
     est = EstimatorConfig(filter="mahony", filter_options={"kp": 2.0}, strategy="hold",
                           settings=RecoverySettings(rho=2, gap_output="predict"))

@@ -12,6 +12,8 @@
 * at most ``max_pending`` batches are in flight (sent, not yet acknowledged);
   another one is dropped and counted, so a slow disk costs recording rows,
   never packets;
+* the child runs ``CHILD_NICENESS`` (10) nicer than the session, so when
+  the cores are short the scheduler serves the live path first;
 * the child creates the file while the session starts (the parent checks
   first what it can: an existing file without ``overwrite``, a missing
   directory; any other failure stops the recording), checks the free space
@@ -37,7 +39,10 @@ from pathlib import Path
 from .record_batch import PackedBatch
 from .record_writer import BatchWriter, InlineWriter
 
-__all__ = ["WriterProcess"]
+__all__ = ["WriterProcess", "CHILD_NICENESS"]
+
+#: How much nicer (lower priority) than the session the recording process runs.
+CHILD_NICENESS = 10
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +50,12 @@ def _child(spec: dict, inbox, outbox) -> None:
     """The child: open the file, then write every batch and report after each."""
     from ..io.recording import RecordingWriter
 
+    try:
+        # Below the session in the scheduler's eyes: on a busy machine the live path gets the cores first
+        # and the recording, behind its bounded queue, is what falls behind (and is counted).
+        os.nice(CHILD_NICENESS)
+    except OSError:
+        pass
     try:
         writer = RecordingWriter(spec["path"], spec["metadata"], flush_interval=1e12, overwrite=spec["overwrite"])
         for nid, segment, config in spec["nodes"]:
