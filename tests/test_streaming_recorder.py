@@ -306,6 +306,65 @@ def test_the_recording_process_runs_below_the_session_and_writes_everything(rec,
     assert len(r.nodes["1"].estimates.t) == 40 * P and r.complete
 
 
+def _row_tables(path):
+    with h5py.File(path, "r") as f:
+        out = {}
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = obj[: int(obj.parent.attrs["n_rows"])]
+        f.visititems(visit)
+        return out
+
+
+def test_merged_batches_write_what_the_batches_write_one_by_one(rec, tmp_path):
+    from wsnmocap.streaming.record_batch import merge
+    from wsnmocap.streaming.record_writer import BatchWriter, InlineWriter
+
+    items, _ = lossy_stream(rec)
+    batches = []
+    real_pack = __import__("wsnmocap.streaming.recorder", fromlist=["pack"]).pack
+
+    def keep(batch):
+        packed = real_pack(batch)
+        batches.append(packed)
+        return packed
+
+    import wsnmocap.streaming.recorder as recorder_module
+
+    recorder_module.pack, saved = keep, recorder_module.pack
+    try:
+        run_live(arm_body(), items, tmp_path / "one.h5", flush_interval=0.5, auto_flush_after=0.5)
+    finally:
+        recorder_module.pack = saved
+    assert len(batches) > 10 and sum(len(b.joint_names) > 0 for b in batches) > 5
+    other = Recorder(tmp_path / "merged.h5", arm_body())  # the same nodes and tables, written inline
+    writing = other._writing
+    assert isinstance(writing, InlineWriter) and isinstance(writing.batch_writer, BatchWriter)
+    writing.submit(merge(batches[:3]))
+    writing.submit(merge(batches[3:]))
+    other.close()
+    one, merged = _row_tables(tmp_path / "one.h5"), _row_tables(tmp_path / "merged.h5")
+    assert sorted(one) == sorted(merged) and "datagrams/data" in one and any(k.startswith("joints/") for k in one)
+    for k in one:
+        np.testing.assert_array_equal(one[k], merged[k], err_msg=k)
+
+
+def test_merge_renumbers_joints_named_in_another_order():
+    from wsnmocap.streaming.record_batch import RecordBatch, merge, pack
+    from wsnmocap.streaming.updates import JointUpdate
+
+    def joint(name, t):
+        return JointUpdate(name, "a", "b", np.array([t]), np.array([t + 0.5]), np.array([-t]), np.zeros(1, bool), t)
+
+    a = pack(RecordBatch(joints=[joint("knee", 1.0), joint("elbow", 2.0)]))
+    b = pack(RecordBatch(joints=[joint("elbow", 3.0), joint("hip", 4.0), joint("knee", 5.0)], statistics={"n": 2}))
+    m = merge([a, b, pack(RecordBatch())])
+    assert [m.joint_names[i] for i in m.joint_index] == ["knee", "elbow", "elbow", "hip", "knee"]
+    assert m.joint_t.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0] and m.joint_pitch.tolist() == [-1.0, -2.0, -3.0, -4.0, -5.0]
+    assert m.statistics == {"n": 2} and m.n_datagrams == 0
+
+
 def test_body_round_trips_through_its_dict():
     est = EstimatorConfig(filter="mahony", filter_options={"kp": 2.0}, strategy="hold",
                           settings=RecoverySettings(rho=2, gap_output="predict"))

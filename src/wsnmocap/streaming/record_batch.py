@@ -17,14 +17,14 @@ Quaternions are scalar first ``[w, x, y, z]``, sensor→ENU.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from .datagrams import DATAGRAM_BYTES
 from .updates import JointUpdate, SegmentUpdate
 
-__all__ = ["RecordBatch", "PackedBatch", "pack", "split_joined"]
+__all__ = ["RecordBatch", "PackedBatch", "pack", "merge", "split_joined"]
 
 
 @dataclass(eq=False)
@@ -130,3 +130,32 @@ def pack(batch: RecordBatch) -> PackedBatch:
         joint_pitch=_cat([u.pitch_difference_rad for u in joints], np.float64),
         statistics=batch.statistics,
     )
+
+
+def merge(batches: list[PackedBatch]) -> PackedBatch:
+    """One :class:`PackedBatch` holding the rows of ``batches`` in order (a writer behind the queue catching up).
+
+    Arrays are concatenated and byte strings joined, joint indices renumbered
+    into one list of names; the newest statistics win.
+    """
+    index_of: dict[str, int] = {}
+    joint_index = []
+    for b in batches:
+        renumber = np.array([index_of.setdefault(name, len(index_of)) for name in b.joint_names], np.int64)
+        joint_index.append(renumber[b.joint_index])
+    out = {}
+    for f in fields(PackedBatch):
+        parts = [getattr(b, f.name) for b in batches]
+        if f.name == "joint_names":
+            out[f.name] = list(index_of)
+        elif f.name == "joint_index":
+            out[f.name] = np.concatenate(joint_index)
+        elif f.name == "statistics":
+            out[f.name] = next((s for s in reversed(parts) if s is not None), None)
+        elif isinstance(parts[0], bytes):
+            out[f.name] = b"".join(parts)
+        elif isinstance(parts[0], np.ndarray):
+            out[f.name] = np.concatenate(parts)
+        else:
+            out[f.name] = [x for p in parts for x in p]
+    return PackedBatch(**out)

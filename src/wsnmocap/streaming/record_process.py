@@ -9,6 +9,9 @@
   takes the event loop's turn; the parent only pickles batches, each packed
   into a few flat arrays (:class:`~.record_batch.PackedBatch`), so the
   queue's feeder thread copies buffers instead of walking objects;
+* batches that queued up while the child was writing are merged into
+  one write (:func:`~.record_batch.merge`): the per-table cost of HDF5,
+  not the bytes, is most of a write, so a child that fell behind catches up;
 * at most ``max_pending`` batches are in flight (sent, not yet acknowledged);
   another one is dropped and counted, so a slow disk costs recording rows,
   never packets;
@@ -36,7 +39,7 @@ import queue
 import time
 from pathlib import Path
 
-from .record_batch import PackedBatch
+from .record_batch import PackedBatch, merge
 from .record_writer import BatchWriter, InlineWriter
 
 __all__ = ["WriterProcess", "CHILD_NICENESS"]
@@ -81,8 +84,25 @@ def _child(spec: dict, inbox, outbox) -> None:
             writing.close(item)
             outbox.put(("closed", writing.counts()))
             return
-        writing.submit(item)
-        outbox.put(("written", writing.counts()))
+        batches, close = [item], None
+        while True:
+            # Batches that queued up while the last write ran go in one write: a writer behind the disk or
+            # the CPU pays the per-table cost once for all of them and catches up.
+            try:
+                kind, more = inbox.get_nowait()
+            except queue.Empty:
+                break
+            if kind == "close":
+                close = (more,)
+                break
+            batches.append(more)
+        writing.submit(batches[0] if len(batches) == 1 else merge(batches))
+        for _ in batches:
+            outbox.put(("written", writing.counts()))
+        if close is not None:
+            writing.close(close[0])
+            outbox.put(("closed", writing.counts()))
+            return
 
 
 class WriterProcess:
