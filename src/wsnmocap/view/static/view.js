@@ -18,7 +18,7 @@
 
   const state = {
     layout: null, mode: "live", connected: false, messages: 0, framesDrawn: 0,
-    segs: {}, joints: {}, status: null, statusAt: 0, replay: null,
+    segs: {}, joints: {}, status: null, statusById: null, statusAt: 0, replay: null,
     latencies: [], parts: [], frameTimes: [], newestT: -Infinity,
     corrections: 0, version: 0, chartVersion: 0, cameraVersion: 0, drawnKey: null, chartKey: null, chartAt: -Infinity,
   };
@@ -155,12 +155,12 @@
   // ------------------------------------------------------------------ pose of every segment
   function inGap(seg, nowPerf) {
     if (seg.in_gap) return true;
-    const row = nodeRow(seg.node_id);
     const period = state.layout.packet_period_s;
     if (state.mode === "live") {
       if (seg.recvPerf === null) return true;
       return (nowPerf - seg.recvPerf) / 1000 > 1.5 * period + GAP_SLACK;
     }
+    const row = nodeRow(seg.node_id);
     return row ? row.in_gap : false;
   }
   let bySegment = {};
@@ -309,7 +309,7 @@
   // ------------------------------------------------------------------ panels
   const $ = (id) => document.getElementById(id);
   const fmt = (v, d, unit) => (v === null || v === undefined ? "–" : v.toFixed(d) + (unit || ""));
-  function nodeRow(id) { return state.status ? state.status.nodes.find((n) => n.node_id === id) : null; }
+  function nodeRow(id) { return state.statusById ? state.statusById.get(id) || null : null; }
   function sinceLast(n, nowPerf) {
     if (state.mode === "live") {
       const seg = state.segs[n.segment];
@@ -332,22 +332,7 @@
       $("updates").textContent = `${s.segment_updates ?? "–"} segment, ${s.joint_updates ?? "–"} joint`;
     }
     $("fps").textContent = `redrawn ${fps()}×/s (on new data)`;
-    const tbody = document.querySelector("#links tbody");
-    const rows = [];
-    lay.segments.forEach((seg, i) => {
-      const n = nodeRow(seg.node_id);
-      const drawn = state.segs[seg.name].drawn;
-      const gap = drawn ? drawn.grey : true;
-      const since = n ? sinceLast(n, nowPerf) : null;
-      const gapS = gap && since !== null ? Math.max(0, since - lay.packet_period_s) : 0;
-      const c = PALETTE[i % PALETTE.length].map((v) => Math.round(v * 255)).join(",");
-      rows.push(`<tr class="${gap ? "gap" : ""}"><td>${seg.node_id}</td><td><span class="dot" style="background:rgb(${gap ? "140,144,150" : c})"></span>${seg.name}</td>` +
-        `<td>${n ? fmt(n.packets_per_s, 1) : "–"}</td><td>${n ? fmt(n.loss_pct, 1, "%") : "–"}</td>` +
-        `<td class="gapcell">${gap ? (since === null ? "no data" : fmt(gapS, 2, " s")) : "–"}</td>` +
-        `<td>${since === null ? "–" : fmt(since * 1000, 0, " ms")}</td><td>${n ? n.crc_errors : "–"}</td><td>${n ? n.conflicts : "–"}</td>` +
-        `<td>${state.segs[seg.name].filled || "–"}</td></tr>`);
-    });
-    tbody.innerHTML = rows.join("");
+    updateLinks(nowPerf);
     if (state.mode === "replay" && state.replay) {
       const r = state.replay;
       $("play").textContent = r.paused ? "play" : "pause";
@@ -355,6 +340,40 @@
       $("pos").textContent = `${r.position.toFixed(1)} / ${r.duration.toFixed(1)} s`;
       if (document.activeElement !== $("speed")) $("speed").value = String(r.speed);
     }
+  }
+  // The link panel: one row per node, built once per layout; each refresh writes only the cells whose text
+  // changed (rewriting the whole table at 100 nodes cost the page most of its frames: benchmarks/view.py).
+  let links = null;
+  function buildLinks() {
+    const tbody = document.querySelector("#links tbody");
+    tbody.textContent = "";
+    links = state.layout.segments.map((seg, i) => {
+      const tr = document.createElement("tr"), cells = [];
+      for (let c = 0; c < 9; c++) { const td = document.createElement("td"); tr.appendChild(td); cells.push(td); }
+      cells[4].className = "gapcell";
+      const dot = document.createElement("span"), name = document.createTextNode(seg.name);
+      dot.className = "dot"; cells[1].append(dot, name);
+      tbody.appendChild(tr);
+      const colour = "rgb(" + PALETTE[i % PALETTE.length].map((v) => Math.round(v * 255)).join(",") + ")";
+      return { tr, cells, dot, colour, text: new Array(9).fill(null), gap: null };
+    });
+  }
+  function updateLinks(nowPerf) {
+    const lay = state.layout;
+    if (!links || links.length !== lay.segments.length) buildLinks();
+    lay.segments.forEach((seg, i) => {
+      const L = links[i], n = nodeRow(seg.node_id), drawn = state.segs[seg.name].drawn;
+      const gap = drawn ? drawn.grey : true;
+      const since = n ? sinceLast(n, nowPerf) : null;
+      const gapS = gap && since !== null ? Math.max(0, since - lay.packet_period_s) : 0;
+      const text = [String(seg.node_id), null, n ? fmt(n.packets_per_s, 1) : "–", n ? fmt(n.loss_pct, 1, "%") : "–",
+        gap ? (since === null ? "no data" : fmt(gapS, 2, " s")) : "–", since === null ? "–" : fmt(since * 1000, 0, " ms"),
+        n ? String(n.crc_errors) : "–", n ? String(n.conflicts) : "–", String(state.segs[seg.name].filled || "–")];
+      for (let c = 0; c < 9; c++) {
+        if (c !== 1 && text[c] !== L.text[c]) { L.cells[c].textContent = text[c]; L.text[c] = text[c]; }
+      }
+      if (gap !== L.gap) { L.tr.className = gap ? "gap" : ""; L.dot.style.background = gap ? "rgb(140,144,150)" : L.colour; L.gap = gap; }
+    });
   }
   function fps() {  // scene frames drawn in the last second
     const now = performance.now();
@@ -381,7 +400,7 @@
   // m: one message; nowPerf: when its text reached the handler; text: {sent, received} epoch s of that text.
   function onMessage(m, nowPerf, text) {
     if (m.type === "hello") {
-      state.layout = m; state.mode = m.mode; resetData();
+      state.layout = m; state.mode = m.mode; resetData(); links = null;
       bySegment = Object.fromEntries(m.segments.map((x) => [x.name, x]));
       $("replay").hidden = m.mode !== "replay";
     } else if (m.type === "reset") {
@@ -404,7 +423,7 @@
     } else if (m.type === "correction") {
       applyCorrection(m);
     } else if (m.type === "status") {
-      state.status = m; state.statusAt = nowPerf;
+      state.status = m; state.statusAt = nowPerf; state.statusById = new Map(m.nodes.map((n) => [n.node_id, n]));
     } else if (m.type === "replay") {
       state.replay = m;
     }
