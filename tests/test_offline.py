@@ -9,7 +9,9 @@ from wsnmocap import quaternion as qt
 from wsnmocap.evaluation.synthetic import constant_rotation_trial
 from wsnmocap.hybrid import LossTolerantEstimator
 from wsnmocap.metrics import orientation_error
-from wsnmocap.offline import OfflineSettings, fill_gaps, hermite_fill, inverse_right_jacobian, reverse_inputs, smooth, time_since_gap
+from wsnmocap.filters import make_filter
+from wsnmocap.offline import (OfflineSettings, fill_gaps, hermite_fill, inverse_right_jacobian, reverse_inputs, seeded_pass,
+                              smooth, time_since_gap, usable_runs, window_seed)
 
 DT = 0.02
 
@@ -91,49 +93,100 @@ def test_fill_gaps_holds_at_the_edges_and_fills_inside():
     assert np.max(ang(out[40:52], tr.quat_ref[40:52])) < 1e-9  # constant rate: exact
 
 
-def oracle(q_true_fwd, q_true_bwd):
-    """A 'causal estimator' that knows the truth: returns it at usable samples, holds in gaps."""
-    def run(g, a, m, d, rec):
-        q = q_true_fwd if np.array_equal(a, A) else q_true_bwd
-        out = q.copy()
-        for k in range(1, len(q)):
-            if not rec[k]:
-                out[k] = out[k - 1]
-        return out
-    return run
+def madgwick(beta=0.0):
+    """β = 0: pure gyro integration, exact up to its first-order steps on noise-free data (a Madgwick filter with a
+    gain keeps a lag of its own on a rotating sensor, ≈ 1.7° at 1.5 rad/s and β = 0.05)."""
+    return make_filter("madgwick", beta=beta)
 
 
-def test_smooth_with_perfect_passes_fills_a_constant_rotation_exactly():
-    global A
+def test_smooth_of_an_exact_recording_is_exact_in_and_around_a_gap():
+    """Noise-free constant rotation: the restarts find the truth (the rotated means are exact), the Hermite fill is
+    exact for a constant rate, and the weights trust each pass away from its own restart."""
     tr = constant_rotation_trial(n=400, omega=0.7)
-    A = tr.acc
     rec = np.ones(400, bool)
     rec[200:224] = False
-    res = smooth(oracle(tr.quat_ref, tr.quat_ref[::-1].copy()), tr.gyr, tr.acc, tr.mag, DT, rec)
-    assert np.max(ang(res.q, tr.quat_ref)) < 1e-9
-    # Confidence: the forward pass is worth less right after the gap, the backward one right before it.
+    res = smooth(madgwick(), tr.gyr, tr.acc, tr.mag, DT, rec)
+    assert np.max(ang(res.q, tr.quat_ref)) < 1e-4
     w = res.forward_weight
-    assert np.isnan(w[200:224]).all() and w[225] < 0.5 < w[198] and w[120] == pytest.approx(0.5, abs=0.2)
+    assert np.isnan(w[200:224]).all() and w[225] < 0.5 < w[198]
+    # Sample 120: the forward pass restarted 120 samples ago (the recording's start), the backward one 78 samples
+    # ahead (sample 198, the last whose reversed rate spans two received samples); variance 1 + exp(−t / 1 s).
+    v_f, v_b = 1 + np.exp(-120 * DT), 1 + np.exp(-78 * DT)
+    assert w[120] == pytest.approx(v_b / (v_f + v_b), rel=1e-12)
     assert np.all((w[np.isfinite(w)] >= 0) & (w[np.isfinite(w)] <= 1))
+    np.testing.assert_array_equal(res.in_gap, ~rec)
 
 
 def test_smooth_beats_the_causal_pass_after_a_gap():
-    """Madgwick interp+gated on a constant rotation with β = 0: the causal pass keeps part of the
-    gap's error for a while; the smoothed result is better in the gap and after it."""
+    """Madgwick on a constant rotation: the causal pass keeps the gap's error (β = 0: for ever; β = 0.05: for
+    seconds); the smoother restarts from the samples after the gap and is within its filter's own lag."""
     tr = constant_rotation_trial(n=600, omega=1.5)
     rec = np.ones(600, bool)
     rec[300:330] = False
+    for beta, within_deg in ((0.0, 0.05), (0.05, 1.8)):
+        res = smooth(madgwick(beta), tr.gyr, tr.acc, tr.mag, DT, rec)
+        fwd = LossTolerantEstimator(madgwick(beta), "hold").run(tr.gyr, tr.acc, tr.mag, dt=DT, received=rec).q
+        e_s = ang(res.q, tr.quat_ref)
+        e_f = ang(fwd, tr.quat_ref)
+        assert e_f[330:380].min() > np.radians(40)
+        assert np.max(e_s) < np.radians(within_deg)
 
-    def causal(g, a, m, d, r):
-        return LossTolerantEstimator("madgwick", "hold", filter_options={"beta": 0.05}).run(g, a, m, dt=d, received=r).q
 
-    res = smooth(causal, tr.gyr, tr.acc, tr.mag, DT, rec)
-    fwd = causal(tr.gyr, tr.acc, tr.mag, DT, rec)
-    e_s = ang(res.q, tr.quat_ref)
-    e_f = ang(fwd, tr.quat_ref)
-    assert e_s[300:330].max() < 0.1 * e_f[300:330].max()
-    # After it the time-based confidence still lends the slow forward pass 5-13 % weight in the first second.
-    assert e_s[330:380].max() < 0.15 * e_f[330:380].max()
+def test_smooth_leaves_the_given_filter_alone_and_refuses_other_objects():
+    f = madgwick()
+    f.q = [1.0, 0.0, 0.0, 0.0]
+    tr = constant_rotation_trial(n=100, omega=0.7)
+    smooth(f, tr.gyr, tr.acc, tr.mag, DT)
+    np.testing.assert_array_equal(f.q, [1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="filt"):
+        smooth(lambda *a: None, tr.gyr, tr.acc, tr.mag, DT)
+
+
+@given(st.lists(st.booleans(), min_size=0, max_size=40))
+def test_usable_runs_are_the_runs_of_true(flags):
+    u = np.array(flags, bool)
+    runs = usable_runs(u)
+    back = np.zeros(len(u), bool)
+    for s, e in runs:
+        assert s < e and back[s:e].sum() == 0
+        back[s:e] = True
+    np.testing.assert_array_equal(back, u)
+    # Runs are maximal: separated by at least one False.
+    assert all(b[0] > a[1] for a, b in zip(runs, runs[1:]))
+
+
+def test_window_seed_is_exact_on_noise_free_samples_and_averages_out_zero_mean_acceleration():
+    tr = constant_rotation_trial(n=300, omega=1.1)
+    q = window_seed(tr.gyr, tr.acc, tr.mag, np.full(300, DT))
+    assert ang(q, tr.quat_ref[0]) < 1e-9
+    # A cosine body acceleration over whole periods (in the earth frame) has zero mean: the seed stays exact,
+    # while a TRIAD on the first sample alone is off by the acceleration's tilt.
+    t = np.arange(300) * DT
+    push = np.outer(3.0 * np.cos(2 * np.pi * t / (100 * DT)), [1.0, 0.0, 0.0])
+    acc = tr.acc + qt.rotate(qt.conjugate(tr.quat_ref), push)
+    assert ang(window_seed(tr.gyr, acc, tr.mag, np.full(300, DT)), tr.quat_ref[0]) < 1e-6
+    assert ang(window_seed(tr.gyr[:1], acc[:1], tr.mag[:1], np.full(1, DT)), tr.quat_ref[0]) > np.radians(1)
+    assert np.isnan(window_seed(tr.gyr[:2], np.full((2, 3), np.nan), tr.mag[:2], np.full(2, DT))).all()
+
+
+def test_seeded_pass_restarts_from_the_prediction_after_a_short_gap_and_from_the_window_after_a_long_one():
+    """The magnetometer lies by a constant heading after the gap (the window heading is wrong, the prediction right):
+    the restart lies between the two by the window's share T² / (T² + T0²), T the gap's span (lost samples + 1)."""
+    tr = constant_rotation_trial(n=400, omega=0.0)
+    turn = qt.from_axis_angle([0, 0, 1], np.radians(30))
+    mag = tr.mag.copy()
+    for gap in (1, 5, 100):
+        rec = np.ones(400, bool)
+        rec[200:200 + gap] = False
+        m = mag.copy()
+        m[200 + gap:] = qt.rotate(qt.conjugate(tr.quat_ref[200 + gap:]),
+                                  qt.rotate(turn, qt.rotate(tr.quat_ref[200 + gap:], mag[200 + gap:])))
+        q = seeded_pass(make_filter("madgwick", beta=0.0), tr.gyr, tr.acc, m, np.full(400, DT), rec,
+                        window=5.0, predict_time=0.1)
+        span = (gap + 1) * DT
+        e = np.degrees(ang(q[200 + gap], tr.quat_ref[200 + gap]))
+        assert e == pytest.approx(30.0 * span**2 / (span**2 + 0.1**2), abs=1e-6)
+        assert np.isnan(q[200:200 + gap]).all()
 
 
 def test_bad_settings_name_the_parameter():
@@ -141,3 +194,7 @@ def test_bad_settings_name_the_parameter():
         OfflineSettings(tau=0.0)
     with pytest.raises(ValueError, match="ratio"):
         OfflineSettings(ratio=float("nan"))
+    with pytest.raises(ValueError, match="window"):
+        OfflineSettings(window=-1.0)
+    with pytest.raises(ValueError, match="predict_time"):
+        OfflineSettings(predict_time=True)

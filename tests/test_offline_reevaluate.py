@@ -23,10 +23,7 @@ def test_offline_reevaluation_is_the_smoother_on_each_nodes_timeline_and_fills_t
         gyr, acc, mag = SensorConfig().to_si(counts_of(rec, seg))
         received = np.repeat(keeps[nid], P)
 
-        def run(g, a, m, d, r):
-            return EstimatorConfig(strategy=strategy).build().run(g, a, m, dt=d, received=r).q
-
-        want = smooth(run, gyr, acc, mag, 1 / RATE, received)
+        want = smooth(EstimatorConfig(strategy=strategy).build().filter, gyr, acc, mag, 1 / RATE, received)
         got = off.segments[seg]
         assert np.array_equal(got["q"], want.q, equal_nan=True)
         assert np.array_equal(got["in_gap"], ~received)

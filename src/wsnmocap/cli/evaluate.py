@@ -292,7 +292,7 @@ def _goal_table(rows):
                    "ekf+gated; plus the reference row bound:true-reseed].")
 @click.option("--offline", is_flag=True, default=False,
               help="Also score offline smoothing of each run (wsnmocap.offline: forward and backward passes of "
-                   "interp+window, gaps filled by SO(3) Hermite interpolation) and its reference bound:true-fill.")
+                   "the filter restarted at each gap end from the samples after it, gaps filled by SO(3) Hermite interpolation) and its reference bound:true-fill.")
 @click.option("--bounds/--no-bounds", default=True, show_default=True,
               help="Add the reference rows that use the ground truth (bound:true-reseed; with --offline also "
                    "bound:true-fill). Labelled as bounds, never ranked as methods.")

@@ -13,8 +13,9 @@ every other strategy on the default filter (``--filter``).
 Two further kinds of row: ``bound:true-reseed`` and ``bound:true-fill`` use
 the ground truth (:mod:`.bounds`; reference rows, never methods), and
 ``offline`` / ``offline:STRATEGY`` smooths each run with
-:func:`wsnmocap.offline.smooth` around the causal ``STRATEGY`` (default
-:data:`OFFLINE_STRATEGY`).
+:func:`wsnmocap.offline.smooth` on the filter ``STRATEGY`` runs on (default
+:data:`OFFLINE_STRATEGY`; the smoother restarts the filter itself, so the
+strategy only picks the filter, e.g. ``offline:ekf`` the EKF).
 
 Orientations produced by the built estimators are Hamilton quaternions,
 scalar first ``[w, x, y, z]``, rotating sensor vectors into ENU.

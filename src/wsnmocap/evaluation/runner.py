@@ -376,9 +376,7 @@ def _estimate(cell: Cell, trial, received, q_lossless) -> np.ndarray:
     if m.kind == "bound":
         return run_bound(m.strategy, m.build(), trial, received, q_lossless)
     if m.kind == "offline":
-        def causal(g, a, mag, d, rec):
-            return m.build().run(g, a, mag, dt=d, received=rec).q
-        return smooth(causal, trial.gyr, trial.acc, trial.mag, dt, received).q
+        return smooth(m.build().filter, trial.gyr, trial.acc, trial.mag, dt, received).q
     return m.build().run(trial.gyr, trial.acc, trial.mag, dt=dt, received=received).q
 
 

@@ -166,7 +166,8 @@ def reevaluate(
     (:func:`~wsnmocap.io.recording.recording_to_node_data`, ``received`` False
     for lost samples). ``offline=True`` smooths each node's recorded timeline
     with :func:`wsnmocap.offline.smooth` (forward and backward passes of the
-    node's estimator, gaps filled by SO(3) Hermite interpolation; the result's
+    node's fusion filter restarted at every gap end from the samples after it,
+    gaps filled by SO(3) Hermite interpolation; the result's
     method is ``"offline"``, ``in_gap`` marks the filled samples).
     Quaternions are scalar first, sensor→ENU.
     """
@@ -235,10 +236,7 @@ def _reevaluate_batch(path, body: BodyConfig, offline: bool = False) -> Reevalua
         q = cal.apply({n.segment: r.q})[n.segment] if cal and n.segment in cal.segments else r.q  # as the Receiver does
         segments[n.segment] = {"t": t, "q": q, "in_gap": r.in_gap, "lam": r.lam}
         if offline:
-            def causal(g, a, m, d, rec, cfg=n.estimator):
-                return cfg.build().run(g, a, m, dt=d, received=rec).q
-
-            sm = smooth(causal, gyr, acc, mag, 1.0 / body.rate, received)
+            sm = smooth(n.estimator.build().filter, gyr, acc, mag, 1.0 / body.rate, received)
             q = cal.apply({n.segment: sm.q})[n.segment] if cal and n.segment in cal.segments else sm.q
             segments[n.segment].update(q=q, in_gap=sm.in_gap)
         stats[n.node_id] = {"segment": n.segment, "samples": int(len(t)), "received_samples": int(received.sum()),
