@@ -11,7 +11,7 @@ from wsnmocap.hybrid import LossTolerantEstimator
 from wsnmocap.metrics import orientation_error
 from wsnmocap.filters import make_filter
 from wsnmocap.offline import (OfflineSettings, fill_gaps, hermite_fill, inverse_right_jacobian, reverse_inputs, seeded_pass,
-                              smooth, time_since_gap, usable_runs, window_seed)
+                              smooth, usable_runs, window_seed)
 
 DT = 0.02
 
@@ -76,13 +76,6 @@ def test_reversed_gyro_integrates_the_recording_backwards():
     assert list(np.flatnonzero(~u)) == [n - 1 - 50, n - 50]
 
 
-def test_time_since_gap():
-    usable = np.array([1, 1, 0, 0, 1, 1, 1, 0, 1], bool)
-    t = time_since_gap(usable, np.full(9, 0.5))
-    np.testing.assert_array_equal(np.isnan(t), ~usable)
-    np.testing.assert_allclose(t[usable], [0, 0.5, 0, 0.5, 1.0, 0])
-
-
 def test_fill_gaps_holds_at_the_edges_and_fills_inside():
     tr = constant_rotation_trial(n=100, omega=0.5)
     usable = np.ones(100, bool)
@@ -101,19 +94,17 @@ def madgwick(beta=0.0):
 
 def test_smooth_of_an_exact_recording_is_exact_in_and_around_a_gap():
     """Noise-free constant rotation: the restarts find the truth (the rotated means are exact), the Hermite fill is
-    exact for a constant rate, and the weights trust each pass away from its own restart."""
+    exact for a constant rate; the passes weigh the same where both have an estimate."""
     tr = constant_rotation_trial(n=400, omega=0.7)
     rec = np.ones(400, bool)
     rec[200:224] = False
     res = smooth(madgwick(), tr.gyr, tr.acc, tr.mag, DT, rec)
     assert np.max(ang(res.q, tr.quat_ref)) < 1e-4
     w = res.forward_weight
-    assert np.isnan(w[200:224]).all() and w[225] < 0.5 < w[198]
-    # Sample 120: the forward pass restarted 120 samples ago (the recording's start), the backward one 78 samples
-    # ahead (sample 198, the last whose reversed rate spans two received samples); variance 1 + exp(−t / 1 s).
-    v_f, v_b = 1 + np.exp(-120 * DT), 1 + np.exp(-78 * DT)
-    assert w[120] == pytest.approx(v_b / (v_f + v_b), rel=1e-12)
-    assert np.all((w[np.isfinite(w)] >= 0) & (w[np.isfinite(w)] <= 1))
+    # Sample 199's reversed rate would span the lost sample 200: only the forward pass has it.
+    assert np.isnan(w[200:224]).all() and w[199] == 1.0
+    np.testing.assert_array_equal(w[:199], 0.5)
+    np.testing.assert_array_equal(w[224:], 0.5)
     np.testing.assert_array_equal(res.in_gap, ~rec)
 
 
@@ -169,32 +160,33 @@ def test_window_seed_is_exact_on_noise_free_samples_and_averages_out_zero_mean_a
     assert np.isnan(window_seed(tr.gyr[:2], np.full((2, 3), np.nan), tr.mag[:2], np.full(2, DT))).all()
 
 
-def test_seeded_pass_restarts_from_the_prediction_after_a_short_gap_and_from_the_window_after_a_long_one():
+def test_seeded_pass_restarts_between_the_prediction_and_the_window_by_gap_span_and_window_length():
     """The magnetometer lies by a constant heading after the gap (the window heading is wrong, the prediction right):
-    the restart lies between the two by the window's share T² / (T² + T0²), T the gap's span (lost samples + 1)."""
+    the restart lies between the two by the window's share (T·L)² / ((T·L)² + balance²), T the gap's span (lost
+    samples + 1), L the window's length: a short gap before a short run keeps the prediction, a long gap or a long
+    run takes the window estimate."""
     tr = constant_rotation_trial(n=400, omega=0.0)
     turn = qt.from_axis_angle([0, 0, 1], np.radians(30))
-    mag = tr.mag.copy()
-    for gap in (1, 5, 100):
+    for gap, stop in ((1, 400), (5, 400), (100, 400), (1, 207), (100, 306)):
         rec = np.ones(400, bool)
         rec[200:200 + gap] = False
-        m = mag.copy()
-        m[200 + gap:] = qt.rotate(qt.conjugate(tr.quat_ref[200 + gap:]),
-                                  qt.rotate(turn, qt.rotate(tr.quat_ref[200 + gap:], mag[200 + gap:])))
+        rec[stop:] = False
+        k = 200 + gap
+        m = tr.mag.copy()
+        m[k:] = qt.rotate(qt.conjugate(tr.quat_ref[k:]), qt.rotate(turn, qt.rotate(tr.quat_ref[k:], tr.mag[k:])))
         q = seeded_pass(make_filter("madgwick", beta=0.0), tr.gyr, tr.acc, m, np.full(400, DT), rec,
-                        window=5.0, predict_time=0.1)
-        span = (gap + 1) * DT
-        e = np.degrees(ang(q[200 + gap], tr.quat_ref[200 + gap]))
-        assert e == pytest.approx(30.0 * span**2 / (span**2 + 0.1**2), abs=1e-6)
-        assert np.isnan(q[200:200 + gap]).all()
+                        window=3.0, balance=0.3)
+        span, length = (gap + 1) * DT, min(stop - k, 150) * DT
+        x = (span * length) ** 2
+        e = np.degrees(ang(q[k], tr.quat_ref[k]))
+        assert e == pytest.approx(30.0 * x / (x + 0.3**2), abs=1e-6)
+        assert np.isnan(q[200:k]).all() and np.isnan(q[stop:]).all()
 
 
 def test_bad_settings_name_the_parameter():
-    with pytest.raises(ValueError, match="tau"):
-        OfflineSettings(tau=0.0)
-    with pytest.raises(ValueError, match="ratio"):
-        OfflineSettings(ratio=float("nan"))
+    with pytest.raises(ValueError, match="balance"):
+        OfflineSettings(balance=float("nan"))
     with pytest.raises(ValueError, match="window"):
         OfflineSettings(window=-1.0)
-    with pytest.raises(ValueError, match="predict_time"):
-        OfflineSettings(predict_time=True)
+    with pytest.raises(ValueError, match="balance"):
+        OfflineSettings(balance=0.0)

@@ -1,8 +1,8 @@
 """Offline gap filling for recorded sessions (both sides of every gap known).
 
 * :mod:`.smoother` — :func:`smooth`: forward and backward passes of a fusion
-  filter restarted at every gap end from the samples after it, combined by
-  confidence, gaps filled by SO(3) Hermite interpolation;
+  filter restarted at every gap end from the samples after it, combined,
+  gaps filled by SO(3) Hermite interpolation;
 * :mod:`.seeds` — :func:`seeded_pass`, :func:`window_seed`: the restarts;
 * :mod:`.hermite` — :func:`hermite_fill`, cubic Hermite interpolation on SO(3)
   with the angular rates at both ends.
@@ -17,7 +17,7 @@ Quaternions: Hamilton, scalar first ``[w, x, y, z]``, sensor→earth (ENU).
 
 from .hermite import hermite_fill, inverse_right_jacobian
 from .seeds import seeded_pass, usable_runs, window_seed
-from .smoother import OfflineResult, OfflineSettings, fill_gaps, reverse_inputs, smooth, time_since_gap
+from .smoother import OfflineResult, OfflineSettings, fill_gaps, reverse_inputs, smooth
 
 __all__ = [
     "OfflineResult",
@@ -28,7 +28,6 @@ __all__ = [
     "reverse_inputs",
     "seeded_pass",
     "smooth",
-    "time_since_gap",
     "usable_runs",
     "window_seed",
 ]

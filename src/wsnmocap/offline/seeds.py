@@ -13,8 +13,11 @@ use them:
 * :func:`seeded_pass`: the filter run over each run of usable samples from a
   seed that is the window estimate combined with the prediction across the
   gap (the previous run's last orientation turned by the mean of the rates
-  at both ends), weighted by how long the gap was: a short gap's prediction
-  is trusted, a long one's is not (weight of the window ``T² / (T² + T0²)``).
+  at both ends). The prediction's error grows with the gap's span T, the
+  window estimate's falls with its length L (body acceleration averages out
+  as 1/L): the window's share is ``(T·L)² / ((T·L)² + balance²)``, so after a
+  short gap a run of one packet keeps the prediction, a long run takes its
+  own estimate.
 
 Quaternions: Hamilton, scalar first ``[w, x, y, z]``, sensor→earth (the
 filter's frame).
@@ -86,23 +89,25 @@ def _predicted(q_prev, w_prev, w_next, span: float) -> np.ndarray:
     return qt.normalize(qt.multiply(q_prev, qt.from_rotvec(w * span)))
 
 
-def _seed(q_window, q_pred, span: float, predict_time: float) -> np.ndarray:
-    """Window estimate and prediction combined by the gap's length (either may be NaN, then the other)."""
+def _seed(q_window, q_pred, span: float, length: float, balance: float) -> np.ndarray:
+    """Window estimate (over ``length`` s) and prediction (across ``span`` s) combined; either may be NaN, then the other."""
     if not np.all(np.isfinite(q_pred)):
         return q_window
     if not np.all(np.isfinite(q_window)):
         return q_pred
-    share = span**2 / (span**2 + predict_time**2)
+    x = (span * length) ** 2
+    share = x / (x + balance**2)
     return qt.slerp(qt.canonical(q_pred), qt.canonical(q_window), share)
 
 
-def seeded_pass(filt, gyr, acc, mag, dt, usable, window: float, predict_time: float) -> np.ndarray:
+def seeded_pass(filt, gyr, acc, mag, dt, usable, window: float, balance: float) -> np.ndarray:
     """One fusion filter over every run of usable samples, restarted at each run's first sample; (N, 4), NaN elsewhere.
 
     ``filt``: a :class:`~wsnmocap.filters.FusionFilter`, copied (never
-    changed). ``window`` s of samples feed :func:`window_seed`;
-    ``predict_time`` s is the gap length at which the window estimate and the
-    prediction across the gap weigh the same. A filter without magnetometer
+    changed). Up to ``window`` s of samples feed :func:`window_seed`;
+    ``balance`` (s²) is the product of the gap's span and the window's length
+    at which the window estimate and the prediction across the gap weigh the
+    same. A filter without magnetometer
     gets no window estimate: the prediction restarts it (the first run
     initialises it as the filter does). Scalar-first sensor→``filt.frame``.
     """
@@ -113,14 +118,13 @@ def seeded_pass(filt, gyr, acc, mag, dt, usable, window: float, predict_time: fl
     prev = -1
     for s, e in usable_runs(usable):
         q_w = np.full(4, np.nan)
+        hi = s + 1 + int(np.searchsorted(np.cumsum(dt[s + 1:e]), window, side="right"))
         if f.use_mag:
-            hi = s + 1 + int(np.searchsorted(np.cumsum(dt[s + 1:e]), window, side="right"))
             q_w = window_seed(gyr[s:hi], acc[s:hi], mag[s:hi], dt[s:hi], f.frame)
-        q_p = np.full(4, np.nan)
         if prev >= 0 and np.all(np.isfinite(out[prev])):
             span = float(np.sum(dt[prev + 1:s + 1]))
             q_p = _predicted(out[prev], gyr[prev], gyr[s], span)
-            q0 = _seed(q_w, q_p, span, predict_time)
+            q0 = _seed(q_w, q_p, span, float(np.sum(dt[s:hi])), balance)
         else:
             q0 = q_w
         if np.all(np.isfinite(q0)):

@@ -4,16 +4,19 @@
    every run of usable samples, restarted at each run's first sample from
    the gyro-rotated means of the next ``window`` seconds of accelerometer
    and magnetometer samples (TRIAD), combined with the prediction across the
-   gap by the gap's length. A causal filter restarts from a prediction alone
-   and takes seconds to forget its error; this one starts close to the truth.
+   gap by the gap's span and the window's length. A causal filter restarts
+   from a prediction alone and takes seconds to forget its error; this one
+   starts close to the truth.
 2. **Backward pass**: the same on the time-reversed recording (sample order
    reversed, gyro negated and shifted by one sample so each rate still spans
    the interval it was measured over; a reversed sample is usable when both
    original samples it draws on were received).
-3. **Combination** at usable samples by confidence: the variance of a pass
-   ``t`` s after its restart is modelled as ``1 + ratio·exp(−t / tau)``
-   (relative units; the start of the recording counts as a gap end), and the
-   output is ``SLERP(q_fwd, q_bwd, v_fwd / (v_fwd + v_bwd))``.
+3. **Combination** at usable samples: the geodesic midpoint of the two
+   passes (one pass alone where the other has no estimate). Both restart
+   from estimates of the same quality, so weighting them by the time since
+   each restart (variance ``1 + r·exp(−t / τ)``) moved the BROAD total by
+   under 0.1° for r in 0.01-3 and τ in 0.3-3 s (benchmarks/offline_cv.py);
+   it was removed.
 4. **Gap filling**: each gap is filled by :func:`.hermite.hermite_fill`
    between the combined orientations at the samples around it, with the gyro
    rates measured there. A gap at the very start or end holds the nearest
@@ -37,31 +40,25 @@ from ..filters import FusionFilter
 from .hermite import hermite_fill
 from .seeds import seeded_pass
 
-__all__ = ["OfflineSettings", "OfflineResult", "smooth", "time_since_gap", "reverse_inputs", "fill_gaps"]
+__all__ = ["OfflineSettings", "OfflineResult", "smooth", "reverse_inputs", "fill_gaps"]
 
 
 @dataclass(frozen=True)
 class OfflineSettings:
-    """Restart and combination constants of :func:`smooth`.
+    """Restart constants of :func:`smooth` (chosen by leave-one-BROAD-group-out CV, benchmarks/offline_cv.py).
 
     window : float, s
-        Samples after a gap end whose rotated means seed the restart. Default 5.
-    predict_time : float, s
-        Gap length at which the window estimate and the prediction across the
-        gap weigh the same. Default 0.1.
-    tau : float, s
-        How fast a pass regains confidence after its restart. Default 1.0.
-    ratio : float
-        Variance right after a restart relative to the converged one. Default 1.
+        Samples after a gap end whose rotated means seed the restart. Default 3.
+    balance : float, s²
+        Product of the gap's span and the window's length at which the window
+        estimate and the prediction across the gap weigh the same. Default 0.3.
     """
 
-    window: float = 5.0
-    predict_time: float = 0.1
-    tau: float = 1.0
-    ratio: float = 1.0
+    window: float = 3.0
+    balance: float = 0.3
 
     def __post_init__(self):
-        for name in ("window", "predict_time", "tau", "ratio"):
+        for name in ("window", "balance"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"offline {name} must be a finite number > 0, got {v!r}")
@@ -69,7 +66,8 @@ class OfflineSettings:
 
 @dataclass(frozen=True)
 class OfflineResult:
-    """``q`` (N, 4) smoothed orientation; ``forward_weight`` (N,) weight of the forward pass (NaN in gaps);
+    """``q`` (N, 4) smoothed orientation; ``forward_weight`` (N,) weight of the forward pass (0.5 where both passes
+    have an estimate, 1 or 0 where one has; NaN in gaps);
     ``q_forward``, ``q_backward`` the two passes (in forward time); ``in_gap`` (N,) bool."""
 
     q: np.ndarray
@@ -77,22 +75,6 @@ class OfflineResult:
     q_forward: np.ndarray
     q_backward: np.ndarray
     in_gap: np.ndarray
-
-
-def time_since_gap(usable, dt) -> np.ndarray:
-    """Seconds since the first usable sample after the most recent unusable run (start = a gap end); NaN where unusable."""
-    n = len(usable)
-    out = np.full(n, np.nan)
-    t = 0.0
-    fresh = True
-    for k in range(n):
-        if not usable[k]:
-            fresh = True
-            continue
-        t = 0.0 if fresh else t + dt[k]
-        fresh = False
-        out[k] = t
-    return out
 
 
 def reverse_inputs(gyr, acc, mag, dt, usable):
@@ -156,16 +138,12 @@ def smooth(filt, gyr, acc, mag, dt, received=None, settings: OfflineSettings | N
     d = np.broadcast_to(np.asarray(dt, dtype=np.float64), (n,)).copy()
     rec = np.ones(n, dtype=bool) if received is None else as_bool_mask(received, "received", n)
     usable = rec & np.all(np.isfinite(g), axis=1) & np.isfinite(d) & (d > 0)
-    q_f = seeded_pass(filt, g, a, m, d, usable, s.window, s.predict_time)
+    q_f = seeded_pass(filt, g, a, m, d, usable, s.window, s.balance)
     gr, ar, mr, dr, ur = reverse_inputs(g, a, m, d, usable)
-    q_b = seeded_pass(filt, gr, ar, mr, dr, ur, s.window, s.predict_time)[::-1]
-    t_f = time_since_gap(usable, d)
-    t_b = time_since_gap(ur, dr)[::-1]
-    v_f = 1.0 + s.ratio * np.exp(-t_f / s.tau)
-    v_b = 1.0 + s.ratio * np.exp(-t_b / s.tau)
+    q_b = seeded_pass(filt, gr, ar, mr, dr, ur, s.window, s.balance)[::-1]
     fin_f = np.isfinite(q_f[:, 0])
     fin_b = np.isfinite(q_b[:, 0])
-    w_f = np.where(fin_f & fin_b, v_b / (v_f + v_b), np.where(fin_f, 1.0, 0.0))
+    w_f = np.where(fin_f & fin_b, 0.5, np.where(fin_f, 1.0, 0.0))
     ok = usable & (fin_f | fin_b)
     qf = np.where(fin_f[:, None], q_f, q_b)
     qb = np.where(fin_b[:, None], q_b, q_f)
