@@ -259,6 +259,32 @@ def test_replay_sends_the_rows_between_two_positions_and_counts_up_to_the_positi
     assert (rows["forearm"]["lost"], rows["forearm"]["received"]) == (2, 14)
 
 
+def test_replay_sends_a_late_correction_when_the_post_gap_packet_arrived(tmp_path):
+    rec = _recording(tmp_path / "r.h5")
+    t = 10.02 + np.arange(30, 42) / 50.0  # the forearm's lost samples 30..41, rebuilt half a radian further
+    ang = 0.01 * np.arange(30, 42) + 0.5
+    q = np.stack([np.cos(ang / 2), 0 * ang, np.sin(ang / 2), 0 * ang], axis=1)
+    cols = {"sample_index": np.arange(1030, 1042), "session": np.zeros(12, np.int64), "seq": np.full(12, 7),
+            "t": t, "q": q}
+    rep = Replay(rec, corrections={2: cols, 9: cols})  # node 9 is not in the recording: ignored
+    assert len(rep.corrections) == 1
+    # The post-gap packet (k = 7) arrived at 10.96: the correction goes out then, after that slice's rows.
+    assert not [m for m in rep.rows_between(10.5, 10.95) if m["type"] == "correction"]
+    msgs = rep.rows_between(10.95, 10.97)
+    assert msgs[-1]["type"] == "correction" and all(m["type"] != "correction" for m in msgs[:-1])
+    c = msgs[-1]
+    assert c["segment"] == "forearm" and c["seq"] == 7 and c["index"] == list(range(30, 42))  # the replay's numbering
+    assert np.allclose(c["q"], q) and np.allclose(c["t"], t)
+    (elbow,) = c["joints"]  # humerus at 0.01 i, forearm rebuilt at 0.01 i + 0.5: the elbow is at 0.5 rad there
+    assert elbow["name"] == "elbow" and np.allclose(elbow["t"], t) and np.allclose(elbow["angle"], 0.5)
+    # A seek's refill has it once the replay is past the post-gap packet, not before.
+    rep.seek(0.95)
+    assert [m["type"] for m in rep.rows_between(rep.position - rep.window, rep.position)].count("correction") == 1
+    rep.seek(0.9)
+    assert [m["type"] for m in rep.rows_between(rep.position - rep.window, rep.position)].count("correction") == 0
+    assert Replay(rec).corrections == []
+
+
 def test_replay_commands(tmp_path):
     rep = Replay(_recording(tmp_path / "r.h5"), window=0.5)
     rep.server = srv = _Recorder()

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..joints import relative_rotation_angle_rows
 
-__all__ = ["RecentRows", "corrected_joint_rows"]
+__all__ = ["RecentRows", "corrected_joint_rows", "joints_touching", "rebuilt_joint_rows"]
 
 
 class RecentRows:
@@ -94,3 +94,21 @@ def corrected_joint_rows(parent: RecentRows, child: RecentRows, *, parent_change
     angle = np.empty(len(rows))
     relative_rotation_angle_rows(np.ascontiguousarray(qp[held[rows]]), np.ascontiguousarray(qc[rows]), angle)
     return tc[rows], angle
+
+
+def joints_touching(layout: dict) -> dict[str, list[dict]]:
+    """Segment name → the layout's joints (``{name, parent, child}``) it is the parent or child of."""
+    return {s["name"]: [j for j in layout["joints"] if s["name"] in (j["parent"], j["child"])] for s in layout["segments"]}
+
+
+def rebuilt_joint_rows(recent: dict[str, RecentRows], joints: list[dict], segment: str, changed) -> list:
+    """``[(joint name, t, angle)]``: the rows of ``joints`` (those touching ``segment``) that used the rows at
+    positions ``changed`` of ``recent[segment]``, recomputed (:func:`corrected_joint_rows`); joints with none left out.
+    """
+    out = []
+    for j in joints:
+        mine = "child_changed" if j["child"] == segment else "parent_changed"
+        t, angle = corrected_joint_rows(recent[j["parent"]], recent[j["child"]], **{mine: changed})
+        if len(t):
+            out.append((j["name"], t, angle))
+    return out

@@ -21,7 +21,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from .corrections import RecentRows, corrected_joint_rows
+from .corrections import RecentRows, joints_touching, rebuilt_joint_rows
 
 __all__ = ["LiveFeed", "node_status", "rows_message", "correction_message"]
 
@@ -74,15 +74,18 @@ def joint_message(name: str, t, angle, in_gap, isb_angles=(), isb_rad=None) -> d
     return msg
 
 
-def correction_message(u, joints, *, released_wall: float | None = None) -> dict:
+def correction_message(u, joints, *, released_wall: float | None = None, index=None) -> dict:
     """A ``correction`` message: rebuilt rows of ``u`` (a receiver ``on_correction`` update) and ``joints``.
 
     ``joints`` is ``[(name, t, angle)]``: the joint rows the correction
-    changed (rad; NaN → null). Quaternions Hamilton, scalar first, sensor → ENU.
+    changed (rad; NaN → null); ``index`` the rows' sample counters as the
+    page numbers them (default ``u.sample_index``). Quaternions Hamilton,
+    scalar first, sensor → ENU.
     """
+    index = u.sample_index if index is None else index
     return {
         "type": "correction", "segment": u.segment, "node_id": int(u.node_id), "session": int(u.session),
-        "seq": int(u.seq), "index": np.asarray(u.sample_index, dtype=np.int64).tolist(),
+        "seq": int(u.seq), "index": np.asarray(index, dtype=np.int64).tolist(),
         "t": _finite_list(np.asarray(u.t, dtype=np.float64)), "q": _finite_rows(np.asarray(u.q, dtype=np.float64)),
         "joints": [{"name": n, "t": _finite_list(t), "angle": _finite_list(a)} for n, t, a in joints],
         "released_wall": released_wall,
@@ -144,8 +147,7 @@ class LiveFeed:
         self._next_status = -math.inf
         keep = max(1, int(CORRECTION_HORIZON_S * float(layout["rate"])))
         self._recent = {s["name"]: RecentRows(keep) for s in layout["segments"]}
-        self._joints_of = {s["name"]: [j for j in layout["joints"] if s["name"] in (j["parent"], j["child"])]
-                           for s in layout["segments"]}
+        self._joints_of = joints_touching(layout)
 
     def hello(self) -> dict:
         return {"type": "hello", "version": 1, "mode": "live", **self.layout}
@@ -169,11 +171,7 @@ class LiveFeed:
         joints = []
         if recent is not None and self._joints_of[u.segment]:
             changed = recent.apply(int(u.session), u.sample_index, u.q)
-            for j in self._joints_of[u.segment]:
-                mine = "child_changed" if j["child"] == u.segment else "parent_changed"
-                t, angle = corrected_joint_rows(self._recent[j["parent"]], self._recent[j["child"]], **{mine: changed})
-                if len(t):
-                    joints.append((j["name"], t, angle))
+            joints = rebuilt_joint_rows(self._recent, self._joints_of[u.segment], u.segment, changed)
         self.server.publish([correction_message(u, joints, released_wall=self.wall())])
 
     def on_joint(self, u) -> None:

@@ -16,6 +16,12 @@ so the strip chart is full.
 
 Joint angles are recorded without gap flags; a joint row counts as in a gap
 when its parent's or child's latest estimate at that time is.
+
+Late corrections (wire v2, ``bridge+fill``; the recording's ``/corrections``
+tables, passed in as ``corrections``) are replayed as live: each gap's rebuilt
+rows go out as a ``correction`` message, with the joint rows they change, when
+the replay reaches the arrival of the first packet after them (the post-gap
+packet that carried the history).
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .layout import layout_from_recording_metadata
-from .live import joint_message, node_status, rows_message
+from .corrections import RecentRows, joints_touching, rebuilt_joint_rows
+from .live import correction_message, joint_message, node_status, rows_message
 
 __all__ = ["Replay", "SPEEDS"]
 
@@ -49,6 +56,63 @@ class _Track:
     counts: dict
 
 
+@dataclass(frozen=True, eq=False)
+class _Correction:
+    at: float  # recording time the live page got it: the post-gap packet's arrival
+    message: dict
+
+
+def _correction_events(tracks, corrections, layout) -> list[_Correction]:
+    """The recording's corrections as page messages, in the order the session published them.
+
+    ``corrections``: node id → columns ``sample_index, session, seq, t, q``
+    (:func:`wsnmocap.streaming.corrections.read_corrections`). Rows are matched
+    to the replayed rows by time (the replay numbers samples from its own
+    ``t``); each gap's joint rows are recomputed with every earlier correction
+    applied. Rows no replayed row matches are left out.
+    """
+    by_id = {tr.node_id: tr for tr in tracks}
+    groups = []
+    for nid, c in (corrections or {}).items():
+        tr = by_id.get(int(nid))
+        if tr is None or not len(c["t"]):
+            continue
+        key = np.stack([np.asarray(c["session"]), np.asarray(c["seq"])], axis=1)
+        starts = np.flatnonzero(np.r_[True, np.any(key[1:] != key[:-1], axis=1)])
+        for lo, hi in zip(starts, np.r_[starts[1:], len(key)]):
+            t = np.asarray(c["t"][lo:hi], np.float64)
+            pos = np.clip(np.searchsorted(tr.t, t - 0.25 / float(layout["rate"])), 0, len(tr.t) - 1)
+            ok = np.abs(tr.t[pos] - t) <= 0.25 / float(layout["rate"])
+            if ok.any():
+                after = int(np.searchsorted(tr.arrivals, t[ok][-1], side="right"))
+                at = float(tr.arrivals[after]) if after < len(tr.arrivals) else float(t[ok][-1])
+                groups.append((at, tr, int(c["session"][lo]), int(c["seq"][lo]), pos[ok], np.asarray(c["q"][lo:hi])[ok]))
+    groups.sort(key=lambda g: g[0])
+    recent = {tr.segment: RecentRows(len(tr.t) + 1) for tr in tracks}
+    for tr in tracks:
+        recent[tr.segment].append(0, tr.t, tr.q, tr.index)
+    joints_of = joints_touching(layout)
+    out = []
+    for at, tr, session, seq, pos, q in groups:
+        changed = recent[tr.segment].apply(0, tr.index[pos], q)
+        joints = rebuilt_joint_rows(recent, [j for j in joints_of.get(tr.segment, []) if j["parent"] in recent
+                                             and j["child"] in recent], tr.segment, changed)
+        u = _Rows(tr.node_id, tr.segment, session, seq, tr.index[pos], tr.t[pos], q)
+        out.append(_Correction(at, correction_message(u, joints)))
+    return out
+
+
+@dataclass(frozen=True)
+class _Rows:  # what correction_message reads of a correction
+    node_id: int
+    segment: str
+    session: int
+    seq: int
+    sample_index: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+
+
 def _gap_at(track: _Track, times: np.ndarray) -> np.ndarray:
     i = np.searchsorted(track.t, times, side="right") - 1
     out = np.ones(times.shape, bool)
@@ -65,7 +129,7 @@ class Replay:
     """
 
     def __init__(self, recording, *, speed: float = 1.0, window: float = 10.0, tick: float = 0.02,
-                 status_interval: float = 0.5, wall=time.time) -> None:
+                 status_interval: float = 0.5, wall=time.time, corrections=None) -> None:
         self._check_speed(speed)
         self.speed, self.window, self.tick, self.status_interval = float(speed), float(window), float(tick), float(status_interval)
         self.wall = wall
@@ -85,6 +149,8 @@ class Replay:
             angle = angle[:, 0] if angle.ndim == 2 else angle
             gap = _gap_at(by_segment[j["parent"]], jt.t) | _gap_at(by_segment[j["child"]], jt.t)
             self.joints.append((j["name"], np.asarray(jt.t, np.float64), angle, gap))
+        self.corrections = _correction_events(self.tracks, corrections, self.layout)
+        self._correction_at = np.array([c.at for c in self.corrections])
         self.statistics = recording.statistics or {}
         self.t0 = min(float(tr.t[0]) for tr in self.tracks)
         self.t1 = max(float(tr.t[-1]) for tr in self.tracks)
@@ -119,7 +185,9 @@ class Replay:
 
     # -- messages at a position --------------------------------------------------
     def rows_between(self, a: float, b: float) -> list[dict]:
-        """``seg`` and ``joint`` messages of the rows with ``a < t <= b`` (recording time)."""
+        """``seg`` and ``joint`` messages of the rows with ``a < t <= b`` (recording time), then the
+        ``correction`` messages published in that time (a correction comes after its rows, so a page
+        refilled from ``a`` gets every correction of the rows it has)."""
         now_wall = self.wall()
         out = []
         for tr in self.tracks:
@@ -131,6 +199,8 @@ class Replay:
             lo, hi = np.searchsorted(t, [a, b], side="right")
             if hi > lo:
                 out.append(joint_message(name, t[lo:hi], angle[lo:hi], gap[lo:hi]))
+        lo, hi = np.searchsorted(self._correction_at, [a, b], side="right")
+        out += [c.message for c in self.corrections[lo:hi]]
         return out
 
     def status(self) -> dict:
