@@ -25,10 +25,7 @@ MAX_FILE_LINES = 600
 # Functions allowed over the limit for now, each with the reason. An entry whose
 # function has come within the limit fails test_allow_list_is_current, so the list
 # only shrinks. Keep it empty unless a split is really pending elsewhere.
-LONG_FUNCTION_ALLOWED = {
-    # Owned by helper "live": Session.run grew to 64 lines in 51eaf44 (snapshot statistics); split pending there.
-    ("streaming/session.py", "run"): "split pending (live)",
-}
+LONG_FUNCTION_ALLOWED: dict = {}
 
 
 def _rel(path: Path) -> str:

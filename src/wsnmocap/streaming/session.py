@@ -266,6 +266,26 @@ class Session:
             port = open_serial(url, c.baudrate)
             self._serial.append(SerialReader(port, self.queue.put_threadsafe, framing=c.framing, name=url).start())
 
+    def _add_listeners(self, rx: Receiver, pins: SourcePinning) -> None:
+        """Outputs (through the frame aligner), the recorder, the status board and the extra listeners, in that order."""
+        c = self.config
+        listeners = self._open_outputs()
+        if c.record is not None:
+            self.recorder = Recorder(
+                c.record, c.body, metadata={"source": "wsnmocap serve", **c.metadata},
+                flush_interval=c.flush_interval, auto_flush_after=2 * c.flush_interval,
+                # The snapshots every 10 s leave out the latency percentiles (a 0.1 s stall at 200 nodes);
+                # the final statistics at close have them.
+                overwrite=c.overwrite, statistics=functools.partial(pins.statistics, latency=False),
+                background=c.record_writer, min_free_bytes=c.record_reserve,
+            )
+            listeners.append(self.recorder)
+        if c.status:
+            self.board = StatusBoard(rx, info=self._info)
+            listeners.append(self.board)
+        for lis in listeners + self.extra_listeners:
+            rx.add_listener(lis)
+
     def _install_signal_handlers(self, loop) -> list:
         if not self.install_signals or threading.current_thread() is not threading.main_thread():
             return []
@@ -301,23 +321,7 @@ class Session:
             # meanwhile waits in the queue until the receive loop starts.
             self.queue = DatagramQueue(c.queue_size, loop=loop)
             await self._open_inputs(loop)
-            listeners = self._open_outputs()
-            if c.record is not None:
-                self.recorder = Recorder(
-                    c.record, c.body, metadata={"source": "wsnmocap serve", **c.metadata},
-                    flush_interval=c.flush_interval, auto_flush_after=2 * c.flush_interval,
-                    # The snapshots every 10 s leave out the latency percentiles (a 0.1 s stall at 200 nodes);
-                    # the final statistics at close have them.
-                    overwrite=c.overwrite, statistics=functools.partial(pins.statistics, latency=False),
-                    background=c.record_writer,
-                    min_free_bytes=c.record_reserve,
-                )
-                listeners.append(self.recorder)
-            if c.status:
-                self.board = StatusBoard(rx, info=self._info)
-                listeners.append(self.board)
-            for lis in listeners + self.extra_listeners:
-                rx.add_listener(lis)
+            self._add_listeners(rx, pins)
             installed = self._install_signal_handlers(loop)
             if self.board is not None:
                 from rich.console import Console
