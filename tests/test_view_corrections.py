@@ -132,3 +132,13 @@ def test_live_feed_publishes_a_correction_with_the_elbow_rows_it_changes():
     # a correction of a node whose segment is in no joint, or unknown, still goes out, without joints
     feed.on_correction(_update(9, "nowhere", [1], [0.0]))
     assert srv.batches[-1][0]["joints"] == []
+
+
+def test_a_correction_never_writes_into_the_arrays_it_was_given():
+    q = about_z(np.zeros(6))
+    q.flags.writeable = True
+    r = RecentRows(keep=100)
+    r.append(0, np.arange(6) * 0.02, q, np.arange(6))
+    r.apply(0, [2], about_z([1.0]))
+    assert np.array_equal(q, about_z(np.zeros(6)))  # the update's own rows (shared with other listeners) are intact
+    assert np.allclose(r.view()[1][2], about_z([1.0])[0])

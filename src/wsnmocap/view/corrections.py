@@ -39,15 +39,19 @@ class RecentRows:
         self.session: int | None = None
         self._chunks: deque = deque()
         self._rows = 0
+        self._owned = False
 
     def append(self, session: int, t, q, index) -> None:
         if session != self.session:  # a restart numbers samples afresh: older rows cannot be corrected any more
             self._chunks.clear()
             self._rows = 0
             self.session = session
-        chunk = (np.array(t, dtype=np.float64), np.array(q, dtype=np.float64).reshape(-1, 4),
-                 np.array(index, dtype=np.int64))
+        # No copies here (this runs for every packet): the receiver's update arrays are its own and never change;
+        # view() makes the writable copy a correction needs.
+        chunk = (np.asarray(t, dtype=np.float64), np.asarray(q, dtype=np.float64).reshape(-1, 4),
+                 np.asarray(index, dtype=np.int64))
         self._chunks.append(chunk)
+        self._owned = False
         self._rows += len(chunk[0])
         while self._rows - len(self._chunks[0][0]) >= self.keep:
             self._rows -= len(self._chunks.popleft()[0])
@@ -56,9 +60,10 @@ class RecentRows:
         """``(t, q, index)`` of the kept rows, oldest first (one array each: the chunks are joined)."""
         if not self._chunks:
             return np.empty(0), np.empty((0, 4)), np.empty(0, dtype=np.int64)
-        if len(self._chunks) > 1:
+        if len(self._chunks) > 1 or not self._owned:  # join into arrays of our own (concatenate copies)
             joined = tuple(np.concatenate(parts) for parts in zip(*self._chunks))
             self._chunks = deque([joined])
+            self._owned = True
         return self._chunks[0]
 
     def apply(self, session: int, index, q) -> np.ndarray:
