@@ -193,3 +193,82 @@ def test_other_filters_are_bridged_through_their_public_state(filt):
     assert np.degrees(qt.angle_between(res.q[after], lossless[after])).max() < 0.5
     assert np.degrees(qt.angle_between(held[after], lossless[after])).max() > 5
 
+
+
+def test_solve_ends_gives_back_exact_ends_from_exact_links():
+    from wsnmocap.hybrid.bridge import solve_ends
+    rng = np.random.default_rng(4)
+    true = qt.normalize(rng.normal(size=(8, 4)))
+    fixed = np.zeros(8, bool)
+    fixed[[0, 3, 7]] = True
+    rel = lambda a, b: qt.as_rotvec(qt.multiply(qt.conjugate(true[a]), true[b]))
+    links = [(a, b, rel(a, b), 1e-3) for a, b in ((0, 1), (1, 2), (2, 3), (0, 2), (3, 5), (5, 6), (4, 6))]
+    guess = np.where(fixed[:, None], true, qt.normalize(true + rng.normal(scale=0.2, size=(8, 4))))
+    guess[7] = true[7]
+    out = solve_ends(guess, fixed, links, iterations=8)
+    assert np.degrees(qt.angle_between(out[:7], true[:7])).max() < 1e-6
+    assert np.array_equal(out[fixed], true[fixed])  # fixed rows untouched
+    with pytest.raises(ValueError, match="first guess"):
+        solve_ends(np.where(fixed[:, None], true, np.nan), fixed, links)
+
+
+def _gap_case(spans, lost, corrupt=None, noise=0.0):
+    """Exact (or rounded) node values of 30 packets with a burst of ``lost`` packets ending at packet 20."""
+    from wsnmocap.hybrid.bridged import BridgeCounts, _gap_fill
+    rng = np.random.default_rng(lost)
+    m, post = 30, 20
+    node = _ends(lambda i: np.array([0.3 * np.sin(0.9 * i), 0.2, -0.1 * np.cos(0.5 * i)]), m - 1)
+    offs = np.concatenate([[0], np.cumsum(spans)])
+    hist = np.full((m, len(spans), 3), np.nan)
+    for i in range(m):
+        for j in range(len(spans)):
+            if i - 1 - offs[j + 1] >= 0:
+                hist[i, j] = qt.as_rotvec(qt.multiply(qt.conjugate(node[i - 1 - offs[j + 1]]), node[i - 1 - offs[j]]))
+    hist += rng.uniform(-noise, noise, size=hist.shape)
+    if corrupt is not None:
+        hist[corrupt, 0] += 0.4
+    rec = np.ones(m, bool)
+    rec[post - lost:post] = False
+    pk = NodePackets(rec, np.where(rec[:, None], node, np.nan), hist, np.full(hist.shape[:2], max(2 * noise, 1e-9)),
+                     np.array(spans))
+    gyr = np.zeros((m * P, 3))  # the fill reads the rates at the gap's ends only
+    pre = post - lost - 1
+
+    def fill(f):
+        c = BridgeCounts()
+        q = _gap_fill(pk, gyr, DT, P, pre, post, node[pre], node[post - 1], c, np.zeros(3), f)
+        return q[P - 1::P], c  # the estimate at each lost packet's end (q_pre = node: same frame)
+    return fill, node[pre + 1:post]
+
+
+def test_later_packets_measure_the_ends_the_first_skips():
+    # spans 1, 2, 2: a burst of 4 leaves the end two packets into the gap to the Hermite, the next packet gives it.
+    fill, true = _gap_case((1, 2, 2), 4)
+    one, c1 = fill(1)
+    two, c2 = fill(2)
+    assert c1.ends_recovered == 3 and c2.ends_recovered == 4 and c2.history_inconsistent == 0
+    assert np.degrees(qt.angle_between(two, true)).max() < 1e-6
+    assert np.degrees(qt.angle_between(one, true)).max() > 0.5
+
+
+def test_more_packets_shrink_the_rounding_error():
+    errs = {f: [] for f in (1, 3)}
+    for lost in (3, 4, 5, 6):
+        fill, true = _gap_case((1, 1, 2, 2, 4), lost, noise=0.03)
+        for f in errs:
+            errs[f].append(np.degrees(qt.angle_between(fill(f)[0], true)))
+    rms = {f: np.sqrt(np.mean(np.concatenate(e) ** 2)) for f, e in errs.items()}
+    assert rms[3] < 0.8 * rms[1]
+
+
+def test_a_corrupt_history_after_the_gap_is_counted_and_left_out():
+    # packet 22 re-measures ends that packets 20 and 21 give too
+    fill, true = _gap_case((1, 1, 2, 2, 4), 4, corrupt=22)
+    got, c = fill(3)
+    assert c.history_inconsistent == 1
+    assert np.degrees(qt.angle_between(got, true)).max() < 1e-6
+    # a corrupt first packet: its chain does not close, the next two still give every end
+    fill, true = _gap_case((1, 1, 2, 2, 4), 4, corrupt=20)
+    got, c = fill(3)
+    assert c.history_inconsistent == 1
+    assert np.degrees(qt.angle_between(got, true)).max() < 1e-6

@@ -159,7 +159,66 @@ def test_history_known_answer():
     assert w & 0xF == 12 and (w >> 4) & 0xF == 7 and w >> 8 == 0
 
 
+@pytest.mark.parametrize("spans", [(1, 1, 2, 2, 4), (1, 1, 1, 1, 1), (1, 2, 4, 8, 16)])
+def test_predicted_history_round_trip_within_half_a_step(spans):
+    # Closed-loop prediction: each decoded entry is off by its own residual's rounding only.
+    rng = np.random.default_rng(len(spans) + spans[-1])
+    rate = rng.normal(scale=0.3, size=3)
+    for wobble in (0.0, 0.02, 0.3):
+        h = np.array([rate * s for s in spans]) + rng.normal(scale=wobble, size=(5, 3))
+        h[-1] = np.nan
+        w = encode_history(h, 5, 2, spans, predict=True)
+        assert w >> 63 == 1
+        back, known, steps = decode_history(w, 5, 2, spans)
+        assert known.tolist() == [True] * 4 + [False]
+        assert np.all(np.abs(back[:4] - h[:4]) <= steps[:4, None] / 2 + 1e-12)
+
+
+def test_prediction_makes_steady_rotation_finer():
+    # A constant rate: after entry 0 every prediction is exact up to entry 0's rounding.
+    spans = (1, 1, 2, 2, 4)
+    h = np.array([[0.31, -0.12, 0.05]]) * np.array(spans)[:, None]
+    plain = decode_history(encode_history(h, 5, 2, spans, predict=False), 5, 2, spans)
+    pred = decode_history(encode_history(h, 5, 2, spans, predict=True), 5, 2, spans)
+    assert np.all(pred[2][1:] < plain[2][1:])
+    assert np.abs(np.cumsum(pred[0] - h, axis=0)).max() < np.abs(np.cumsum(plain[0] - h, axis=0)).max()
+
+
+def test_predicted_word_is_the_plain_word_plus_the_scaled_previous_entry():
+    # The documented formula, checked against the same bits read without prediction (bit 63 cleared).
+    rng = np.random.default_rng(2)
+    spans = (1, 1, 2, 2, 4)
+    for _ in range(10):
+        h = rng.normal(scale=0.2, size=(5, 3)) * np.array(spans)[:, None]
+        w = encode_history(h, 5, 2, spans, predict=True)
+        raw = decode_history(w & ~(1 << 63), 5, 2, spans)[0]
+        got = decode_history(w, 5, 2, spans)[0]
+        want = raw.copy()
+        for j in range(1, 5):
+            want[j] = raw[j] + spans[j] / spans[j - 1] * want[j - 1]
+        assert np.allclose(got, want, atol=1e-15)
+
+
+def test_automatic_mode_keeps_the_closer_chain():
+    rng = np.random.default_rng(11)
+    spans = (1, 1, 2, 2, 4)
+    # The node's criterion: squared error of the chain ends Σ_{i≤j} h_i it rebuilds.
+    err = lambda w: np.cumsum(decode_history(w, 5, 2, spans)[0] - h, axis=0) ** 2
+    for _ in range(40):
+        h = rng.normal(scale=rng.uniform(0.01, 1.0), size=(5, 3)) * (rng.uniform() < 0.5 or np.array(spans)[:, None])
+        auto = encode_history(h, 5, 2, spans, predict=None)
+        both = [encode_history(h, 5, 2, spans, predict=m) for m in (False, True)]
+        assert auto in both
+        assert np.sum(err(auto)) <= min(np.sum(err(w)) for w in both) + 1e-15
+    # A plain word decodes the same with or without spans (bit 63 clear): the old words keep their meaning.
+    plain = encode_history(h, 5, 2, spans, predict=False)
+    assert np.array_equal(decode_history(plain, 5, 2)[0], decode_history(plain, 5, 2, spans)[0])
+
+
 def test_history_layout_errors_are_named():
+    with pytest.raises(ValueError, match="prediction"):
+        encode_history(np.zeros((5, 3)), 5, 0, predict=True)  # 4 + 5·(3·4) = 64 bits: bit 63 is a mantissa's
+
     with pytest.raises(ValueError, match="exp_bits"):
         mantissa_bits(4, 4)
     with pytest.raises(ValueError, match="leaves"):
@@ -174,7 +233,7 @@ def test_node_packets_with_spans():
     q = qt.from_rotvec(rv)
     pks = node_packets(1, np.zeros((120, 9), dtype=np.int16), q, 6, 3, spans=(1, 2, 4))
     ends = np.array([q14_to_quat(x.q_end) for x in pks])
-    h, known, steps = decode_history(pks[19].history, 3)
+    h, known, steps = decode_history(pks[19].history, 3, spans=(1, 2, 4))
     # entries: packet 18; packets 16-17; packets 12-15
     for (a, b), got, st in zip(((17, 18), (15, 17), (11, 15)), h, steps):
         true = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[b]))

@@ -75,7 +75,7 @@ def decode_v2_samples(gyr_native, native_rate: float, rate: float, acc, mag, sam
     hist = np.empty((m, history, 3))
     step = np.empty((m, history))
     for i, d in enumerate(decoded):
-        hist[i], _, step[i] = decode_history(d.history, history, exp_bits)
+        hist[i], _, step[i] = decode_history(d.history, history, exp_bits, spans)
     pk = NodePackets(np.ones(m, dtype=bool), np.array([d.quaternion for d in decoded]), hist, step, np.array(spans))
     return V2Samples(si, pk, ns.saturated, ns.native_saturated, int(sum(len(b) for b in data)))
 

@@ -23,7 +23,8 @@ import numpy as np
 
 from .. import quaternion as qt
 
-__all__ = ["bridge_orientation", "packet_increment", "EndRecovery", "recover_ends", "fill_gap", "closure_tolerance"]
+__all__ = ["bridge_orientation", "packet_increment", "EndRecovery", "recover_ends", "fill_gap", "closure_tolerance",
+           "solve_ends"]
 
 
 def bridge_orientation(q_before, node_before, node_after, bias=None, duration: float = 0.0) -> np.ndarray:
@@ -180,4 +181,55 @@ def fill_gap(ends, rate_before, rate_after, samples_per_packet: int, dt: float) 
         n = (b - a) * p
         frac = np.arange(1, n + 1) / n
         out[a * p:b * p] = _hermite_segment(ends[a], ends[b], rates[int(a)], rates[int(b)], n * dt, frac)
+    return out
+
+
+def _link_residuals(ends, links):
+    """Residuals ``log(E_a⁻¹E_b) − h`` (rad) and their Jacobian blocks for links ``(a, b, h, step)``."""
+    a = np.array([l[0] for l in links])
+    b = np.array([l[1] for l in links])
+    h = np.array([l[2] for l in links])
+    rel = qt.multiply(qt.conjugate(ends[a]), ends[b])
+    r = qt.as_rotvec(rel)
+    jb = np.array([_inv_right_jacobian(x) for x in r])
+    ja = -np.einsum("nij,nkj->nik", jb, qt.to_matrix(rel))  # −J_r⁻¹(r)·Rᵀ
+    return r - h, ja, jb
+
+
+def solve_ends(ends, fixed, links, iterations: int = 3) -> np.ndarray:
+    """Orientations at packet ends ``(E, 4)`` that best agree with relative measurements.
+
+    ``ends`` ``(E, 4)`` scalar first: the exact values where ``fixed``
+    ``(E,)`` is True, first guesses elsewhere (finite for every end a link
+    touches; rows no link touches are returned as given). ``links``:
+    ``(a, b, h, step)`` — ``h`` (3,) rad measures ``log(E_a⁻¹ ⊗ E_b)``,
+    rounded with quantisation ``step`` (rad, its weight ``1/step``).
+    Gauss–Newton in the tangent spaces of the free ends (``E ← E ⊗ exp(δ)``),
+    weighted least squares; with exact measurements the exact ends come back.
+    """
+    out = np.array(ends, dtype=np.float64)
+    fx = np.asarray(fixed, dtype=bool)
+    free = sorted({int(i) for l in links for i in l[:2]} - set(np.flatnonzero(fx).tolist()))
+    if free and not np.all(np.isfinite(out[free])):
+        raise ValueError("solve_ends needs a finite first guess for every free end a link touches")
+    return out if not free else _gauss_newton(out, links, free, iterations)
+
+
+def _gauss_newton(out, links, free, iterations):
+    col = {i: k for k, i in enumerate(free)}
+    w = np.array([1.0 / max(float(l[3]), 1e-9) for l in links])
+    for _ in range(iterations):
+        e, ja, jb = _link_residuals(out, links)
+        jac = np.zeros((len(links) * 3, len(free) * 3))
+        for n, (a, b, _, _) in enumerate(links):
+            if a in col:
+                jac[3 * n:3 * n + 3, 3 * col[a]:3 * col[a] + 3] = ja[n] * w[n]
+            if b in col:
+                jac[3 * n:3 * n + 3, 3 * col[b]:3 * col[b] + 3] = jb[n] * w[n]
+        rhs = -(e * w[:, None]).ravel()
+        delta = np.linalg.lstsq(jac, rhs, rcond=None)[0].reshape(-1, 3)
+        for i, k in col.items():
+            out[i] = qt.normalize(qt.multiply(out[i], qt.from_rotvec(delta[k])))
+        if np.max(np.abs(delta)) < 1e-9:
+            break
     return out

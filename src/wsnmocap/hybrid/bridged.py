@@ -20,11 +20,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bridge import bridge_orientation, closure_tolerance, fill_gap, packet_increment, recover_ends
+from .bridge import bridge_orientation, closure_tolerance, fill_gap, packet_increment, recover_ends, solve_ends
 from .estimator import LossTolerantEstimator, RecoveryResult
 from .. import quaternion as qt
 
-__all__ = ["NodePackets", "BridgeCounts", "run_bridged"]
+__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS"]
+
+#: Received packets whose histories a gap's fill combines (the first after the gap and the next two):
+#: each re-measures the lost packet ends over shifted spans. Measured on BROAD (benchmarks/v2_fill.py,
+#: docs/evaluation.md "Wire format v2"); the cost is latency: the late correction comes two packets later.
+FILL_PACKETS = 3
 
 
 @dataclass(frozen=True)
@@ -93,7 +98,7 @@ def _check_history(pk: NodePackets, counts: BridgeCounts) -> None:
 
 def run_bridged(est: LossTolerantEstimator, gyr, acc, mag, dt: float, packets: NodePackets,
                 samples_per_packet: int, *, fill: bool = False,
-                correct_bias: bool = False) -> tuple[RecoveryResult, BridgeCounts]:
+                correct_bias: bool = False, fill_packets: int | None = None) -> tuple[RecoveryResult, BridgeCounts]:
     """Run ``est`` over whole packets with gaps bridged (and, with ``fill``, filled) from the node's values.
 
     ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT, ``(M·P, 3)`` sensor frame, rows of
@@ -101,7 +106,11 @@ def run_bridged(est: LossTolerantEstimator, gyr, acc, mag, dt: float, packets: N
     ``M`` packet slots. ``correct_bias`` takes the filter's own gyro-bias
     estimate (``est.filter.state.bias``, rad/s; Mahony's integral term, VQF's
     estimate) out of the node's increment and the fill (off by default: the
-    documented evaluations ran without it). Returns the result (quaternions scalar first,
+    documented evaluations ran without it). ``fill_packets`` (default
+    :data:`FILL_PACKETS`): the fill of a gap uses the histories of up to that
+    many received packets from the first one after it (1: that packet alone,
+    the fill is ready as it arrives; each more delays it by one packet and
+    measures the lost ends again). Returns the result (quaternions scalar first,
     sensor→filter frame) and the gap counts.
     """
     p = int(samples_per_packet)
@@ -128,7 +137,8 @@ def run_bridged(est: LossTolerantEstimator, gyr, acc, mag, dt: float, packets: N
             est.filter.q = bridge_orientation(last_q, packets.q_end[last_pk], node_last, bias, duration)
             counts.bridged += 1
             if fill:
-                fills.append((last_pk, _gap_fill(packets, gyr, dt, p, last_pk, k, last_q, node_last, counts, bias)))
+                fills.append((last_pk, _gap_fill(packets, gyr, dt, p, last_pk, k, last_q, node_last, counts, bias,
+                                                 FILL_PACKETS if fill_packets is None else fill_packets)))
         res = est.run(gyr[sl], acc[sl], mag[sl], dt=dt, received=rec[sl])
         parts.append(res)
         if rec_pk[k] and np.all(np.isfinite(res.q[-1])):
@@ -151,7 +161,13 @@ def _bias(est) -> np.ndarray:
 
 
 def _gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_last, counts: BridgeCounts,
-              bias) -> np.ndarray:
+              bias, fill_packets: int = 1) -> np.ndarray:
+    """The estimate at every lost sample of the gap between packets ``pre_pk`` and ``post_pk`` (scalar first).
+
+    ``fill_packets`` > 1: the histories of up to that many received packets
+    from ``post_pk`` on (consecutive, as far as ``packets`` reaches) are
+    combined by least squares (:func:`_refine_ends`).
+    """
     lost = post_pk - pre_pk - 1
     hist = packets.history[post_pk]
     known = np.all(np.isfinite(hist), axis=1)
@@ -163,16 +179,104 @@ def _gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_las
             older[c] = packets.q_end[i]
     er = recover_ends(packets.q_end[pre_pk], node_last, hist, known, packets.step[post_pk], lost,
                       packets.spans, older)
+    first_ok = not er.inconsistent
     if er.inconsistent:
         counts.history_inconsistent += 1
         er = recover_ends(packets.q_end[pre_pk], node_last, hist, np.zeros_like(known), 1.0, lost)
     counts.history_closed += int(er.closed)
     counts.beyond_history += int(lost > offs[-1] + 1)
-    counts.ends_recovered += er.recovered
-    counts.ends_lost += lost - er.recovered
-    node = fill_gap(er.ends, gyr[(pre_pk + 1) * p - 1], gyr[post_pk * p], p, dt)
+    ends = er.ends
+    if fill_packets > 1:
+        ends = _refine_ends(packets, pre_pk, post_pk, ends, int(fill_packets), first_ok, counts)
+    got = int(np.count_nonzero(np.all(np.isfinite(ends[1:-1]), axis=1))) + 1
+    counts.ends_recovered += got
+    counts.ends_lost += lost - got
+    node = fill_gap(ends, gyr[(pre_pk + 1) * p - 1], gyr[post_pk * p], p, dt)
     base = qt.multiply(q_pre, qt.conjugate(qt.normalize(packets.q_end[pre_pk])))
     q = qt.multiply(np.broadcast_to(base, node.shape), node)
     if np.any(bias):
         q = qt.multiply(q, qt.from_rotvec(-bias[None, :] * (dt * np.arange(1, node.shape[0] + 1))[:, None]))
     return qt.normalize(q)
+
+
+def _following(received, post_pk: int, count: int) -> list[int]:
+    """``post_pk`` and the received packets right after it, ``count`` at most."""
+    out = [int(post_pk)]
+    while len(out) < count and out[-1] + 1 < received.size and received[out[-1] + 1]:
+        out.append(out[-1] + 1)
+    return out
+
+
+def _links(packets: NodePackets, i: int, lo: int, usable) -> list:
+    """Packet ``i``'s history entries as links ``(a, b, h, step)`` between end indices (packet − ``lo``)."""
+    offs = packets.span_offsets()
+    out = []
+    for j in range(offs.size - 1):
+        a, b = i - 1 - int(offs[j + 1]) - lo, i - 1 - int(offs[j]) - lo
+        if a < 0 or not np.all(np.isfinite(packets.history[i, j])):
+            break
+        if usable[a] and usable[b]:
+            out.append((a, b, packets.history[i, j], float(packets.step[i, j])))
+    return out
+
+
+def _refine_ends(packets: NodePackets, pre_pk: int, post_pk: int, ends, fill_packets: int, first_ok: bool,
+                 counts: BridgeCounts) -> np.ndarray:
+    """The gap's packet ends (rows 0..L) by least squares over the histories of the packets after it.
+
+    Packet ends that were received are exact and fixed; the lost ones are free.
+    Each later packet's history re-measures the gap's ends over shifted spans
+    (so ends the first packet's spans skip get measured, and others twice).
+    A packet whose entries disagree with the solution beyond their rounding
+    bound is counted as ``history_inconsistent`` and left out.
+    """
+    rec = np.asarray(packets.received, dtype=bool)
+    posts = _following(rec, post_pk, fill_packets)
+    if len(posts) == 1:
+        return ends
+    lost = post_pk - pre_pk - 1
+    lo = max(0, min(pre_pk, posts[-1] - 1 - int(packets.span_offsets()[-1])))
+    est = np.full((posts[-1] - lo + 1, 4), np.nan)
+    fixed = np.zeros(est.shape[0], dtype=bool)
+    for i in range(lo, posts[-1] + 1):
+        if rec[i]:
+            est[i - lo], fixed[i - lo] = qt.normalize(packets.q_end[i]), True
+    est[pre_pk - lo:post_pk - lo] = ends
+    fixed[post_pk - 1 - lo] = True  # exact: the post-gap value and its own gyro
+    usable = fixed.copy()
+    usable[pre_pk - lo:post_pk - lo] = True  # the gap's own ends (free) and the fixed ones
+    by_packet = {i: _links(packets, i, lo, usable) for i in posts if i != post_pk or first_ok}
+    while True:
+        sol = _solve_free(est, fixed, [l for ls in by_packet.values() for l in ls])
+        excess = {i: _excess(sol, ls) for i, ls in by_packet.items() if ls}
+        worst = max(excess, key=excess.get, default=None)
+        if worst is None or excess[worst] <= 1.0:
+            return sol[pre_pk - lo:post_pk - lo]
+        # One corrupt history pulls the others' residuals too: drop the worst and solve again.
+        counts.history_inconsistent += 1
+        by_packet.pop(worst)
+
+
+def _solve_free(est, fixed, links) -> np.ndarray:
+    """:func:`solve_ends` with the free rows touched by links started from their neighbours (slerp)."""
+    guess = np.where(fixed[:, None], est, np.nan)
+    touched = sorted({x for l in links for x in l[:2]} - set(np.flatnonzero(fixed)))
+    have = np.flatnonzero(np.all(np.isfinite(est), axis=1))
+    for c in touched:
+        if np.all(np.isfinite(est[c])):
+            guess[c] = est[c]
+            continue
+        a, b = have[have < c].max(), have[have > c].min()
+        guess[c] = qt.slerp(est[a], est[b], (c - a) / (b - a))
+    out = solve_ends(guess, fixed, links)
+    keep = fixed | np.isin(np.arange(est.shape[0]), touched)
+    out[~keep] = est[~keep]
+    return out
+
+
+def _excess(sol, links) -> float:
+    """Largest link residual over what the packet's rounding allows (> 1: a corrupt or reset history)."""
+    a = [l[0] for l in links]
+    b = [l[1] for l in links]
+    r = qt.as_rotvec(qt.multiply(qt.conjugate(sol[a]), sol[b])) - np.array([l[2] for l in links])
+    return float(np.max(np.linalg.norm(r, axis=1)) / closure_tolerance([l[3] for l in links]))

@@ -89,6 +89,9 @@ def run_vqf_recovery(f: VQFFilter, flags: int, s: RecoverySettings, single_frame
         _received(f, flags, s, carry, (g, a, m, a0, m0), start, end, out, None if q_single is None else q_single[i])
         pos = end
     _gap(f, s, carry, d, pos, n, out, timed)
+    # Inside the call the carry holds views (rows are never rewritten); own copies outlive it.
+    carry.gyr, carry.acc, carry.mag = carry.gyr.copy(), carry.acc.copy(), carry.mag.copy()
+    carry.last_q, carry.gap_q = carry.last_q.copy(), carry.gap_q.copy()
     return out.q, out.in_gap, out.lam, out.mu
 
 
@@ -101,7 +104,7 @@ def _gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i1: int
         out.q[i0:i1] = np.nan
         return
     if carry.lam == 0:
-        carry.gap_q = carry.last_q.copy() if carry.have else f._q_enu()
+        carry.gap_q = carry.last_q if carry.have else f._q_enu()
     carry.lam += i1 - i0
     if not timed:
         out.q[i0:i1] = carry.gap_q
@@ -151,8 +154,8 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     if blended:
         out.mu[start] = mu
     k = end - 1
-    carry.gyr, carry.acc, carry.mag = g[k].copy(), a[k].copy(), m[k].copy()
-    carry.last_q = out.q[k].copy()
+    carry.gyr, carry.acc, carry.mag = g[k], a[k], m[k]
+    carry.last_q = out.q[k]
     carry.have = True
     carry.lam = 0
     carry.gap_t = 0.0

@@ -18,7 +18,12 @@ History
     of exponent offset ``d_j`` and three two's complement mantissas of
     ``m = ⌊(60 − K·exp_bits) / 3K⌋`` bits (x, y, z); the value is
     ``mantissa · 2**(e0 + d_j − 14)`` rad. The mantissa ``−2**(m−1)`` means
-    "unknown" (not that many packets since power-on). The packet's own
+    "unknown" (not that many packets since power-on). Bit 63 (free in the
+    default layout, which uses 59 bits) set: entry ``j > 0`` is that value
+    plus the decoded entry ``j − 1`` times ``spans[j] / spans[j − 1]`` (the
+    same rate over its own span), so smooth motion leaves small differences
+    and finer steps; the node encodes both ways and keeps the one whose
+    chain ends ``Σ_{i≤j} h_i`` read back closer. The packet's own
     rotation is not in the history: the receiver gets it from the packet's
     gyro samples, which the node makes the mean rate of its integrated
     increment (``log(ΔQ) / T``). Default layout :data:`DEFAULT_SPANS`,
@@ -106,47 +111,101 @@ def _needed_exponent(x: float, top: int) -> int:
     return e
 
 
-def encode_history(increments, k: int, exp_bits: int = 0) -> int:
-    """``(k, 3)`` rotation vectors (rad; NaN rows unknown) → the 64-bit history word.
+#: Bit 63 of the word: 0 — every entry is its own value; 1 — entry ``j > 0`` is the difference from
+#: the decoded entry ``j − 1`` scaled by ``spans[j] / spans[j − 1]`` (smooth motion: smaller numbers,
+#: finer steps). Only when the layout leaves bit 63 free (:func:`predict_bit_free`).
+PREDICT_BIT = 63
 
-    Bits 0–3: the base exponent ``e0``; then per entry ``exp_bits`` bits of
-    exponent offset ``o_j`` (none when 0: one shared exponent) and three
-    ``m``-bit mantissas (:func:`mantissa_bits`). Entry ``j`` is
-    ``mantissa · 2**(e0 + o_j − 14)`` rad. Each exponent is the smallest that
-    represents the entry's (or, shared, every) known component, rounded to
-    nearest; larger values are clipped (over 8 rad per entry: no human motion).
-    """
+
+def predict_bit_free(k: int, exp_bits: int = 0) -> bool:
+    """True when the layout's exponents and mantissas leave bit 63 unused (the default layout uses 59 bits)."""
+    return EXPONENT_BITS + int(k) * (int(exp_bits) + 3 * mantissa_bits(k, exp_bits)) <= PREDICT_BIT
+
+
+def _prediction(prev: np.ndarray, spans, j: int) -> np.ndarray:
+    """What entry ``j`` is predicted to be from the decoded entry ``j − 1`` (same rate, its own span)."""
+    sp = check_spans(spans, len(spans)) if spans is not None else None
+    scale = 1.0 if sp is None else float(sp[j]) / float(sp[j - 1])
+    return prev * scale
+
+
+def _encode_entries(h: np.ndarray, k: int, exp_bits: int, spans, predict: bool) -> tuple[int, np.ndarray]:
+    """The word and what a decoder reads back from it (``(k, 3)``, NaN unknown)."""
     m = mantissa_bits(k, exp_bits)
-    h = np.asarray(increments, dtype=np.float64)
-    if h.shape != (k, 3):
-        raise ValueError(f"increments must have shape ({k}, 3), got {h.shape}")
     known = np.all(np.isfinite(h), axis=1)
     top = (1 << (m - 1)) - 1
-    need = np.array([_needed_exponent(float(np.max(np.abs(r))) if ok else 0.0, top) for r, ok in zip(h, known)])
+    # Exponents from open-loop residuals (the decoded values are not known before the exponents are).
+    res = h.copy()
+    if predict:
+        res[1:] = h[1:] - np.array([_prediction(h[j - 1], spans, j) for j in range(1, k)]).reshape(-1, 3)
+    need = np.array([_needed_exponent(float(np.max(np.abs(r))) if ok and np.all(np.isfinite(r)) else 0.0, top)
+                     for r, ok in zip(res, known)])
     span = (1 << exp_bits) - 1
     base = int(max(need[known])) if known.any() else 0
     if exp_bits:
         base = max(int(min(need[known])) if known.any() else 0, base - span)
     offs = np.clip(need - base, 0, span)
-    word = base
+    word = base | ((1 << PREDICT_BIT) if predict else 0)
     pos = EXPONENT_BITS
+    back = np.full((k, 3), np.nan)
     for j in range(k):
+        pred = _prediction(back[j - 1], spans, j) if predict and j > 0 and known[j - 1] else 0.0
+        if predict and known[j] and exp_bits:
+            # Closed loop: the exponent of what is really left after the decoded prediction.
+            offs[j] = min(max(_needed_exponent(float(np.max(np.abs(h[j] - pred))), top) - base, 0), span)
         word |= int(offs[j]) << pos
         pos += exp_bits
         step = history_step(base + int(offs[j]))
-        mant = np.clip(np.rint(h[j] / step), -top, top).astype(np.int64) if known[j] else [-(1 << (m - 1))] * 3
+        if known[j]:
+            mant = np.clip(np.rint((h[j] - pred) / step), -top, top).astype(np.int64)
+            back[j] = pred + mant * step
+        else:
+            mant = [-(1 << (m - 1))] * 3
         for v in mant:
             word |= (int(v) & ((1 << m) - 1)) << pos
             pos += m
-    return word
+    return word, back
 
 
-def decode_history(word: int, k: int, exp_bits: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def encode_history(increments, k: int, exp_bits: int = 0, spans=None, predict: bool | None = False) -> int:
+    """``(k, 3)`` rotation vectors (rad; NaN rows unknown) → the 64-bit history word.
+
+    Bits 0–3: the base exponent ``e0``; then per entry ``exp_bits`` bits of
+    exponent offset ``o_j`` (none when 0: one shared exponent) and three
+    ``m``-bit mantissas (:func:`mantissa_bits`). Entry ``j`` is
+    ``mantissa · 2**(e0 + o_j − 14)`` rad, plus, when bit 63 is set
+    (:data:`PREDICT_BIT`), the decoded entry ``j − 1`` times
+    ``spans[j] / spans[j − 1]``. Each exponent is the smallest that
+    represents the entry's (or, shared, every) known component, rounded to
+    nearest; larger values are clipped (over 8 rad per entry: no human motion).
+    ``predict``: False — plain entries; True — predicted; None — whichever
+    reads back closer to the chain ends ``Σ_{i≤j} h_i`` (what the node would
+    do: encode both, keep the better; needs a free bit 63).
+    """
+    h = np.asarray(increments, dtype=np.float64)
+    if h.shape != (k, 3):
+        raise ValueError(f"increments must have shape ({k}, 3), got {h.shape}")
+    if predict is not False and not predict_bit_free(k, exp_bits):
+        raise ValueError(f"a history of K = {k} with {exp_bits} exponent bits per entry leaves no bit for prediction")
+    if predict is not None:
+        return _encode_entries(h, k, exp_bits, spans, bool(predict))[0]
+    known = np.all(np.isfinite(h), axis=1)
+    best = None
+    for mode in (False, True):
+        word, back = _encode_entries(h, k, exp_bits, spans, mode)
+        err = float(np.sum((np.cumsum(back[known] - h[known], axis=0)) ** 2)) if known.any() else 0.0
+        if best is None or err < best[0]:
+            best = (err, word)
+    return best[1]
+
+
+def decode_history(word: int, k: int, exp_bits: int = 0, spans=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The 64-bit history word → ``(k, 3)`` increments (rad; NaN unknown), ``(k,)`` known mask, ``(k,)`` steps (rad)."""
     m = mantissa_bits(k, exp_bits)
     if isinstance(word, bool) or not isinstance(word, (int, np.integer)) or not 0 <= int(word) < (1 << HISTORY_BITS):
         raise ValueError(f"history word must be a 64-bit unsigned integer, got {word!r}")
     w = int(word)
+    predict = bool((w >> PREDICT_BIT) & 1) and predict_bit_free(k, exp_bits)
     base = w & ((1 << EXPONENT_BITS) - 1)
     pos = EXPONENT_BITS
     out = np.empty((k, 3))
@@ -162,5 +221,7 @@ def decode_history(word: int, k: int, exp_bits: int = 0) -> tuple[np.ndarray, np
             v = u - (1 << m) if u >= (1 << (m - 1)) else u
             known[j] &= v != -(1 << (m - 1))
             out[j, a] = v * steps[j]
+        if known[j] and predict and j > 0 and known[j - 1]:
+            out[j] += _prediction(out[j - 1], spans, j)
     out[~known] = np.nan
     return out, known, steps

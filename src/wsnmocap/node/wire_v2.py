@@ -224,7 +224,7 @@ def decode_v2(data) -> PacketV2:
 
 
 def node_packets(node_id: int, counts, q, samples_per_packet: int, k: int, *, spans=None, exp_bits: int = 0,
-                 seq0: int = 0, counter0: int = 0) -> list[PacketV2]:
+                 seq0: int = 0, counter0: int = 0, predict: bool | None = None) -> list[PacketV2]:
     """A v2 node's packets: ``counts`` ``(N, 9)`` and its cumulative ``q`` ``(N, 4)`` cut into ``P``-sample packets.
 
     Each packet carries ``q`` at its last sample (Q14) and a history of ``k``
@@ -252,5 +252,5 @@ def node_packets(node_id: int, counts, q, samples_per_packet: int, k: int, *, sp
             if a >= 0:
                 hist[j] = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[b]))
         out.append(PacketV2(node_id, (seq0 + i) % 0x10000, (counter0 + i * p) % COUNTER_V2_MODULUS,
-                            c[i * p:(i + 1) * p], ends14[i], encode_history(hist, k, exp_bits)))
+                            c[i * p:(i + 1) * p], ends14[i], encode_history(hist, k, exp_bits, sp, predict)))
     return out

@@ -1,0 +1,201 @@
+"""Where ``bridge+fill``'s excess error comes from, and what other fills of the same gaps give.
+
+    nice -n 10 .venv/bin/python benchmarks/v2_fill.py [--trials all] [--seeds 5] [--filter madgwick|vqf]
+
+One process, the real v2 path (``evaluation.packet_v2``), BROAD at 50 Hz,
+6-sample packets, ``ge:p=0.028,r=0.25``. For each trial and seed the filter
+runs once with ``bridge`` (the fill never changes the filter's run: it only
+overwrites the outputs of lost samples afterwards); each fill variant then
+rewrites the in-gap outputs of that one run. Reported per BROAD group (mean of
+per-trial RMSE, each the mean over seeds, movement mask, as ``eval``): total
+RMSE over the same filter's lossless total, and the in-gap RMSE. Variants:
+
+* ``ends-only`` — Hermite between the gap's two exact ends, no history;
+* ``fillF`` — ``bridge+fill`` as built, combining the histories of ``F``
+  received packets from the first after the gap (``fill_packets``);
+* ``exactF`` — the same with every history entry exact (unrounded): what the
+  spans' coverage alone gives;
+* ``exact-ends`` — Hermite through the node's *exact* orientation at every
+  lost packet's end (a perfect history at packet resolution);
+* ``true-node`` — the node's own orientation at every lost sample: no
+  interpolation error at all, only the pre-gap estimate's error carried
+  (what any history could at best give; the rest is lost within-packet motion);
+* ``lossless`` — the lossless run's output at the lost samples (for scale).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+from wsnmocap import metrics
+from wsnmocap import quaternion as qt
+from wsnmocap.evaluation.methods import parse_method
+from wsnmocap.evaluation.packet_v2 import v2_trial
+from wsnmocap.evaluation.runner import loss_seed
+from wsnmocap.evaluation.trials import load, resolve_trials
+from wsnmocap.hybrid import run_bridged
+from wsnmocap.hybrid.bridge import fill_gap, packet_increment
+from wsnmocap.hybrid.bridged import BridgeCounts, _gap_fill
+from wsnmocap.loss import inject
+from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, node_stream
+from wsnmocap.node.ranges import EVAL_FULL_SCALE
+
+PROFILE = "ge:p=0.028,r=0.25"
+P = 6
+
+
+@dataclasses.dataclass
+class Gap:
+    pre: int        # last received packet before the gap
+    post: int       # first received packet after it
+    q_pre: np.ndarray  # estimate at the last received sample
+
+
+def _gaps(rec_pk, q):
+    out, last = [], None
+    for i in np.flatnonzero(rec_pk):
+        if last is not None and i > last + 1 and np.all(np.isfinite(q[(last + 1) * P - 1])):
+            out.append(Gap(int(last), int(i), q[(last + 1) * P - 1].copy()))
+        last = i
+    return out
+
+
+def _node_last(ctx, g):
+    pk, gyr, dt = ctx["packets"], ctx["gyr"], ctx["dt"]
+    return qt.multiply(pk.q_end[g.post], qt.conjugate(packet_increment(gyr[g.post * P:(g.post + 1) * P], dt)))
+
+
+def fill_library(ctx, g, fill_packets=1, packets=None):
+    """What ``bridge+fill`` writes (:func:`wsnmocap.hybrid.bridged._gap_fill`), estimate level."""
+    pk = ctx["packets"] if packets is None else packets
+    return _gap_fill(pk, ctx["gyr"], ctx["dt"], P, g.pre, g.post, g.q_pre, _node_last(ctx, g), BridgeCounts(),
+                     np.zeros(3), fill_packets)
+
+
+def _exact_packets(ctx):
+    """The same packets with every history entry exact (no rounding): what coverage alone gives."""
+    if "exact_pk" not in ctx:
+        pk, nq = ctx["packets"], ctx["node_q"]
+        offs = pk.span_offsets()
+        ends = nq[P - 1::P][:pk.received.size]
+        h = np.full(pk.history.shape, np.nan)
+        for j in range(offs.size - 1):
+            i = np.arange(1 + offs[j + 1], pk.received.size)
+            h[i, j] = qt.as_rotvec(qt.multiply(qt.conjugate(ends[i - 1 - offs[j + 1]]), ends[i - 1 - offs[j]]))
+        ctx["exact_pk"] = dataclasses.replace(pk, history=h, step=np.full(pk.step.shape, 1e-9),
+                                              q_end=np.where(pk.received[:, None], ends, np.nan))
+    return ctx["exact_pk"]
+
+
+def _node_fill(fn):
+    """A node-level fill ``(ctx, gap) -> (L·P, 4)`` turned into estimates (pre-gap estimate × node increment)."""
+    def apply(ctx, g):
+        node = fn(ctx, g)
+        base = qt.multiply(g.q_pre, qt.conjugate(qt.normalize(ctx["packets"].q_end[g.pre])))
+        return qt.normalize(qt.multiply(np.broadcast_to(base, node.shape), node))
+    return apply
+
+
+def fill_exact_ends(ctx, g):
+    nq, gyr, dt = ctx["node_q"], ctx["gyr"], ctx["dt"]
+    return fill_gap(nq[np.arange(g.pre, g.post) * P + P - 1], gyr[(g.pre + 1) * P - 1], gyr[g.post * P], P, dt)
+
+
+def fill_ends_only(ctx, g):
+    ends = np.full((g.post - g.pre, 4), np.nan)
+    ends[0], ends[-1] = qt.normalize(ctx["packets"].q_end[g.pre]), _node_last(ctx, g)
+    return fill_gap(ends, ctx["gyr"][(g.pre + 1) * P - 1], ctx["gyr"][g.post * P], P, ctx["dt"])
+
+
+VARIANTS = {
+    "ends-only": _node_fill(fill_ends_only),
+    "fill1": lambda c, g: fill_library(c, g, 1),
+    "fill2": lambda c, g: fill_library(c, g, 2),
+    "fill3": lambda c, g: fill_library(c, g, 3),
+    "exact1": lambda c, g: fill_library(c, g, 1, _exact_packets(c)),
+    "exact3": lambda c, g: fill_library(c, g, 3, _exact_packets(c)),
+    "exact-ends": _node_fill(fill_exact_ends),
+    "true-node": _node_fill(lambda c, g: c["node_q"][(g.pre + 1) * P:g.post * P]),
+}
+
+
+def _apply(ctx, q_bridge, gaps, fn):
+    q = q_bridge.copy()
+    for g in gaps:
+        q[(g.pre + 1) * P:g.post * P] = fn(ctx, g)
+    return q
+
+
+def one_trial(src, method, seeds, spans=DEFAULT_SPANS, exp_bits=DEFAULT_EXP_BITS):
+    v2 = v2_trial(src, 50.0, P, spans, exp_bits)
+    tr = v2.trial
+    native = src.read()
+    full = load(src, 50.0)
+    ns = node_stream(native.gyr, float(native.rate), float(full.rate), full.acc, full.mag, EVAL_FULL_SCALE)
+    n = len(tr.gyr)
+    dt = 1.0 / float(tr.rate)
+    mask = np.asarray(tr.movement, dtype=bool)
+    q_ll = method.replace(strategy="hold").build().run(tr.gyr, tr.acc, tr.mag, dt=dt).q
+    e_ll = metrics.orientation_error(q_ll, tr.quat_ref).total
+    rows = []
+    for seed in seeds:
+        loss = inject(n, PROFILE, seed=loss_seed(seed, src.name, PROFILE), samples_per_packet=P)
+        rec = loss.sample_received
+        rec_pk = rec.reshape(-1, P).all(axis=1)
+        pk = dataclasses.replace(v2.packets, received=rec_pk)
+        res, _ = run_bridged(method.replace(strategy="hold").build(), tr.gyr, tr.acc, tr.mag, dt, pk, P, fill=False)
+        gaps = _gaps(rec_pk, res.q)
+        ctx = {"packets": pk, "gyr": tr.gyr, "dt": dt, "rec_pk": rec_pk, "node_q": ns.q[:n]}
+        gap = ~rec
+        r = {"lossless": (metrics.rmse_deg(e_ll, mask), metrics.rmse_deg(e_ll, mask & gap)),
+             "ll_total": metrics.rmse_deg(e_ll, mask)}
+        for name, fn in VARIANTS.items():
+            q = _apply(ctx, res.q, gaps, fn)
+            e = metrics.orientation_error(q, tr.quat_ref).total
+            r[name] = (metrics.rmse_deg(e, mask), metrics.rmse_deg(e, mask & gap))
+        rows.append(r)
+    keys = ["lossless", *VARIANTS]
+    return {k: np.nanmean([x[k] for x in rows], axis=0) for k in keys}, float(np.mean([x["ll_total"] for x in rows]))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", default="all")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--filter", default="madgwick")
+    ap.add_argument("--beta", type=float, default=None)
+    ap.add_argument("--spans", default=",".join(map(str, DEFAULT_SPANS)), help="history layout: packets per entry")
+    ap.add_argument("--exp-bits", type=int, default=DEFAULT_EXP_BITS)
+    a = ap.parse_args()
+    opts = {"madgwick": {"beta": a.beta}} if a.beta is not None else None
+    method = parse_method(f"hold@{a.filter}", filter_options=opts)
+    per = {}
+    t0 = time.time()
+    for src in resolve_trials(a.trials):
+        r, ll = one_trial(src, method, range(a.seeds), tuple(int(x) for x in a.spans.split(",")), a.exp_bits)
+        per[src.name] = (src.groups, r, ll)
+        print(f"{src.name:38s} ll {ll:5.2f} | " + " ".join(f"{k} {v[0]:5.2f}/{v[1]:5.2f}" for k, v in r.items()),
+              flush=True)
+    groups = []
+    for gs, _, _ in per.values():
+        groups += [g for g in gs if g not in groups]
+    keys = list(next(iter(per.values()))[1])
+    print(f"\n{a.filter}, spans {a.spans}, exp bits {a.exp_bits}: group | lossless total° | " + " | ".join(f"{k} total× (gap°)" for k in keys[1:]))
+    for grp in groups:
+        mem = [v for v in per.values() if grp in v[0]]
+        ll = np.mean([v[2] for v in mem])
+        cells = []
+        for k in keys[1:]:
+            tot = np.mean([v[1][k][0] for v in mem])
+            gp = np.mean([v[1][k][1] for v in mem])
+            cells.append(f"{tot / ll:.3f} ({gp:.2f})")
+        print(f"| {grp} | {ll:.2f} | " + " | ".join(cells) + " |")
+    print(f"elapsed {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
