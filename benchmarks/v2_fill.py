@@ -116,6 +116,8 @@ VARIANTS = {
     "fill1": lambda c, g: fill_library(c, g, 1),
     "fill2": lambda c, g: fill_library(c, g, 2),
     "fill3": lambda c, g: fill_library(c, g, 3),
+    "fill4": lambda c, g: fill_library(c, g, 4),
+    "fill6": lambda c, g: fill_library(c, g, 6),
     "exact1": lambda c, g: fill_library(c, g, 1, _exact_packets(c)),
     "exact3": lambda c, g: fill_library(c, g, 3, _exact_packets(c)),
     "exact-ends": _node_fill(fill_exact_ends),

@@ -4,7 +4,10 @@
         --strategies hold,bridge,bridge+fill --out OUT_V2
     wsnmocap eval --trials all --seeds 5 --profiles "none;ge:p=0.028,r=0.25" \
         --strategies hold,interp+gated --out OUT_V1
-    .venv/bin/python benchmarks/v2_goals.py OUT_V2 OUT_V1
+    .venv/bin/python benchmarks/v2_goals.py OUT_V2 OUT_V1 [FILTER]
+
+``FILTER`` (``madgwick`` default, or ``vqf``: the ``STRATEGY@vqf`` rows) picks
+the filter; an OUT_V1 without the rows leaves its columns as ``-``.
 
 Ratios are group means of per-trial RMSE (as every table of docs/evaluation.md)
 over the same filter's lossless RMSE on the same (v2) samples; the post-gap
@@ -27,10 +30,15 @@ def _groups(out: Path) -> dict:
     return rows
 
 
-def main(v2_dir: str, v1_dir: str) -> None:
-    v2, v1 = _groups(Path(v2_dir)), _groups(Path(v1_dir))
-    groups = [g for (lab, prof, g) in v2 if lab == "bridge" and prof == LOSS]
-    f = lambda rows, lab, prof, g, k: float(rows[(lab, prof, g)][k] or "nan")
+def main(v2_dir: str, v1_dir: str, filt: str = "madgwick") -> None:
+    v2, v1 = _groups(Path(v2_dir)), _groups(Path(v1_dir)) if Path(v1_dir, "groups.csv").is_file() else {}
+    at = "" if filt == "madgwick" else f"@{filt}"
+    groups = [g for (lab, prof, g) in v2 if lab == "bridge" + at and prof == LOSS]
+
+    def f(rows, lab, prof, g, k):
+        lab = lab + at if lab in ("hold", "bridge", "bridge+fill") and rows is v2 else lab
+        r = rows.get((lab, prof, g))
+        return float(r[k] or "nan") if r else float("nan")
     print("| group | v1 no-loss° | v2 no-loss° | v2/v1 | bridge post° | lossless post° | post ratio | "
           "bridge total° | bridge+fill total° | lossless total° | fill ratio | v1 interp+gated total° |")
     print("|:---|" + "---:|" * 11)
@@ -48,4 +56,4 @@ def main(v2_dir: str, v1_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:4])

@@ -57,7 +57,7 @@ def _one(src, rate, p, ks, seeds, exact=False, exp_bits=0):
         pk = node_packets(0, ns.counts, ns.q, p, k, spans=layout, exp_bits=exp_bits)
         m = len(pk)
         q_end = np.array([q14_to_quat(x.q_end) for x in pk])
-        hist = [(_exact_history(q_end, i, layout) if exact else decode_history(x.history, k, exp_bits)) for i, x in enumerate(pk)]
+        hist = [(_exact_history(q_end, i, layout) if exact else decode_history(x.history, k, exp_bits, layout)) for i, x in enumerate(pk)]
         cover = int(np.sum(layout)) + 1
         errs, errs_ends, bursts, covered, lost_pk, lost_cov = [], [], 0, 0, 0, 0
         beyond, within, end_err = [], [], []
