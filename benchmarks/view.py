@@ -7,8 +7,9 @@ Per node count N (50 Hz, 6 samples per packet, no loss: N · 8.33 packets/s):
 * ``wsnmocap serve --view 0`` in its own process, body of N nodes (17: a full
   body tree — pelvis, thorax, head, scapulae, arms, hands, legs, feet; more:
   chains of 5 segments), default estimator;
-* ``wsnmocap emulate`` in another process sending the simulated arm's data for
-  every node (nodes spread over the packet period, as the emulator does);
+* the emulator (:class:`wsnmocap.streaming.emulator.Emulator`, in a thread of
+  this process) sending the simulated arm's data for every node (nodes spread
+  over the packet period), each datagram's send time kept;
 * the system Chromium (headless, SwiftShader WebGL, 1280×760) on the page.
 
 After a warm-up, over ``--seconds``: the page's own latencies
@@ -19,7 +20,10 @@ receiver stamped when the packet arrived) and where they go
 feed got the rows, server = → the text went to the socket, delivery = → the
 page's message handler, page = → drawn); the offset between the page's clock
 and ours (from the quickest of 40 ``page.evaluate`` round trips: the latencies
-are only as good as it); frames per second (``framesDrawn``, frames that redrew
+are only as good as it); send → drawn (the page's drawn rows joined with the
+send times: this also counts the datagram's wait in ``serve``'s socket buffer,
+which the receiver's arrival stamp, taken when it read the datagram, leaves
+out); frames per second (``framesDrawn``, frames that redrew
 the scene, over the window); CPU used (cores: our Chromium's processes by kind,
 and ``serve``); how responsive the page stays: the round trip of a trivial
 ``page.evaluate`` and of a click on the canvas, and click dispatch → handler,
@@ -216,6 +220,45 @@ def measure_page(page, serve_pid: int, seconds: float, warmup: float) -> dict:
     }
 
 
+def start_emulator(body_path: Path, port: int, duration: float, sends: list):
+    """The emulated nodes in a thread of this process, each datagram's send time (epoch s) kept in ``sends``.
+
+    Packet arrival is stamped by ``serve`` when it reads the datagram; these
+    send times also count the wait in the socket buffer before that read.
+    """
+    from wsnmocap.streaming import UdpSender
+    from wsnmocap.streaming.body import load_body
+    from wsnmocap.streaming.emulator import Emulator, load_source
+
+    body = load_body(body_path)
+    emu = Emulator(body, load_source("sim", body, duration=duration))
+    udp, stop = UdpSender("127.0.0.1", port), threading.Event()
+
+    def on_send(node_id: int, packet_index: int, _deadline: float) -> None:  # right after the datagram left
+        sends[(node_id, packet_index)] = time.time()
+
+    thread = threading.Thread(target=emu.run, args=(udp.send,), kwargs={"stop": stop, "on_send": on_send}, daemon=True)
+    thread.start()
+
+    def close() -> None:
+        stop.set()
+        thread.join(5.0)
+        udp.close()
+
+    return close
+
+
+def sent_to_drawn(drawn_rows, sends: dict, samples_per_packet: int) -> dict:
+    """Join the page's drawn rows with the send times: socket wait (send → serve read it) and send → drawn."""
+    wait, total = [], []
+    for node_id, index, arrival, drawn in drawn_rows:
+        w = sends.get((int(node_id), (int(index) + 1) // samples_per_packet - 1))
+        if w is not None:
+            wait.append(arrival - w)
+            total.append(drawn - w)
+    return {"matched": len(total), "of": len(drawn_rows), "socket_wait_ms": spread_ms(wait), "send_to_drawn_ms": spread_ms(total)}
+
+
 def measure(n: int, seconds: float, warmup: float, shot: Path | None, query: str = "") -> dict:
     from playwright.sync_api import sync_playwright
 
@@ -223,9 +266,8 @@ def measure(n: int, seconds: float, warmup: float, shot: Path | None, query: str
         body = Path(tmp) / "body.toml"
         body.write_text(body_toml(n))
         serve, udp, url = start_serve(body)
-        emu = subprocess.Popen([sys.executable, "-m", "wsnmocap.cli.realtime", "emulate", "--body", str(body), "--port",
-                                str(udp), "--source", "sim", "--duration", str(warmup + seconds + 30)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        sends: dict = {}
+        stop_emulator = start_emulator(body, udp, warmup + seconds + 60, sends)
         try:
             with sync_playwright() as pw:
                 ctx = pw.chromium.launch_persistent_context(str(Path(tmp) / "profile"), executable_path=CHROMIUM,
@@ -233,11 +275,12 @@ def measure(n: int, seconds: float, warmup: float, shot: Path | None, query: str
                 page = ctx.new_page()
                 page.goto(url + query)
                 r = measure_page(page, serve.pid, seconds, warmup)
+                r["sent"] = sent_to_drawn(page.evaluate("() => __wsnmocap.drawnRows()"), sends, 6)
                 if shot is not None:
                     page.screenshot(path=str(shot))
                 ctx.close()
         finally:
-            emu.kill()
+            stop_emulator()
             serve.terminate()
             serve.wait(30)
     return {"nodes": n, "packets_per_s": n * 50 / 6, "page_query": query, **r}
@@ -249,7 +292,10 @@ def summary(r: dict) -> str:
     return (f"{r['nodes']} nodes{' ' + r['page_query'] if r['page_query'] else ''}: {r['frames_per_s']:.1f} frames/s, "
             f"arrival → drawn p50 {lat['p50']:.1f} ms p99 {lat['p99']:.1f} ms (p50/p99 ms: {where}); "
             f"click → handler p99 {r['click_dispatch_to_handler_ms']['p99']:.1f} ms; clock offset "
-            f"{r['clock']['offset_ms']:+.1f} ± {r['clock']['uncertainty_ms']:.1f} ms; CPU cores browser "
+            f"{r['clock']['offset_ms']:+.1f} ± {r['clock']['uncertainty_ms']:.1f} ms; socket wait p50/p99 "
+            f"{r['sent']['socket_wait_ms'].get('p50', float('nan')):.1f}/{r['sent']['socket_wait_ms'].get('p99', float('nan')):.1f} ms, "
+            f"send → drawn {r['sent']['send_to_drawn_ms'].get('p50', float('nan')):.1f}/"
+            f"{r['sent']['send_to_drawn_ms'].get('p99', float('nan')):.1f} ms ({r['sent']['matched']} of {r['sent']['of']}); CPU cores browser "
             f"{r['cpu_cores']['browser']:.2f} {r['cpu_cores']['browser_by_process']} serve {r['cpu_cores']['serve']:.2f}; load {r['load_average_1min'][0]:.1f} → "
             f"{r['load_average_1min'][1]:.1f}")
 

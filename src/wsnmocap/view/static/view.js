@@ -19,7 +19,7 @@
   const state = {
     layout: null, mode: "live", connected: false, messages: 0, framesDrawn: 0,
     segs: {}, joints: {}, status: null, statusById: null, statusAt: 0, replay: null,
-    latencies: [], parts: [], frameTimes: [], newestT: -Infinity,
+    latencies: [], parts: [], drawnRows: [], frameTimes: [], newestT: -Infinity,
     corrections: 0, version: 0, chartVersion: 0, cameraVersion: 0, drawnKey: null, chartKey: null, chartAt: -Infinity,
   };
 
@@ -233,6 +233,7 @@
       const seg = state.segs[s.name];
       if (seg.fresh && seg.drawn && seg.arrival_wall !== null) {
         keep(state.latencies, wall - seg.arrival_wall);
+        keep(state.drawnRows, [seg.node_id, seg.index, seg.arrival_wall, wall]);
         const f = seg.feed;
         if (f.released !== null && f.sent !== null) {  // receiver, server, delivery, page (s)
           keep(state.parts, [f.released - seg.arrival_wall, f.sent - f.released, f.received - f.sent, wall - f.received]);
@@ -498,7 +499,9 @@
     latencies() { return state.latencies.slice(); },
     // Per latency with the feed's stamps: [receiver, server, delivery, page] s (docs/view.md, "Debug hook").
     latencyParts() { return state.parts.slice(); },
-    clearLatencies() { state.latencies.length = 0; state.parts.length = 0; },
+    // Per latency: [node_id, sample index of the drawn row, arrival epoch s, drawn epoch s] (to join with send times).
+    drawnRows() { return state.drawnRows.slice(); },
+    clearLatencies() { state.latencies.length = 0; state.parts.length = 0; state.drawnRows.length = 0; },
     wallNow,
     // What the last animation frame drew, per segment: model matrix (column-major, T * R * S),
     // box scale, proximal joint, the row's time / sample index / gap flag, and whether it was drawn grey.
