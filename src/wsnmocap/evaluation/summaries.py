@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..arrays import json_safe
+from ..metrics import METRIC_HEADERS
 from .bounds import is_bound
 
 __all__ = [
@@ -35,19 +36,14 @@ __all__ = [
 ]
 
 #: (field, short header, format) of the metrics summarised.
-METRICS = (
-    ("total_rmse_deg", "total°", ".2f"),
-    ("heading_rmse_deg", "head°", ".2f"),
-    ("inclination_rmse_deg", "incl°", ".2f"),
-    ("gap_rmse_deg", "gap°", ".2f"),
-    ("post_gap_rmse_deg", "post°", ".2f"),
-    ("mean_recovery_time_s", "rec s", ".3f"),
-    ("peak_error_deg", "peak°", ".1f"),
-    ("jerk_ratio", "jerk×", ".3g"),
-    ("lossless_total_rmse_deg", "no-loss°", ".2f"),
-    ("lossless_post_gap_rmse_deg", "no-loss post°", ".2f"),
-    ("loss_rate", "loss", ".3f"),
-    ("n_events", "events", ".1f"),
+METRICS = tuple(
+    (field, METRIC_HEADERS[field], fmt)
+    for field, fmt in (
+        ("total_rmse_deg", ".2f"), ("heading_rmse_deg", ".2f"), ("inclination_rmse_deg", ".2f"),
+        ("gap_rmse_deg", ".2f"), ("post_gap_rmse_deg", ".2f"), ("mean_recovery_time_s", ".3f"),
+        ("peak_error_deg", ".1f"), ("jerk_ratio", ".3g"), ("lossless_total_rmse_deg", ".2f"),
+        ("lossless_post_gap_rmse_deg", ".2f"), ("loss_rate", ".3f"), ("n_events", ".1f"),
+    )
 )
 _FIELDS = [m[0] for m in METRICS]
 _META = ("strategy", "filter", "filter_options", "settings", "single_frame", "point", "rate", "samples_per_packet")

@@ -53,7 +53,7 @@ from .gaps import (
     post_gap_rmse,
 )
 from .smoothness import angular_jerk, angular_velocity, jerk_ratio, rms_jerk
-from .summary import RunSummary, summaries_table, summaries_to_rich_table, summarize
+from .summary import METRIC_HEADERS, RunSummary, summaries_table, summaries_to_rich_table, summarize
 
 __all__ = [
     "OrientationError",
@@ -74,6 +74,7 @@ __all__ = [
     "angular_jerk",
     "rms_jerk",
     "jerk_ratio",
+    "METRIC_HEADERS",
     "RunSummary",
     "summarize",
     "summaries_table",

@@ -167,21 +167,35 @@ def _nan_reduce(fn, a: np.ndarray) -> float:
     return float(fn(a)) if len(a) else math.nan
 
 
-_COLUMNS: Sequence[tuple[str, str, str]] = (
-    # (field, header, format)
-    ("name", "run", "s"),
-    ("total_rmse_deg", "total°", ".2f"),
-    ("heading_rmse_deg", "head°", ".2f"),
-    ("inclination_rmse_deg", "incl°", ".2f"),
-    ("gap_rmse_deg", "gap°", ".2f"),
-    ("post_gap_rmse_deg", "post°", ".2f"),
-    ("mean_recovery_time_s", "rec s", ".3f"),
-    ("n_unrecovered", "unrec", "d"),
-    ("peak_error_deg", "peak°", ".2f"),
-    ("excess_area_deg_s", "exc°s", ".3f"),
-    ("jerk_rms", "jerk", ".3g"),
-    ("jerk_ratio", "jerk×", ".3f"),
-    ("n_events", "events", "d"),
+#: The short column header of every metric field: one wording for each table
+#: that prints a metric (this module's, the evaluation's summaries).
+METRIC_HEADERS: dict[str, str] = {
+    "total_rmse_deg": "total°",
+    "heading_rmse_deg": "head°",
+    "inclination_rmse_deg": "incl°",
+    "gap_rmse_deg": "gap°",
+    "post_gap_rmse_deg": "post°",
+    "mean_recovery_time_s": "rec s",
+    "n_unrecovered": "unrec",
+    "peak_error_deg": "peak°",
+    "excess_area_deg_s": "exc°s",
+    "jerk_rms": "jerk",
+    "jerk_ratio": "jerk×",
+    "n_events": "events",
+    "lossless_total_rmse_deg": "no-loss°",
+    "lossless_post_gap_rmse_deg": "no-loss post°",
+    "loss_rate": "loss",
+}
+
+_FORMATS = (
+    ("total_rmse_deg", ".2f"), ("heading_rmse_deg", ".2f"), ("inclination_rmse_deg", ".2f"),
+    ("gap_rmse_deg", ".2f"), ("post_gap_rmse_deg", ".2f"), ("mean_recovery_time_s", ".3f"),
+    ("n_unrecovered", "d"), ("peak_error_deg", ".2f"), ("excess_area_deg_s", ".3f"),
+    ("jerk_rms", ".3g"), ("jerk_ratio", ".3f"), ("n_events", "d"),
+)
+# (field, header, format) of format_table's columns.
+_COLUMNS: Sequence[tuple[str, str, str]] = (("name", "run", "s"),) + tuple(
+    (field, METRIC_HEADERS[field], fmt) for field, fmt in _FORMATS
 )
 
 
