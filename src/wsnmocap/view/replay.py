@@ -20,8 +20,9 @@ when its parent's or child's latest estimate at that time is.
 Late corrections (wire v2, ``bridge+fill``; the recording's ``/corrections``
 tables, passed in as ``corrections``) are replayed as live: each gap's rebuilt
 rows go out as a ``correction`` message, with the joint rows they change, when
-the replay reaches the arrival of the first packet after them (the post-gap
-packet that carried the history).
+the replay reaches the arrival of the last packet the fill reads (the
+``FILL_PACKETS``-th after the gap, as live; when the next gap or the end comes
+sooner, live sends it sooner).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .layout import layout_from_recording_metadata
+from ..hybrid.bridged import FILL_PACKETS
 from .corrections import RecentRows, joints_touching, rebuilt_joint_rows
 from .live import correction_message, joint_message, node_status, rows_message
 
@@ -58,7 +60,7 @@ class _Track:
 
 @dataclass(frozen=True, eq=False)
 class _Correction:
-    at: float  # recording time the live page got it: the post-gap packet's arrival
+    at: float  # recording time the live page got it: the arrival of the last packet the fill read
     message: dict
 
 
@@ -84,8 +86,9 @@ def _correction_events(tracks, corrections, layout) -> list[_Correction]:
             pos = np.clip(np.searchsorted(tr.t, t - 0.25 / float(layout["rate"])), 0, len(tr.t) - 1)
             ok = np.abs(tr.t[pos] - t) <= 0.25 / float(layout["rate"])
             if ok.any():
-                after = int(np.searchsorted(tr.arrivals, t[ok][-1], side="right"))
-                at = float(tr.arrivals[after]) if after < len(tr.arrivals) else float(t[ok][-1])
+                # Live, the correction follows the last packet the fill reads: the FILL_PACKETS-th after the gap.
+                after = int(np.searchsorted(tr.arrivals, t[ok][-1], side="right")) + FILL_PACKETS - 1
+                at = float(tr.arrivals[min(after, len(tr.arrivals) - 1)]) if len(tr.arrivals) else float(t[ok][-1])
                 groups.append((at, tr, int(c["session"][lo]), int(c["seq"][lo]), pos[ok], np.asarray(c["q"][lo:hi])[ok]))
     groups.sort(key=lambda g: g[0])
     recent = {tr.segment: RecentRows(len(tr.t) + 1) for tr in tracks}
