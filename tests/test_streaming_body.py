@@ -143,6 +143,17 @@ acc_lsb = 0.02
         (toml(joints=False) + "[[joints]]\nname = 'elbow'\nparent = 'humerus'", "joints[0].child"),
         (toml(joints=False) + "[[joints]]\nname = 'e'\nparent = 'humerus'\nchild = 'humerus'", "joints"),
         (toml(joints=False) + "[[joints]]\nname = 'e'\nparent = 'humerus'\nchild = 'forearm'\nangle = 1", "joints[0].angle"),
+        (toml(node_extra="full_scale = {gyro = 300, acc = 16, mag = 1.3}"), "nodes[0].full_scale.gyro"),
+        (toml(node_extra="full_scale = {gyro = 2000, acc = 'x'}"), "nodes[0].full_scale.acc"),
+        (toml(node_extra="full_scale = {gyro = 2000, mag = 9}"), "nodes[0].full_scale.mag"),
+        (toml(node_extra="full_scale = {gyr = 2000}"), "nodes[0].full_scale"),
+        (toml(node_extra="full_scale = 16"), "nodes[0].full_scale"),
+        (toml(node_extra="full_scale = {acc = 16}\n[nodes.sensors]\nacc_lsb_mg = 12"), "nodes[0].full_scale"),
+        (toml(extra_top="wire = {format = 'v3'}"), "wire.format"),
+        (toml(extra_top="wire = {format = 'v2', history = 11}"), "wire.history"),
+        (toml(extra_top="wire = {format = 'v2', history = 3}"), "wire.history"),
+        (toml(extra_top="wire = {format = 'v2', bits = 12}"), "wire.bits"),
+        (toml(extra_top="wire = 'v2'"), "wire"),
     ],
 )
 def test_errors_name_the_key(text, key):
@@ -182,3 +193,21 @@ def test_dataclass_checks():
     with pytest.raises(ValueError, match="node_id"):
         NodeConfig(-1, "humerus")
     assert arm_body(5, 6).node(6).segment == "forearm"
+
+
+def test_full_scale_sets_the_nodes_scaling_from_the_datasheet_and_wire_the_format():
+    from wsnmocap.node.ranges import FullScale
+    from wsnmocap.streaming.body import body_from_dict, body_to_dict
+
+    b = parse_body(toml(extra_top="wire = {format = 'v2', history = 5}",
+                        node_extra="full_scale = {gyro = 2000, acc = 16, mag = 8.1}"))
+    h, f = b.nodes
+    fs = FullScale(gyro=2000, acc=16, mag=8.1)
+    assert h.sensors == SensorConfig(fs.gyr_lsb, fs.acc_lsb, fs.mag_lsb, *fs.limits)
+    assert h.sensors.acc_lsb == pytest.approx((12e-3 * 9.80665,) * 3) and h.sensors.mag_lsb == pytest.approx((100 / 230, 100 / 230, 100 / 205))
+    assert f.sensors == SensorConfig() and b.wire_format == "v2"
+    assert parse_body(toml(node_extra="full_scale = {}")).nodes[0].sensors == SensorConfig()  # the datasheet defaults = the paper's
+    assert parse_body(toml()).wire_format == "v1"
+    again = body_from_dict(body_to_dict(b))
+    assert again.nodes == b.nodes and again.wire_format == "v2"
+    assert "wire" not in body_to_dict(arm_body())

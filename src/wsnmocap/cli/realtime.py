@@ -86,9 +86,9 @@ def _console():
 @click.option("--seq0", type=click.IntRange(0, 65535), default=0, show_default=True,
               help="First sequence number of every node (65530 exercises the wrap to 0).")
 @click.option("--json", "as_json", is_flag=True, help="Print the per-node counts as one JSON object.")
-@click.option("--format", "packet_format", type=click.Choice(["v1", "v2"]), default="v1", show_default=True,
+@click.option("--format", "packet_format", type=click.Choice(["v1", "v2"]), default=None,
               help="Wire format: v1 (raw samples) or v2 (the node's own integrated orientation and its history; "
-                   "docs/wire-format.md).")
+                   "docs/wire-format.md) [default: the body file's [wire] format, else v1].")
 def emulate_command(body_file, source, duration, speed, losses, seed, host, port, serial_url, duplicate, corrupt, seq0,
                     packet_format, as_json):
     """Replay a recording or a simulation as N virtual nodes sending packets in real time.
@@ -112,7 +112,7 @@ def emulate_command(body_file, source, duration, speed, losses, seed, host, port
     except (ValueError, FileNotFoundError) as exc:
         raise click.BadParameter(str(exc), param_hint="--source") from None
     emu = Emulator(body, signals, loss=models, seed=seed, speed=speed, duplicate=duplicate, corrupt=corrupt, seq0=seq0,
-                   packet_format=packet_format)
+                   packet_format=packet_format or body.wire_format)
     sender, close, where = _open_sender(serial_url, host, port)
     if not as_json:
         click.echo(f"emulate: {len(emu.plans)} node(s) → {where}, {emu.n_packets} packets each, "

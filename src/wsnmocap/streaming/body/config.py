@@ -232,6 +232,8 @@ class BodyConfig:
     name: str = ""
     #: Body model and calibration of the file's [body_model]/[segment_lengths]/[calibration] tables, or None.
     biomechanics: bodyfile.Biomechanics | None = None
+    #: Wire format the nodes send ("v1" or "v2", the file's [wire] format): what ``emulate`` sends by default.
+    wire_format: str = "v1"
 
     def __post_init__(self):
         nodes = tuple(self.nodes)
@@ -270,6 +272,8 @@ class BodyConfig:
                              f"is more than {MAX_TRACK_SAMPLES} samples kept per segment")
         if not isinstance(self.name, str):
             raise ValueError(f"name must be a string, got {self.name!r}")
+        if self.wire_format not in ("v1", "v2"):
+            raise ValueError(f"wire_format must be 'v1' or 'v2', got {self.wire_format!r}")
         object.__setattr__(self, "nodes", nodes)
         object.__setattr__(self, "joints", joints)
 

@@ -19,6 +19,8 @@ from pathlib import Path
 from ...calibration import bodyfile
 from ...hybrid import RecoverySettings
 from ...joints import Joint
+from ...node import DEFAULT_SPANS
+from ...node.ranges import FullScale
 from ..wire import SensorConfig
 from .config import BodyConfig, BodyConfigError, EstimatorConfig, NodeConfig, ReceiverSettings, _is_number
 
@@ -29,9 +31,10 @@ _G = 9.80665
 _GAUSS = 100.0  # µT
 
 # -- reading tables ------------------------------------------------------------------
-_TOP_KEYS = {"name", "rate", "samples_per_packet", "estimator", "sensors", "receiver", "nodes", "joints", *bodyfile.TABLES}
+_TOP_KEYS = {"name", "rate", "samples_per_packet", "estimator", "sensors", "receiver", "nodes", "joints", "wire", *bodyfile.TABLES}
 _EST_KEYS = {"filter", "filter_options", "strategy", "single_frame", "recovery"}
-_NODE_KEYS = {"id", "segment", "sensors", "estimator", "source"}
+_NODE_KEYS = {"id", "segment", "sensors", "estimator", "source", "full_scale"}
+_WIRE_KEYS = {"format", "history"}
 _JOINT_KEYS = {"name", "parent", "child"}
 # quantity -> (SI key, datasheet-unit key, factor datasheet -> SI, per-axis allowed)
 _SENSOR_KEYS = {
@@ -172,6 +175,7 @@ def body_from_dict(d: dict, source: str = "<body>") -> BodyConfig:
     nodes = [_node_config(nd, f"{source}: nodes[{i}]", est_default, sens_default) for i, nd in enumerate(raw_nodes)]
     joints = _joints(d.get("joints", []), source)
     kw = {k: d[k] for k in ("name", "rate", "samples_per_packet") if k in d}
+    kw["wire_format"] = _wire_format(d, source)
     try:
         kw["biomechanics"] = bodyfile.biomechanics_from_tables(d, source, [n.segment for n in nodes], joints)
     except ValueError as exc:
@@ -202,9 +206,14 @@ def _node_config(nd, where: str, est_default: dict, sens_default: dict) -> NodeC
     for k in ("id", "segment"):
         if k not in nd:
             raise _err(f"{where}.{k}", "missing")
-    sens = {**sens_default, **_sensor_quantities(nd.get("sensors", {}), f"{where}.sensors")}
+    if "full_scale" in nd:
+        if "sensors" in nd:
+            raise _err(f"{where}.full_scale", "give either a sensors table or full_scale, not both")
+        sensors = _full_scale_sensors(nd["full_scale"], f"{where}.full_scale")
+    else:
+        sensors = _sensor_config({**sens_default, **_sensor_quantities(nd.get("sensors", {}), f"{where}.sensors")},
+                                 f"{where}.sensors")
     est = _merge_estimator(est_default, _estimator_fields(nd.get("estimator", {}), f"{where}.estimator"))
-    sensors = _sensor_config(sens, f"{where}.sensors")
     estimator = _estimator_config(est, f"{where}.estimator")
     try:
         return NodeConfig(nd["id"], nd["segment"], sensors, estimator, nd.get("source"))
@@ -212,6 +221,34 @@ def _node_config(nd, where: str, est_default: dict, sens_default: dict) -> NodeC
         key = next((k for k in ("node_id", "segment", "source") if str(exc).startswith(k)), "segment")
         key = "id" if key == "node_id" else key
         raise _err(f"{where}.{key}", str(exc).replace("node_id", "id")) from None
+
+
+def _full_scale_sensors(v, where: str) -> SensorConfig:
+    """A node's ``full_scale = {gyro = dps, acc = g, mag = gauss}`` (datasheet settings only) as its sensor scaling."""
+    try:
+        fs = FullScale.from_dict(v)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc)
+        sub = next((k for k in ("gyro", "acc", "mag") if msg.startswith(f"full_scale.{k} ")), None)
+        raise _err(f"{where}.{sub}" if sub else where, msg) from None
+    return SensorConfig(fs.gyr_lsb, fs.acc_lsb, fs.mag_lsb, *fs.limits)
+
+
+def _wire_format(d: dict, source: str) -> str:
+    """The ``[wire]`` table's ``format`` ("v1" without the table); ``history`` must be the v2 layout's entry count."""
+    where = f"{source}: wire"
+    wd = _table(d.get("wire", {}), where)
+    _check_keys(wd, _WIRE_KEYS, where)
+    fmt = wd.get("format", "v1")
+    if fmt not in ("v1", "v2"):
+        raise _err(f"{where}.format", f"must be 'v1' or 'v2', got {fmt!r}")
+    if "history" in wd:
+        h, k = wd["history"], len(DEFAULT_SPANS)
+        if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= 10:
+            raise _err(f"{where}.history", f"must be an integer in [1, 10] (history entries of a v2 packet), got {h!r}")
+        if h != k:
+            raise _err(f"{where}.history", f"this version's v2 layout carries {k} history entries (spans {list(DEFAULT_SPANS)}), got {h}")
+    return fmt
 
 
 def _joints(raw_joints, source: str) -> list[Joint]:
@@ -307,4 +344,5 @@ def body_to_dict(body: BodyConfig) -> dict:
         "receiver": dataclasses.asdict(body.receiver),
         "nodes": nodes,
         "joints": [{"name": j.name, "parent": j.parent, "child": j.child} for j in body.joints],
+        **({"wire": {"format": body.wire_format}} if body.wire_format != "v1" else {}),
     }
