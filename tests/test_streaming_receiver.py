@@ -530,3 +530,17 @@ def test_joint_updates_pair_latest_orientations_at_the_childs_sample_times(rec):
     true = np.interp(j["t"], t_true, rec.elbow_rotation_angle)
     late = j["t"] > j["t"][0] + 5.0
     assert np.median(np.abs(j["angle_rad"][late] - true[late])) < np.radians(5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(size=st.integers(1, 200), values=st.lists(st.floats(-1e3, 1e3), max_size=700))
+def test_latency_window_holds_what_a_bounded_deque_holds(size, values):
+    from collections import deque
+
+    from wsnmocap.streaming.counters import LatencyWindow
+
+    w, ref = LatencyWindow(size), deque(maxlen=size)
+    for v in values:
+        w.append(v)
+        ref.append(v)
+    assert len(w) == len(ref) and sorted(w.values().tolist()) == sorted(ref)

@@ -52,7 +52,6 @@ or resync re-anchors.
 from __future__ import annotations
 
 import logging
-from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -61,7 +60,7 @@ from .. import joints as jt
 from .. import quaternion as qt
 from ..hybrid import LossTolerantEstimator
 from .body import BodyConfig, NodeConfig
-from .counters import NodeStats
+from .counters import LatencyWindow, NodeStats
 from .updates import SegmentUpdate
 from .wire import Packet
 
@@ -148,7 +147,7 @@ class _NodeChannel:
         # A body file's [calibration] turns the node's sensor orientation into its segment's: q ⊗ m⁻¹.
         cal = body.biomechanics.calibration if body.biomechanics is not None else None
         self.mounting_inverse = qt.conjugate(cal.mounting(self.segment)) if cal and self.segment in cal.segments else None
-        self.stats = NodeStats(latencies=deque(maxlen=self.s.latency_window))
+        self.stats = NodeStats(latencies=LatencyWindow(self.s.latency_window))
         self.session = 0
         self.track = _Track(int(np.ceil(self.s.track_seconds * self.rate)) + self.P)
         self._publish = publish

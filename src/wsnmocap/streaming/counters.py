@@ -2,14 +2,50 @@
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .wire import DECODE_REASONS
 
-__all__ = ["NodeStats", "ReceiverStats"]
+__all__ = ["NodeStats", "ReceiverStats", "LatencyWindow"]
+
+
+class LatencyWindow:
+    """The most recent ``size`` latencies (s), in a float64 ring.
+
+    A deque of Python floats costs ~32 bytes a value and grows for the whole
+    window (10,000 packets: 20 minutes at 8.3 packets/s); the ring costs 8
+    bytes a value and grows by doubling, so a long session's memory settles
+    early (the soak benchmark's RSS goal). ``append``, ``len`` and
+    :meth:`values` (unordered) are all the statistics need.
+    """
+
+    def __init__(self, size: int = 10000):
+        self.size = int(size)
+        self._a = np.empty(min(self.size, 64))
+        self._n = 0  # values held
+        self._i = 0  # next slot once full
+
+    def append(self, x: float) -> None:
+        if self._n < self.size:
+            if self._n == len(self._a):
+                grown = np.empty(min(self.size, 2 * len(self._a)))
+                grown[: self._n] = self._a
+                self._a = grown
+            self._a[self._n] = x
+            self._n += 1
+        else:
+            self._a[self._i] = x
+            self._i = (self._i + 1) % self.size
+
+    def __len__(self) -> int:
+        return self._n
+
+    def values(self) -> np.ndarray:
+        """The values held (a view, in no particular order)."""
+        return self._a[: self._n]
 
 
 @dataclass
@@ -71,13 +107,13 @@ class NodeStats:
     filter_resets: int = 0
     conflicts: int = 0
     burst_lengths: Counter = field(default_factory=Counter)
-    latencies: deque = field(default_factory=lambda: deque(maxlen=10000))
+    latencies: LatencyWindow = field(default_factory=LatencyWindow)
 
     def latency_percentiles(self, q=(50, 99)) -> tuple[float, ...]:
         """Latency percentiles (s) over the recent window; NaN without data."""
-        if not self.latencies:
+        if not len(self.latencies):
             return tuple(float("nan") for _ in q)
-        return tuple(float(v) for v in np.percentile(np.fromiter(self.latencies, float), q))
+        return tuple(float(v) for v in np.percentile(self.latencies.values(), q))
 
     def as_dict(self, latency: bool = True) -> dict:
         """Plain counters (JSON-friendly), with latency p50/p99 in seconds unless ``latency`` is False.

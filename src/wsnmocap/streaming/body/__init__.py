@@ -24,11 +24,16 @@ complete example. Layout (every key optional except ``nodes``)::
 
     [receiver]                  # ReceiverSettings fields (jitter buffer, restart detection)
 
+    [wire]                      # what the nodes send: format = "v1" (default) or "v2" (docs/wire-format.md);
+                                # history = 5, the v2 layout's entries (emulate sends this format by default)
+
     [[nodes]]
     id = 1                      # the node id byte of its packets, 0..255
     segment = "humerus"
     source = "udp:10.0.0.5"     # optional: accept this node's id only from there (udp:HOST[:PORT], serial:NAME)
     [nodes.sensors]             # overrides of [sensors], quantity by quantity
+    # or, instead of [nodes.sensors], the node's datasheet settings (wsnmocap.node.ranges.FullScale):
+    # full_scale = { gyro = 2000, acc = 16, mag = 1.3 }    # dps (250|500|2000), g (2|4|8|16), gauss (1.3 ... 8.1)
     [nodes.estimator]           # overrides of [estimator]; recovery merges key by key,
                                 # filter_options only when the filter is not changed
 
