@@ -95,3 +95,29 @@ def test_kernel_blends_with_mu_of_lambda_over_tau(rho, tau, lam):
     assert qt.angle_between(q[k], blended) < 1e-9
     assert qt.angle_between(q_s[k], q_hold[k]) > np.radians(1)  # a wrong μ would move the output by >> 1e-9 rad
     assert np.all(np.isnan(mu[gap.start - 1:k])) and np.array_equal(np.delete(mu, np.r_[gap.start - 1:k + 1]), np.ones(n - lam - 1))
+
+
+@pytest.mark.parametrize("strategy", ["slerp", "slerp-output", "interp+slerp"])
+def test_kernel_without_single_frame_rows_computes_triad_where_it_blends(strategy):
+    """``q_single`` without rows makes the kernel compute TRIAD at the gap ends itself: bit for bit the
+    run with every row's TRIAD precomputed, and not the run without blending (so the blend did happen)."""
+    n = 120
+    gyr, acc, mag = rotating_node(n + 1)
+    received = np.ones(n + 1, bool)
+    for start, length in [(10, 3), (40, 9), (90, 1)]:
+        received[start:start + length] = False
+    settings = RecoverySettings(rho=1, tau=2)
+    (q_pre, _, _, mu_pre), _ = run_kernel(strategy, settings, gyr, acc, mag, received)
+
+    f = Madgwick(0.01)
+    f.run(gyr[:1], acc[:1], mag[:1], dt=DT)
+    carry = np.zeros(CARRY_SIZE)
+    carry[0:3], carry[3:6], carry[6:9], carry[9] = gyr[0], acc[0], mag[0], 1.0
+    carry[-4:] = f._state[0:4]
+    out = np.full((n, 4), np.nan), np.zeros(n, bool), np.zeros(n, np.int64), np.full(n, np.nan)
+    run_recovery(f.kind, parse_strategy(strategy), f._state, f._params, settings.as_vector(), carry,
+                 gyr[1:], acc[1:], mag[1:], np.full(n, DT), received[1:], np.empty((0, 4)), *out)
+    assert np.array_equal(out[0], q_pre) and np.array_equal(out[3], mu_pre, equal_nan=True)
+    assert np.sum(mu_pre < 1.0) == 3
+    (q_hold, *_), _ = run_kernel("hold", settings, gyr, acc, mag, received)
+    assert not np.array_equal(out[0], q_hold)

@@ -17,7 +17,7 @@ import numpy as np
 from .. import frames
 from .. import quaternion as qt
 from ..arrays import as_bool_mask, as_rows
-from ..estimators import estimate
+from ..estimators import triad_into
 from . import layout
 from .dispatch import step_any
 
@@ -98,7 +98,10 @@ def single_frame_init(acc, mag, use_mag: bool) -> np.ndarray:
     """
     acc = np.asarray(acc, dtype=np.float64).reshape(1, 3)
     if use_mag:
-        return estimate(acc, np.asarray(mag, dtype=np.float64).reshape(1, 3), method="triad")[0]
+        q = np.empty((1, 4))
+        # estimate(acc, mag, method="triad") bit for bit, without its validation (a tenth of a ms per run).
+        triad_into(acc, np.asarray(mag, dtype=np.float64).reshape(1, 3), q)
+        return q[0]
     a = acc[0]
     n = np.linalg.norm(a)
     if not (np.isfinite(n) and n > 0):
@@ -284,17 +287,20 @@ class FusionFilter:
         use = np.ones(n, dtype=np.bool_) if valid is None else as_bool_mask(valid, "valid", n)
         if t is not None and n:
             self._last_t = float(np.asarray(t)[-1])
-        out = np.full((n, 4), np.nan)
+        # The batch writes every row from ``start`` on; only the rows before the seed need filling.
+        out = np.empty((n, 4))
         updated = np.zeros(n, dtype=bool)
         start = 0
         if not self._initialized:
             # Seed from the first usable sample; it is not also fused.
             for k in range(n):
                 if use[k] and np.all(np.isfinite(g[k])) and 0 < d[k] <= layout.MAX_DT and self._try_init(a[k], m[k]):
+                    out[:k] = np.nan
                     out[k] = self._state[layout.Q]
                     start = k + 1
                     break
             else:
+                out[:] = np.nan
                 return FilterResult(out, updated, self._state[layout.BIAS].copy())
         self._batch(self._state, g[start:], a[start:], m[start:], d[start:], use[start:], self._params, out[start:], updated[start:])
         if self._frame != "ENU":

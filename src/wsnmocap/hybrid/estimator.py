@@ -156,26 +156,39 @@ class LossTolerantEstimator:
         if self._vqf_carry is not None:
             s = self.settings
             return self._result(*run_vqf_recovery(f, self.flags, s, self.single_frame, self._vqf_carry, g, a, m, d, rec))
-        out_q = np.full((n, 4), np.nan)
-        in_gap = ~rec.copy()
-        lam = np.zeros(n, dtype=np.int64)
-        mu = np.full(n, np.nan)
+        # The kernel writes every row from ``start`` on; only the rows up to the seed are filled here.
+        out_q = np.empty((n, 4))
+        in_gap = np.empty(n, dtype=np.bool_)
+        lam = np.empty(n, dtype=np.int64)
+        mu = np.empty(n)
         start = 0
         if not f.initialized:
-            for k in range(n):
-                if rec[k] and np.all(np.isfinite(g[k])) and 0 < d[k] <= layout.MAX_DT and f._try_init(a[k], m[k]):
-                    out_q[k] = f._state[layout.Q]
-                    mu[k] = 1.0
-                    self._carry[:] = 0.0
-                    self._wcarry[:] = 0.0
-                    self._remember(g[k], a[k], m[k])
-                    start = k + 1
-                    break
-            else:
+            k = self._seed(g, a, m, d, rec)
+            out_q[:k] = np.nan
+            in_gap[:k] = ~rec[:k]
+            lam[:k] = 0
+            mu[:k] = np.nan
+            if k == n:
                 return self._result(out_q, in_gap, lam, mu)
+            out_q[k] = f._state[layout.Q]
+            in_gap[k] = False
+            lam[k] = 0
+            mu[k] = 1.0
+            start = k + 1
         sl = slice(start, n)
         self._recover(g[sl], a[sl], m[sl], d[sl], rec[sl], self._single_frame(a[sl], m[sl]), out_q[sl], in_gap[sl], lam[sl], mu[sl])
         return self._result(out_q, in_gap, lam, mu)
+
+    def _seed(self, g, a, m, d, rec) -> int:
+        """Start the filter on the first usable sample's single-frame estimate; its index, or N if none could."""
+        f = self.filter
+        for k in range(g.shape[0]):
+            if rec[k] and np.all(np.isfinite(g[k])) and 0 < d[k] <= layout.MAX_DT and f._try_init(a[k], m[k]):
+                self._carry[:] = 0.0
+                self._wcarry[:] = 0.0
+                self._remember(g[k], a[k], m[k])
+                return k
+        return g.shape[0]
 
     def _single_frame(self, a, m) -> np.ndarray:
         """The kernel's ``q_single``: single-frame estimates of every row, or no rows when none is needed or it is TRIAD.

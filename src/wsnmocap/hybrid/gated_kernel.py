@@ -151,12 +151,12 @@ def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
 
 
 @njit(cache=True, _nrt=False)
-def _follow_references(carry, ax, ay, az, an, mx, my, mz, mn, ref, dt, s):
-    """Running references of |acc|, |mag| and the dip, from samples that agree with them (so transients do not drag them)."""
+def _follow_references(carry, an, mn, dip, ref, dt, s):
+    """Running references of |acc|, |mag| and the dip (rad), from samples that agree with them (so transients do not drag them)."""
     if not ref:
         carry[C_GREF] = an
         carry[C_MREF] = mn
-        carry[C_DREF] = _dip(ax, ay, az, an, mx, my, mz, mn)
+        carry[C_DREF] = dip
         carry[C_REFOK] = 1.0
         return
     alpha = min(1.0, dt / s[S_GATE_REF_TAU]) if np.isfinite(dt) and dt > 0.0 else 0.0
@@ -164,7 +164,7 @@ def _follow_references(carry, ax, ay, az, an, mx, my, mz, mn, ref, dt, s):
         carry[C_GREF] += alpha * (an - carry[C_GREF])
         if abs(mn / carry[C_MREF] - 1.0) < 0.1:
             carry[C_MREF] += alpha * (mn - carry[C_MREF])
-            carry[C_DREF] += alpha * (_dip(ax, ay, az, an, mx, my, mz, mn) - carry[C_DREF])
+            carry[C_DREF] += alpha * (dip - carry[C_DREF])
 
 
 @njit(cache=True, _nrt=False)
@@ -181,6 +181,8 @@ def gated_update(state, carry, gyr, acc, mag, k, dt, s):
     acc_ok = np.isfinite(ax) and np.isfinite(ay) and np.isfinite(az) and an > 0.0
     mag_ok = np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz) and mn > 0.0
     ref = carry[C_REFOK] != 0.0
+    # The heading's disturbance test and the references both want the dip: one arcsin per sample.
+    dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok else np.nan
     changed = False
     if acc_ok:
         v0, v1, v2, spread = _track_up(state, carry, ax, ay, az, an, dt, s)
@@ -194,7 +196,7 @@ def gated_update(state, carry, gyr, acc, mag, k, dt, s):
         if ref:
             dev = abs(mn / carry[C_MREF] - 1.0)
             if acc_ok:
-                dev += abs(_dip(ax, ay, az, an, mx, my, mz, mn) - carry[C_DREF])
+                dev += abs(dip - carry[C_DREF])
             tan_d = min(5.0, abs(np.tan(carry[C_DREF])))
         changed |= _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s)
     lim = s[S_GATE_MIN] * s[S_GATE_MIN]
@@ -203,7 +205,7 @@ def gated_update(state, carry, gyr, acc, mag, k, dt, s):
     if carry[C_PH] < lim:
         carry[C_PH] = 0.0
     if acc_ok and mag_ok:
-        _follow_references(carry, ax, ay, az, an, mx, my, mz, mn, ref, dt, s)
+        _follow_references(carry, an, mn, dip, ref, dt, s)
     return changed
 
 
