@@ -67,11 +67,17 @@ def make_sequence(n: int = N_SAMPLES, dt: float = DT, seed: int = SEED) -> Seque
 
 @dataclass
 class Timing:
-    """Wall times (s) of repeated calls on ``n`` samples; the last call's return value."""
+    """Wall times (s) of repeated calls on ``n`` samples; the last call's return value.
+
+    ``cpu_times`` are the calling thread's CPU times of the same calls (``time.thread_time``):
+    unlike wall time they do not count the time other processes held the core, so on a
+    shared machine a ratio of best CPU times moves less between runs.
+    """
 
     times: list
     n: int
     result: object = None
+    cpu_times: list | None = None
 
     @property
     def best(self) -> float:
@@ -86,22 +92,30 @@ class Timing:
         """Samples per second from the best repeat."""
         return self.n / self.best
 
+    @property
+    def cpu_rate(self) -> float | None:
+        """Samples per CPU second of the calling thread, from the best repeat (None if not measured)."""
+        return self.n / min(self.cpu_times) if self.cpu_times else None
+
 
 def time_calls(fn, n: int, repeat: int) -> Timing:
     """Call ``fn()`` ``repeat`` times with ``time.perf_counter``; the garbage collector is paused while timing (as timeit does)."""
     times = []
+    cpu = []
     result = None
     was_enabled = gc.isenabled()
     gc.disable()
     try:
         for _ in range(repeat):
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             result = fn()
             times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
     finally:
         if was_enabled:
             gc.enable()
-    return Timing(times, n, result)
+    return Timing(times, n, result, cpu)
 
 
 def time_round_robin(calls: dict, n: int, rounds: int) -> dict:
@@ -111,19 +125,22 @@ def time_round_robin(calls: dict, n: int, rounds: int) -> dict:
     from another process cannot favour one side of a ratio.
     """
     times = {name: [] for name in calls}
+    cpu = {name: [] for name in calls}
     results = {}
     was_enabled = gc.isenabled()
     gc.disable()
     try:
         for _ in range(rounds):
             for name, fn in calls.items():
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 results[name] = fn()
                 times[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.thread_time() - c0)
     finally:
         if was_enabled:
             gc.enable()
-    return {name: Timing(times[name], n, results[name]) for name in calls}
+    return {name: Timing(times[name], n, results[name], cpu[name]) for name in calls}
 
 
 def _version(dist: str) -> str | None:

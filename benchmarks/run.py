@@ -10,6 +10,10 @@ measured in this one process on one seeded synthetic 9-axis sequence
   the repository's ``__pycache__``.
 * Throughput: best of several ``time.perf_counter`` repeats (GC paused), each
   call doing the whole job on fresh objects (filter construction included).
+  Each call's CPU time of this thread (``time.thread_time``) is recorded too,
+  and every ratio is also given in CPU time: it leaves out the time other
+  processes held the core, so on a shared machine it moves less between runs
+  (the goal's status is judged on the wall-time ratio).
   The compiled batches and their peer vqf are timed in interleaved rounds, so a
   burst of load from another process cannot favour one side of a ratio.
 * Pipeline rows: ``LossTolerantEstimator.run`` (the product's job: filter +
@@ -206,6 +210,8 @@ def _entry(library, call, t, rep, err, note=None) -> dict:
         "median_s": t.median,
         "samples_per_s": t.rate,
         "us_per_sample": 1e6 / t.rate,
+        "cpu_times_s": t.cpu_times,
+        "cpu_samples_per_s": t.cpu_rate,
         "median_error_deg": err,
         "note": note,
     }
@@ -355,11 +361,19 @@ def ratios(thr: dict) -> list:
     goals = GOALS + [(k, "vqf BasicVQF", PIPELINE_GOAL) for k in thr if k.startswith("pipeline ")]
     for ours, peer, goal in goals:
         r = thr[ours]["samples_per_s"] / thr[peer]["samples_per_s"]
-        rows.append({"ours": ours, "peer": peer, "ratio": r, "goal": goal, "met": bool(r >= goal)})
+        rows.append({"ours": ours, "peer": peer, "ratio": r, "ratio_cpu": _cpu_ratio(thr[ours], thr[peer]), "goal": goal,
+                     "met": bool(r >= goal)})
     for ours, peer in INFO_RATIOS:
         r = thr[ours]["samples_per_s"] / thr[peer]["samples_per_s"]
-        rows.append({"ours": ours, "peer": peer, "ratio": r, "goal": None, "met": None})
+        rows.append({"ours": ours, "peer": peer, "ratio": r, "ratio_cpu": _cpu_ratio(thr[ours], thr[peer]), "goal": None,
+                     "met": None})
     return rows
+
+
+def _cpu_ratio(ours: dict, peer: dict) -> float | None:
+    """The same ratio in the calling thread's CPU time (time other processes held the core left out)."""
+    a, b = ours.get("cpu_samples_per_s"), peer.get("cpu_samples_per_s")
+    return a / b if a and b else None
 
 
 def _fmt_rate(x: float) -> str:
@@ -391,8 +405,9 @@ def print_report(res: dict) -> None:
         goal = "—" if r["goal"] is None else f"≥ {r['goal']:g}×"
         met = "(info)" if r["met"] is None else ("MET" if r["met"] else "NOT MET")
         ratio = f"{r['ratio']:.2f}×" if r["ratio"] < 10 else f"{r['ratio']:,.0f}×"
-        rat_rows.append((f"{r['ours']} vs {r['peer']}", ratio, goal, met))
-    rat_head = ("comparison", "ratio", "goal", "status")
+        cpu = "—" if r.get("ratio_cpu") is None else (f"{r['ratio_cpu']:.2f}×" if r["ratio_cpu"] < 10 else f"{r['ratio_cpu']:,.0f}×")
+        rat_rows.append((f"{r['ours']} vs {r['peer']}", ratio, cpu, goal, met))
+    rat_head = ("comparison", "ratio", "CPU-time ratio", "goal", "status")
     comp = res["compile"]
     comp_rows = [(k, f"{v['first_call_s']:.3f}", f"{v['compile_s']:.3f}") for k, v in comp.items() if isinstance(v, dict)]
     comp_head = ("first call (100 samples)", "first call s", "≈ compile s")
@@ -419,9 +434,9 @@ def print_report(res: dict) -> None:
                 table.add_column(h, justify="left" if i == 0 else "right")
             for row in rows:
                 style = None
-                if title.startswith("Our speed") and row[3] == "NOT MET":
+                if title.startswith("Our speed") and row[4] == "NOT MET":
                     style = "bold red"
-                elif title.startswith("Our speed") and row[3] == "MET":
+                elif title.startswith("Our speed") and row[4] == "MET":
                     style = "green"
                 table.add_row(*row, style=style)
             console.print(table)

@@ -225,23 +225,25 @@ def _noises(wc, wp, dip_ref):
 
 
 @njit(cache=True, _nrt=False)
-def _gauss_newton(wc, p_t, p_h, r_a, r_m, use_m, dip_ref):
-    """One Gauss–Newton step of δ (``wc[W_D:+3]``, rad) and the posterior variances it leaves (rad²)."""
+def _gauss_newton(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
+    """One Gauss–Newton step of δ (``wc[W_D:+3]``, rad) and the posterior variances it leaves (rad²).
+
+    ``ua``, ``um``: the mean unit up and north directions (q_base frame) with weights ``wa`` = 1/R_a,
+    ``wm`` = 1/R_m; ``north`` the reference (0, cos δ_ref, −sin δ_ref); prior P: tilt ``p_t``, heading ``p_h``.
+    """
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
     dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
-    # Normal equations: the prior P⁻¹ (tilt p_t on x and y, heading p_h on z), then each direction.
+    # Normal equations: the prior P⁻¹ (tilt on x and y, heading on z), then each direction.
     a00, a11, a22 = 1.0 / p_t, 1.0 / p_t, 1.0 / p_h
     a01 = a02 = a12 = 0.0
     b0, b1, b2 = -d0 / p_t, -d1 / p_t, -d2 / p_h
-    na = np.sqrt(wc[W_SA] * wc[W_SA] + wc[W_SA + 1] * wc[W_SA + 1] + wc[W_SA + 2] * wc[W_SA + 2])
-    u0, u1, u2 = rotate_s(dw, dx, dy, dz, wc[W_SA] / na, wc[W_SA + 1] / na, wc[W_SA + 2] / na)
-    e = _direction_terms(u0, u1, u2, 0.0, 0.0, 1.0, 1.0 / r_a)  # toward up
+    u0, u1, u2 = rotate_s(dw, dx, dy, dz, ua[0], ua[1], ua[2])
+    e = _direction_terms(u0, u1, u2, 0.0, 0.0, 1.0, wa)  # toward up
     b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
     a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
     if use_m:
-        nm = np.sqrt(wc[W_SM] * wc[W_SM] + wc[W_SM + 1] * wc[W_SM + 1] + wc[W_SM + 2] * wc[W_SM + 2])
-        u0, u1, u2 = rotate_s(dw, dx, dy, dz, wc[W_SM] / nm, wc[W_SM + 1] / nm, wc[W_SM + 2] / nm)
-        e = _direction_terms(u0, u1, u2, 0.0, np.cos(dip_ref), -np.sin(dip_ref), 1.0 / r_m)  # toward north
+        u0, u1, u2 = rotate_s(dw, dx, dy, dz, um[0], um[1], um[2])
+        e = _direction_terms(u0, u1, u2, north[0], north[1], north[2], wm)  # toward north
         b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
         a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
     s0, s1, s2, v0, v1, v2 = _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
@@ -250,6 +252,13 @@ def _gauss_newton(wc, p_t, p_h, r_a, r_m, use_m, dip_ref):
     wc[W_D + 2] = d2 + s2
     wc[W_POST_T] = 0.5 * (v0 + v1)
     wc[W_POST_H] = v2
+
+
+@njit(cache=True, inline="always")
+def _unit3(x, y, z):
+    """The unit vector of a nonzero (x, y, z), as a 3-tuple."""
+    n = np.sqrt(x * x + y * y + z * z)
+    return x / n, y / n, z / n
 
 
 @njit(cache=True, _nrt=False)
@@ -261,10 +270,14 @@ def _estimate(wc, wp, dip_ref, dt):
     """
     r_a, r_m, use_a, use_m = _noises(wc, wp, dip_ref)
     if use_a:
+        # What the two iterations share, computed once.
         p_t = max(wc[W_PT], 1e-12)
         p_h = max(wc[W_PH], 1e-12)
+        ua = _unit3(wc[W_SA], wc[W_SA + 1], wc[W_SA + 2])
+        um = _unit3(wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]) if use_m else (0.0, 0.0, 0.0)  # use_m: |sum| > 0
+        north = (0.0, np.cos(dip_ref), -np.sin(dip_ref))
         for _ in range(2):
-            _gauss_newton(wc, p_t, p_h, r_a, r_m, use_m, dip_ref)
+            _gauss_newton(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
     # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a first-order low-pass
     # keeps the output (and the filter re-seeded with it) smooth.
     a = 1.0
