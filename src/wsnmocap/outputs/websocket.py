@@ -13,6 +13,17 @@ every segment's gap flag, one frame per sample instant (:mod:`.frames`);
 frames built elsewhere may be partial. NaN becomes ``null`` so the message
 stays strict JSON. Client messages are read and ignored.
 
+A node whose strategy is ``bridge+fill`` (wire format v2) also sends, when a
+gap's rows were rebuilt, one correction message (:meth:`WebSocketSink.publish_correction`,
+:func:`correction_to_json`)::
+
+    {"type": "correction", "segment": "humerus", "node_id": 1, "session": 0,
+     "seq": 123,                                     # the packet that ended the gap
+     "index": [..], "t": [..],                       # node sample counter, s (receiver clock)
+     "q": [[w, x, y, z], ..]}                        # replaces the held rows of those samples
+
+Frames have no ``"type"`` key; frames already sent are never changed.
+
 The server runs on its own asyncio event loop in a background thread, so a
 synchronous receiver can call :meth:`~wsnmocap.outputs.base.Sink.publish`:
 the frame is encoded in the caller's thread and handed to the loop without
@@ -47,7 +58,7 @@ from .base import BodyFrame, Sink
 from .loop_thread import run_event_loop
 from ..extras import import_extra
 
-__all__ = ["WebSocketSink", "frame_to_json"]
+__all__ = ["WebSocketSink", "frame_to_json", "correction_to_json"]
 
 #: Close code sent to a client dropped for reading too slowly (policy violation).
 SLOW_CLIENT_CLOSE_CODE = 1008
@@ -77,6 +88,21 @@ def frame_to_json(frame: BodyFrame) -> str:
         "segments": segments,
         "joints": {k: _finite_or_none(v) for k, v in frame.joints.items()},
         "in_gap": frame.in_gap,
+    }
+    return json.dumps(payload, allow_nan=False, separators=(",", ":"))
+
+
+def correction_to_json(correction) -> str:
+    """The JSON text of a :class:`~wsnmocap.streaming.corrections.CorrectionUpdate` (NaN as null).
+
+    ``{"type": "correction", "segment", "node_id", "session", "seq", "index", "t", "q"}``;
+    ``q`` rows are Hamilton, scalar first ``[w, x, y, z]``, sensor → earth (ENU).
+    """
+    c = correction
+    payload = {
+        "type": "correction", "segment": c.segment, "node_id": int(c.node_id), "session": int(c.session),
+        "seq": int(c.seq), "index": [int(i) for i in c.sample_index], "t": [_finite_or_none(v) for v in c.t.tolist()],
+        "q": [[_finite_or_none(v) for v in row] for row in c.q.tolist()],
     }
     return json.dumps(payload, allow_nan=False, separators=(",", ":"))
 
@@ -309,6 +335,12 @@ class WebSocketSink(Sink):
         if not self._clients:
             return  # nobody listening: skip the encoding
         self._schedule(frame_to_json(frame))
+
+    def publish_correction(self, correction) -> None:
+        """Send a ``bridge+fill`` correction to every client (see the module docstring); nothing when closed."""
+        if self._loop is None or not self._clients:
+            return
+        self._schedule(correction_to_json(correction))
 
     def _close_transport(self) -> None:
         loop, thread = self._loop, self._thread

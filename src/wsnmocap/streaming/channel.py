@@ -62,6 +62,7 @@ from ..hybrid import LossTolerantEstimator
 from .body import BodyConfig, NodeConfig
 from .counters import LatencyWindow, NodeStats
 from .updates import SegmentUpdate
+from .v2_channel import correction_for, live_bridge_for
 from .wire import Packet
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
@@ -132,7 +133,7 @@ class _NodeChannel:
     """Sequencer, estimator and statistics of one node."""
 
     def __init__(self, cfg: NodeConfig, body: BodyConfig, publish: Callable[["_NodeChannel", SegmentUpdate], None], clock,
-                 *, holding: set | None = None, index: int = 0):
+                 *, holding: set | None = None, index: int = 0, publish_correction: Callable | None = None):
         # The receiver's set of channels holding packets (so it visits only those); this channel's key in it.
         self._holding = set() if holding is None else holding
         self.index = index
@@ -144,6 +145,9 @@ class _NodeChannel:
         self.dt = 1.0 / body.rate
         self.s = body.receiver
         self.estimator: LossTolerantEstimator = cfg.estimator.build()
+        # bridge / bridge+fill (wire v2): the node's own orientation carries gaps across (v2_channel).
+        self.v2 = live_bridge_for(cfg.estimator.strategy, self.P, self.dt)
+        self._publish_correction = publish_correction
         # A body file's [calibration] turns the node's sensor orientation into its segment's: q ⊗ m⁻¹.
         cal = body.biomechanics.calibration if body.biomechanics is not None else None
         self.mounting_inverse = qt.conjugate(cal.mounting(self.segment)) if cal and self.segment in cal.segments else None
@@ -187,6 +191,8 @@ class _NodeChannel:
         else:
             self.stats.restarts += 1
         self.estimator.reset()
+        if self.v2 is not None:
+            self.v2.reset()
         self.session += 1
         self.track.clear()
         self._new_session()
@@ -365,14 +371,20 @@ class _NodeChannel:
             sat = np.concatenate((np.zeros(lam, dtype=bool), sat))
         st.saturated_samples += n_sat
         est = self.estimator
+        q_fill = None
         try:
-            res = est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=lam)
+            if self.v2 is None:
+                res = est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=lam)
+            else:
+                res, q_fill = self.v2.push(est, u, packet, gyr, acc, mag, lam)
             q, in_gap = res.q, res.in_gap
         except Exception:
             log.exception("estimator of node %d failed; re-initialising it", self.node_id)
             q, in_gap = np.full((lam + P, 4), np.nan), np.zeros(lam + P, dtype=bool)
             in_gap[:lam] = True
             est.reset()
+            if self.v2 is not None:
+                self.v2.reset()
             st.filter_resets += 1
         if self.mounting_inverse is not None:
             q = qt.multiply(q, self.mounting_inverse)
@@ -393,3 +405,5 @@ class _NodeChannel:
         st.latencies.append(now - arrival)
         self.track.append(t, q, in_gap)
         self._publish(self, update)
+        if q_fill is not None and self._publish_correction is not None:
+            self._publish_correction(self, correction_for(self, packet.seq, int(c0), q_fill, self._clock()))

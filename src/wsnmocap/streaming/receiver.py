@@ -98,7 +98,9 @@ class Receiver:
         self._on_datagram: list = []
         # Indices (configuration order) of the channels whose jitter buffer holds packets.
         self._holding: set[int] = set()
-        self._ordered = [_NodeChannel(n, body, self._publish_segment, clock, holding=self._holding, index=i)
+        self._on_correction: list = []
+        self._ordered = [_NodeChannel(n, body, self._publish_segment, clock, holding=self._holding, index=i,
+                                      publish_correction=self._publish_correction)
                          for i, n in enumerate(body.nodes)]
         self._channels = {ch.node_id: ch for ch in self._ordered}
         self._by_segment = {ch.segment: ch for ch in self._channels.values()}
@@ -125,10 +127,14 @@ class Receiver:
     # -- listeners -------------------------------------------------------------------------
 
     def add_listener(self, listener) -> None:
-        """Register an object with any of ``on_segment``, ``on_joint``, ``on_datagram``."""
-        methods = {name: getattr(listener, name, None) for name in ("on_segment", "on_joint", "on_datagram")}
+        """Register an object with any of ``on_segment``, ``on_joint``, ``on_datagram``, ``on_correction``.
+
+        ``on_correction`` (:class:`~.corrections.CorrectionUpdate`) comes right
+        after the ``on_segment`` of a ``bridge+fill`` node's post-gap packet.
+        """
+        methods = {name: getattr(listener, name, None) for name in ("on_segment", "on_joint", "on_datagram", "on_correction")}
         if not any(callable(m) for m in methods.values()):
-            raise ValueError(f"listener {listener!r} has none of on_segment, on_joint, on_datagram")
+            raise ValueError(f"listener {listener!r} has none of on_segment, on_joint, on_datagram, on_correction")
         self._listeners.append(listener)
         self._rebuild()
 
@@ -141,6 +147,7 @@ class Receiver:
             return [getattr(x, name) for x in self._listeners if callable(getattr(x, name, None))]
 
         self._on_segment, self._on_joint, self._on_datagram = bound("on_segment"), bound("on_joint"), bound("on_datagram")
+        self._on_correction = bound("on_correction")
 
     def _call(self, methods: list, arg) -> None:
         for m in methods:
@@ -285,6 +292,10 @@ class Receiver:
         for js in self._joints_of.get(ch.segment, ()):
             self._update_joint(js)
 
+    def _publish_correction(self, ch: _NodeChannel, correction) -> None:
+        if self._on_correction:
+            self._call(self._on_correction, correction)
+
     def _update_joint(self, js: _JointState) -> None:
         j = js.joint
         tp, qp, gp, pp = self._by_segment[j.parent].track.view()
@@ -345,7 +356,8 @@ class Receiver:
         """
         out = self.stats.as_dict()
         out["nodes"] = {
-            nid: {"segment": ch.segment, "pending": ch.pending, "session": ch.session, **ch.stats.as_dict(latency)}
+            nid: {"segment": ch.segment, "pending": ch.pending, "session": ch.session, **ch.stats.as_dict(latency),
+                  **({"v2": ch.v2.as_dict()} if ch.v2 is not None else {})}
             for nid, ch in self._channels.items()
         }
         return out

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .corrections import CorrectionUpdate, correction_columns
 from .datagrams import DATAGRAM_BYTES
 from .updates import JointUpdate, SegmentUpdate
 
@@ -36,10 +37,11 @@ class RecordBatch:
     released: list[tuple[int, float, list[bytes]]] = field(default_factory=list)
     segments: list[SegmentUpdate] = field(default_factory=list)
     joints: list[JointUpdate] = field(default_factory=list)
+    corrections: list[CorrectionUpdate] = field(default_factory=list)
     statistics: dict | None = None
 
     def __len__(self) -> int:
-        return len(self.times) + len(self.released) + len(self.segments) + len(self.joints)
+        return len(self.times) + len(self.released) + len(self.segments) + len(self.joints) + len(self.corrections)
 
 
 def _i64(values) -> np.ndarray:
@@ -61,6 +63,8 @@ class PackedBatch:
     the rows ``t`` (S,), ``q`` (S, 4) scalar first sensor→ENU, ``in_gap`` (S,).
     Joint updates: ``joint_names`` and, per update, ``joint_index`` into them
     and ``joint_len``; rows ``joint_t``, ``joint_angle``, ``joint_pitch`` (rad).
+    ``corrections``: the ``bridge+fill`` corrections' rows as columns
+    (:func:`~.corrections.correction_columns`, with ``node``), empty without any.
     """
 
     times: np.ndarray
@@ -84,6 +88,7 @@ class PackedBatch:
     joint_angle: np.ndarray
     joint_pitch: np.ndarray
     statistics: dict | None = None
+    corrections: dict = field(default_factory=dict)
 
     @property
     def n_datagrams(self) -> int:
@@ -91,7 +96,7 @@ class PackedBatch:
 
     def nbytes(self) -> int:
         """A bound on what the batch adds to the file (rows; HDF5 chunks come on top)."""
-        samples = int(self.t.shape[0]) + int(self.joint_t.shape[0])
+        samples = int(self.t.shape[0]) + int(self.joint_t.shape[0]) + len(self.corrections.get("t", ()))
         return self.n_datagrams * (DATAGRAM_BYTES + 12) + int(self.rel_node.shape[0]) * 512 + samples * 64
 
     def estimate_rows(self) -> np.ndarray:
@@ -129,6 +134,7 @@ def pack(batch: RecordBatch) -> PackedBatch:
         joint_t=_cat([u.t for u in joints], np.float64), joint_angle=_cat([u.angle_rad for u in joints], np.float64),
         joint_pitch=_cat([u.pitch_difference_rad for u in joints], np.float64),
         statistics=batch.statistics,
+        corrections=correction_columns(batch.corrections) if batch.corrections else {},
     )
 
 

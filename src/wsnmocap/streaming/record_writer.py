@@ -39,9 +39,10 @@ import numpy as np
 
 from ..io.recording import RecordingWriter
 from .body import NodeConfig
+from .corrections import CorrectionTable
 from .datagrams import DatagramTable
 from .record_batch import PackedBatch, RecordBatch, pack, split_joined  # noqa: F401 (RecordBatch, pack: re-exported)
-from .wire import Packet, try_decode_packet
+from .wire import Packet, receiver_view, try_decode_packet
 
 __all__ = ["RecordBatch", "PackedBatch", "pack", "BatchWriter", "WriterThread", "InlineWriter", "RecordingStopped", "free_bytes", "DEFAULT_MIN_FREE_BYTES"]
 
@@ -72,6 +73,7 @@ class BatchWriter:
         self.min_free_bytes = int(min_free_bytes)
         self.fit_statistics = fit_statistics
         self.datagrams = DatagramTable()
+        self.corrections = CorrectionTable()
         self.packets_logged = 0
         self.unmatched_updates = 0
         self.write_errors = 0
@@ -91,6 +93,8 @@ class BatchWriter:
         self._log_packets(batch)
         self._log_estimates(batch)
         self._log_joints(batch)
+        if batch.corrections:
+            self.corrections.append(self.writer._f, batch.corrections)  # bridge+fill's rebuilt gaps (.corrections)
         if batch.statistics is not None:
             self.set_statistics(batch.statistics)
         f = self.writer._f  # RecordingWriter has no public way to add a table of another kind
@@ -112,7 +116,9 @@ class BatchWriter:
         k = 0
         for nid, t, n in zip(batch.rel_node.tolist(), batch.rel_t.tolist(), batch.rel_count.tolist()):
             # Several datagrams can share node, sequence number and arrival time (a corrupt copy): take the valid one.
-            pk = next((p for p in map(try_decode_packet, cands[k : k + n]) if isinstance(p, Packet) and p.node_id == nid), None)
+            # A v2 packet is logged as its samples (receiver_view), as the receiver used them.
+            decoded = (receiver_view(p) for p in map(try_decode_packet, cands[k : k + n]) if not isinstance(p, Exception))
+            pk = next((p for p in decoded if isinstance(p, Packet) and p.node_id == nid), None)
             k += n
             if pk is None:
                 self.unmatched_updates += 1

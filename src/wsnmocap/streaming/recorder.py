@@ -303,6 +303,12 @@ class Recorder:
             return
         self._batch.joints.append(update)
 
+    def on_correction(self, correction) -> None:
+        """Keep a ``bridge+fill`` correction (table ``/corrections/<node>``, :mod:`.corrections`)."""
+        if self._closed:
+            return
+        self._batch.corrections.append(correction)
+
     def _auto_flush(self) -> None:
         if self._clock() - self._last_flush >= self.auto_flush_after:
             self.flush(wait=False)

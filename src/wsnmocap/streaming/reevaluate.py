@@ -7,6 +7,11 @@ joints included); ``method="batch"`` runs
 :meth:`~wsnmocap.hybrid.LossTolerantEstimator.run` on each node's timeline
 (:func:`~wsnmocap.io.recording.recording_to_node_data`). Both give the same
 segment estimates as long as no packet arrived after its slot was given up.
+
+A node whose strategy is ``bridge`` or ``bridge+fill`` (wire format v2) needs
+the node's orientation and history, which only the datagrams carry: it is
+re-evaluated by ``replay``, and its ``q_filled`` (``bridge+fill``) is ``q``
+with the rebuilt gaps the fresh receiver published (:mod:`.corrections`).
 """
 
 from __future__ import annotations
@@ -19,9 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from ..hybrid import RecoverySettings
+from ..hybrid.strategy import BRIDGE, parse_strategy
 from ..io.recording import open_recording_file, read_recording, recording_to_node_data
 from ..offline import smooth
 from .body import BodyConfig, ReceiverSettings, body_from_dict
+from .corrections import apply_corrections, correction_columns
 from .datagrams import read_datagrams
 from .receiver import Receiver
 from .transports import Replay
@@ -69,7 +76,8 @@ class Reevaluation:
     segments : dict
         Segment → ``{"t", "q" (scalar first, sensor→ENU; segment→ENU where the body has a
         [calibration] for the segment), "in_gap", "lam"}``
-        (replay also ``"sample_index"``, ``"session"``).
+        (replay also ``"sample_index"``, ``"session"`` and ``"q_filled"``: ``q`` with the
+        ``bridge+fill`` corrections applied, the live output where there were none).
     joints : dict
         Joint → ``{"t", "angle_rad", "pitch_difference_rad", "in_gap"}``
         (replay only; empty for batch).
@@ -181,6 +189,10 @@ def reevaluate(
         raise ValueError(f"body must be a BodyConfig, got {type(body).__name__}")
     body = _override(body, strategy, filter, single_frame, settings, filter_options, receiver)
     if method == "batch" or offline:
+        bridged = [n.node_id for n in body.nodes if parse_strategy(n.estimator.strategy) & BRIDGE]
+        if bridged:
+            raise ValueError(f"strategy bridge / bridge+fill of node(s) {bridged} needs the node's v2 orientation, "
+                             "which only the recorded datagrams carry: use method='replay' (and offline=False)")
         return _reevaluate_batch(recording_path, body, offline)
     try:
         items = list(read_datagrams(recording_path).items())
@@ -205,10 +217,18 @@ def _reevaluate_replay(items, body: BodyConfig, poll_interval: float | None) -> 
         rx.feed_datagram(d)
         last = d.arrival_time
     rx.flush()
-    segments = {n.segment: {**col.segment_arrays(n.segment), "lam": _lam_column(col, n.segment)} for n in body.nodes}
+    segments = {n.segment: _replayed_segment(col, n.segment) for n in body.nodes}
     joints = {j.name: col.joint_arrays(j.name) for j in body.joints}
     col.datagrams.clear()
     return Reevaluation("replay", body, segments, joints, col, rx.statistics())
+
+
+def _replayed_segment(col: UpdateCollector, segment: str) -> dict:
+    """A segment's replayed arrays, with ``lam`` and ``q_filled`` (the corrections applied)."""
+    out = {**col.segment_arrays(segment), "lam": _lam_column(col, segment)}
+    corr = correction_columns(c for c in col.corrections if c.segment == segment)
+    out["q_filled"] = apply_corrections(out["sample_index"], out["session"], out["q"], corr)
+    return out
 
 
 def _lam_column(col: UpdateCollector, segment: str) -> np.ndarray:

@@ -48,6 +48,7 @@ import numpy as np
 
 from ..extras import import_extra
 from .body import BodyConfig, EstimatorConfig
+from .corrections import CorrectionForwarder
 from .pinning import SourcePinning
 from .receiver import Receiver, consume
 from .recorder import Recorder
@@ -226,7 +227,9 @@ class Session:
         self._frames = AlignedFrameListener(self.outputs, list(body.segments),
                                             [(j.name, j.parent, j.child) for j in body.joints],
                                             rate=body.rate, max_wait=wait, clock_offset=offset)
-        return [self._frames]
+        # bridge+fill corrections bypass the frames (frames never change): to the sinks that take them (ws).
+        takers = CorrectionForwarder(sinks)
+        return [self._frames, takers] if takers.sinks else [self._frames]
 
     def _info(self) -> dict:
         out = {}

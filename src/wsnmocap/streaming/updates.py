@@ -113,7 +113,9 @@ class Listener(Protocol):
     ``on_segment(update)`` per released packet of a node, ``on_joint(update)``
     when a joint has new samples, ``on_datagram(datagram)`` for every
     datagram fed to the receiver before it is decoded (a recorder's tap; the
-    bytes may be corrupt). Calls come from the thread that feeds the
+    bytes may be corrupt), ``on_correction(correction)`` when ``bridge+fill``
+    rebuilt a gap's rows (:class:`~.corrections.CorrectionUpdate`, right after
+    the ``on_segment`` of the packet that ended the gap). Calls come from the thread that feeds the
     receiver; a listener that raises is counted and skipped, never stopping
     the session. Listeners must not keep references to mutate the arrays.
     """
@@ -130,6 +132,7 @@ class UpdateCollector:
         self.segments: list[SegmentUpdate] = []
         self.joints: list[JointUpdate] = []
         self.datagrams: list = []
+        self.corrections: list = []
 
     def on_segment(self, update: SegmentUpdate) -> None:
         self.segments.append(update)
@@ -139,6 +142,9 @@ class UpdateCollector:
 
     def on_datagram(self, datagram) -> None:
         self.datagrams.append(datagram)
+
+    def on_correction(self, correction) -> None:
+        self.corrections.append(correction)
 
     def segment_arrays(self, segment: str) -> dict[str, np.ndarray]:
         """Concatenated ``t``, ``q`` (scalar first, sensor→ENU), ``in_gap``, ``sample_index``, ``session`` of one segment."""

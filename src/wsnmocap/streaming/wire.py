@@ -122,6 +122,9 @@ class Packet:
         sensor frame.
     version : int
         Protocol version (1).
+    v2 : PacketV2 or None
+        For a v2 packet seen through :func:`receiver_view`: the packet itself
+        (the node's orientation and history, for ``bridge`` / ``bridge+fill``).
     """
 
     node_id: int
@@ -129,6 +132,7 @@ class Packet:
     counter: int
     raw: np.ndarray = field(repr=False)
     version: int = WIRE_VERSION
+    v2: PacketV2 | None = field(default=None, repr=False)
 
     def __post_init__(self):
         for name, hi in (("node_id", 255), ("seq", SEQ_MODULUS - 1), ("counter", COUNTER_MODULUS - 1), ("version", 255)):
@@ -208,12 +212,13 @@ def receiver_view(packet: Packet | PacketV2) -> Packet:
     """What the live receiver consumes: a v1 packet as it is, a v2 packet as its samples.
 
     The v2 sample counter is reduced modulo 2**16 (the receiver unwraps it
-    with the sequence number, as for v1) and ``version`` stays 2. The node's
-    orientation and history are not used live yet: ``bridge`` / ``bridge+fill``
-    run in ``wsnmocap eval --packet-format v2`` (:mod:`wsnmocap.hybrid.bridged`).
+    with the sequence number, as for v1) and ``version`` stays 2. The packet
+    itself rides along in ``v2``: a node whose strategy is ``bridge`` or
+    ``bridge+fill`` uses its orientation and history
+    (:mod:`wsnmocap.streaming.v2_channel`).
     """
     if isinstance(packet, PacketV2):
-        return Packet(packet.node_id, packet.seq, packet.counter % COUNTER_MODULUS, packet.raw, WIRE_V2)
+        return Packet(packet.node_id, packet.seq, packet.counter % COUNTER_MODULUS, packet.raw, WIRE_V2, packet)
     return packet
 
 

@@ -1,0 +1,141 @@
+"""Live ``bridge`` / ``bridge+fill`` in the receiver equal the batch driver (run_bridged) bit for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from wsnmocap import quaternion as qt
+from wsnmocap.hybrid import NodePackets, run_bridged
+from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history
+from wsnmocap.streaming import Receiver, ReceiverSettings, UpdateCollector, VirtualClock, arm_body
+from wsnmocap.outputs.websocket import correction_to_json
+from wsnmocap.streaming.emulator import Emulator, load_source
+from wsnmocap.streaming.session import with_strategy
+from wsnmocap.streaming.wire import decode_packet
+
+P = 6
+LOSS = "ge:p=0.06,r=0.3"
+
+
+def v2_body(strategy):
+    return with_strategy(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), strategy)
+
+
+def receive(body, plans):
+    """Feed every delivered packet of ``plans`` in slot order on a virtual clock; the collector and receiver."""
+    clock = VirtualClock()
+    col = UpdateCollector()
+    rx = Receiver(body, clock=clock, listeners=[col])
+    n = max(len(p.packets) for p in plans)
+    for k in range(n):
+        t = 100.0 + (k + 1) * P / body.rate
+        clock.advance_to(t)
+        for plan in plans:
+            if k < len(plan.packets) and not plan.dropped[k]:
+                rx.feed(plan.packets[k], t)
+    rx.flush()
+    return rx, col
+
+
+def batch(body, plan, fill):
+    """run_bridged over every packet the node made, received = what the emulator delivered."""
+    dec = [decode_packet(b) for b in plan.packets]
+    cfg = body.node(plan.node_id)
+    gyr, acc, mag = cfg.sensors.to_si(np.vstack([d.raw for d in dec]))
+    k = len(DEFAULT_SPANS)
+    hist = np.empty((len(dec), k, 3))
+    step = np.empty((len(dec), k))
+    for i, d in enumerate(dec):
+        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS)
+    pk = NodePackets(~plan.dropped, np.array([d.quaternion for d in dec]), hist, step, np.array(DEFAULT_SPANS))
+    est = dataclasses.replace(cfg.estimator, strategy="hold").build()
+    return run_bridged(est, gyr, acc, mag, 1.0 / body.rate, pk, P, fill=fill)
+
+
+@pytest.fixture(scope="module")
+def source():
+    body = v2_body("bridge+fill")
+    sig = load_source("sim", body, duration=16.0, seed=3)
+    emu = Emulator(body, sig, packet_format="v2", loss=LOSS, seed=5)
+    return sig, emu.plans
+
+
+@pytest.mark.parametrize("strategy", ["bridge", "bridge+fill"])
+def test_live_output_and_corrections_equal_the_batch_driver(source, strategy):
+    _, plans = source
+    body = v2_body(strategy)
+    rx, col = receive(body, plans)
+    for plan in plans:
+        seg = body.node(plan.node_id).segment
+        live = col.segment_arrays(seg)
+        idx = live["sample_index"]
+        assert plan.dropped.sum() > 5 and idx.size > 500
+        bridge_only, counts_b = batch(body, plan, fill=False)
+        # The live output (held rows during gaps) is the batch bridge, row for row.
+        assert np.array_equal(live["q"], bridge_only.q[idx], equal_nan=True)
+        assert np.array_equal(live["in_gap"], bridge_only.in_gap[idx])
+        cs = [c for c in col.corrections if c.segment == seg]
+        stats = rx.statistics()["nodes"][plan.node_id]["v2"]
+        assert stats["bridged"] == counts_b.bridged > 5
+        if strategy == "bridge":
+            assert cs == [] and stats["corrections"] == 0
+            continue
+        filled, counts = batch(body, plan, fill=True)
+        q = live["q"].copy()
+        pos = {int(i): r for r, i in enumerate(idx)}
+        for c in cs:
+            assert np.all(live["in_gap"][[pos[int(i)] for i in c.sample_index]])
+            q[[pos[int(i)] for i in c.sample_index]] = c.q
+        assert np.array_equal(q, filled.q[idx], equal_nan=True)
+        assert len(cs) == stats["corrections"] == counts.gaps
+        assert {k: stats[k] for k in counts.to_dict()} == counts.to_dict()
+        # The fill changed the held rows (it is not the held output again).
+        assert not np.array_equal(q, live["q"])
+
+
+def test_fill_is_closer_to_the_lossless_estimate_than_the_held_rows(source):
+    sig, plans = source
+    body = v2_body("bridge+fill")
+    _, col = receive(body, plans)
+    lossless = Emulator(body, sig, packet_format="v2", seed=5).plans
+    _, ref = receive(body, lossless)
+    err_fill, err_held = [], []
+    for c in col.corrections:
+        live, truth = col.segment_arrays(c.segment), ref.segment_arrays(c.segment)
+        held = live["q"][np.searchsorted(live["sample_index"], c.sample_index)]
+        want = truth["q"][np.searchsorted(truth["sample_index"], c.sample_index)]
+        err_fill.append(qt.angle_between(c.q, want))
+        err_held.append(qt.angle_between(held, want))
+    fill, held = np.degrees(np.concatenate(err_fill)), np.degrees(np.concatenate(err_held))
+    assert len(col.corrections) > 10
+    assert np.sqrt(np.mean(fill**2)) < 0.3 * np.sqrt(np.mean(held**2))
+
+
+def test_correction_json_names_rows_and_nulls_nan():
+    from wsnmocap.streaming.corrections import CorrectionUpdate
+    import json
+
+    c = CorrectionUpdate(3, "forearm", 17, 1, np.array([12, 13]), np.array([0.5, 0.52]),
+                         np.array([[1.0, 0, 0, 0], [np.nan, 0, 0, 1]]), 9.0)
+    d = json.loads(correction_to_json(c))
+    assert d == {"type": "correction", "segment": "forearm", "node_id": 3, "session": 1, "seq": 17,
+                 "index": [12, 13], "t": [0.5, 0.52], "q": [[1.0, 0.0, 0.0, 0.0], [None, 0.0, 0.0, 1.0]]}
+
+
+def test_v1_packets_at_a_bridge_node_are_counted_and_run_as_hold(source, caplog):
+    body = v2_body("bridge+fill")
+    sig = load_source("sim", body, duration=4.0, seed=3)
+    plans = Emulator(body, sig, loss=LOSS, seed=5).plans
+    rx, col = receive(body, plans)
+    hold_rx, hold_col = receive(v2_body("hold"), plans)
+    for plan in plans:
+        seg = body.node(plan.node_id).segment
+        st = rx.statistics()["nodes"][plan.node_id]["v2"]
+        assert st["v1_packets"] == rx.node_stats(plan.node_id).received > 0
+        assert st["bridged"] == 0
+        assert np.array_equal(col.segment_arrays(seg)["q"], hold_col.segment_arrays(seg)["q"], equal_nan=True)
+    assert col.corrections == []
+    assert any("needs wire format v2" in r.message for r in caplog.records)
