@@ -24,7 +24,7 @@ from .bridge import bridge_orientation, closure_tolerance, fill_gap, packet_incr
 from .estimator import LossTolerantEstimator, RecoveryResult
 from .. import quaternion as qt
 
-__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS"]
+__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "check_history", "gap_fill"]
 
 #: Received packets whose histories a gap's fill combines (the first after the gap and the next two):
 #: each re-measures the lost packet ends over shifted spans. Measured on BROAD (benchmarks/v2_fill.py,
@@ -80,8 +80,11 @@ class BridgeCounts:
         return d
 
 
-def _check_history(pk: NodePackets, counts: BridgeCounts) -> None:
-    """Count packets whose first history entry contradicts the cumulative values it spans (both received)."""
+def check_history(pk: NodePackets, counts: BridgeCounts) -> None:
+    """Count packets whose first history entry contradicts the cumulative values it spans (both received).
+
+    Public for the live receiver (:mod:`wsnmocap.streaming.v2_channel`), which calls it on a window of packets.
+    """
     r = np.asarray(pk.received, dtype=bool)
     s1 = int(pk.span_offsets()[1])
     k = np.arange(s1 + 1, r.size)
@@ -118,7 +121,7 @@ def run_bridged(est: LossTolerantEstimator, gyr, acc, mag, dt: float, packets: N
     n = rec_pk.size * p
     rec = np.repeat(rec_pk, p)
     counts = BridgeCounts()
-    _check_history(packets, counts)
+    check_history(packets, counts)
     parts: list[RecoveryResult] = []
     fills: list[tuple[int, np.ndarray]] = []
     k = 0
@@ -137,7 +140,7 @@ def run_bridged(est: LossTolerantEstimator, gyr, acc, mag, dt: float, packets: N
             est.filter.q = bridge_orientation(last_q, packets.q_end[last_pk], node_last, bias, duration)
             counts.bridged += 1
             if fill:
-                fills.append((last_pk, _gap_fill(packets, gyr, dt, p, last_pk, k, last_q, node_last, counts, bias,
+                fills.append((last_pk, gap_fill(packets, gyr, dt, p, last_pk, k, last_q, node_last, counts, bias,
                                                  FILL_PACKETS if fill_packets is None else fill_packets)))
         res = est.run(gyr[sl], acc[sl], mag[sl], dt=dt, received=rec[sl])
         parts.append(res)
@@ -160,13 +163,15 @@ def _bias(est) -> np.ndarray:
     return b if b.shape == (3,) and np.all(np.isfinite(b)) else np.zeros(3)
 
 
-def _gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_last, counts: BridgeCounts,
-              bias, fill_packets: int = 1) -> np.ndarray:
+def gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_last, counts: BridgeCounts,
+             bias, fill_packets: int = 1) -> np.ndarray:
     """The estimate at every lost sample of the gap between packets ``pre_pk`` and ``post_pk`` (scalar first).
 
     ``fill_packets`` > 1: the histories of up to that many received packets
     from ``post_pk`` on (consecutive, as far as ``packets`` reaches) are
-    combined by least squares (:func:`_refine_ends`).
+    combined by least squares (:func:`_refine_ends`). Public for the live
+    receiver (:mod:`wsnmocap.streaming.v2_channel`), which calls it on a
+    window of packets once those have arrived.
     """
     lost = post_pk - pre_pk - 1
     hist = packets.history[post_pk]

@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import quaternion as qt
 from ..hybrid.bridge import bridge_orientation, packet_increment
-from ..hybrid.bridged import BridgeCounts, NodePackets, _check_history, _gap_fill
+from ..hybrid.bridged import BridgeCounts, NodePackets, check_history, gap_fill
 from ..hybrid.estimator import LossTolerantEstimator, RecoveryResult
 from ..hybrid.strategy import BRIDGE, FILL, parse_strategy
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history
@@ -177,7 +177,7 @@ class LiveBridge:
 
     def _fill(self, u: int, kept: _Kept, node_last) -> np.ndarray:
         packets, gyr, w0 = self._window(u, kept)
-        q = _gap_fill(packets, gyr, self.dt, self.P, self._last_u - w0, u - w0, self._last_q, node_last, self.counts,
+        q = gap_fill(packets, gyr, self.dt, self.P, self._last_u - w0, u - w0, self._last_q, node_last, self.counts,
                       np.zeros(3))
         self.corrections += 1
         return q
@@ -197,7 +197,7 @@ class LiveBridge:
         hist[m - 1] = kept.history
         step = np.ones((m, self.k))
         step[m - 1] = kept.step
-        _check_history(NodePackets(rec, q_end, hist, step, self.spans), self.counts)
+        check_history(NodePackets(rec, q_end, hist, step, self.spans), self.counts)
 
     def _forget(self, u: int) -> None:
         """Keep the packets a later gap may need: the last ``Σ spans + 1`` and the pre-gap one."""
