@@ -7,6 +7,13 @@ A grid axis names a recovery setting (any field of
 ``acc_noise``, ``mag_noise``, ``initial_std`` for the EKF). Values are a
 comma-separated list, or ``start:stop:step`` for an inclusive arithmetic
 range (``beta=0.05:0.3:0.05``). The grid is the Cartesian product of its axes.
+
+With ``--packet-format v2`` the history layout is sweepable too:
+``history_spans`` (packets per entry joined by ``/``, e.g.
+``history_spans=1/1/2/2/4,1/1/1/1/1/1``; the entry count K is their number)
+and ``history_exp_bits`` (per-entry exponent bits, ``history_exp_bits=0,1,2``);
+a layout whose 64-bit word leaves fewer than 2 bits per component is an error
+naming both.
 """
 
 from __future__ import annotations
@@ -15,18 +22,23 @@ import dataclasses
 import itertools
 import math
 
-from .methods import FILTER_PARAMS, SETTINGS_PARAMS, Method, point_text
+from .methods import FILTER_PARAMS, HISTORY_PARAMS, SETTINGS_PARAMS, Method, parse_spans, point_text
 
 __all__ = ["GRID_PARAMS", "parse_axis", "expand", "apply_point", "grid_methods"]
 
 #: Every parameter a grid axis may name.
-GRID_PARAMS = tuple(SETTINGS_PARAMS) + tuple(FILTER_PARAMS)
+GRID_PARAMS = tuple(SETTINGS_PARAMS) + tuple(FILTER_PARAMS) + tuple(HISTORY_PARAMS)
 
 _BOOL = {"true": True, "1": True, "yes": True, "on": True, "false": False, "0": False, "no": False, "off": False}
 
 
 def _convert(name: str, text: str, typ: type):
     t = text.strip()
+    if typ is tuple:
+        try:
+            return "/".join(map(str, parse_spans(t)))
+        except ValueError as exc:
+            raise ValueError(f"grid {exc}") from None
     if typ is bool:
         if t.lower() not in _BOOL:
             raise ValueError(f"grid {name}: {t!r} is not true/false")
@@ -69,7 +81,7 @@ def parse_axis(text: str) -> tuple[str, list]:
     name = name.strip().lower().replace("-", "_")
     if name not in GRID_PARAMS:
         raise ValueError(f"unknown grid parameter {name!r}; choose from {', '.join(GRID_PARAMS)}")
-    typ = SETTINGS_PARAMS.get(name) or FILTER_PARAMS[name][1]
+    typ = SETTINGS_PARAMS.get(name) or HISTORY_PARAMS.get(name) or FILTER_PARAMS[name][1]
     body = body.strip()
     if not body:
         raise ValueError(f"grid {name}: no values")
@@ -100,6 +112,7 @@ def apply_point(method: Method, point: dict) -> Method:
     method's filter, or a value is invalid (e.g. ``rho=0``).
     """
     settings_kw = {k: v for k, v in point.items() if k in SETTINGS_PARAMS}
+    history_kw = {k: v for k, v in point.items() if k in HISTORY_PARAMS}
     filter_kw = {k: v for k, v in point.items() if k in FILTER_PARAMS}
     for k in filter_kw:
         if FILTER_PARAMS[k][0] != method.filter:
@@ -114,8 +127,11 @@ def apply_point(method: Method, point: dict) -> Method:
     opts = dict(method.filter_options)
     opts.update({k: float(v) for k, v in filter_kw.items()})
     label = f"{method.label} {point_text(point)}" if point else method.label
-    return method.replace(settings=settings, filter_options=tuple(sorted(opts.items())),
-                          point=tuple(point.items()), label=label)
+    try:
+        return method.replace(settings=settings, filter_options=tuple(sorted(opts.items())),
+                              point=tuple(point.items()), label=label, **history_kw)
+    except ValueError as exc:
+        raise ValueError(f"grid point {point}: {exc}") from None
 
 
 def grid_methods(methods, axes) -> list[Method]:

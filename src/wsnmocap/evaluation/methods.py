@@ -34,11 +34,15 @@ from ..filters.mahony import MahonySettings
 from ..filters.vqf import BasicVQFSettings, VQFSettings
 from ..hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy, strategy_name
 from ..hybrid.strategy import ADAPTIVE_GAIN, COV_INFLATE
+from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, mantissa_bits
+from ..node.history import check_spans
 from .bounds import BOUNDS, is_bound
 
 __all__ = [
     "FILTER_PARAMS",
     "SETTINGS_PARAMS",
+    "HISTORY_PARAMS",
+    "parse_spans",
     "Method",
     "parse_method",
     "parse_methods",
@@ -87,6 +91,35 @@ SETTINGS_PARAMS: dict[str, type] = {
 }
 
 
+#: The v2 history layout (``--packet-format v2``, :mod:`wsnmocap.node.history`) as method parameters:
+#: ``history_spans`` packets per entry (``1/1/2/2/4``; the entry count K is their number) and
+#: ``history_exp_bits`` per-entry exponent bits.
+HISTORY_PARAMS: dict[str, type] = {"history_spans": tuple, "history_exp_bits": int}
+
+
+def parse_spans(text) -> tuple[int, ...]:
+    """``"1/1/2/2/4"`` (or a sequence of ints) → ``(1, 1, 2, 2, 4)``; ValueError naming ``history_spans``."""
+    parts = str(text).replace(" ", "").split("/") if isinstance(text, str) else list(text)
+    try:
+        spans = tuple(int(p) for p in parts)
+    except (TypeError, ValueError):
+        raise ValueError(f"history_spans must be packet counts joined by '/', e.g. 1/1/2/2/4, got {text!r}") from None
+    if not spans or any(s < 1 for s in spans):
+        raise ValueError(f"history_spans must be positive packet counts joined by '/', e.g. 1/1/2/2/4, got {text!r}")
+    return spans
+
+
+def _check_history(spans: tuple, exp_bits) -> None:
+    """ValueError naming the history parameter a v2 history word cannot hold."""
+    k = len(spans) if spans else len(DEFAULT_SPANS)
+    e = DEFAULT_EXP_BITS if exp_bits is None else exp_bits
+    try:
+        check_spans(spans or DEFAULT_SPANS, k)
+        mantissa_bits(k, e)
+    except ValueError as exc:
+        raise ValueError(f"history_spans={'/'.join(map(str, spans or DEFAULT_SPANS))} history_exp_bits={e}: {exc}") from None
+
+
 def settings_to_dict(settings: RecoverySettings) -> dict:
     """The fields of ``settings`` as a plain dict (JSON-able)."""
     return dataclasses.asdict(settings)
@@ -115,6 +148,11 @@ class Method:
         Name shown in tables and files (defaults to the method string).
     point : tuple of (name, value)
         The sweep grid point this method was made for (empty outside sweeps).
+    history_spans : tuple of int
+        The v2 history's packets per entry (``--packet-format v2``; empty: the
+        default layout :data:`~wsnmocap.node.DEFAULT_SPANS`).
+    history_exp_bits : int or None
+        Its per-entry exponent bits (None: :data:`~wsnmocap.node.DEFAULT_EXP_BITS`).
     """
 
     strategy: str
@@ -124,6 +162,8 @@ class Method:
     single_frame: str = "triad"
     label: str = ""
     point: tuple = ()
+    history_spans: tuple = ()
+    history_exp_bits: int | None = None
 
     def __post_init__(self):
         fname = str(self.filter).lower()
@@ -161,6 +201,10 @@ class Method:
         if not isinstance(self.settings, RecoverySettings):
             raise ValueError(f"settings must be a RecoverySettings, got {self.settings!r}")
         object.__setattr__(self, "point", tuple(self.point))
+        object.__setattr__(self, "history_spans", parse_spans(self.history_spans) if self.history_spans else ())
+        if self.history_exp_bits is not None:
+            object.__setattr__(self, "history_exp_bits", int(self.history_exp_bits))
+        _check_history(self.history_spans, self.history_exp_bits)
         if not self.label:
             object.__setattr__(self, "label", self.default_label())
         # Builds once so a bad single-frame name fails here, not in a worker.
@@ -193,9 +237,14 @@ class Method:
         """
         return (self.filter, self.filter_options)
 
+    def history_layout(self) -> tuple[tuple[int, ...], int]:
+        """``(spans, exp_bits)`` of the v2 history this method's cells use (the defaults unless swept)."""
+        spans = self.history_spans or tuple(DEFAULT_SPANS)
+        return spans, DEFAULT_EXP_BITS if self.history_exp_bits is None else self.history_exp_bits
+
     def to_dict(self) -> dict:
         """JSON-able description (used in cell keys and result records)."""
-        return {
+        d = {
             "label": self.label,
             "strategy": self.strategy,
             "filter": self.filter,
@@ -204,6 +253,11 @@ class Method:
             "single_frame": self.single_frame,
             "point": dict(self.point),
         }
+        if self.history_spans or self.history_exp_bits is not None:
+            # Only a layout other than the default: keys of stored cells stay as they were.
+            spans, bits = self.history_layout()
+            d["history"] = {"spans": list(spans), "exp_bits": bits}
+        return d
 
     def replace(self, **kw) -> "Method":
         """A copy with some fields changed (label recomputed unless given)."""

@@ -285,6 +285,8 @@ def plan_cells(sources, methods, profiles, seeds, *, rate=50.0, samples_per_pack
     for m in methods:
         if m.kind == "causal" and parse_strategy(m.strategy) & BRIDGE and packet_format != "v2":
             raise ValueError(f"strategy {m.strategy!r} needs the node's orientation: use packet_format 'v2'")
+        if (m.history_spans or m.history_exp_bits is not None) and packet_format != "v2":
+            raise ValueError(f"{m.label!r}: history_spans / history_exp_bits are the v2 history layout: use packet_format 'v2'")
     if isinstance(samples_per_packet, bool) or not isinstance(samples_per_packet, (int, np.integer)) or samples_per_packet < 1:
         raise ValueError(f"samples_per_packet must be an integer >= 1, got {samples_per_packet!r}")
     opts = options or EvalOptions()
@@ -392,7 +394,7 @@ def run_cell(cell: Cell, trial) -> dict:
     t0 = time.perf_counter()
     v2 = None
     if cell.packet_format == "v2":
-        v2 = v2_trial(cell.trial, cell.rate, cell.samples_per_packet)
+        v2 = v2_trial(cell.trial, cell.rate, cell.samples_per_packet, *cell.method.history_layout())
         trial = v2.trial
     n = len(trial.gyr)
     rate = float(trial.rate)

@@ -20,8 +20,10 @@ held at lost samples), the data-fusion filter alone (Madgwick, strategy
 ``hold``), the paper's hybrid (``slerp``) and every other recovery strategy of
 :mod:`wsnmocap.hybrid` (``ekf`` strategies run on the EKF, the rest on
 Madgwick), the paper's hybrid on the VQF backend (``slerp@vqf``, VQF's
-defaults, started by VQF from its first sample), plus a lossless Madgwick run
-as a reference.
+defaults, started by VQF from its first sample), ``bridge`` and
+``bridge+fill`` over wire format v2 (both nodes send v2 packets with their own
+integrated orientation and history, :mod:`.wire_v2`), plus a lossless Madgwick
+run as a reference.
 
 Choices not fixed by the paper (documented in the report):
 
@@ -244,7 +246,8 @@ def _method_run(spec: MethodSpec, rec: ArmRecording, received: np.ndarray, beta:
     for node in SEGMENTS:
         d = rec[node]
         # Only the humerus stream is lossy (paper, Section IV).
-        q[node] = run_method(spec, d.gyr, d.acc, d.mag, rec.dt, received if node == "humerus" else None, beta, settings)
+        q[node] = run_method(spec, d.gyr, d.acc, d.mag, rec.dt, received if node == "humerus" else None, beta, settings,
+                             rec.samples_per_packet)
     elbow = joints.pitch_difference_angle(q["humerus"], q["forearm"])
     return MethodRun(
         spec=spec,

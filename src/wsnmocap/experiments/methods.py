@@ -14,16 +14,18 @@ import numpy as np
 from ..estimators import estimate
 from ..filters import EKF, Madgwick, make_filter
 from ..hybrid import STRATEGIES, LossTolerantEstimator, RecoverySettings, parse_strategy, strategy_name
-from ..hybrid.strategy import ADAPTIVE_GAIN, COV_INFLATE
+from ..hybrid.strategy import ADAPTIVE_GAIN, BRIDGE, COV_INFLATE
 from ..hybrid.vqf_loop import VQF_FLAGS
 from ..loss import parse_profile
+from .wire_v2 import V2_LABEL, run_v2_node
 
 __all__ = ["DEFAULT_STRATEGIES", "MADGWICK_BETA", "SINGLE_FRAME", "REFERENCE", "MethodSpec", "method_specs",
            "check_profile", "hold_last", "run_method"]
 
 #: Every single strategy of :mod:`wsnmocap.hybrid` plus the raw-data + SLERP combination.
-# "slerp@vqf": the paper's strategy on the VQF backend (STRATEGY@FILTER as in ``wsnmocap eval``).
-DEFAULT_STRATEGIES = tuple(STRATEGIES) + ("interp+slerp", "slerp@vqf")
+# "slerp@vqf": the paper's strategy on the VQF backend (STRATEGY@FILTER as in ``wsnmocap eval``);
+# "bridge", "bridge+fill": the node's own orientation over wire format v2 (:mod:`.wire_v2`).
+DEFAULT_STRATEGIES = tuple(STRATEGIES) + ("interp+slerp", "slerp@vqf", "bridge", "bridge+fill")
 
 #: Madgwick gradient step (rad/s): the reference code's and this library's default (gyro error allowance ≈ 6.6 °/s).
 MADGWICK_BETA = 0.1
@@ -59,6 +61,8 @@ def _strategy_label(name: str, filter_name: str) -> str:
         return "hybrid SLERP (the paper's blend; ρ, τ as in the run's settings)"
     if filter_name == "vqf":
         return f"VQF + {name.partition('@')[0]}"
+    if parse_strategy(name) & BRIDGE:
+        return f"Madgwick + {name} ({V2_LABEL})"
     return f"{'EKF' if filter_name == 'ekf' else 'Madgwick'} + {name}"
 
 
@@ -144,16 +148,22 @@ def run_method(
     received=None,
     beta: float = MADGWICK_BETA,
     settings: RecoverySettings | None = None,
+    samples_per_packet: int = 6,
 ) -> np.ndarray:
     """Orientation ``(N, 4)`` (scalar first, sensor→ENU) of one node by method ``spec``.
 
     ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT ``(N, 3)``; ``received`` ``(N,)``
     bool (``None``: all received). Filters are seeded by the TRIAD estimate of
-    the first received sample.
+    the first received sample. ``bridge`` / ``bridge+fill`` run the node's
+    samples through wire format v2 in packets of ``samples_per_packet``
+    (:func:`.wire_v2.run_v2_node`).
     """
     n = len(gyr)
     rec = np.ones(n, dtype=bool) if received is None or spec.lossless else np.asarray(received, dtype=bool)
     if spec.filter is None:
         return hold_last(estimate(acc, mag, method="triad"), rec)
+    if parse_strategy(spec.strategy) & BRIDGE:
+        est = LossTolerantEstimator(_make_filter(spec.filter, beta), "hold", single_frame="triad", settings=settings)
+        return run_v2_node(est, spec.strategy, gyr, acc, mag, dt, rec, samples_per_packet)[0]
     est = LossTolerantEstimator(_make_filter(spec.filter, beta), spec.strategy, single_frame="triad", settings=settings)
     return est.run(gyr, acc, mag, dt=dt, received=rec).q
