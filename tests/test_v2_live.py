@@ -139,3 +139,20 @@ def test_v1_packets_at_a_bridge_node_are_counted_and_run_as_hold(source, caplog)
         assert np.array_equal(col.segment_arrays(seg)["q"], hold_col.segment_arrays(seg)["q"], equal_nan=True)
     assert col.corrections == []
     assert any("needs wire format v2" in r.message for r in caplog.records)
+
+
+def test_packed_recorder_batches_keep_corrections_through_merge():
+    from wsnmocap.streaming.corrections import CorrectionUpdate, correction_columns
+    from wsnmocap.streaming.record_batch import RecordBatch, merge, pack
+
+    def corr(node, idx):
+        return CorrectionUpdate(node, "s", 5, 0, np.array(idx), np.array(idx) / 50.0, np.tile([1.0, 0, 0, 0], (len(idx), 1)), 1.0)
+
+    a = RecordBatch(corrections=[corr(1, [6, 7]), corr(2, [12])])
+    b = RecordBatch()
+    c = RecordBatch(corrections=[corr(1, [30, 31, 32])])
+    merged = merge([pack(a), pack(b), pack(c)]).corrections
+    want = correction_columns(a.corrections + c.corrections)
+    assert merged.keys() == want.keys()
+    assert all(np.array_equal(merged[k], want[k]) for k in want)
+    assert merged["node"].tolist() == [1, 1, 2, 1, 1, 1] and pack(b).corrections == {}

@@ -158,6 +158,10 @@ def merge(batches: list[PackedBatch]) -> PackedBatch:
             out[f.name] = np.concatenate(joint_index)
         elif f.name == "statistics":
             out[f.name] = next((s for s in reversed(parts) if s is not None), None)
+        elif isinstance(parts[0], dict):
+            # Column tables (corrections): concatenated column by column; an empty one has no columns.
+            full = [p for p in parts if p]
+            out[f.name] = {k: np.concatenate([p[k] for p in full]) for k in full[0]} if full else {}
         elif isinstance(parts[0], bytes):
             out[f.name] = b"".join(parts)
         elif isinstance(parts[0], np.ndarray):
