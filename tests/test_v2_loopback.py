@@ -79,3 +79,9 @@ def test_the_recording_holds_the_live_output_and_the_corrections(loopback):
         # The node tables hold every released v2 packet (the received mask of the batch run).
         pk = rec.nodes[str(plan.node_id)].packets
         assert len(pk) == len(delivered) and np.array_equal(np.asarray(pk.seq) % 65536, delivered % 65536)
+
+
+def test_batch_reevaluation_of_a_bridge_recording_names_the_nodes(loopback):
+    _, _, path, _ = loopback
+    with pytest.raises(ValueError, match=r"node\(s\) \[1, 2\] needs the node's v2 orientation.*method='replay'"):
+        reevaluate(path, method="batch")

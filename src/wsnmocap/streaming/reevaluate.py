@@ -189,10 +189,7 @@ def reevaluate(
         raise ValueError(f"body must be a BodyConfig, got {type(body).__name__}")
     body = _override(body, strategy, filter, single_frame, settings, filter_options, receiver)
     if method == "batch" or offline:
-        bridged = [n.node_id for n in body.nodes if parse_strategy(n.estimator.strategy) & BRIDGE]
-        if bridged:
-            raise ValueError(f"strategy bridge / bridge+fill of node(s) {bridged} needs the node's v2 orientation, "
-                             "which only the recorded datagrams carry: use method='replay' (and offline=False)")
+        _check_batchable(body)
         return _reevaluate_batch(recording_path, body, offline)
     try:
         items = list(read_datagrams(recording_path).items())
@@ -201,6 +198,14 @@ def reevaluate(
     if poll_interval is not None and not (isinstance(poll_interval, (int, float)) and poll_interval > 0):
         raise ValueError(f"poll_interval must be a positive number of seconds or None, got {poll_interval!r}")
     return _reevaluate_replay(items, body, poll_interval)
+
+
+def _check_batchable(body: BodyConfig) -> None:
+    """ValueError naming the nodes whose strategy needs the v2 node values (only the datagrams carry them)."""
+    bridged = [n.node_id for n in body.nodes if parse_strategy(n.estimator.strategy) & BRIDGE]
+    if bridged:
+        raise ValueError(f"strategy bridge / bridge+fill of node(s) {bridged} needs the node's v2 orientation, "
+                         "which only the recorded datagrams carry: use method='replay' (and offline=False)")
 
 
 def _reevaluate_replay(items, body: BodyConfig, poll_interval: float | None) -> Reevaluation:
