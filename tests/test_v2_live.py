@@ -49,7 +49,7 @@ def batch(body, plan, fill):
     hist = np.empty((len(dec), k, 3))
     step = np.empty((len(dec), k))
     for i, d in enumerate(dec):
-        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS)
+        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS, DEFAULT_SPANS)
     pk = NodePackets(~plan.dropped, np.array([d.quaternion for d in dec]), hist, step, np.array(DEFAULT_SPANS))
     est = dataclasses.replace(cfg.estimator, strategy="hold").build()
     return run_bridged(est, gyr, acc, mag, 1.0 / body.rate, pk, P, fill=fill)
@@ -156,3 +156,49 @@ def test_packed_recorder_batches_keep_corrections_through_merge():
     assert merged.keys() == want.keys()
     assert all(np.array_equal(merged[k], want[k]) for k in want)
     assert merged["node"].tolist() == [1, 1, 2, 1, 1, 1] and pack(b).corrections == {}
+
+
+def test_a_correction_comes_when_its_fill_packets_are_in_or_the_next_gap_ends_them(source):
+    from wsnmocap.hybrid.bridged import FILL_PACKETS
+
+    _, plans = source
+    body = v2_body("bridge+fill")
+
+    class Order:
+        def __init__(self):
+            self.events = []
+
+        def on_segment(self, u):
+            self.events.append(("seg", u.node_id, u.seq))
+
+        def on_correction(self, c):
+            self.events.append(("corr", c.node_id, c.seq))
+
+    order = Order()
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock, listeners=[order])
+    n = max(len(p.packets) for p in plans)
+    for k in range(n):
+        clock.advance_to(100.0 + (k + 1) * P / body.rate)
+        for plan in plans:
+            if k < len(plan.packets) and not plan.dropped[k]:
+                rx.feed(plan.packets[k], 100.0 + (k + 1) * P / body.rate)
+    rx.flush()
+    short = 0
+    for plan in plans:
+        ev = [e for e in order.events if e[1] == plan.node_id]
+        got = ~plan.dropped
+        for i, (kind, _, post) in enumerate(ev):
+            if kind != "corr":
+                continue
+            run = [post]
+            while len(run) < FILL_PACKETS and run[-1] + 1 < got.size and got[run[-1] + 1]:
+                run.append(run[-1] + 1)
+            after = [j for j in range(run[-1] + 1, got.size) if got[j]]
+            want = run[-1] if len(run) == FILL_PACKETS else (after[0] if after else None)
+            prev = [e[2] for e in ev[:i] if e[0] == "seg"][-1]
+            short += len(run) < FILL_PACKETS
+            if want is None:  # completed at the end of the stream (flush): after the last packet
+                want = [e[2] for e in ev if e[0] == "seg"][-1]
+            assert prev == want
+    assert short >= 1  # some fills were ended early by the next gap (the case the timing rule is about)

@@ -44,7 +44,7 @@ def _decoded(gyr, acc, mag, rate: float, p: int):
     hist = np.empty((len(decoded), k, 3))
     step = np.empty((len(decoded), k))
     for i, d in enumerate(decoded):
-        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS)
+        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS, DEFAULT_SPANS)
     q_end = np.array([d.quaternion for d in decoded])
     pk = NodePackets(np.ones(len(decoded), dtype=bool), q_end, hist, step, np.array(DEFAULT_SPANS))
     return samples, pk, int(np.count_nonzero(ns.saturated))

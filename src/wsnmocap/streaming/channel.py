@@ -62,7 +62,7 @@ from ..hybrid import LossTolerantEstimator
 from .body import BodyConfig, NodeConfig
 from .counters import LatencyWindow, NodeStats
 from .updates import SegmentUpdate
-from .v2_channel import correction_for, live_bridge_for
+from .v2_channel import live_bridge_for, publish_fills
 from .wire import Packet
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
@@ -192,6 +192,7 @@ class _NodeChannel:
             self.stats.restarts += 1
         self.estimator.reset()
         if self.v2 is not None:
+            publish_fills(self, self.v2.finish())  # the old session's waiting fills, before it is forgotten
             self.v2.reset()
         self.session += 1
         self.track.clear()
@@ -339,6 +340,8 @@ class _NodeChannel:
         """Release everything held, declaring the missing packets lost; drop an unconfirmed restart."""
         self.drain(0.0, force=True)
         self._drop_candidate()
+        if self.v2 is not None:
+            publish_fills(self, self.v2.finish())  # bridge+fill: the fills still waiting for packets
 
     def _declare_lost(self, u: int, m: int) -> None:
         k = m - u
@@ -371,12 +374,12 @@ class _NodeChannel:
             sat = np.concatenate((np.zeros(lam, dtype=bool), sat))
         st.saturated_samples += n_sat
         est = self.estimator
-        q_fill = None
+        fills = ()
         try:
             if self.v2 is None:
                 res = est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=lam)
             else:
-                res, q_fill = self.v2.push(est, u, packet, gyr, acc, mag, lam)
+                res, fills = self.v2.push(est, u, packet, gyr, acc, mag, lam)
             q, in_gap = res.q, res.in_gap
         except Exception:
             log.exception("estimator of node %d failed; re-initialising it", self.node_id)
@@ -405,5 +408,4 @@ class _NodeChannel:
         st.latencies.append(now - arrival)
         self.track.append(t, q, in_gap)
         self._publish(self, update)
-        if q_fill is not None and self._publish_correction is not None:
-            self._publish_correction(self, correction_for(self, packet.seq, int(c0), q_fill, self._clock()))
+        publish_fills(self, fills)

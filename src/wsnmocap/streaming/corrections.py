@@ -3,7 +3,8 @@
 A :class:`CorrectionUpdate` replaces, sample index by sample index, the held
 rows (``in_gap`` True) a node's :class:`~.updates.SegmentUpdate` published for
 its lost samples. The receiver calls listeners' ``on_correction`` right after
-the ``on_segment`` of the packet that ended the gap. Sinks that can take a
+the ``on_segment`` of the last packet the fill reads (the post-gap packet and
+up to two more, :mod:`.v2_channel`). Sinks that can take a
 correction get it (the WebSocket output,
 :func:`wsnmocap.outputs.websocket.correction_to_json`, through
 :class:`CorrectionForwarder`; the

@@ -130,7 +130,7 @@ class Receiver:
         """Register an object with any of ``on_segment``, ``on_joint``, ``on_datagram``, ``on_correction``.
 
         ``on_correction`` (:class:`~.corrections.CorrectionUpdate`) comes right
-        after the ``on_segment`` of a ``bridge+fill`` node's post-gap packet.
+        after the ``on_segment`` of the last packet a ``bridge+fill`` gap's fill reads.
         """
         methods = {name: getattr(listener, name, None) for name in ("on_segment", "on_joint", "on_datagram", "on_correction")}
         if not any(callable(m) for m in methods.values()):

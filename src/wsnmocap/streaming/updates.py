@@ -115,7 +115,7 @@ class Listener(Protocol):
     datagram fed to the receiver before it is decoded (a recorder's tap; the
     bytes may be corrupt), ``on_correction(correction)`` when ``bridge+fill``
     rebuilt a gap's rows (:class:`~.corrections.CorrectionUpdate`, right after
-    the ``on_segment`` of the packet that ended the gap). Calls come from the thread that feeds the
+    the ``on_segment`` of the last packet its fill reads). Calls come from the thread that feeds the
     receiver; a listener that raises is counted and skipped, never stopping
     the session. Listeners must not keep references to mutate the arrays.
     """

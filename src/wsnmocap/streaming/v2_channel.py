@@ -9,10 +9,13 @@ makes the same calls in the same order for one released packet at a time:
 ``est.push_packet`` on the packet; the estimator gives the same result for
 chunks as for one batch, so live and batch agree bit for bit
 (tests/test_v2_live.py). With ``bridge+fill`` the lost samples are rebuilt
-from the post-gap packet's history as soon as it arrives, by the batch
-driver's own gap fill on a window of the packets kept here (the last
-``Σ spans + 1`` received ones and the one before the gap), and handed back
-as a correction of the held rows (:class:`~.corrections.CorrectionUpdate`).
+by the batch driver's own gap fill from the histories of the post-gap packet
+and the ones right after it (:data:`~wsnmocap.hybrid.bridged.FILL_PACKETS`
+received packets in a row, fewer when the next gap or the end of the stream
+comes first), on a window of the packets kept here, as soon as the last of
+them arrives, and handed back as a correction of the held rows
+(:class:`~.corrections.CorrectionUpdate`): with three packets, two packet
+periods (0.24 s at 50 Hz, 6 samples) after the gap's end.
 
 A history that contradicts the node's cumulative orientation is counted
 (``history_inconsistent``) and ignored, as in batch. A v1 packet at a node
@@ -34,14 +37,14 @@ import numpy as np
 
 from .. import quaternion as qt
 from ..hybrid.bridge import bridge_orientation, packet_increment
-from ..hybrid.bridged import BridgeCounts, NodePackets, check_history, gap_fill
+from ..hybrid.bridged import FILL_PACKETS, BridgeCounts, NodePackets, check_history, gap_fill
 from ..hybrid.estimator import LossTolerantEstimator, RecoveryResult
 from ..hybrid.strategy import BRIDGE, FILL, parse_strategy
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history
 from ..node.history import check_spans
 from .corrections import CorrectionUpdate
 
-__all__ = ["LiveBridge", "live_bridge_for", "correction_for"]
+__all__ = ["LiveBridge", "live_bridge_for", "correction_for", "publish_fills"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
 
@@ -61,17 +64,31 @@ def live_bridge_for(strategy: str, samples_per_packet: int, dt: float) -> "LiveB
     return LiveBridge(strategy, samples_per_packet, dt) if parse_strategy(strategy) & BRIDGE else None
 
 
+@dataclass
+class _Pending:
+    """A gap bridged at packet ``post`` whose fill waits for the packets after it (``posts``: received so far)."""
+
+    pre: int
+    post: int
+    q_pre: np.ndarray
+    node_last: np.ndarray
+    posts: list
+
+
 class LiveBridge:
     """One node's live bridge state (see the module docstring).
 
     ``strategy`` must contain ``bridge``; ``spans`` and ``exp_bits`` the
-    history layout the node sends. :meth:`push` replaces the estimator's
-    ``push_packet`` for that node; :attr:`counts` accumulate over the whole
-    session (restarts included), :meth:`reset` forgets the gap state.
+    history layout the node sends; ``fill_packets`` how many received packets
+    from the first after a gap the fill combines (the batch driver's
+    :data:`~wsnmocap.hybrid.bridged.FILL_PACKETS`). :meth:`push` replaces the
+    estimator's ``push_packet`` for that node; :attr:`counts` accumulate over
+    the whole session (restarts included), :meth:`finish` hands over the fills
+    still waiting, :meth:`reset` forgets the gap state.
     """
 
     def __init__(self, strategy: str, samples_per_packet: int, dt: float, *, spans=DEFAULT_SPANS,
-                 exp_bits: int = DEFAULT_EXP_BITS):
+                 exp_bits: int = DEFAULT_EXP_BITS, fill_packets: int = FILL_PACKETS):
         flags = parse_strategy(strategy)
         if not flags & BRIDGE:
             raise ValueError(f"strategy {strategy!r} has no 'bridge': LiveBridge serves bridge and bridge+fill")
@@ -81,6 +98,7 @@ class LiveBridge:
         self.spans = check_spans(tuple(spans), len(tuple(spans)))
         self.k = int(self.spans.size)
         self.exp_bits = int(exp_bits)
+        self.fill_packets = int(fill_packets)
         self._reach = int(self.spans.sum())
         self.counts = BridgeCounts()
         self.v1_packets = 0
@@ -89,47 +107,68 @@ class LiveBridge:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the packets kept and the pre-gap estimate (a restart: the estimator was reset)."""
+        """Forget the packets kept, the pre-gap estimate and the waiting fills (a restart: the estimator was reset)."""
         self._kept: dict[int, _Kept] = {}
         self._last_q: np.ndarray | None = None
         self._last_u = -1
+        self._prev_u: int | None = None
+        self._pending: list[_Pending] = []
 
     def as_dict(self) -> dict:
         """Counters for the node's statistics: the batch driver's gap counts plus the live ones."""
         return {**self.counts.to_dict(), "fill": self.fill, "corrections": self.corrections,
-                "fill_errors": self.fill_errors, "v1_packets": self.v1_packets}
+                "fill_errors": self.fill_errors, "v1_packets": self.v1_packets, "fills_waiting": len(self._pending)}
 
-    def push(self, est: LossTolerantEstimator, u: int, packet, gyr, acc, mag, lam: int) -> tuple[RecoveryResult, np.ndarray | None]:
+    def push(self, est: LossTolerantEstimator, u: int, packet, gyr, acc, mag, lam: int) -> tuple[RecoveryResult, list]:
         """Run packet ``u`` (unwrapped sequence number) after ``lam`` lost samples.
 
         ``packet`` a receiver packet (its ``v2`` the decoded v2 packet, None for
         v1); ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT, ``(P, 3)``. Returns the
         result over the ``lam + P`` rows (held rows first, scalar first,
-        sensor→ENU) and, with ``fill``, the rebuilt orientations of the lost
-        packets' samples ``(L·P, 4)`` ending at the packet's first sample (None
-        when nothing was rebuilt).
+        sensor→ENU) and the fills completed by this packet: ``(post, q)``, the
+        rebuilt orientations ``(L·P, 4)`` of the samples before packet ``post``.
         """
         node = getattr(packet, "v2", None)
         if node is None:
-            return self._push_v1(est, packet, gyr, acc, mag, lam), None
-        hist, _, step = decode_history(node.history, self.k, self.exp_bits)
+            return self._push_v1(est, packet, gyr, acc, mag, lam), self.finish()
+        hist, _, step = decode_history(node.history, self.k, self.exp_bits, self.spans)
         kept = _Kept(node.quaternion, hist, step, np.array(gyr, dtype=np.float64))
         self._count_history(u, kept)
+        # A fill combines consecutive packets only: a slot missing before this one completes the waiting ones.
+        done = self.finish() if self._prev_u is not None and u != self._prev_u + 1 else []
         parts = []
         if lam:
             nan = np.full((lam, 3), np.nan)
             parts.append(est.run(nan, nan, nan, dt=self.dt, received=np.zeros(lam, dtype=bool)))
-        filled = None
         if lam and self._last_q is not None and u > self._last_u + 1 and est.filter.initialized:
-            filled = self._bridge(est, u, kept)
+            self._bridge(est, u, kept)
         parts.append(est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=0))
         res = parts[0] if len(parts) == 1 else RecoveryResult.concatenate(parts)
         self._kept[u] = kept
+        self._prev_u = u
         if np.all(np.isfinite(res.q[-1])):
             self._last_q = res.q[-1].copy()
             self._last_u = u
+        done += self._advance(u)
         self._forget(u)
-        return res, filled
+        return res, done
+
+    def finish(self) -> list:
+        """Complete every waiting fill with the packets it has (the stream paused, restarted or ended)."""
+        out = [self._complete(g) for g in self._pending]
+        self._pending = []
+        return [f for f in out if f is not None]
+
+    def _advance(self, u: int) -> list:
+        """Add packet ``u`` to the fills it continues; complete those that have their packets."""
+        ready, waiting = [], []
+        for g in self._pending:
+            if g.post != u and u == g.posts[-1] + 1:
+                g.posts.append(u)
+            (ready if len(g.posts) >= self.fill_packets else waiting).append(g)
+        self._pending = waiting
+        out = [self._complete(g) for g in ready]
+        return [f for f in out if f is not None]
 
     def _push_v1(self, est, packet, gyr, acc, mag, lam):
         if not self.v1_packets:
@@ -137,11 +176,12 @@ class LiveBridge:
                         "v%d packets; they are run as 'hold' (send v2, e.g. emulate --format v2, or choose a v1 strategy)",
                         packet.node_id, "bridge+fill" if self.fill else "bridge", packet.version)
         self.v1_packets += 1
+        self._pending = []
         self.reset()  # no node values to carry a later gap across
         return est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=lam)
 
-    def _bridge(self, est, u: int, kept: _Kept) -> np.ndarray | None:
-        """Set the filter to the pre-gap estimate carried across (as run_bridged); the fill, with ``fill``."""
+    def _bridge(self, est, u: int, kept: _Kept) -> None:
+        """Set the filter to the pre-gap estimate carried across (as run_bridged); with ``fill``, the fill waits."""
         c = self.counts
         c.gaps += 1
         pre = self._kept[self._last_u]
@@ -149,38 +189,38 @@ class LiveBridge:
         duration = (u - 1 - self._last_u) * self.P * self.dt
         est.filter.q = bridge_orientation(self._last_q, pre.q_end, node_last, np.zeros(3), duration)
         c.bridged += 1
-        if not self.fill:
-            return None
-        try:
-            return self._fill(u, kept, node_last)
-        except Exception:
-            # A fill that fails costs the correction only, never the live estimate.
-            self.fill_errors += 1
-            log.exception("bridge+fill of a gap before packet %d failed; the held rows stay", u)
-            return None
+        if self.fill:
+            self._pending.append(_Pending(self._last_u, u, self._last_q.copy(), node_last, [u]))
 
-    def _window(self, u: int, kept: _Kept) -> tuple[NodePackets, np.ndarray, int]:
-        """The packets from the earliest one a history entry may reach (or the pre-gap one) to ``u``, and their gyro rows."""
-        w0 = min(self._last_u, u - 1 - self._reach)
-        m = u - w0 + 1
+    def _window(self, lo: int, hi: int) -> tuple[NodePackets, np.ndarray]:
+        """The packets ``lo..hi`` as the batch driver sees them (unreceived rows NaN) and their gyro rows."""
+        m = hi - lo + 1
         rec = np.zeros(m, dtype=bool)
         q_end = np.full((m, 4), np.nan)
         hist = np.full((m, self.k, 3), np.nan)
         step = np.ones((m, self.k))
         gyr = np.full((m * self.P, 3), np.nan)
         for i in range(m):
-            got = kept if w0 + i == u else self._kept.get(w0 + i)
+            got = self._kept.get(lo + i)
             if got is not None:
                 rec[i], q_end[i], hist[i], step[i] = True, got.q_end, got.history, got.step
                 gyr[i * self.P:(i + 1) * self.P] = got.gyr
-        return NodePackets(rec, q_end, hist, step, self.spans), gyr, w0
+        return NodePackets(rec, q_end, hist, step, self.spans), gyr
 
-    def _fill(self, u: int, kept: _Kept, node_last) -> np.ndarray:
-        packets, gyr, w0 = self._window(u, kept)
-        q = gap_fill(packets, gyr, self.dt, self.P, self._last_u - w0, u - w0, self._last_q, node_last, self.counts,
-                      np.zeros(3))
+    def _complete(self, g: _Pending):
+        """The batch driver's fill of gap ``g`` on the window of packets it reads: ``(post, q)``, or None if it failed."""
+        lo = min(g.pre, g.post - 1 - self._reach)
+        try:
+            packets, gyr = self._window(lo, g.posts[-1])
+            q = gap_fill(packets, gyr, self.dt, self.P, g.pre - lo, g.post - lo, g.q_pre, g.node_last, self.counts,
+                         np.zeros(3), self.fill_packets)
+        except Exception:
+            # A fill that fails costs the correction only, never the live estimate.
+            self.fill_errors += 1
+            log.exception("bridge+fill of the gap before packet %d failed; the held rows stay", g.post)
+            return None
         self.corrections += 1
-        return q
+        return g.post, q
 
     def _count_history(self, u: int, kept: _Kept) -> None:
         """The batch driver's check of the packet's first history entry against the cumulative values it spans."""
@@ -200,21 +240,31 @@ class LiveBridge:
         check_history(NodePackets(rec, q_end, hist, step, self.spans), self.counts)
 
     def _forget(self, u: int) -> None:
-        """Keep the packets a later gap may need: the last ``Σ spans + 1`` and the pre-gap one."""
-        if len(self._kept) > 2 * (self._reach + 2):
-            lo = u - self._reach - 1
+        """Keep the packets a later gap or a waiting fill may need."""
+        if len(self._kept) > 2 * (self._reach + self.fill_packets + 2):
+            lo = min([u - self._reach - 1] + [min(g.pre, g.post - 1 - self._reach) for g in self._pending])
             self._kept = {i: v for i, v in self._kept.items() if i >= lo or i == self._last_u}
 
 
-def correction_for(ch, seq: int, first_index: int, q_fill: np.ndarray, now: float) -> CorrectionUpdate:
-    """The :class:`CorrectionUpdate` of channel ``ch`` for rebuilt rows ``q_fill`` ending before sample ``first_index``.
+def correction_for(ch, post: int, q_fill: np.ndarray, now: float) -> CorrectionUpdate:
+    """The :class:`CorrectionUpdate` of channel ``ch`` for rebuilt rows ``q_fill`` before packet ``post`` (unwrapped).
 
     Sample indices and times follow the channel's clock model (as its segment
     updates do); the channel's [calibration] mounting is applied as to its
     estimates. Quaternions scalar first, sensor→ENU.
     """
     n = q_fill.shape[0]
+    first_index = ch.anchor_counter + (post - ch.anchor_u) * ch.P
     idx = np.arange(first_index - n, first_index, dtype=np.int64)
     t = ch.anchor_arrival + (idx - (ch.anchor_counter + ch.P - 1)) / ch.rate
     q = q_fill if ch.mounting_inverse is None else qt.multiply(q_fill, ch.mounting_inverse)
-    return CorrectionUpdate(ch.node_id, ch.segment, int(seq), ch.session, idx, t, np.ascontiguousarray(q, dtype=np.float64), now)
+    return CorrectionUpdate(ch.node_id, ch.segment, int(post) & 0xFFFF, ch.session, idx, t,
+                            np.ascontiguousarray(q, dtype=np.float64), now)
+
+
+def publish_fills(ch, fills) -> None:
+    """Hand channel ``ch``'s completed fills ``[(post, q), ...]`` to its correction callback, as corrections."""
+    if fills and ch._publish_correction is not None:
+        now = ch._clock()
+        for post, q in fills:
+            ch._publish_correction(ch, correction_for(ch, post, q, now))
