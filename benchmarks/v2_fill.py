@@ -39,7 +39,7 @@ from wsnmocap.evaluation.runner import loss_seed
 from wsnmocap.evaluation.trials import load, resolve_trials
 from wsnmocap.hybrid import run_bridged
 from wsnmocap.hybrid.bridge import fill_gap, packet_increment
-from wsnmocap.hybrid.bridged import BridgeCounts, _gap_fill
+from wsnmocap.hybrid.bridged import BridgeCounts, gap_fill
 from wsnmocap.loss import inject
 from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, node_stream
 from wsnmocap.node.ranges import EVAL_FULL_SCALE
@@ -70,9 +70,9 @@ def _node_last(ctx, g):
 
 
 def fill_library(ctx, g, fill_packets=1, packets=None):
-    """What ``bridge+fill`` writes (:func:`wsnmocap.hybrid.bridged._gap_fill`), estimate level."""
+    """What ``bridge+fill`` writes (:func:`wsnmocap.hybrid.bridged.gap_fill`), estimate level."""
     pk = ctx["packets"] if packets is None else packets
-    return _gap_fill(pk, ctx["gyr"], ctx["dt"], P, g.pre, g.post, g.q_pre, _node_last(ctx, g), BridgeCounts(),
+    return gap_fill(pk, ctx["gyr"], ctx["dt"], P, g.pre, g.post, g.q_pre, _node_last(ctx, g), BridgeCounts(),
                      np.zeros(3), fill_packets)
 
 

@@ -214,7 +214,7 @@ def test_solve_ends_gives_back_exact_ends_from_exact_links():
 
 def _gap_case(spans, lost, corrupt=None, noise=0.0):
     """Exact (or rounded) node values of 30 packets with a burst of ``lost`` packets ending at packet 20."""
-    from wsnmocap.hybrid.bridged import BridgeCounts, _gap_fill
+    from wsnmocap.hybrid.bridged import BridgeCounts, gap_fill
     rng = np.random.default_rng(lost)
     m, post = 30, 20
     node = _ends(lambda i: np.array([0.3 * np.sin(0.9 * i), 0.2, -0.1 * np.cos(0.5 * i)]), m - 1)
@@ -236,7 +236,7 @@ def _gap_case(spans, lost, corrupt=None, noise=0.0):
 
     def fill(f):
         c = BridgeCounts()
-        q = _gap_fill(pk, gyr, DT, P, pre, post, node[pre], node[post - 1], c, np.zeros(3), f)
+        q = gap_fill(pk, gyr, DT, P, pre, post, node[pre], node[post - 1], c, np.zeros(3), f)
         return q[P - 1::P], c  # the estimate at each lost packet's end (q_pre = node: same frame)
     return fill, node[pre + 1:post]
 

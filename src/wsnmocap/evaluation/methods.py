@@ -109,7 +109,7 @@ def parse_spans(text) -> tuple[int, ...]:
     return spans
 
 
-def _check_history(spans: tuple, exp_bits) -> None:
+def _check_layout(spans: tuple, exp_bits) -> None:
     """ValueError naming the history parameter a v2 history word cannot hold."""
     k = len(spans) if spans else len(DEFAULT_SPANS)
     e = DEFAULT_EXP_BITS if exp_bits is None else exp_bits
@@ -204,7 +204,7 @@ class Method:
         object.__setattr__(self, "history_spans", parse_spans(self.history_spans) if self.history_spans else ())
         if self.history_exp_bits is not None:
             object.__setattr__(self, "history_exp_bits", int(self.history_exp_bits))
-        _check_history(self.history_spans, self.history_exp_bits)
+        _check_layout(self.history_spans, self.history_exp_bits)
         if not self.label:
             object.__setattr__(self, "label", self.default_label())
         # Builds once so a bad single-frame name fails here, not in a worker.
