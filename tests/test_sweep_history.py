@@ -30,6 +30,8 @@ def test_axes_parse_to_layouts_and_bad_layouts_are_named():
         parse_axis("history_spans=1/0/2")
     with pytest.raises(ValueError, match="history_spans=1/1/1/1/1/1/1/1/1/1 history_exp_bits=3"):
         grid_methods(parse_methods("bridge"), [("history_spans", ["1/1/1/1/1/1/1/1/1/1"]), ("history_exp_bits", [3])])
+    with pytest.raises(ValueError, match="history_spans=1/1/2/2/4 history_exp_bits=0: .*bit 63"):
+        grid_methods(parse_methods("bridge"), [("history_exp_bits", [0])])
     with pytest.raises(ValueError, match="packet_format 'v2'"):
         plan_cells([constant_rotation_trial(n=300)], grid_methods(parse_methods("hold"), [("history_exp_bits", [1])]),
                    ["none"], [0])
@@ -57,11 +59,11 @@ def test_sweep_cli_varies_the_history(tmp_path):
     out = tmp_path / "sw"
     args = ["--data", data, "--rate", "native", "--seeds", "1", "--jobs", "1", "--out", out, "--profiles", PROFILE,
             "--packet-format", "v2", "--strategies", "bridge+fill", "--baselines", "hold", "--metric", "total_rmse_deg",
-            "--grid", "history_spans=1/1/2/2/4,1/1", "--grid", "history_exp_bits=0,2", "--no-plots"]
+            "--grid", "history_spans=1/1/2/2/4,1/1", "--grid", "history_exp_bits=1,2", "--no-plots"]
     res = CliRunner().invoke(sweep_command, [str(a) for a in args], catch_exceptions=False)
     assert res.exit_code == 0, res.output
     rows = list(csv.DictReader(open(out / "sweep.csv")))
     assert {(r["grid_history_spans"], r["grid_history_exp_bits"]) for r in rows if r["grid_history_spans"]} == {
-        ("1/1/2/2/4", "0"), ("1/1/2/2/4", "2"), ("1/1", "0"), ("1/1", "2")}
+        ("1/1/2/2/4", "1"), ("1/1/2/2/4", "2"), ("1/1", "1"), ("1/1", "2")}
     cells = [json.loads(line) for line in (out / "cells.jsonl").read_text().splitlines()]
     assert len(cells) == 4 + 1 and len({c["key"] for c in cells}) == 5

@@ -353,7 +353,7 @@ def eval_command(ctx, trials, data, rate, samples_per_packet, packet_format, pro
 @click.option("--grid", "grid", multiple=True, required=True, callback=_grid_cb, metavar="NAME=V1,V2,...",
               help="A grid axis, repeatable: rho=1,2,4,8, tau=1,2, beta=0.05:0.3:0.05, gain_boost=..., gain_decay=..., "
                    "gap_rate=..., gyr_noise=..., acc_noise=..., mag_noise=...; with --packet-format v2 the history "
-                   "layout: history_spans=1/1/2/2/4,1/1/1/1/1/1 (packets per entry), history_exp_bits=0,1,2; "
+                   "layout: history_spans=1/1/2/2/4,1/1/1/1/1/1 (packets per entry), history_exp_bits=1,2; "
                    "the grid is their product.")
 @click.option("--strategies", default="slerp", show_default=True, metavar="LIST",
               help="Strategies swept (each at every grid point); STRATEGY@FILTER as for eval.")

@@ -35,7 +35,7 @@ from ..filters.vqf import BasicVQFSettings, VQFSettings
 from ..hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy, strategy_name
 from ..hybrid.strategy import ADAPTIVE_GAIN, COV_INFLATE
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, mantissa_bits
-from ..node.history import check_spans
+from ..node.history import check_spans, predict_bit_free
 from .bounds import BOUNDS, is_bound
 
 __all__ = [
@@ -116,6 +116,8 @@ def _check_layout(spans: tuple, exp_bits) -> None:
     try:
         check_spans(spans or DEFAULT_SPANS, k)
         mantissa_bits(k, e)
+        if not predict_bit_free(k, e):
+            raise ValueError("the 64-bit word has no bit left for the node's prediction flag (bit 63)")
     except ValueError as exc:
         raise ValueError(f"history_spans={'/'.join(map(str, spans or DEFAULT_SPANS))} history_exp_bits={e}: {exc}") from None
 
