@@ -20,8 +20,9 @@ P = 6
 LOSS = "ge:p=0.06,r=0.3"
 
 
-def v2_body(strategy):
-    return with_strategy(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), strategy)
+def v2_body(strategy, wire="v2"):
+    body = dataclasses.replace(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), wire_format=wire)
+    return with_strategy(body, strategy)
 
 
 def receive(body, plans):
@@ -202,3 +203,14 @@ def test_a_correction_comes_when_its_fill_packets_are_in_or_the_next_gap_ends_th
                 want = [e[2] for e in ev if e[0] == "seg"][-1]
             assert prev == want
     assert short >= 1  # some fills were ended early by the next gap (the case the timing rule is about)
+
+
+def test_a_v1_body_refuses_bridge_strategies_naming_the_node_and_the_key():
+    from wsnmocap.streaming.body import body_from_dict
+
+    with pytest.raises(ValueError, match=r"nodes\[0\] \(id 1\): strategy 'bridge\+fill' needs wire format v2.*\[wire\] format"):
+        v2_body("bridge+fill", wire="v1")
+    d = {"rate": 50.0, "estimator": {"strategy": "bridge"}, "nodes": [{"id": 3, "segment": "humerus"}]}
+    with pytest.raises(ValueError, match=r"id 3.*'bridge' needs wire format v2"):
+        body_from_dict(d)
+    assert body_from_dict({**d, "wire": {"format": "v2"}}).wire_format == "v2"

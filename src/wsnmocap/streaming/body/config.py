@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...calibration import bodyfile
-from ...hybrid import LossTolerantEstimator, RecoverySettings
+from ...hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy
+from ...hybrid.strategy import BRIDGE
 from ...joints import Joint
 from ..wire import MAX_SAMPLES_PER_PACKET, SensorConfig
 
@@ -216,6 +217,15 @@ class ReceiverSettings:
             raise ValueError(f"history_packets ({self.history_packets}) must exceed reorder_packets ({self.reorder_packets})")
 
 
+def _check_node_strategies(nodes, wire_format: str) -> None:
+    """``bridge`` / ``bridge+fill`` need the node's own orientation, which only wire format v2 carries."""
+    for i, n in enumerate(nodes):
+        s = n.estimator.strategy
+        if parse_strategy(s) & BRIDGE and wire_format != "v2":
+            raise ValueError(f"nodes[{i}] (id {n.node_id}): strategy {s!r} needs wire format v2 (the node's orientation "
+                             "and history); set [wire] format = \"v2\" in the body file, or choose a v1 strategy")
+
+
 @dataclass(frozen=True)
 class BodyConfig:
     """Nodes, segments and joints of a tracked body, and how they are processed.
@@ -274,6 +284,7 @@ class BodyConfig:
             raise ValueError(f"name must be a string, got {self.name!r}")
         if self.wire_format not in ("v1", "v2"):
             raise ValueError(f"wire_format must be 'v1' or 'v2', got {self.wire_format!r}")
+        _check_node_strategies(nodes, self.wire_format)
         object.__setattr__(self, "nodes", nodes)
         object.__setattr__(self, "joints", joints)
 
