@@ -222,7 +222,8 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
     ctx = mp.get_context("spawn")
     rx_parent, rx_child = ctx.Pipe()
     tx_parent, tx_child = ctx.Pipe()
-    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record), daemon=True)
+    # Not a daemon: its sessions record from recording processes of their own (a daemon falls back to threads).
+    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record), daemon=False)
     tx = ctx.Process(target=_sender_main, args=(n_nodes, seconds, tx_child), daemon=True)
     rx.start()
     tx.start()
