@@ -274,3 +274,62 @@ def test_a_late_correction_redraws_the_gap_as_rebuilt(tmp_path):
     assert after["rebuilt"] == gap.tolist() and after["gap"] == gap.tolist()  # still lost samples, now rebuilt
     assert np.allclose(after["angle"], true_angle(range(78)), atol=1e-9)  # the recomputed elbow angle everywhere
     assert rebuilt == {"humerus": 0, "forearm": 24}
+
+
+def test_a_v2_session_shows_its_late_corrections(tmp_path):
+    """End to end, wire v2: emulated arm (v2 packets, the forearm loses 4 packets) → UDP → the session with
+    ``bridge+fill`` → the view feed → the page. The gap is drawn rebuilt (blue) with the elbow angle of the
+    session's corrected rows (its recording with the corrections applied)."""
+    _require_browser()
+    from playwright.sync_api import sync_playwright
+    from test_realtime_e2e import start_session, stop_session, wait_for
+
+    from wsnmocap import joints
+    from wsnmocap.cli.view import start_live_view
+    from wsnmocap.streaming import ReceiverSettings
+    from wsnmocap.streaming.corrections import apply_corrections, read_corrections
+    from wsnmocap.streaming.session import ServeConfig, with_strategy
+
+    body = with_strategy(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), "bridge+fill")
+    P, first_lost, n_lost = body.samples_per_packet, 25, 4
+    record = tmp_path / "v2.h5"
+    server, feed = start_live_view(body, 0)
+    session, th, out = start_session(ServeConfig(body=body, udp_ports=(0,), record=record, status=False), listeners=[feed])
+    feed.statistics = session.receiver.statistics
+    try:
+        with sync_playwright() as pw:
+            browser = launch_browser(pw, tmp_path)
+            page, errors = open_page(browser, server.url)
+            emu = Emulator(body, load_source("sim:elbow", body, duration=5.0),
+                           loss={2: f"burst:at={first_lost * P},packets={n_lost}"}, packet_format="v2")
+            with UdpSender("127.0.0.1", session.udp_addresses[0][1]) as udp:
+                sent = emu.run(udp.send)
+            wait_for(lambda: session.receiver.stats.datagrams >= sum(c.sent for c in sent.nodes.values()), what="datagrams")
+            page.wait_for_function("() => __wsnmocap.corrections >= 1", timeout=20000)
+            gap_t = page.evaluate(f"() => {{ const J = __wsnmocap.jointRows('elbow'); return J.t[J.rebuilt.indexOf(true) + {n_lost * P // 2}]; }}")
+            page.wait_for_function(f"() => {{ const c = __wsnmocap.chartColour('elbow', {gap_t}); return c && c[2] > c[0] + 20; }}",
+                                   timeout=10000)
+            rows = page.evaluate("() => __wsnmocap.jointRows('elbow')")
+            rebuilt = page.evaluate("() => __wsnmocap.rebuiltRows()")
+            ARTIFACTS.mkdir(exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "view-v2-correction.png"))
+            browser.close()
+    finally:
+        result = stop_session(session, th, out)
+        server.close()
+    assert errors == [] and result.errors == []
+    assert rebuilt == {"humerus": 0, "forearm": n_lost * P}
+    t, angle, gap, marked = (np.asarray(rows[k]) for k in ("t", "angle", "gap", "rebuilt"))
+    assert marked.sum() == n_lost * P and np.all(gap[marked])  # the lost samples, now rebuilt, still gap rows
+    # The session's own rows with its corrections applied give the same elbow angles.
+    rec = read_recording(record)
+    hum, fore = rec.nodes["1"].estimates, rec.nodes["2"].estimates
+    idx = np.rint((fore.t - rec.nodes["2"].t0) * body.rate).astype(np.int64)
+    corr = read_corrections(record)[2]
+    q_fore = apply_corrections(idx + corr["sample_index"][0] - idx[np.argmin(np.abs(fore.t - corr["t"][0]))], 0,
+                               fore.q, corr)
+    k = np.searchsorted(fore.t, t[marked] - 1e-6)
+    held = np.searchsorted(hum.t, t[marked], side="right") - 1
+    expect = joints.relative_rotation_angle(hum.q[held], q_fore[k])
+    assert np.allclose(angle[marked], expect, atol=1e-9)
+    assert not np.allclose(angle[marked], joints.relative_rotation_angle(hum.q[held], fore.q[k]), atol=1e-3)  # not held

@@ -49,11 +49,12 @@ def view_command(recording, port, host, speed, paused, duration):
     (--paused: on its play button). The page has pause, seek and speed controls.
     """
     from ..io import read_recording
+    from ..streaming.corrections import read_corrections
     from ..view import Replay, ViewServer
 
     try:
         rec = read_recording(recording)
-        replay = Replay(rec, speed=speed)
+        replay = Replay(rec, speed=speed, corrections=read_corrections(recording))
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="RECORDING") from None
     replay.paused = True  # until the first page connects: opening the page late must not find the replay over
