@@ -16,6 +16,7 @@ installs both).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shutil
@@ -288,11 +289,13 @@ def test_a_v2_session_shows_its_late_corrections(tmp_path):
     from wsnmocap.cli.view import start_live_view
     from wsnmocap.streaming import ReceiverSettings
     from wsnmocap.streaming.corrections import apply_corrections, read_corrections
-    from wsnmocap.streaming.session import ServeConfig, with_strategy
+    from wsnmocap.streaming.session import ServeConfig, warm_up, with_strategy
 
-    body = with_strategy(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), "bridge+fill")
+    body = with_strategy(dataclasses.replace(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), wire_format="v2"),
+                         "bridge+fill")
     P, first_lost, n_lost = body.samples_per_packet, 25, 4
     record = tmp_path / "v2.h5"
+    warm_up(body)  # compile the bridge+fill kernels here: a cold cache on a busy machine outlasts the session's start-up wait
     server, feed = start_live_view(body, 0)
     session, th, out = start_session(ServeConfig(body=body, udp_ports=(0,), record=record, status=False), listeners=[feed])
     feed.statistics = session.receiver.statistics
