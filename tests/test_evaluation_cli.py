@@ -46,7 +46,7 @@ def test_help_lists_the_options():
     (["--trials", "99_nope"], ["--trials", "unknown trial '99_nope'", "01_synthetic_slow"]),
     (["--seeds", "0"], ["--seeds", "count must be >= 1"]),
     (["--rate", "fast"], ["--rate", "positive number of Hz or 'native'"]),
-    (["--param", "rho=0"], ["--param", "rho must be a positive integer"]),
+    (["--param", "rho=0"], ["--param", "Expected `rho` to be an integer >= 1"]),
     (["--param", "magic=1"], ["--param", "unknown grid parameter 'magic'"]),
 ])
 def test_bad_options_give_clear_errors(data, tmp_path, args, words):
@@ -103,7 +103,7 @@ def test_sweep_writes_ranking_and_heatmap_and_resumes(data, tmp_path):
 
 
 def test_sweep_rejects_bad_grids(data, tmp_path):
-    for grid, words in (("rho=0,1", "rho must be a positive integer"), ("beta=0.1", None), ("gyr_noise=0.1", "belongs to the ekf")):
+    for grid, words in (("rho=0,1", "Expected `rho` to be an integer >= 1"), ("beta=0.1", None), ("gyr_noise=0.1", "belongs to the ekf")):
         res = run(sweep_command, [*base(data, tmp_path / "x"), "--grid", grid, "--grid", "tau=1"])
         if words is None:
             assert res.exit_code == 0, res.output

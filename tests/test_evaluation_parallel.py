@@ -58,7 +58,7 @@ def test_grid_axes_and_points():
         expand([("rho", [1]), ("rho", [2])])
     (m,) = parse_methods("slerp")
     assert apply_point(m, {"rho": 8, "beta": 0.3}).label == "slerp rho=8 beta=0.3"
-    with pytest.raises(ValueError, match="rho must be a positive integer"):
+    with pytest.raises(ValueError, match="Expected `rho` to be an integer >= 1"):
         apply_point(m, {"rho": 0})
     with pytest.raises(ValueError, match="belongs to the ekf filter"):
         apply_point(m, {"gyr_noise": 0.1})

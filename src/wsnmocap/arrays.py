@@ -1,7 +1,8 @@
 """Input checks on plain arrays, and their JSON form, that every layer shares.
 
 The one home of the shape checks (``(N, 3)`` sensor rows, ``(N, 4)``
-quaternions) and of the numpy-aware ``json.dumps(default=...)``. It imports
+quaternions), of the scalar checks (:func:`check_int`, :func:`check_real`:
+an option, a setting, a port) and of the numpy-aware ``json.dumps(default=...)``. It imports
 nothing from wsnmocap and sits below every other module, quaternion included.
 Errors name the parameter the way scipy does: "Expected `acc` to have shape
 (N, 3), got (5, 4)".
@@ -14,7 +15,7 @@ from pathlib import PurePath
 
 import numpy as np
 
-__all__ = ["as_bool_mask", "as_rows", "as_row_or_rows", "json_default", "json_default_or_str", "json_safe"]
+__all__ = ["as_bool_mask", "as_rows", "check_int", "check_real", "as_row_or_rows", "json_default", "json_default_or_str", "json_safe"]
 
 
 def as_rows(x, name: str, width: int = 3, n: int | None = None, like: str = "gyr") -> np.ndarray:
@@ -60,6 +61,88 @@ def as_row_or_rows(x, name: str, width: int) -> np.ndarray:
     if arr.ndim not in (1, 2) or arr.shape[-1] != width:
         raise ValueError(f"Expected `{name}` to have shape ({width},) or (N, {width}), got {arr.shape}")
     return arr
+
+
+_INTEGERS = (int, np.integer)
+_REALS = (int, float, np.integer, np.floating)
+
+
+def check_int(value, name: str, *, lo: int | None = None, hi: int | None = None,
+              type_error: type[Exception] = ValueError) -> int:
+    """``int(value)`` for an integer in ``[lo, hi]`` (either bound may be None): Python or numpy, never a bool.
+
+    A value of another type raises ``type_error``, one out of range
+    ``ValueError``; both messages name ``name`` (a parameter, or a body-file
+    key such as ``[outputs] port``) and say what was expected and what came.
+    ``type_error`` is ``ValueError`` by default because most callers (body
+    files, CLI options, settings) report both the same way.
+
+    Examples
+    --------
+    >>> check_int(np.int16(7), "port", lo=0, hi=65535)
+    7
+    >>> check_int(70000, "port", lo=0, hi=65535)
+    Traceback (most recent call last):
+    ...
+    ValueError: Expected `port` to be an integer in [0, 65535], got 70000
+    >>> check_int(True, "jobs", lo=1, type_error=TypeError)
+    Traceback (most recent call last):
+    ...
+    TypeError: Expected `jobs` to be an integer >= 1, got True
+    """
+    if isinstance(value, bool) or not isinstance(value, _INTEGERS):
+        raise type_error(_expected(name, "an integer", lo, hi, False, False, value))
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ValueError(_expected(name, "an integer", lo, hi, False, False, value))
+    return int(value)
+
+
+def check_real(value, name: str, *, lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+               hi_open: bool = False, finite: bool = True, type_error: type[Exception] = ValueError) -> float:
+    """``float(value)`` for a real number (int, float, numpy integer or floating; never a bool) within the bounds.
+
+    ``lo``/``hi`` are inclusive unless ``lo_open``/``hi_open``; ``finite``
+    rejects NaN and ±inf (NaN fails any bound too). A value of another type
+    raises ``type_error`` (``ValueError`` by default, as in :func:`check_int`),
+    one out of range ``ValueError``, both naming ``name``.
+
+    Examples
+    --------
+    >>> check_real(np.float32(0.5), "p", lo=0, hi=1)
+    0.5
+    >>> check_real(0.0, "rate", lo=0, lo_open=True)
+    Traceback (most recent call last):
+    ...
+    ValueError: Expected `rate` to be a finite number > 0, got 0.0
+    >>> check_real(float("inf"), "[outputs] rate", lo=0, lo_open=True)
+    Traceback (most recent call last):
+    ...
+    ValueError: Expected `[outputs] rate` to be a finite number > 0, got inf
+    """
+    kind = "a finite number" if finite else "a number"
+    if isinstance(value, bool) or not isinstance(value, _REALS):
+        raise type_error(_expected(name, kind, lo, hi, lo_open, hi_open, value))
+    v = float(value)
+    in_range = (
+        (not finite or math.isfinite(v))
+        and (lo is None or (v > lo if lo_open else v >= lo))
+        and (hi is None or (v < hi if hi_open else v <= hi))
+    )
+    if not in_range:
+        raise ValueError(_expected(name, kind, lo, hi, lo_open, hi_open, value))
+    return v
+
+
+def _expected(name: str, kind: str, lo, hi, lo_open: bool, hi_open: bool, value) -> str:
+    if lo is not None and hi is not None:
+        bounds = f" in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    elif lo is not None:
+        bounds = f" {'>' if lo_open else '>='} {lo}"
+    elif hi is not None:
+        bounds = f" {'<' if hi_open else '<='} {hi}"
+    else:
+        bounds = ""
+    return f"Expected `{name}` to be {kind}{bounds}, got {value!r}"
 
 
 def _as_float(x, name: str, shape: str) -> np.ndarray:

@@ -24,9 +24,9 @@ scalar first ``[w, x, y, z]``, rotating sensor vectors into ENU.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
+from ..arrays import check_real
 from ..filters import FILTERS
 from ..filters.ekf import EKFSettings
 from ..filters.madgwick import MadgwickSettings
@@ -194,8 +194,8 @@ class Method:
             if k in flags_opts:
                 if not isinstance(v, bool):
                     raise ValueError(f"filter parameter {k} must be true or false, got {v!r}")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"filter parameter {k} must be a finite number, got {v!r}")
+            else:
+                check_real(v, f"filter parameter {k}")
         # Validates the values (ValueError naming the parameter).
         _FILTER_SETTINGS[fname](**opts)
         opts = {k: (v if k in flags_opts else float(v)) for k, v in opts.items()}

@@ -17,7 +17,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..arrays import json_safe
+from ..arrays import check_int, json_safe
 from .runner import Cell, make_tasks, run_task
 
 __all__ = ["CellStore", "ExecutionReport", "execute"]
@@ -195,8 +195,7 @@ def execute(
     import time
 
     t0 = time.perf_counter()
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    jobs = check_int(jobs, "jobs", lo=1)
     store = store if store is not None else CellStore(None)
     keys = [c.key for c in cells]
     todo = [c for c, k in zip(cells, keys) if k not in store]

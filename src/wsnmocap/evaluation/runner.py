@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import metrics
+from ..arrays import check_int
 from ..loss import inject, parse_profile
 from ..hybrid.strategy import BRIDGE, parse_strategy
 from ..offline import smooth
@@ -99,9 +100,8 @@ def loss_seed(seed: int, trial: str, profile: str) -> np.random.SeedSequence:
 
     See the module docstring; independent of the strategy by construction.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    return np.random.SeedSequence(entropy=int(seed), spawn_key=(_word(str(trial)), _word(str(profile))))
+    seed = check_int(seed, "seed", lo=0)
+    return np.random.SeedSequence(entropy=seed, spawn_key=(_word(str(trial)), _word(str(profile))))
 
 
 _PROFILE_START = re.compile(r"^\s*([A-Za-z_-]+)\s*(:|$)")
@@ -163,10 +163,7 @@ def parse_seeds(value) -> list[int]:
             if "seeds" in str(exc):
                 raise
             raise ValueError(f"seeds must be N, a comma list or a range a-b of integers >= 0, got {value!r}") from None
-    for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seeds must be integers >= 0, got {s!r}")
-    seeds = list(dict.fromkeys(int(s) for s in seeds))
+    seeds = list(dict.fromkeys(check_int(s, "seeds", lo=0) for s in seeds))
     if not seeds:
         raise ValueError(f"no seed in {value!r}")
     return seeds
@@ -287,8 +284,7 @@ def plan_cells(sources, methods, profiles, seeds, *, rate=50.0, samples_per_pack
             raise ValueError(f"strategy {m.strategy!r} needs the node's orientation: use packet_format 'v2'")
         if (m.history_spans or m.history_exp_bits is not None) and packet_format != "v2":
             raise ValueError(f"{m.label!r}: history_spans / history_exp_bits are the v2 history layout: use packet_format 'v2'")
-    if isinstance(samples_per_packet, bool) or not isinstance(samples_per_packet, (int, np.integer)) or samples_per_packet < 1:
-        raise ValueError(f"samples_per_packet must be an integer >= 1, got {samples_per_packet!r}")
+    check_int(samples_per_packet, "samples_per_packet", lo=1)
     opts = options or EvalOptions()
     code = code_identity()
     cells = []

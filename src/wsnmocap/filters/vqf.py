@@ -51,7 +51,7 @@ import numpy as np
 from .. import frames
 from .. import quaternion as qt
 from ..quaternion import mul_s, normalize_s
-from ..arrays import as_bool_mask, as_rows
+from ..arrays import as_bool_mask, as_rows, check_real
 from ..setting import documented, setting
 from . import layout
 from .base import FilterResult, FilterState, FusionFilter, time_steps
@@ -87,8 +87,8 @@ class BasicVQFSettings:
             if f.type in ("bool", bool):
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be True or False, got {v!r}")
-            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+            else:
+                check_real(v, f.name)
 
     def vqf_params(self) -> dict:
         """The settings under VQF's own (camel-case) parameter names."""
@@ -209,9 +209,7 @@ class VQFFilter(FusionFilter):
         self._settings = self._settings_class(**settings)
         self._use_mag = bool(use_mag)
         self._frame = frames.check_frame(frame)
-        if ts is not None and not (isinstance(ts, (int, float)) and not isinstance(ts, bool) and math.isfinite(ts) and ts > 0):
-            raise ValueError(f"ts must be a positive number of seconds, got {ts!r}")
-        self._ts = None if ts is None else float(ts)
+        self._ts = None if ts is None else check_real(ts, "ts", lo=0, lo_open=True)
         self._vqf = None
         self._pending: FilterState | None = None
         self._initialized = False

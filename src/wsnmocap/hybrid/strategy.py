@@ -107,6 +107,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
+from ..arrays import check_int, check_real
 from ..setting import documented, setting
 
 # Bit flags understood by the compiled recovery loop.
@@ -201,18 +202,13 @@ def mu_lambda(lam, rho: int = 1, tau: int = 1):
     estimate as the gap length ``λ`` (samples) grows. ρ and τ are positive
     integers; ``ValueError`` otherwise, or for negative λ.
     """
-    _check_positive_int("rho", rho)
-    _check_positive_int("tau", tau)
+    check_int(rho, "rho", lo=1)
+    check_int(tau, "tau", lo=1)
     lam = np.asarray(lam, dtype=np.float64)
     if np.any(lam < 0) or np.any(~np.isfinite(lam)):
         raise ValueError("lambda (lost samples) must be finite and >= 0")
     out = mu_weight.py_func(lam, float(rho), float(tau))
     return float(out) if out.ndim == 0 else out
-
-
-def _check_positive_int(name: str, v) -> None:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise ValueError(f"{name} must be a positive integer, got {v!r}")
 
 
 _TUNE_RECOVERY = ("benchmarks/tune_recovery.py (docs/recovery-defaults.md): simulated forearm node, 50 Hz, "
@@ -295,8 +291,8 @@ class RecoverySettings:
                                    meaning="``window``: time constant of the low-pass through which the correction is applied (0: none).")
 
     def __post_init__(self):
-        _check_positive_int("rho", self.rho)
-        _check_positive_int("tau", self.tau)
+        check_int(self.rho, "rho", lo=1)
+        check_int(self.tau, "tau", lo=1)
         if self.gap_output not in ("hold", "predict"):
             raise ValueError(f"gap_output must be 'hold' or 'predict', got {self.gap_output!r}")
         for name in ("gain_boost", "gap_rate", "gate_rate", "gate_acc", "gate_mag", "gate_sigma", "gate_gyr", "gate_disp",
@@ -309,14 +305,10 @@ class RecoverySettings:
         if not (math.isfinite(self.gain_decay) and self.gain_decay > 0):
             raise ValueError(f"gain_decay must be a finite number of seconds > 0, got {self.gain_decay}")
         for name in ("window_spread", "window_acc", "window_mag", "window_smooth"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+            check_real(getattr(self, name), name, lo=0)
         for name in ("gate_noise", "gate_ref_tau", "gate_min", "gate_learn", "gate_window", "window_noise", "window_tau",
                      "window_tmax"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+            check_real(getattr(self, name), name, lo=0, lo_open=True)
 
     def as_vector(self) -> np.ndarray:
         """The settings as the compiled loop reads them: float64, one per field, at the ``S_*`` indices.

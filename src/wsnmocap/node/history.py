@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..arrays import check_int
+
 __all__ = [
     "Q14",
     "HISTORY_BITS",
@@ -67,11 +69,9 @@ def mantissa_bits(k: int, exp_bits: int = 0) -> int:
 
     ``⌊(60 − k·exp_bits) / 3k⌋``; ValueError when that leaves fewer than 2.
     """
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= 10:
-        raise ValueError(f"history length K must be an integer in 1..10, got {k!r}")
-    if isinstance(exp_bits, bool) or not isinstance(exp_bits, (int, np.integer)) or not 0 <= exp_bits <= 3:
-        raise ValueError(f"history exp_bits must be an integer in 0..3, got {exp_bits!r}")
-    m = (HISTORY_BITS - EXPONENT_BITS - int(k) * int(exp_bits)) // (3 * int(k))
+    k = check_int(k, "history length k", lo=1, hi=10)
+    exp_bits = check_int(exp_bits, "history exp_bits", lo=0, hi=3)
+    m = (HISTORY_BITS - EXPONENT_BITS - k * exp_bits) // (3 * k)
     if m < 2:
         raise ValueError(f"a history of K = {k} with {exp_bits} exponent bits per entry leaves {m} bits per component")
     return m
@@ -202,9 +202,7 @@ def encode_history(increments, k: int, exp_bits: int = 0, spans=None, predict: b
 def decode_history(word: int, k: int, exp_bits: int = 0, spans=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The 64-bit history word → ``(k, 3)`` increments (rad; NaN unknown), ``(k,)`` known mask, ``(k,)`` steps (rad)."""
     m = mantissa_bits(k, exp_bits)
-    if isinstance(word, bool) or not isinstance(word, (int, np.integer)) or not 0 <= int(word) < (1 << HISTORY_BITS):
-        raise ValueError(f"history word must be a 64-bit unsigned integer, got {word!r}")
-    w = int(word)
+    w = check_int(word, "history word", lo=0, hi=(1 << HISTORY_BITS) - 1)
     predict = bool((w >> PREDICT_BIT) & 1) and predict_bit_free(k, exp_bits)
     base = w & ((1 << EXPONENT_BITS) - 1)
     pos = EXPONENT_BITS

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import quaternion as qt
+from ..arrays import check_int
 from .history import Q14, check_spans, encode_history, q14_to_quat, quat_to_q14
 
 __all__ = [
@@ -81,15 +82,11 @@ class DecodeError(ValueError):
 def v2_packet_size(samples_per_packet: int) -> int:
     """Bytes of a v2 packet carrying ``P`` samples: ``26 + 15·P``."""
     p = samples_per_packet
-    if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or not 1 <= p <= _MAX_P:
-        raise ValueError(f"samples_per_packet must be an integer in [1, {_MAX_P}], got {p!r}")
-    return V2_FIXED_SIZE + V2_BYTES_PER_SAMPLE * int(p)
+    return V2_FIXED_SIZE + V2_BYTES_PER_SAMPLE * check_int(samples_per_packet, "samples_per_packet", lo=1, hi=_MAX_P)
 
 
 def _int_field(name: str, v, hi: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= hi:
-        raise ValueError(f"PacketV2.{name} must be an integer in [0, {hi}], got {v!r}")
-    return int(v)
+    return check_int(v, f"PacketV2.{name}", lo=0, hi=hi)
 
 
 @dataclass(frozen=True, eq=False)
