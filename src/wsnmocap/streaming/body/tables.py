@@ -51,11 +51,16 @@ def _err(where: str, msg: str) -> BodyConfigError:
     return BodyConfigError(f"{where}: {msg}")
 
 
+def _is_about(msg: str, name: str) -> bool:
+    """Whether a check's message is about field ``name``: "name must ..." or arrays.check_*'s "Expected `name` ..."."""
+    return msg.startswith((name + " ", name + ":", f"Expected `{name}` "))
+
+
 def _field_err(where: str, exc: Exception, names) -> BodyConfigError:
-    """An error from a dataclass check, pointed at the field its message starts with."""
+    """An error from a dataclass check, pointed at the field its message is about."""
     msg = str(exc)
     for name in sorted(names, key=len, reverse=True):
-        if msg.startswith(name + " ") or msg.startswith(name + ":"):
+        if _is_about(msg, name):
             return _err(f"{where}.{name}", msg)
     return _err(where, msg)
 
@@ -184,7 +189,7 @@ def body_from_dict(d: dict, source: str = "<body>") -> BodyConfig:
         return BodyConfig(nodes=tuple(nodes), joints=tuple(joints), receiver=receiver, **kw)
     except ValueError as exc:
         msg = str(exc)
-        key = next((k for k in ("rate", "samples_per_packet", "name") if msg.startswith(k)), None)
+        key = next((k for k in ("rate", "samples_per_packet", "name") if msg.startswith(k) or _is_about(msg, k)), None)
         if key is None:
             key = "joints" if msg.startswith("joint") else "nodes"
         raise _err(f"{source}: {key}", msg) from None
@@ -218,7 +223,7 @@ def _node_config(nd, where: str, est_default: dict, sens_default: dict) -> NodeC
     try:
         return NodeConfig(nd["id"], nd["segment"], sensors, estimator, nd.get("source"))
     except ValueError as exc:
-        key = next((k for k in ("node_id", "segment", "source") if str(exc).startswith(k)), "segment")
+        key = next((k for k in ("node_id", "segment", "source") if str(exc).startswith(k) or _is_about(str(exc), k)), "segment")
         key = "id" if key == "node_id" else key
         raise _err(f"{where}.{key}", str(exc).replace("node_id", "id")) from None
 
