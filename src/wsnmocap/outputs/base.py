@@ -36,6 +36,8 @@ from typing import Self
 
 import numpy as np
 
+from ..arrays import check_int
+
 __all__ = ["BodyFrame", "Sink", "FanOut", "SinkListener", "DEFAULT_MAX_ERRORS"]
 
 log = logging.getLogger("wsnmocap.outputs")
@@ -353,9 +355,7 @@ class FanOut(Sink):
                 raise ValueError(f"sinks must be Sink instances, got {type(s).__name__}")
         if len({id(s) for s in self._sinks}) != len(self._sinks):
             raise ValueError("sinks must not contain the same sink twice")
-        if isinstance(max_errors, bool) or not isinstance(max_errors, int) or max_errors < 1:
-            raise ValueError(f"max_errors must be an integer >= 1, got {max_errors!r}")
-        self.max_errors = max_errors
+        self.max_errors = check_int(max_errors, "max_errors", lo=1)
         self._run = [0] * len(self._sinks)
         self._reasons: dict[int, str] = {}
 

@@ -44,6 +44,7 @@ import math
 import socket
 import struct
 
+from ..arrays import check_int
 from .base import BodyFrame, Sink
 
 __all__ = ["OscSink", "OSC_RESERVED"]
@@ -110,8 +111,7 @@ class OscSink(Sink):
         super().__init__()
         if not isinstance(host, str) or not host:
             raise ValueError(f"host must be a non-empty string, got {host!r}")
-        if isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65536:
-            raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
+        port = check_int(port, "port", lo=1, hi=65535)
         if not isinstance(prefix, str) or not prefix.startswith("/") or prefix.endswith("/"):
             raise ValueError(f"prefix must start with '/' and not end with one, got {prefix!r}")
         bad = [p for p in prefix[1:].split("/") if not p or any(c in OSC_RESERVED for c in p)]

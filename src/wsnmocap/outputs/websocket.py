@@ -57,6 +57,7 @@ import numpy as np
 from .base import BodyFrame, Sink
 from .loop_thread import run_event_loop
 from ..extras import import_extra
+from ..arrays import check_int, check_real
 
 __all__ = ["WebSocketSink", "frame_to_json", "correction_to_json"]
 
@@ -160,16 +161,13 @@ class WebSocketSink(Sink):
         super().__init__()
         if not isinstance(host, str) or not host:
             raise ValueError(f"host must be a non-empty string, got {host!r}")
-        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port < 65536:
-            raise ValueError(f"port must be an integer in 0..65535, got {port!r}")
+        port = check_int(port, "port", lo=0, hi=65535)
         if isinstance(origins, str) or not all(isinstance(o, str) and o for o in origins):
             raise ValueError(f"origins must be a list of origins such as 'http://host:8000', got {origins!r}")
         for what, v in (("queue_size", queue_size), ("max_pending", max_pending), ("max_clients", max_clients)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{what} must be an integer >= 1, got {v!r}")
+            check_int(v, what, lo=1)
         for what, v in (("start_timeout", start_timeout), ("close_timeout", close_timeout)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ValueError(f"{what} must be a positive number of seconds, got {v!r}")
+            check_real(v, what, lo=0, lo_open=True, finite=False)
         self.host = host
         self.requested_port = port
         self.queue_size = queue_size

@@ -47,6 +47,7 @@ import h5py
 import numpy as np
 
 from ..loss import LossModel, NoLoss, parse_profile
+from ..arrays import check_int, check_real
 from .body import BodyConfig
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, half_angle_constants, integrate_counts, q30_to_float
 from ..node.wire_v2 import V2_HEADER_SIZE, node_packets, v2_packet_size
@@ -154,8 +155,8 @@ def load_source(source: str, body: BodyConfig, *, duration: float | None = None,
     """
     if not isinstance(source, str) or not source.strip():
         raise ValueError(f"source must be one of {', '.join(SOURCE_KINDS)}, got {source!r}")
-    if duration is not None and not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    if duration is not None:
+        check_real(duration, "duration", lo=0, lo_open=True)
     src = source.strip()
     rate = body.rate
     if src == "sim" or src.startswith("sim:"):
@@ -356,9 +357,7 @@ class EmulatorResult:
 
 
 def _probability(v, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):
-        raise ValueError(f"{name} must be a probability in [0, 1], got {v!r}")
-    return float(v)
+    return check_real(v, name, lo=0.0, hi=1.0, finite=False)
 
 
 class Emulator:
@@ -411,12 +410,9 @@ class Emulator:
         self.packet_format = packet_format
         if not isinstance(body, BodyConfig):
             raise ValueError(f"body must be a BodyConfig, got {type(body).__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-            raise ValueError(f"speed must be a positive number (1.0 = real time), got {speed!r}")
-        if isinstance(seq0, bool) or not isinstance(seq0, (int, np.integer)) or not 0 <= seq0 <= 0xFFFF:
-            raise ValueError(f"seq0 must be an integer in [0, 65535], got {seq0!r}")
+        check_int(seed, "seed", lo=0)
+        check_real(speed, "speed", lo=0, lo_open=True)  # 1.0 = real time
+        check_int(seq0, "seq0", lo=0, hi=0xFFFF)
         self.body = body
         self.seed = int(seed)
         self.speed = float(speed)

@@ -21,6 +21,8 @@ delimiter, is dropped and counted, and never affects the frames after it.
 
 from __future__ import annotations
 
+from ..arrays import check_int
+
 __all__ = [
     "FramingError",
     "cobs_encode",
@@ -131,9 +133,7 @@ class Deframer:
     delimiter: int = 0
 
     def __init__(self, max_frame: int = 512):
-        if isinstance(max_frame, bool) or not isinstance(max_frame, int) or max_frame < 1:
-            raise ValueError(f"max_frame must be a positive integer of bytes, got {max_frame!r}")
-        self.max_frame = max_frame
+        self.max_frame = check_int(max_frame, "max_frame", lo=1)
         self._buf = bytearray()
         self._skipping = False
         self.frames = 0

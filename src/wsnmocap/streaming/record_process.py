@@ -39,6 +39,7 @@ import queue
 import time
 from pathlib import Path
 
+from ..arrays import check_int
 from .record_batch import PackedBatch, merge
 from .record_writer import BatchWriter, InlineWriter
 
@@ -109,8 +110,7 @@ class WriterProcess:
     """Writes a recording's batches in a child process (see the module docstring)."""
 
     def __init__(self, spec: dict, *, max_pending: int = 8):
-        if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
-            raise ValueError(f"max_pending must be an integer >= 1, got {max_pending!r}")
+        check_int(max_pending, "max_pending", lo=1)
         path = Path(spec["path"])
         if path.exists() and not spec["overwrite"]:
             raise ValueError(f"recording file {path} exists; pass overwrite=True to replace it")

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..arrays import check_int
 from ..io.recording import RecordingWriter
 from .body import NodeConfig
 from .corrections import CorrectionTable
@@ -265,8 +266,7 @@ class WriterThread(_Writing):
     """
 
     def __init__(self, batch_writer: BatchWriter, *, max_pending: int = 8, name: str = "wsnmocap-recorder"):
-        if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending < 1:
-            raise ValueError(f"max_pending must be an integer >= 1, got {max_pending!r}")
+        check_int(max_pending, "max_pending", lo=1)
         super().__init__(batch_writer)
         self._queue: queue.Queue = queue.Queue(maxsize=max_pending)
         self._handled = 0

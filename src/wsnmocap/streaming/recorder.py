@@ -52,7 +52,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
-from ..arrays import json_default_or_str
+from ..arrays import check_int, check_real, json_default_or_str
 from ..io.recording import RecordingWriter
 from .body import BodyConfig, NodeConfig, body_from_dict, body_to_dict, sensor_table
 from .datagrams import DATAGRAM_BYTES, DATAGRAMS_GROUP, DatagramLog, read_datagrams
@@ -198,11 +198,9 @@ class Recorder:
             raise ValueError(f"body must be a BodyConfig, got {type(body).__name__}")
         auto = flush_interval if auto_flush_after is None else auto_flush_after
         for name, v in (("flush_interval", flush_interval), ("auto_flush_after", auto), ("statistics_interval", statistics_interval)):
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+            check_real(v, name, lo=0, lo_open=True)
         for name, v in (("min_free_bytes", min_free_bytes), ("recent_bytes", recent_bytes)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"{name} must be a number of bytes >= 0, got {v!r}")
+            check_int(v, name, lo=0)
         if statistics is not None and not callable(statistics):
             raise ValueError("statistics must be a callable returning a dict")
         self.body = body

@@ -10,13 +10,11 @@ clients from pages of this machine (``ws_origins``).
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
+from ..arrays import check_int, check_real
 from .body import BodyConfig, BodyConfigError, arm_body, body_from_dict
 
 __all__ = ["OUTPUT_KEYS", "LSL_SCOPES", "ServeConfig", "load_serve_file", "is_loopback", "parse_host_port"]
@@ -49,9 +47,7 @@ def parse_host_port(text: str, what: str) -> tuple[str, int]:
 
 
 def _port(v, what: str, allow_zero: bool = True) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (0 if allow_zero else 1) <= v <= 65535:
-        raise ValueError(f"{what} must be a port number in {'0' if allow_zero else '1'}..65535, got {v!r}")
-    return int(v)
+    return check_int(v, what, lo=0 if allow_zero else 1, hi=65535)
 
 
 @dataclass(frozen=True)
@@ -161,32 +157,24 @@ class ServeConfig:
             object.__setattr__(self, "ws", _port(self.ws, "ws port"))
         if self.record_writer not in ("process", "thread"):
             raise ValueError(f"record_writer must be 'process' or 'thread', got {self.record_writer!r}")
-        r = self.record_reserve
-        if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= 1 << 50:
-            raise ValueError(f"record_reserve must be a number of bytes >= 0, got {r!r}")
+        check_int(self.record_reserve, "record_reserve", lo=0, hi=1 << 50)
         if self.lsl_scope not in LSL_SCOPES:
             raise ValueError(f"lsl_scope must be one of {', '.join(LSL_SCOPES)}, got {self.lsl_scope!r}")
         if isinstance(self.ws_origins, str) or not all(isinstance(o, str) and o for o in self.ws_origins):
             raise ValueError(f"ws_origins must be a list of origins such as 'http://host:8000', got {self.ws_origins!r}")
         object.__setattr__(self, "ws_origins", tuple(self.ws_origins))
-        m = self.ws_max_clients
-        if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= 10_000:
-            raise ValueError(f"ws_max_clients must be an integer in 1..10000, got {m!r}")
+        check_int(self.ws_max_clients, "ws_max_clients", lo=1, hi=10_000)
         if self.record is not None:
             if not isinstance(self.record, (str, Path)) or not str(self.record).strip():
                 raise ValueError(f"record must be a file name, got {self.record!r}")
             object.__setattr__(self, "record", Path(self.record))
         for name in ("status_interval", "flush_interval", "poll_interval"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
-        if self.duration is not None and not (isinstance(self.duration, (int, float)) and self.duration > 0):
-            raise ValueError(f"duration must be a positive number of seconds, got {self.duration!r}")
-        if isinstance(self.queue_size, bool) or not isinstance(self.queue_size, int) or self.queue_size < 1:
-            raise ValueError(f"queue_size must be a positive integer, got {self.queue_size!r}")
-        rb = self.receive_buffer
-        if rb is not None and (isinstance(rb, bool) or not isinstance(rb, int) or rb < 1):
-            raise ValueError(f"receive_buffer must be a positive number of bytes or None, got {rb!r}")
+            check_real(getattr(self, name), name, lo=0, lo_open=True)
+        if self.duration is not None:
+            check_real(self.duration, "duration", lo=0, lo_open=True, finite=False)
+        check_int(self.queue_size, "queue_size", lo=1)
+        if self.receive_buffer is not None:
+            check_int(self.receive_buffer, "receive_buffer", lo=1)
 
 
 def load_serve_file(path) -> tuple[BodyConfig, dict]:
@@ -239,9 +227,7 @@ def _lsl_name(v) -> str | None:
 
 
 def _baudrate(v) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 10_000_000:
-        raise ValueError(f"must be a baud rate in 1..10000000, got {v!r}")
-    return v
+    return check_int(v, "baud rate", lo=1, hi=10_000_000)
 
 
 def _framing(v) -> str:

@@ -25,6 +25,8 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
+from ..arrays import check_int
+
 from .receiver import NodeStats, Receiver
 from .updates import SegmentUpdate
 
@@ -121,8 +123,7 @@ class StatusBoard:
                  clock: Callable[[], float] = time.monotonic, title: str = "wsnmocap serve"):
         if not isinstance(receiver, Receiver):
             raise ValueError(f"receiver must be a Receiver, got {type(receiver).__name__}")
-        if isinstance(max_rows, bool) or not isinstance(max_rows, int) or max_rows < 1:
-            raise ValueError(f"max_rows must be a positive integer, got {max_rows!r}")
+        check_int(max_rows, "max_rows", lo=1)
         self.receiver = receiver
         self.max_rows = max_rows
         self.info = info

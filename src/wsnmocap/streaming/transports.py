@@ -34,6 +34,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 from ..extras import import_extra
+from ..arrays import check_int, check_real
 from .framing import FRAMINGS, frame, make_deframer
 
 __all__ = [
@@ -88,9 +89,7 @@ class DatagramQueue:
     """
 
     def __init__(self, maxsize: int = 4096, loop: asyncio.AbstractEventLoop | None = None):
-        if isinstance(maxsize, bool) or not isinstance(maxsize, int) or maxsize < 1:
-            raise ValueError(f"maxsize must be a positive integer, got {maxsize!r}")
-        self.maxsize = maxsize
+        self.maxsize = check_int(maxsize, "maxsize", lo=1)
         self._q: deque[Datagram] = deque()
         self._ready = asyncio.Event()
         self._loop = loop
@@ -325,10 +324,8 @@ async def open_udp_receiver(
     that will run the callbacks. Use the returned object's ``address`` for the
     bound port and ``close()`` to stop.
     """
-    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-        raise ValueError(f"port must be an integer in [0, 65535], got {port!r}")
-    if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
-        raise ValueError(f"max_batch must be a positive integer, got {max_batch!r}")
+    port = check_int(port, "port", lo=0, hi=65535)
+    max_batch = check_int(max_batch, "max_batch", lo=1)
     loop = asyncio.get_running_loop()
     family, _, _, _, addr = (await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM))[0]
     sock = socket.socket(family, socket.SOCK_DGRAM)
@@ -347,9 +344,7 @@ class UdpSender:
     """Blocking UDP sender of packet bytes to ``host:port`` (the emulator's radio)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0):
-        if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
-            raise ValueError(f"port must be an integer in [1, 65535], got {port!r}")
-        self.address = (host, port)
+        self.address = (host, check_int(port, "port", lo=1, hi=65535))
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sent = 0
@@ -375,10 +370,8 @@ def open_serial(url: str, baudrate: int = 115200, timeout: float = 0.05):
     """Open a serial port or pyserial URL (``/dev/ttyUSB0``, ``loop://``, ``socket://host:port``)."""
     serial = import_extra("serial", "the serial transport")
 
-    if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
-        raise ValueError(f"baudrate must be a positive integer, got {baudrate!r}")
-    if not (isinstance(timeout, (int, float)) and math.isfinite(timeout) and timeout >= 0):
-        raise ValueError(f"timeout must be a number of seconds >= 0, got {timeout!r}")
+    baudrate = check_int(baudrate, "baudrate", lo=1)
+    check_real(timeout, "timeout", lo=0)
     return serial.serial_for_url(url, baudrate=baudrate, timeout=timeout)
 
 

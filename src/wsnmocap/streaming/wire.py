@@ -24,13 +24,13 @@ turns counts into SI values (``value = count · lsb``).
 from __future__ import annotations
 
 import binascii
-import math
 import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..node.wire_v2 import WIRE_V2, DecodeError, PacketV2, decode_v2, encode_v2
+from ..arrays import check_int, check_real
 from ..simulation.sensors import PAPER_PLATFORM, SensorSet, SensorSpec
 
 __all__ = [
@@ -103,9 +103,7 @@ def packet_size(samples_per_packet: int = MAX_SAMPLES_PER_PACKET) -> int:
 
 
 def _check_p(p) -> int:
-    if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or not 1 <= p <= MAX_SAMPLES_PER_PACKET:
-        raise ValueError(f"samples_per_packet must be an integer in [1, {MAX_SAMPLES_PER_PACKET}], got {p!r}")
-    return int(p)
+    return check_int(p, "samples_per_packet", lo=1, hi=MAX_SAMPLES_PER_PACKET)
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,10 +134,7 @@ class Packet:
 
     def __post_init__(self):
         for name, hi in (("node_id", 255), ("seq", SEQ_MODULUS - 1), ("counter", COUNTER_MODULUS - 1), ("version", 255)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= hi:
-                raise ValueError(f"Packet.{name} must be an integer in [0, {hi}], got {v!r}")
-            object.__setattr__(self, name, int(v))
+            object.__setattr__(self, name, check_int(getattr(self, name), f"Packet.{name}", lo=0, hi=hi))
         raw = np.asarray(self.raw)
         if raw.ndim != 2 or raw.shape[1] != 9 or not 1 <= raw.shape[0] <= MAX_SAMPLES_PER_PACKET:
             raise ValueError(f"Packet.raw must have shape (P, 9) with 1 <= P <= {MAX_SAMPLES_PER_PACKET}, got {raw.shape}")
@@ -280,10 +275,8 @@ class SensorConfig:
     def __post_init__(self):
         for s in ("gyr", "acc", "mag"):
             object.__setattr__(self, f"{s}_lsb", _lsb3(f"{s}_lsb", getattr(self, f"{s}_lsb")))
-            fs = getattr(self, f"{s}_full_scale")
-            if isinstance(fs, bool) or not isinstance(fs, (int, float, np.floating, np.integer)) or not (math.isfinite(fs) and fs > 0):
-                raise ValueError(f"{s}_full_scale must be a positive finite number, got {fs!r}")
-            object.__setattr__(self, f"{s}_full_scale", float(fs))
+            fs = check_real(getattr(self, f"{s}_full_scale"), f"{s}_full_scale", lo=0, lo_open=True)
+            object.__setattr__(self, f"{s}_full_scale", fs)
         object.__setattr__(self, "_scale", np.array(self.gyr_lsb + self.acc_lsb + self.mag_lsb))
         object.__setattr__(self, "_limit", np.repeat([self.gyr_full_scale, self.acc_full_scale, self.mag_full_scale], 3))
 

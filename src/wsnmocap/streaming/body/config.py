@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...arrays import check_int
 from ...calibration import bodyfile
 from ...hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy
 from ...hybrid.strategy import BRIDGE
@@ -153,9 +154,7 @@ class NodeConfig:
     source: str | None = None
 
     def __post_init__(self):
-        if isinstance(self.node_id, bool) or not isinstance(self.node_id, (int, np.integer)) or not 0 <= self.node_id <= 255:
-            raise ValueError(f"node_id must be an integer in [0, 255], got {self.node_id!r}")
-        object.__setattr__(self, "node_id", int(self.node_id))
+        object.__setattr__(self, "node_id", check_int(self.node_id, "node_id", lo=0, hi=255))
         if not isinstance(self.segment, str) or not _NAME.match(self.segment):
             raise ValueError(f"segment must be a name (letter, then letters, digits, '_' or '-'), got {self.segment!r}")
         if not isinstance(self.sensors, SensorConfig):
