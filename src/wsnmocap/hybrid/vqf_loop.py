@@ -75,24 +75,61 @@ def run_vqf_recovery(f: VQFFilter, flags: int, s: RecoverySettings, single_frame
     usable = rec & finite_rows(g) & (d > 0) & (d <= layout.MAX_DT)
     f.check_dt(d[usable])
     a0, m0 = vqf_inputs(a, m if f.use_mag else None)
-    # Every row is written below (gaps by _gap, received runs by _received): no NaN fill needed.
-    out = _Out(np.empty((n, 4)), ~usable, np.zeros(n, dtype=np.int64), np.empty(n))
+    # Every row is written below (gaps by _gap or _hold_rows, received runs by _received): no NaN fill needed.
+    out = _Out(np.empty((n, 4)), ~usable, np.zeros(n, dtype=np.int64), np.where(usable, 1.0, np.nan))
     runs = usable_runs(usable)
     q_single = None
     if runs and flags & (SLERP_STATE | SLERP_OUTPUT):
         # Only a run's first sample can follow a gap: one vectorised estimate for all of them.
         q_single = estimate(a[[r[0] for r in runs]], m[[r[0] for r in runs]], method=single_frame)
     timed = s.gap_output == "predict" or bool(flags & DT_STRETCH)
+    # Held outputs need no work per gap: written at once after the loop from what each gap held.
+    gap = _gap if timed else _count_gap
+    lead_q = _held_at_start(f, carry)
     pos = 0
     for i, (start, end) in enumerate(runs):
-        _gap(f, s, carry, d, pos, start, out, timed)
+        gap(f, s, carry, d, pos, start, out, timed)
         _received(f, flags, s, carry, (g, a, m, a0, m0), start, end, out, None if q_single is None else q_single[i])
         pos = end
-    _gap(f, s, carry, d, pos, n, out, timed)
+    gap(f, s, carry, d, pos, n, out, timed)
+    if not timed:
+        _hold_rows(out, runs, n, lead_q)
     # Inside the call the carry holds views (rows are never rewritten); own copies outlive it.
     carry.gyr, carry.acc, carry.mag = carry.gyr.copy(), carry.acc.copy(), carry.mag.copy()
     carry.last_q, carry.gap_q = carry.last_q.copy(), carry.gap_q.copy()
     return out.q, out.in_gap, out.lam, out.mu
+
+
+def _held_at_start(f: VQFFilter, carry: VQFCarry) -> np.ndarray:
+    """What lost samples before this call's first usable one hold (as :func:`_gap` would give them)."""
+    if not f.initialized:
+        return np.full(4, np.nan)
+    if carry.lam:
+        return carry.gap_q
+    return carry.last_q if carry.have else f._q_enu()
+
+
+def _count_gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i1: int, out: _Out, timed: bool) -> None:
+    """:func:`_gap`'s bookkeeping for held outputs; the rows themselves are written by :func:`_hold_rows`."""
+    if i1 <= i0 or not f.initialized:
+        return
+    if carry.lam == 0:
+        carry.gap_q = carry.last_q if carry.have else f._q_enu()
+    carry.lam += i1 - i0
+
+
+def _hold_rows(out: _Out, runs, n: int, lead_q) -> None:
+    """Every lost row holds the output of the last usable row before it (``lead_q`` before the first)."""
+    if not runs:
+        out.q[:] = lead_q
+        return
+    starts = np.array([r[0] for r in runs])
+    ends = np.array([r[1] for r in runs])
+    out.q[:starts[0]] = lead_q
+    # Gap k runs from ends[k] to starts[k + 1] (or n) and holds row ends[k] − 1.
+    lens = np.append(starts[1:], n) - ends
+    rows = np.repeat(ends - (lens.cumsum() - lens), lens) + np.arange(int(lens.sum()))
+    out.q[rows] = np.repeat(out.q[ends - 1], lens, axis=0)
 
 
 def _gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i1: int, out: _Out, timed: bool) -> None:
@@ -150,7 +187,6 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     if end > first:
         out.q[first:end] = f.fuse(g[first:end], a0[first:end], None if m0 is None else m0[first:end])
     out.lam[start] = lam
-    out.mu[start:end] = 1.0
     if blended:
         out.mu[start] = mu
     k = end - 1
