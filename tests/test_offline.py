@@ -160,26 +160,33 @@ def test_window_seed_is_exact_on_noise_free_samples_and_averages_out_zero_mean_a
     assert np.isnan(window_seed(tr.gyr[:2], np.full((2, 3), np.nan), tr.mag[:2], np.full(2, DT))).all()
 
 
-def test_seeded_pass_restarts_between_the_prediction_and_the_window_by_gap_span_and_window_length():
-    """The magnetometer lies by a constant heading after the gap (the window heading is wrong, the prediction right):
-    the restart lies between the two by the window's share (T·L)² / ((T·L)² + balance²), T the gap's span (lost
-    samples + 1), L the window's length: a short gap before a short run keeps the prediction, a long gap or a long
-    run takes the window estimate."""
-    tr = constant_rotation_trial(n=400, omega=0.0)
+def test_seeded_pass_restarts_between_the_prediction_and_the_window_by_gap_rate_change_and_window_length():
+    """The magnetometer lies by a constant heading after the gap (the window estimate is turned by 30° about up, the
+    prediction is not): the restart is SLERP(prediction, window, x / (x + balance²)), x = (T·(ω0 + |Δω|)·L)², T the
+    gap's span (lost samples + 1), L the window's length, Δω the change of the rate across the gap. Cases: short and
+    long gaps, a one-packet run, and a rate change (a rate offset at the run's first sample, which only the
+    prediction uses)."""
+    n = 400
+    tr = constant_rotation_trial(n=n, omega=0.4)
     turn = qt.from_axis_angle([0, 0, 1], np.radians(30))
-    for gap, stop in ((1, 400), (5, 400), (100, 400), (1, 207), (100, 306)):
-        rec = np.ones(400, bool)
+    for gap, stop, kick in ((1, n, 0.0), (5, n, 0.0), (100, n, 0.0), (1, 207, 0.0), (5, n, 2.0), (100, 306, 0.0)):
+        rec = np.ones(n, bool)
         rec[200:200 + gap] = False
         rec[stop:] = False
         k = 200 + gap
         m = tr.mag.copy()
         m[k:] = qt.rotate(qt.conjugate(tr.quat_ref[k:]), qt.rotate(turn, qt.rotate(tr.quat_ref[k:], tr.mag[k:])))
-        q = seeded_pass(make_filter("madgwick", beta=0.0), tr.gyr, tr.acc, m, np.full(400, DT), rec,
-                        window=3.0, balance=0.3)
-        span, length = (gap + 1) * DT, min(stop - k, 150) * DT
-        x = (span * length) ** 2
-        e = np.degrees(ang(q[k], tr.quat_ref[k]))
-        assert e == pytest.approx(30.0 * x / (x + 0.3**2), abs=1e-6)
+        g = tr.gyr.copy()
+        g[k] += [kick, 0.0, 0.0]
+        q = seeded_pass(make_filter("madgwick", beta=0.0), g, tr.acc, m, np.full(n, DT), rec,
+                        window=3.01, balance=0.9, rate_floor=1.0)
+        span, length = (gap + 1) * DT, min(stop - k, 151) * DT
+        x = (span * (1.0 + kick) * length) ** 2
+        pred = qt.multiply(tr.quat_ref[199], qt.from_rotvec(0.5 * (g[199] + g[k]) * span))
+        # The turned field makes TRIAD see the sensor turned back by 30°: turn⁻¹ ⊗ q.
+        window = qt.multiply(qt.conjugate(turn), tr.quat_ref[k])
+        want = qt.slerp(qt.canonical(pred), qt.canonical(window), x / (x + 0.9**2))
+        assert ang(q[k], want) < 1e-4
         assert np.isnan(q[200:k]).all() and np.isnan(q[stop:]).all()
 
 
@@ -190,3 +197,5 @@ def test_bad_settings_name_the_parameter():
         OfflineSettings(window=-1.0)
     with pytest.raises(ValueError, match="balance"):
         OfflineSettings(balance=0.0)
+    with pytest.raises(ValueError, match="rate_floor"):
+        OfflineSettings(rate_floor=True)

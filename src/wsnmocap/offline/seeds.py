@@ -13,11 +13,13 @@ use them:
 * :func:`seeded_pass`: the filter run over each run of usable samples from a
   seed that is the window estimate combined with the prediction across the
   gap (the previous run's last orientation turned by the mean of the rates
-  at both ends). The prediction's error grows with the gap's span T, the
-  window estimate's falls with its length L (body acceleration averages out
-  as 1/L): the window's share is ``(T·L)² / ((T·L)² + balance²)``, so after a
-  short gap a run of one packet keeps the prediction, a long run takes its
-  own estimate.
+  at both ends). The prediction's error grows with the gap's span T and with
+  how much the rate changed across it (``|Δω|``, plus ``rate_floor`` for the
+  motion the end rates do not show); the window estimate's falls with its
+  length L (body acceleration averages out as 1/L). The window's share is
+  ``x / (x + balance²)`` with ``x = (T·(rate_floor + |Δω|)·L)²``, so after a
+  short, steady gap a run of one packet keeps the prediction, a long run
+  takes its own estimate.
 
 Quaternions: Hamilton, scalar first ``[w, x, y, z]``, sensor→earth (the
 filter's frame).
@@ -89,25 +91,25 @@ def _predicted(q_prev, w_prev, w_next, span: float) -> np.ndarray:
     return qt.normalize(qt.multiply(q_prev, qt.from_rotvec(w * span)))
 
 
-def _seed(q_window, q_pred, span: float, length: float, balance: float) -> np.ndarray:
-    """Window estimate (over ``length`` s) and prediction (across ``span`` s) combined; either may be NaN, then the other."""
+def _seed(q_window, q_pred, span: float, length: float, rate_change: float, balance: float, rate_floor: float):
+    """Window estimate (over ``length`` s) and prediction (across ``span`` s, the rate changing by ``rate_change``
+    rad/s) combined; either may be NaN, then the other."""
     if not np.all(np.isfinite(q_pred)):
         return q_window
     if not np.all(np.isfinite(q_window)):
         return q_pred
-    x = (span * length) ** 2
+    x = (span * (rate_floor + rate_change) * length) ** 2
     share = x / (x + balance**2)
     return qt.slerp(qt.canonical(q_pred), qt.canonical(q_window), share)
 
 
-def seeded_pass(filt, gyr, acc, mag, dt, usable, window: float, balance: float) -> np.ndarray:
+def seeded_pass(filt, gyr, acc, mag, dt, usable, window: float, balance: float, rate_floor: float) -> np.ndarray:
     """One fusion filter over every run of usable samples, restarted at each run's first sample; (N, 4), NaN elsewhere.
 
     ``filt``: a :class:`~wsnmocap.filters.FusionFilter`, copied (never
     changed). Up to ``window`` s of samples feed :func:`window_seed`;
-    ``balance`` (s²) is the product of the gap's span and the window's length
-    at which the window estimate and the prediction across the gap weigh the
-    same. A filter without magnetometer
+    ``balance`` (rad·s) and ``rate_floor`` (rad/s) weigh it against the
+    prediction across the gap (module docstring). A filter without magnetometer
     gets no window estimate: the prediction restarts it (the first run
     initialises it as the filter does). Scalar-first sensor→``filt.frame``.
     """
@@ -124,7 +126,8 @@ def seeded_pass(filt, gyr, acc, mag, dt, usable, window: float, balance: float) 
         if prev >= 0 and np.all(np.isfinite(out[prev])):
             span = float(np.sum(dt[prev + 1:s + 1]))
             q_p = _predicted(out[prev], gyr[prev], gyr[s], span)
-            q0 = _seed(q_w, q_p, span, float(np.sum(dt[s:hi])), balance)
+            change = float(np.linalg.norm(np.nan_to_num(gyr[s] - gyr[prev])))
+            q0 = _seed(q_w, q_p, span, float(np.sum(dt[s:hi])), change, balance, rate_floor)
         else:
             q0 = q_w
         if np.all(np.isfinite(q0)):

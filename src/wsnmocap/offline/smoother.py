@@ -4,9 +4,9 @@
    every run of usable samples, restarted at each run's first sample from
    the gyro-rotated means of the next ``window`` seconds of accelerometer
    and magnetometer samples (TRIAD), combined with the prediction across the
-   gap by the gap's span and the window's length. A causal filter restarts
-   from a prediction alone and takes seconds to forget its error; this one
-   starts close to the truth.
+   gap by the gap's span, the rate change across it and the window's
+   length. A causal filter restarts from a prediction alone and takes
+   seconds to forget its error; this one starts close to the truth.
 2. **Backward pass**: the same on the time-reversed recording (sample order
    reversed, gyro negated and shifted by one sample so each rate still spans
    the interval it was measured over; a reversed sample is usable when both
@@ -49,16 +49,20 @@ class OfflineSettings:
 
     window : float, s
         Samples after a gap end whose rotated means seed the restart. Default 3.
-    balance : float, s²
-        Product of the gap's span and the window's length at which the window
-        estimate and the prediction across the gap weigh the same. Default 0.3.
+    balance : float, rad·s
+        Weight of the window estimate against the prediction across the gap:
+        they weigh the same when span × (rate_floor + |Δω|) × window length
+        equals it (:mod:`.seeds`). Default 0.9.
+    rate_floor : float, rad/s
+        The rate change assumed in a gap whose end rates agree. Default 1.
     """
 
     window: float = 3.0
-    balance: float = 0.3
+    balance: float = 0.9
+    rate_floor: float = 1.0
 
     def __post_init__(self):
-        for name in ("window", "balance"):
+        for name in ("window", "balance", "rate_floor"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"offline {name} must be a finite number > 0, got {v!r}")
@@ -138,9 +142,9 @@ def smooth(filt, gyr, acc, mag, dt, received=None, settings: OfflineSettings | N
     d = np.broadcast_to(np.asarray(dt, dtype=np.float64), (n,)).copy()
     rec = np.ones(n, dtype=bool) if received is None else as_bool_mask(received, "received", n)
     usable = rec & np.all(np.isfinite(g), axis=1) & np.isfinite(d) & (d > 0)
-    q_f = seeded_pass(filt, g, a, m, d, usable, s.window, s.balance)
+    q_f = seeded_pass(filt, g, a, m, d, usable, s.window, s.balance, s.rate_floor)
     gr, ar, mr, dr, ur = reverse_inputs(g, a, m, d, usable)
-    q_b = seeded_pass(filt, gr, ar, mr, dr, ur, s.window, s.balance)[::-1]
+    q_b = seeded_pass(filt, gr, ar, mr, dr, ur, s.window, s.balance, s.rate_floor)[::-1]
     fin_f = np.isfinite(q_f[:, 0])
     fin_b = np.isfinite(q_b[:, 0])
     w_f = np.where(fin_f & fin_b, 0.5, np.where(fin_f, 1.0, 0.0))
