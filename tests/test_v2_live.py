@@ -214,3 +214,23 @@ def test_a_v1_body_refuses_bridge_strategies_naming_the_node_and_the_key():
     with pytest.raises(ValueError, match=r"id 3.*'bridge' needs wire format v2"):
         body_from_dict(d)
     assert body_from_dict({**d, "wire": {"format": "v2"}}).wire_format == "v2"
+
+
+def test_contradicting_histories_are_counted_live_as_in_batch(source):
+    from wsnmocap.streaming.wire import PacketV2, encode_packet
+
+    _, plans = source
+    body = v2_body("bridge+fill")
+    bad = []
+    for plan in plans:
+        pks = [decode_packet(b) for b in plan.packets]
+        # A firmware bug: every 5th packet's first history entry garbled (its CRC is valid).
+        data = [encode_packet(PacketV2(p.node_id, p.seq, p.counter, p.raw, p.q_end, p.history ^ (0b111 << 6)))
+                if i % 5 == 2 else b for i, (p, b) in enumerate(zip(pks, plan.packets))]
+        bad.append(dataclasses.replace(plan, packets=data))
+    rx, col = receive(body, bad)
+    for plan in bad:
+        _, counts = batch(body, plan, fill=True)
+        stats = rx.statistics()["nodes"][plan.node_id]["v2"]
+        assert stats["history_inconsistent"] == counts.history_inconsistent > 10
+        assert {k: stats[k] for k in counts.to_dict()} == counts.to_dict()

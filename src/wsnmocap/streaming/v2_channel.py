@@ -48,6 +48,9 @@ __all__ = ["LiveBridge", "live_bridge_for", "correction_for", "publish_fills"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
 
+# History checks run in batches of this many packets (one vectorised call instead of one per packet).
+_CHECK_BATCH = 64
+
 
 @dataclass(frozen=True, eq=False)
 class _Kept:
@@ -104,10 +107,12 @@ class LiveBridge:
         self.v1_packets = 0
         self.fill_errors = 0
         self.corrections = 0
+        self._checks: list[tuple] = []
         self.reset()
 
     def reset(self) -> None:
         """Forget the packets kept, the pre-gap estimate and the waiting fills (a restart: the estimator was reset)."""
+        self._run_checks()
         self._kept: dict[int, _Kept] = {}
         self._last_q: np.ndarray | None = None
         self._last_u = -1
@@ -116,6 +121,7 @@ class LiveBridge:
 
     def as_dict(self) -> dict:
         """Counters for the node's statistics: the batch driver's gap counts plus the live ones."""
+        self._run_checks()
         return {**self.counts.to_dict(), "fill": self.fill, "corrections": self.corrections,
                 "fill_errors": self.fill_errors, "v1_packets": self.v1_packets, "fills_waiting": len(self._pending)}
 
@@ -223,20 +229,35 @@ class LiveBridge:
         return g.post, q
 
     def _count_history(self, u: int, kept: _Kept) -> None:
-        """The batch driver's check of the packet's first history entry against the cumulative values it spans."""
-        s1 = int(self.spans[0])
-        a, b = self._kept.get(u - 1 - s1), self._kept.get(u - 1)
-        if a is None or b is None:
+        """Queue the batch driver's check of the packet's first history entry against the cumulative values it spans."""
+        a, b = self._kept.get(u - 1 - int(self.spans[0])), self._kept.get(u - 1)
+        if a is not None and b is not None:
+            self._checks.append((a, b, kept))
+            if len(self._checks) >= _CHECK_BATCH:
+                self._run_checks()
+
+    def _run_checks(self) -> None:
+        """The queued checks in one call of the batch driver's check (counted in ``history_inconsistent``).
+
+        Each check is a block of ``spans[0] + 2`` packets: the end its first
+        entry starts from, the previous packet's end, the packet; only the
+        packet carries a history, so the blocks do not check each other.
+        """
+        if not self._checks:
             return
+        s1 = int(self.spans[0])
         m = s1 + 2
-        rec = np.zeros(m, dtype=bool)
-        rec[[0, m - 2, m - 1]] = True
-        q_end = np.full((m, 4), np.nan)
-        q_end[0], q_end[m - 2], q_end[m - 1] = a.q_end, b.q_end, kept.q_end
-        hist = np.full((m, self.k, 3), np.nan)
-        hist[m - 1] = kept.history
-        step = np.ones((m, self.k))
-        step[m - 1] = kept.step
+        n = len(self._checks) * m
+        rec = np.zeros(n, dtype=bool)
+        q_end = np.full((n, 4), np.nan)
+        hist = np.full((n, self.k, 3), np.nan)
+        step = np.ones((n, self.k))
+        for i, (a, b, kept) in enumerate(self._checks):
+            o = i * m
+            rec[[o, o + m - 2, o + m - 1]] = True
+            q_end[o], q_end[o + m - 2], q_end[o + m - 1] = a.q_end, b.q_end, kept.q_end
+            hist[o + m - 1], step[o + m - 1] = kept.history, kept.step
+        self._checks = []
         check_history(NodePackets(rec, q_end, hist, step, self.spans), self.counts)
 
     def _forget(self, u: int) -> None:
