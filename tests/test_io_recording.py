@@ -207,7 +207,7 @@ def test_invalid_arguments_raise_and_leave_the_file_unchanged(tmp_path):
         w.append_packet("n", 0.0, 0, 0, g[:, :2], a, m)
     with pytest.raises(ValueError, match="samples_mag of node 'n' is missing"):
         w.append_packet("n", 0.0, 0, 0, g, a, None)
-    with pytest.raises(ValueError, match="counter of node 'n' must be an integer"):
+    with pytest.raises(ValueError, match="Expected `counter of node 'n'` to be an integer"):
         w.append_packet("n", 0.0, 0, -3, g, a, m)
     with pytest.raises(ValueError, match="arrival_time must be finite"):
         w.append_packet("n", float("nan"), 0, 0, g, a, m)

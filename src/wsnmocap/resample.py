@@ -51,6 +51,7 @@ import numpy as np
 from numba import njit
 
 from . import quaternion as qt
+from .arrays import check_int
 
 __all__ = [
     "resample_trial",
@@ -285,8 +286,7 @@ def resample_trial(trial, rate: float, *, cutoff: float = DEFAULT_CUTOFF, order:
     rate = _check_rate(rate)
     if not (isinstance(cutoff, (int, float)) and 0 < cutoff <= 0.5):
         raise ValueError(f"cutoff must be a fraction of the new rate in (0, 0.5], got {cutoff!r}")
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= 10:
-        raise ValueError(f"order must be an integer in 1..10, got {order!r}")
+    check_int(order, "order", lo=1, hi=10)
     names = {f.name for f in dataclasses.fields(trial)}
     t = getattr(trial, "t", None) if "t" in names else None
     if t is None:

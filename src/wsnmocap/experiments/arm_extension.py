@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import joints, metrics
+from ..arrays import check_int
 from ..hybrid import RecoverySettings
 from ..loss import LossRealisation, inject, parse_profile
 from ..simulation import SEGMENTS, ArmExtension, ArmRecording, simulate_arm
@@ -317,8 +318,7 @@ def run_arm_extension(
 
 def _checked_arguments(seed, profile, strategies, duration, beta, threshold_deg):
     """``(loss model, method specs)`` of :func:`run_arm_extension`'s arguments, or ``ValueError`` naming the bad one."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    check_int(seed, "seed", lo=0)
     if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta >= 0):
         raise ValueError(f"beta must be a finite number >= 0 rad/s, got {beta!r}")
     if not (math.isfinite(threshold_deg) and threshold_deg > 0):

@@ -29,13 +29,12 @@ Quaternions: Hamilton, scalar first ``[w, x, y, z]``, sensor→earth (the filter
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import quaternion as qt
-from ..arrays import as_bool_mask, as_rows
+from ..arrays import as_bool_mask, as_rows, check_real
 from ..filters import FusionFilter
 from .hermite import hermite_fill
 from .seeds import seeded_pass
@@ -63,9 +62,7 @@ class OfflineSettings:
 
     def __post_init__(self):
         for name in ("window", "balance", "rate_floor"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"offline {name} must be a finite number > 0, got {v!r}")
+            check_real(getattr(self, name), f"offline {name}", lo=0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -6,14 +6,13 @@ The file layout is described in :mod:`wsnmocap.io.recording`.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ... import __version__
-from ...arrays import as_rows, json_default
+from ...arrays import as_rows, check_int, check_real, json_default
 
 FORMAT_NAME = "wsnmocap-recording"
 FORMAT_VERSION = 1
@@ -308,39 +307,26 @@ def _check_name(name, what: str) -> str:
     return name
 
 
-def _positive_int(value, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{what} must be a positive integer, got {value!r}")
-    return int(value)
-
-
 def _check_sensor_config(config, node_id) -> dict:
     if not isinstance(config, dict):
         raise ValueError(f"sensor_config of node {node_id!r} must be a dict")
     c = dict(config)
     rate = c.get("rate")
-    if isinstance(rate, bool) or not isinstance(rate, (int, float, np.number)) or not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"sensor_config['rate'] of node {node_id!r} must be a positive number of Hz, got {rate!r}")
-    c["rate"] = float(rate)
+    c["rate"] = check_real(rate, f"sensor_config['rate'] of node {node_id!r}", lo=0, lo_open=True)
     if c.get("samples_per_packet") is not None:
-        c["samples_per_packet"] = _positive_int(c["samples_per_packet"], f"sensor_config['samples_per_packet'] of node {node_id!r}")
-    c["counter_modulus"] = _positive_int(c.get("counter_modulus", _DEFAULT_COUNTER_MODULUS), "sensor_config['counter_modulus']")
-    c["seq_modulus"] = _positive_int(c.get("seq_modulus", _DEFAULT_SEQ_MODULUS), "sensor_config['seq_modulus']")
+        c["samples_per_packet"] = check_int(c["samples_per_packet"], f"sensor_config['samples_per_packet'] of node {node_id!r}", lo=1)
+    c["counter_modulus"] = check_int(c.get("counter_modulus", _DEFAULT_COUNTER_MODULUS), "sensor_config['counter_modulus']", lo=1)
+    c["seq_modulus"] = check_int(c.get("seq_modulus", _DEFAULT_SEQ_MODULUS), "sensor_config['seq_modulus']", lo=1)
     c["mag"] = bool(c.get("mag", True))
-    mj = c.get("max_jump_s", _DEFAULT_MAX_JUMP_S)
-    if isinstance(mj, bool) or not isinstance(mj, (int, float, np.number)) or not (mj > 0):
-        raise ValueError(f"sensor_config['max_jump_s'] of node {node_id!r} must be a positive number of s, got {mj!r}")
-    c["max_jump_s"] = float(mj)
+    c["max_jump_s"] = check_real(c.get("max_jump_s", _DEFAULT_MAX_JUMP_S), f"sensor_config['max_jump_s'] of node {node_id!r}",
+                                 lo=0, lo_open=True, finite=False)
     scale = c.get("scale")
     if scale is not None:
         need = _QUANTITIES if c["mag"] else _QUANTITIES[:2]
         if not isinstance(scale, dict) or any(q not in scale for q in need):
             raise ValueError(f"sensor_config['scale'] of node {node_id!r} must map {', '.join(need)} to SI units per count")
-        for q in need:
-            s = scale[q]
-            if isinstance(s, bool) or not isinstance(s, (int, float, np.number)) or not (math.isfinite(s) and s > 0):
-                raise ValueError(f"sensor_config['scale'][{q!r}] of node {node_id!r} must be a positive number, got {s!r}")
-        c["scale"] = {q: float(scale[q]) for q in need}
+        c["scale"] = {q: check_real(scale[q], f"sensor_config['scale'][{q!r}] of node {node_id!r}", lo=0, lo_open=True)
+                      for q in need}
     return c
 
 

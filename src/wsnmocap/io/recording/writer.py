@@ -15,6 +15,7 @@ import numpy as np
 from h5py import h5a, h5s
 
 from ... import __version__
+from ...arrays import check_int
 from .schema import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -31,7 +32,6 @@ from .schema import (
     _check_name,
     _check_sensor_config,
     _json_text,
-    _positive_int,
     _sample_columns,
 )
 
@@ -180,7 +180,7 @@ class RecordingWriter:
         if not (isinstance(flush_interval, (int, float)) and flush_interval > 0):
             raise ValueError(f"flush_interval must be a positive number of seconds, got {flush_interval!r}")
         self.flush_interval = float(flush_interval)
-        self._chunk_rows = _positive_int(chunk_rows, "chunk_rows")
+        self._chunk_rows = check_int(chunk_rows, "chunk_rows", lo=1)
         self._metadata_text = _json_text(dict(metadata or {}), "metadata")
         self._statistics_text = "{}"
         self._stats_dirty = True
@@ -339,8 +339,7 @@ class RecordingWriter:
         for name, v, modulus in (("seq", seq, st.config["seq_modulus"]), ("counter", counter, st.config["counter_modulus"])):
             if v is None and name == "counter":
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (0 <= v < modulus):
-                raise ValueError(f"{name} of node {node_id!r} must be an integer in [0, {modulus}), got {v!r}")
+            check_int(v, f"{name} of node {node_id!r}", lo=0, hi=modulus - 1)
         g = self._packet_samples(st, samples_gyr, "gyr", None)
         k = len(g)
         a = self._packet_samples(st, samples_acc, "acc", k)
