@@ -234,3 +234,78 @@ def test_contradicting_histories_are_counted_live_as_in_batch(source):
         stats = rx.statistics()["nodes"][plan.node_id]["v2"]
         assert stats["history_inconsistent"] == counts.history_inconsistent > 10
         assert {k: stats[k] for k in counts.to_dict()} == counts.to_dict()
+
+
+def test_a_v1_packet_completes_the_waiting_fills_before_it_resets_the_bridge(source):
+    """A v1 packet at a bridge+fill node ends the v2 stream: the fills it interrupts are published, not dropped."""
+    sig, plans = source
+    body = v2_body("bridge+fill")
+    _, col = receive(body, plans)
+    assert col.corrections, "the stream must have gaps to fill"
+    first = min(col.corrections, key=lambda c: (c.node_id, c.seq))
+    v1 = Emulator(body, sig, packet_format="v1", seed=5).plans
+    mixed = []
+    for plan, plan_v1 in zip(plans, v1):
+        packets = list(plan.packets)
+        if plan.node_id == first.node_id:
+            # The packet right after the gap's post-gap packet comes as v1: the fill is still waiting then.
+            k = next(i for i, b in enumerate(packets) if decode_packet(b).seq == first.seq) + 1
+            assert not plan.dropped[k]
+            packets[k] = plan_v1.packets[k]
+        mixed.append(dataclasses.replace(plan, packets=packets))
+    rx, got = receive(body, mixed)
+    assert rx.statistics()["nodes"][first.node_id]["v2"]["v1_packets"] == 1
+    early = [c for c in got.corrections if c.node_id == first.node_id and c.seq == first.seq]
+    assert len(early) == 1 and np.array_equal(early[0].sample_index, first.sample_index)
+
+
+def test_a_correction_table_that_fails_is_counted_and_the_recording_goes_on(source, tmp_path, monkeypatch):
+    from wsnmocap.io import read_recording
+    from wsnmocap.streaming.corrections import CorrectionTable
+    from wsnmocap.streaming.recorder import Recorder
+
+    def refuse(self, f, columns):
+        raise ValueError("injected: corrections table refused")
+
+    monkeypatch.setattr(CorrectionTable, "append", refuse)
+    sig, plans = source
+    body = v2_body("bridge+fill")
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    path = tmp_path / "r.h5"
+    recorder = Recorder(path, body, clock=clock, statistics=rx.statistics)
+    rx.add_listener(recorder)
+    n = max(len(p.packets) for p in plans)
+    for k in range(n):
+        t = 100.0 + (k + 1) * P / body.rate
+        clock.advance_to(t)
+        for plan in plans:
+            if k < len(plan.packets) and not plan.dropped[k]:
+                rx.feed(plan.packets[k], t)
+    rx.flush()
+    recorder.close(rx.statistics())
+    assert recorder.write_errors >= 1 and recorder.error is None
+    r = read_recording(path, require_complete=True)
+    for plan in plans:
+        assert len(r.nodes[str(plan.node_id)].packets) == rx.node_stats(plan.node_id).received
+
+
+def test_an_estimator_failure_publishes_the_waiting_fills_before_it_forgets_them(source, monkeypatch):
+    from wsnmocap.streaming.v2_channel import LiveBridge
+
+    sig, plans = source
+    body = v2_body("bridge+fill")
+    _, col = receive(body, plans)
+    first = min(col.corrections, key=lambda c: (c.node_id, c.seq))
+    push = LiveBridge.push
+
+    def failing_push(self, est, u, packet, *args):
+        if packet.node_id == first.node_id and packet.seq == (first.seq + 1) % 65536:
+            raise RuntimeError("injected estimator failure")
+        return push(self, est, u, packet, *args)
+
+    monkeypatch.setattr(LiveBridge, "push", failing_push)
+    rx, got = receive(body, plans)
+    assert rx.node_stats(first.node_id).filter_resets >= 1
+    early = [c for c in got.corrections if c.node_id == first.node_id and c.seq == first.seq]
+    assert len(early) == 1 and np.array_equal(early[0].sample_index, first.sample_index)

@@ -353,6 +353,14 @@ class _NodeChannel:
 
     # -- estimation ----------------------------------------------------------------------
 
+    def _finish_fills_after_failure(self) -> list:
+        """The waiting fills, completed with the packets they have, before a failed estimator forgets them."""
+        try:
+            return self.v2.finish()
+        except Exception:
+            log.exception("node %d: waiting bridge+fill corrections lost with the failed estimator", self.node_id)
+            return []
+
     def _release(self, u: int, packet: Packet, arrival: float, crc: int) -> None:
         st = self.stats
         st.received += 1
@@ -387,6 +395,7 @@ class _NodeChannel:
             in_gap[:lam] = True
             est.reset()
             if self.v2 is not None:
+                fills = self._finish_fills_after_failure()
                 self.v2.reset()
             st.filter_resets += 1
         if self.mounting_inverse is not None:

@@ -136,7 +136,8 @@ class LiveBridge:
         """
         node = getattr(packet, "v2", None)
         if node is None:
-            return self._push_v1(est, packet, gyr, acc, mag, lam), self.finish()
+            done = self.finish()  # the waiting fills are complete with the v2 packets they have
+            return self._push_v1(est, packet, gyr, acc, mag, lam), done
         hist, _, step = decode_history(node.history, self.k, self.exp_bits, self.spans)
         kept = _Kept(node.quaternion, hist, step, np.array(gyr, dtype=np.float64))
         self._count_history(u, kept)
@@ -182,7 +183,6 @@ class LiveBridge:
                         "v%d packets; they are run as 'hold' (send v2, e.g. emulate --format v2, or choose a v1 strategy)",
                         packet.node_id, "bridge+fill" if self.fill else "bridge", packet.version)
         self.v1_packets += 1
-        self._pending = []
         self.reset()  # no node values to carry a later gap across
         return est.push_packet(gyr, acc, mag, dt=self.dt, lost_before=lam)
 
