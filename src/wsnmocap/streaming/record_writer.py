@@ -95,13 +95,21 @@ class BatchWriter:
         self._log_estimates(batch)
         self._log_joints(batch)
         if batch.corrections:
-            self.corrections.append(self.writer._f, batch.corrections)  # bridge+fill's rebuilt gaps (.corrections)
+            self._log_corrections(batch)
         if batch.statistics is not None:
             self.set_statistics(batch.statistics)
         f = self.writer._f  # RecordingWriter has no public way to add a table of another kind
         self.datagrams.flush(f, batch.times, batch.sizes, batch.data)
         self.writer.flush()
         self.flushes += 1
+
+    def _log_corrections(self, batch: PackedBatch) -> None:
+        """Append bridge+fill's rebuilt gaps (.corrections); a bad table is counted, like the others' rows."""
+        try:
+            self.corrections.append(self.writer._f, batch.corrections)
+        except ValueError:
+            self.write_errors += 1
+            log.exception("corrections not stored")
 
     def set_statistics(self, statistics: dict) -> None:
         try:

@@ -227,7 +227,7 @@ def _lsl_name(v) -> str | None:
 
 
 def _baudrate(v) -> int:
-    return check_int(v, "baud rate", lo=1, hi=10_000_000)
+    return check_int(v, "baudrate", lo=1, hi=10_000_000)
 
 
 def _framing(v) -> str:
