@@ -25,11 +25,16 @@ def v2_body(strategy, wire="v2"):
     return with_strategy(body, strategy)
 
 
-def receive(body, plans):
-    """Feed every delivered packet of ``plans`` in slot order on a virtual clock; the collector and receiver."""
+def receive(body, plans, listener=None):
+    """Feed every delivered packet of ``plans`` in slot order on a virtual clock; the collector and receiver.
+
+    ``listener(rx, clock)``, when given, makes one more listener (e.g. a recorder) before the first packet.
+    """
     clock = VirtualClock()
     col = UpdateCollector()
     rx = Receiver(body, clock=clock, listeners=[col])
+    if listener is not None:
+        rx.add_listener(listener(rx, clock))
     n = max(len(p.packets) for p in plans)
     for k in range(n):
         t = 100.0 + (k + 1) * P / body.rate
@@ -270,19 +275,15 @@ def test_a_correction_table_that_fails_is_counted_and_the_recording_goes_on(sour
     monkeypatch.setattr(CorrectionTable, "append", refuse)
     sig, plans = source
     body = v2_body("bridge+fill")
-    clock = VirtualClock()
-    rx = Receiver(body, clock=clock)
     path = tmp_path / "r.h5"
-    recorder = Recorder(path, body, clock=clock, statistics=rx.statistics)
-    rx.add_listener(recorder)
-    n = max(len(p.packets) for p in plans)
-    for k in range(n):
-        t = 100.0 + (k + 1) * P / body.rate
-        clock.advance_to(t)
-        for plan in plans:
-            if k < len(plan.packets) and not plan.dropped[k]:
-                rx.feed(plan.packets[k], t)
-    rx.flush()
+    made = []
+
+    def recorder_for(rx, clock):
+        made.append(Recorder(path, body, clock=clock, statistics=rx.statistics))
+        return made[0]
+
+    rx, _ = receive(body, plans, listener=recorder_for)
+    recorder = made[0]
     recorder.close(rx.statistics())
     assert recorder.write_errors >= 1 and recorder.error is None
     r = read_recording(path, require_complete=True)
