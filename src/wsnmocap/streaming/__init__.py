@@ -58,7 +58,7 @@ from .transports import (
     open_serial,
     open_udp_receiver,
 )
-from .updates import JointUpdate, Listener, SegmentUpdate, UpdateCollector
+from .updates import JointUpdate, Listener, SegmentBatch, SegmentUpdate, UpdateCollector
 from .wire import (
     MAX_PACKET_SIZE,
     WIRE_VERSION,
@@ -108,6 +108,7 @@ __all__ = [
     "open_udp_receiver",
     "JointUpdate",
     "Listener",
+    "SegmentBatch",
     "SegmentUpdate",
     "UpdateCollector",
     "MAX_PACKET_SIZE",

@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["SegmentUpdate", "JointUpdate", "Listener", "UpdateCollector"]
+__all__ = ["SegmentUpdate", "SegmentBatch", "JointUpdate", "Listener", "UpdateCollector"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,6 +66,86 @@ class SegmentUpdate:
 
 
 @dataclass(frozen=True, eq=False)
+class SegmentBatch:
+    """Many released packets at once (the batched receive path), in column form.
+
+    The rows of ``k`` packets, of any nodes, are concatenated in release order:
+    packet ``i`` owns rows ``start[i]:start[i + 1]``. Per packet the values are
+    exactly those of the :class:`SegmentUpdate` the per-packet path publishes
+    (:meth:`updates` gives those objects), so a listener may take either.
+
+    node_id, seq, session, lam : (k,) int64
+        As in :class:`SegmentUpdate`, one entry per packet.
+    segment : tuple of str, length k
+        The body segment of each packet's node.
+    arrival_time : (k,) float, s
+        When each packet arrived (receiver clock).
+    published_time : float, s
+        When the batch was published (receiver clock), the same for every packet.
+    start : (k + 1,) int64
+        Row offsets; ``start[0] == 0``, ``start[k] == n``.
+    sample_index : (n,) int64; t : (n,) float, s; in_gap, saturated : (n,) bool
+        As in :class:`SegmentUpdate`, rows of all packets.
+    q : (n, 4) float
+        Orientation, Hamilton, scalar first ``[w, x, y, z]``, sensor→ENU
+        (segment→ENU with a [calibration]); NaN rows before a filter initialised.
+    """
+
+    node_id: np.ndarray
+    segment: tuple
+    seq: np.ndarray
+    session: np.ndarray
+    lam: np.ndarray
+    arrival_time: np.ndarray
+    published_time: float
+    start: np.ndarray
+    sample_index: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    in_gap: np.ndarray
+    saturated: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.node_id.shape[0])
+
+    def updates(self) -> list[SegmentUpdate]:
+        """The per-packet :class:`SegmentUpdate` objects (views into this batch's arrays), in release order."""
+        out = []
+        for i in range(len(self)):
+            a, b = int(self.start[i]), int(self.start[i + 1])
+            out.append(SegmentUpdate(
+                node_id=int(self.node_id[i]), segment=self.segment[i], seq=int(self.seq[i]),
+                session=int(self.session[i]), sample_index=self.sample_index[a:b], t=self.t[a:b],
+                q=self.q[a:b], in_gap=self.in_gap[a:b], lam=int(self.lam[i]),
+                saturated=self.saturated[a:b], arrival_time=float(self.arrival_time[i]),
+                published_time=self.published_time))
+        return out
+
+    @classmethod
+    def from_updates(cls, updates) -> "SegmentBatch":
+        """One batch holding ``updates`` (a sequence of :class:`SegmentUpdate`) in their order."""
+        ups = list(updates)
+        sizes = np.array([len(u) for u in ups], dtype=np.int64)
+        start = np.zeros(len(ups) + 1, dtype=np.int64)
+        np.cumsum(sizes, out=start[1:])
+
+        def rows(name, dtype, trail=()):
+            if not ups:
+                return np.empty((0, *trail), dtype=dtype)
+            return np.concatenate([np.asarray(getattr(u, name), dtype=dtype) for u in ups])
+
+        def column(name, dtype):
+            return np.array([getattr(u, name) for u in ups], dtype=dtype)
+
+        return cls(node_id=column("node_id", np.int64), segment=tuple(u.segment for u in ups),
+                   seq=column("seq", np.int64), session=column("session", np.int64),
+                   lam=column("lam", np.int64), arrival_time=column("arrival_time", float),
+                   published_time=max((u.published_time for u in ups), default=0.0), start=start,
+                   sample_index=rows("sample_index", np.int64), t=rows("t", float),
+                   q=rows("q", float, (4,)), in_gap=rows("in_gap", bool), saturated=rows("saturated", bool))
+
+
+@dataclass(frozen=True, eq=False)
 class JointUpdate:
     """Angles of one joint at new sample times.
 
@@ -110,7 +190,9 @@ class JointUpdate:
 class Listener(Protocol):
     """What the receiver calls. Every method is optional: a listener defines those it needs.
 
-    ``on_segment(update)`` per released packet of a node, ``on_joint(update)``
+    ``on_segment(update)`` per released packet of a node (or, where a listener
+    defines ``on_segment_batch(batch)``, one :class:`SegmentBatch` per batch the
+    batched receive path releases, instead of its packets' ``on_segment`` calls), ``on_joint(update)``
     when a joint has new samples, ``on_datagram(datagram)`` for every
     datagram fed to the receiver before it is decoded (a recorder's tap; the
     bytes may be corrupt), ``on_correction(correction)`` when ``bridge+fill``
