@@ -25,7 +25,9 @@ signals go to the nodes on those segments; nodes on other segments take them
 in turn (node ``i`` the ``i mod 2``-th).
 ``broad:TRIAL``: a BROAD trial (file or name in the BROAD folder) resampled
 to the body's rate (:func:`~wsnmocap.resample.resample_trial`), the same
-signals for every node.
+signals for every node. With ``packet_format="v2"`` its nodes integrate the
+trial's gyro at the trial's native rate (285.7 Hz), as a node's firmware
+does between output samples (:func:`wsnmocap.node.node_stream`).
 ``FILE``: a wsnmocap recording (nodes matched by segment, then in turn; a
 sample the recording lost makes its packet absent from the source: it is
 never sent and is counted in ``source_gaps``) or a BROAD-format HDF5 file.
@@ -49,13 +51,14 @@ import numpy as np
 from ..loss import LossModel, NoLoss, parse_profile
 from ..arrays import check_int, check_real
 from .body import BodyConfig
-from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, half_angle_constants, integrate_counts, q30_to_float
+from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, half_angle_constants, integrate_counts, node_stream, q30_to_float
 from ..node.wire_v2 import V2_HEADER_SIZE, node_packets, v2_packet_size
 from .wire import SensorConfig, encode_packet, packets_from_counts
 
 __all__ = [
     "SOURCE_KINDS",
     "NodeSignal",
+    "NativeSignal",
     "load_source",
     "parse_loss_options",
     "NodePlan",
@@ -85,9 +88,27 @@ class NodeSignal:
     segment: str
     counts: np.ndarray
     present: np.ndarray
+    native: "NativeSignal | None" = None
 
     def __len__(self) -> int:
         return int(self.counts.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class NativeSignal:
+    """The source at the sensor's own rate, for a v2 node that integrates between output samples.
+
+    ``gyr`` (N, 3) rad/s at ``rate`` Hz (a BROAD trial's native rate);
+    ``acc`` m/s² and ``mag`` µT (M, 3), the output-rate samples at the times
+    :func:`wsnmocap.resample.new_sample_times` gives for those native times.
+    The node's output is cut to the first ``keep`` output samples.
+    """
+
+    gyr: np.ndarray
+    rate: float
+    acc: np.ndarray
+    mag: np.ndarray
+    keep: int
 
 
 def _sim_motion(kind: str, duration: float, seed: int):
@@ -108,6 +129,25 @@ def _counts_for(sensors: SensorConfig, gyr, acc, mag) -> tuple[np.ndarray, np.nd
     return sensors.to_counts(g, a, m), present
 
 
+@dataclass(frozen=True)
+class _Ranges:
+    """A :class:`~.wire.SensorConfig` as :func:`wsnmocap.node.node_stream` reads a full-scale setting."""
+
+    gyr_lsb: tuple
+    acc_lsb: tuple
+    mag_lsb: tuple
+    limits: tuple
+
+
+def _native_stream(native: NativeSignal, rate: float, sensors: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A v2 node's output counts ``(keep, 9)`` and orientations ``(keep, 4)`` (scalar first) from its native-rate source."""
+    ranges = _Ranges(sensors.gyr_lsb, sensors.acc_lsb, sensors.mag_lsb,
+                     (sensors.gyr_full_scale, sensors.acc_full_scale, sensors.mag_full_scale))
+    acc, mag = (np.nan_to_num(np.asarray(x, dtype=np.float64)) for x in (native.acc, native.mag))
+    ns = node_stream(np.nan_to_num(native.gyr), native.rate, rate, acc, mag, ranges)
+    return ns.counts[:native.keep].astype(np.int64), ns.q[:native.keep]
+
+
 def _assign(body: BodyConfig, signals: dict[str, tuple], what: str) -> dict[int, NodeSignal]:
     """Node id → its signal: a node on a segment the source has gets that one, the others take them in turn."""
     names = list(signals)
@@ -117,8 +157,8 @@ def _assign(body: BodyConfig, signals: dict[str, tuple], what: str) -> dict[int,
     for i, n in enumerate(body.nodes):
         name = n.segment if n.segment in signals else names[i % len(names)]
         make = signals[name]
-        counts, present = make(n.sensors)
-        out[n.node_id] = NodeSignal(n.node_id, n.segment, counts, present)
+        counts, present, *native = make(n.sensors)
+        out[n.node_id] = NodeSignal(n.node_id, n.segment, counts, present, *native)
     return out
 
 
@@ -141,8 +181,9 @@ def _trial_signals(trial, rate: float, duration: float | None):
     if n < 1:
         raise ValueError(f"trial {getattr(trial, 'name', '')!r} has no samples at {rate} Hz")
     mag = r.mag if getattr(r, "mag", None) is not None else np.zeros_like(r.gyr)
+    native = NativeSignal(np.asarray(trial.gyr, dtype=np.float64), float(trial.rate), r.acc, mag, n)
     gyr, acc, mag = r.gyr[:n], r.acc[:n], mag[:n]
-    return {"trial": lambda s: _counts_for(s, gyr, acc, mag)}
+    return {"trial": lambda s: (*_counts_for(s, gyr, acc, mag), native)}
 
 
 def load_source(source: str, body: BodyConfig, *, duration: float | None = None, seed: int = 0) -> dict[int, NodeSignal]:
@@ -388,8 +429,9 @@ class Emulator:
         fixed point (:mod:`wsnmocap.node`) and sends its cumulative orientation
         and history (:data:`~wsnmocap.node.DEFAULT_SPANS`); acc/mag are clipped
         to 12 bits (those samples are counted in :attr:`NodePlan.clipped`). The
-        emulator's sources are at the body rate, so the node integrates at that
-        rate (``wsnmocap eval --packet-format v2`` integrates at a trial's native rate).
+        node integrates at its source's own rate: a BROAD trial's native rate
+        (as ``wsnmocap eval --packet-format v2`` does), else the body rate (the
+        simulator's and a recording's rate).
     """
 
     def __init__(
@@ -442,9 +484,12 @@ class Emulator:
         counts = sig.counts.astype(np.int64)
         clipped = int(np.count_nonzero(np.any(np.abs(counts[:, 3:]) > 2047, axis=1)))
         counts[:, 3:] = np.clip(counts[:, 3:], -2048, 2047)
-        lsb = self.body.node(sig.node_id).sensors.gyr_lsb
-        q = q30_to_float(integrate_counts(counts[:, :3], half_angle_constants(lsb, 1.0 / self.body.rate),
-                                          np.arange(1, len(counts) + 1, dtype=float)))
+        sensors = self.body.node(sig.node_id).sensors
+        if sig.native is not None:
+            counts, q = _native_stream(sig.native, self.body.rate, sensors)
+        else:
+            q = q30_to_float(integrate_counts(counts[:, :3], half_angle_constants(sensors.gyr_lsb, 1.0 / self.body.rate),
+                                              np.arange(1, len(counts) + 1, dtype=float)))
         pks = node_packets(sig.node_id, counts, q, P, len(DEFAULT_SPANS), spans=DEFAULT_SPANS,
                            exp_bits=DEFAULT_EXP_BITS, seq0=self.seq0)
         return pks, v2_packet_size(P), V2_HEADER_SIZE, clipped
