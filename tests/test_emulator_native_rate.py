@@ -11,7 +11,8 @@ from wsnmocap import quaternion as qt
 from wsnmocap.io.csv import ImuRecording
 from wsnmocap.node.ranges import EVAL_FULL_SCALE
 from wsnmocap.streaming import arm_body
-from wsnmocap.streaming.emulator import Emulator, _assign, _trial_signals, load_source
+from wsnmocap.streaming.emulator import Emulator, load_source
+from wsnmocap.streaming.sources import _assign, _trial_signals
 from wsnmocap.streaming.wire import SensorConfig, decode_packet
 
 NATIVE = 300.0
