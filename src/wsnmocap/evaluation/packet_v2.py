@@ -18,9 +18,8 @@ import numpy as np
 
 from ..hybrid import NodePackets, run_bridged
 from ..hybrid.strategy import BRIDGE, FILL, parse_strategy
-from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history, node_stream
+from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_stream, node_stream
 from ..node.ranges import EVAL_FULL_SCALE, FullScale
-from ..node.wire_v2 import decode_v2, encode_v2, node_packets
 from .trials import load, rate_key
 
 __all__ = ["PACKET_FORMATS", "V2Samples", "decode_v2_samples", "V2Trial", "v2_trial", "run_v2"]
@@ -64,20 +63,10 @@ def decode_v2_samples(gyr_native, native_rate: float, rate: float, acc, mag, sam
     and ``exp_bits`` the history layout (:mod:`wsnmocap.node.history`).
     """
     spans = tuple(int(x) for x in spans)
-    history = len(spans)
     ns = node_stream(gyr_native, float(native_rate), float(rate), acc, mag, full_scale)
-    p = int(samples_per_packet)
-    data = [encode_v2(pk) for pk in node_packets(0, ns.counts, ns.q, p, history, spans=spans, exp_bits=exp_bits)]
-    decoded = [decode_v2(b) for b in data]
-    m = len(decoded)
-    si = np.vstack([d.raw for d in decoded]).astype(np.float64) * np.array(
-        full_scale.gyr_lsb + full_scale.acc_lsb + full_scale.mag_lsb)
-    hist = np.empty((m, history, 3))
-    step = np.empty((m, history))
-    for i, d in enumerate(decoded):
-        hist[i], _, step[i] = decode_history(d.history, history, exp_bits, spans)
-    pk = NodePackets(np.ones(m, dtype=bool), np.array([d.quaternion for d in decoded]), hist, step, np.array(spans))
-    return V2Samples(si, pk, ns.saturated, ns.native_saturated, int(sum(len(b) for b in data)))
+    d = decode_stream(ns, samples_per_packet, spans, exp_bits)
+    pk = NodePackets(np.ones(len(d.q_end), dtype=bool), d.q_end, d.history, d.step, np.array(spans))
+    return V2Samples(d.samples, pk, ns.saturated, ns.native_saturated, d.n_bytes)
 
 
 _CACHE: dict = {}

@@ -18,9 +18,8 @@ import numpy as np
 
 from ..hybrid import LossTolerantEstimator, NodePackets, run_bridged
 from ..hybrid.strategy import FILL, parse_strategy
-from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history, node_stream
+from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_stream, node_stream
 from ..node.ranges import FullScale
-from ..node.wire_v2 import decode_v2, encode_v2, node_packets
 
 __all__ = ["DEMO_FULL_SCALE", "V2_LABEL", "run_v2_node"]
 
@@ -36,18 +35,9 @@ V2_LABEL = (f"wire v2: node integrates at the sample rate in fixed point, Q14 or
 def _decoded(gyr, acc, mag, rate: float, p: int):
     """Samples ``(M·P, 9)`` (gyr rad/s | acc m/s² | mag µT) and :class:`NodePackets` of a node's v2 bytes, and the saturated count."""
     ns = node_stream(gyr, rate, rate, acc, mag, DEMO_FULL_SCALE)
-    k = len(DEFAULT_SPANS)
-    decoded = [decode_v2(encode_v2(pk)) for pk in node_packets(0, ns.counts, ns.q, p, k, spans=DEFAULT_SPANS,
-                                                                 exp_bits=DEFAULT_EXP_BITS)]
-    fs = DEMO_FULL_SCALE
-    samples = np.vstack([d.raw for d in decoded]).astype(np.float64) * np.array(fs.gyr_lsb + fs.acc_lsb + fs.mag_lsb)
-    hist = np.empty((len(decoded), k, 3))
-    step = np.empty((len(decoded), k))
-    for i, d in enumerate(decoded):
-        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS, DEFAULT_SPANS)
-    q_end = np.array([d.quaternion for d in decoded])
-    pk = NodePackets(np.ones(len(decoded), dtype=bool), q_end, hist, step, np.array(DEFAULT_SPANS))
-    return samples, pk, int(np.count_nonzero(ns.saturated))
+    d = decode_stream(ns, p, DEFAULT_SPANS, DEFAULT_EXP_BITS)
+    pk = NodePackets(np.ones(len(d.q_end), dtype=bool), d.q_end, d.history, d.step, np.array(DEFAULT_SPANS))
+    return d.samples, pk, int(np.count_nonzero(ns.saturated))
 
 
 def run_v2_node(est: LossTolerantEstimator, strategy: str, gyr, acc, mag, dt: float, received, samples_per_packet: int):
