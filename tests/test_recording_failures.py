@@ -302,8 +302,9 @@ def test_the_waiting_index_is_bounded_in_bytes_and_counts_what_it_sheds(tmp_path
             rec.flush()
     grown = tracemalloc.get_traced_memory()[0] - base
     tracemalloc.stop()
-    assert rec._recent.nbytes <= bound
-    assert rec.shed_datagrams + sum(len(v) for v in rec._recent._d.values()) == n
+    recent = rec._writing.batch_writer.recent  # the writer's index (inline writer: this process)
+    assert recent.nbytes <= bound
+    assert rec.shed_datagrams + recent.held() == n
     assert rec.shed_datagrams > n // 2
     # 100,000 datagrams × ~300 B held would be 30 MB; the bound keeps it near 1 MiB.
     assert grown < 4 * bound, grown

@@ -418,3 +418,101 @@ def test_bad_arguments_are_value_errors(tmp_path):
     write_recording(tmp_path / "plain.h5", Recording(metadata={}, nodes={}))
     with pytest.raises(ValueError, match="body"):
         reevaluate(tmp_path / "plain.h5")
+
+
+# -- the batched receive path's listener calls (issue 15) ----------------------------------------------
+class _Events:
+    """Every listener call of a live run, in order (what a recorder would have been handed)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def on_datagram(self, d):
+        self.calls.append(("datagram", d))
+
+    def on_segment(self, u):
+        self.calls.append(("segment", u))
+
+    def on_joint(self, u):
+        self.calls.append(("joint", u))
+
+
+def _all_datasets(path):
+    """Every dataset of the file, whole (committed rows and the chunk space beyond), as bytes."""
+    with h5py.File(path, "r") as f:
+        out = {}
+        f.visititems(lambda name, obj: out.__setitem__(name, (obj.dtype.str, obj.shape, obj[()].tobytes()))
+                     if isinstance(obj, h5py.Dataset) else None)
+        return out
+
+
+def test_batched_listener_calls_record_the_same_file_as_per_packet_calls(rec, tmp_path):
+    from wsnmocap.streaming import SegmentBatch
+    from wsnmocap.streaming.transports import Datagram
+
+    body = load_body(DOCS / "body-arm.toml")
+    items, _ = lossy_stream(rec)
+    clock, events = VirtualClock(), _Events()
+    rx = Receiver(body, clock=clock, listeners=[events])
+    chunks = []  # the calls each fed chunk of datagrams caused (a drained batch's worth)
+    for k in range(0, len(items), 23):
+        before = len(events.calls)
+        for t, b in items[k:k + 23]:
+            clock.advance_to(t)
+            rx.feed(b, t)
+        chunks.append(events.calls[before:])
+    before = len(events.calls)
+    rx.flush()
+    chunks.append(events.calls[before:])
+    one = Recorder(tmp_path / "one.h5", body, clock=lambda: 0.0)
+    batched = Recorder(tmp_path / "batched.h5", body, clock=lambda: 0.0)
+    for i, calls in enumerate(chunks):
+        for kind, x in calls:
+            getattr(one, f"on_{kind}")(x)
+        grams = [x for kind, x in calls if kind == "datagram"]
+        assert all(isinstance(d, Datagram) for d in grams)
+        batched.on_datagram_batch(grams)
+        segs = [x for kind, x in calls if kind == "segment"]
+        # Odd chunks start with per-packet calls (a poll()'s release between two batches): order must hold.
+        head = segs[:2] if i % 2 else []
+        for u in head:
+            batched.on_segment(u)
+        batched.on_segment_batch(SegmentBatch.from_updates(segs[len(head):]))
+        for kind, x in calls:
+            if kind == "joint":
+                batched.on_joint(x)
+        if i % 3 == 2:  # flushes at the same places in both
+            one.flush()
+            batched.flush()
+    for r in (one, batched):
+        r.close()
+    n_segments = sum(kind == "segment" for c in chunks for kind, _ in c)
+    assert one.packets_logged == batched.packets_logged == n_segments > 150
+    assert batched.datagrams == one.datagrams == len(items) and batched.unmatched_updates == 0
+    a, b = _all_datasets(tmp_path / "one.h5"), _all_datasets(tmp_path / "batched.h5")
+    assert sorted(a) == sorted(b) and {"datagrams/data", "nodes/1/estimates/q"} <= set(a)
+    assert any(k.startswith("joints/") for k in a)
+    for k in a:
+        assert a[k] == b[k], k
+    tables = _row_tables(tmp_path / "batched.h5")
+    got = np.concatenate([u.q for c in chunks for kind, u in c if kind == "segment" and u.node_id == 1])
+    np.testing.assert_array_equal(tables["nodes/1/estimates/q"], got)
+
+
+def test_a_correction_flushes_on_its_own_once_the_interval_passed(tmp_path):
+    from wsnmocap.streaming.corrections import CorrectionUpdate
+
+    now = [0.0]
+    r = Recorder(tmp_path / "c.h5", arm_body(), clock=lambda: now[0], flush_interval=1.0)
+    fix = CorrectionUpdate(node_id=1, segment="humerus", seq=3, session=0, sample_index=np.arange(2, dtype=np.int64),
+                           t=np.array([0.1, 0.12]), q=np.tile([1.0, 0, 0, 0], (2, 1)), published_time=0.2)
+    flushes = r.flushes
+    r.on_correction(fix)
+    assert r.flushes == flushes  # not yet due
+    now[0] = 1.5
+    r.on_correction(fix)
+    assert r.flushes == flushes + 1 and not r._batch.corrections  # handed to the writer
+    r.close()
+    from wsnmocap.streaming.corrections import read_corrections
+
+    assert len(read_corrections(tmp_path / "c.h5")[1]["t"]) == 4

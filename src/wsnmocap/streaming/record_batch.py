@@ -1,16 +1,21 @@
 """What a :class:`~.recorder.Recorder` hands its writer at each flush: the rows of one flush interval.
 
-The listener methods collect plain Python objects (:class:`RecordBatch`: the
-datagrams' bytes, the released packets' candidate datagrams, the published
-:class:`~.updates.SegmentUpdate` and :class:`~.updates.JointUpdate` objects).
-:func:`pack` turns a batch into a :class:`PackedBatch` of a few flat NumPy
-arrays and joined byte strings, once per flush:
+The listener methods collect what the receiver hands them, without turning it
+into anything (:class:`RecordBatch`: the datagrams' times and bytes, the
+published :class:`~.updates.SegmentUpdate` / :class:`~.updates.SegmentBatch`
+and :class:`~.updates.JointUpdate` objects, in call order). :func:`pack`
+turns a batch into a :class:`PackedBatch` of a few flat NumPy arrays and
+joined byte strings, once per flush:
 
 * pickling it for the recording process is a copy of a few buffers, not a
   walk over thousands of small objects (at 200 nodes, pickling the objects
   took the feeder thread ≈ 90 ms of the session's GIL every second);
+* a :class:`~.updates.SegmentBatch` (the batched receive path) goes in as
+  its columns: no per-packet Python object is made for it, and the packed
+  arrays are the ones the same packets' per-packet updates give;
 * the writer writes each node's rows with one call per table
-  (:mod:`.record_writer`), not one per packet.
+  (:mod:`.record_writer`), not one per packet, and finds each released
+  packet's datagram there (off the live path).
 
 Quaternions are scalar first ``[w, x, y, z]``, sensor→ENU.
 """
@@ -23,25 +28,29 @@ import numpy as np
 
 from .corrections import CorrectionUpdate, correction_columns
 from .datagrams import DATAGRAM_BYTES
-from .updates import JointUpdate, SegmentUpdate
+from .updates import JointUpdate, SegmentBatch, SegmentUpdate
 
-__all__ = ["RecordBatch", "PackedBatch", "pack", "merge", "split_joined"]
+__all__ = ["RecordBatch", "PackedBatch", "pack", "merge"]
 
 
 @dataclass(eq=False)
 class RecordBatch:
-    """Rows collected between two flushes (all of them plain Python objects, owned by the writer once handed over)."""
+    """Rows collected between two flushes (owned by the writer once handed over).
+
+    ``segments`` holds :class:`~.updates.SegmentUpdate` and
+    :class:`~.updates.SegmentBatch` objects in the order the receiver
+    published them (a node's rows stay in release order across both paths).
+    """
 
     times: list[float] = field(default_factory=list)
     blobs: list[bytes] = field(default_factory=list)
-    released: list[tuple[int, float, list[bytes]]] = field(default_factory=list)
-    segments: list[SegmentUpdate] = field(default_factory=list)
+    segments: list = field(default_factory=list)
     joints: list[JointUpdate] = field(default_factory=list)
     corrections: list[CorrectionUpdate] = field(default_factory=list)
     statistics: dict | None = None
 
     def __len__(self) -> int:
-        return len(self.times) + len(self.released) + len(self.segments) + len(self.joints) + len(self.corrections)
+        return len(self.times) + len(self.segments) + len(self.joints) + len(self.corrections)
 
 
 def _i64(values) -> np.ndarray:
@@ -57,25 +66,22 @@ class PackedBatch:
     """A :class:`RecordBatch` as flat arrays (see the module docstring).
 
     Datagrams: ``times`` (D,) s, ``sizes`` (D,) int32, ``data`` their bytes
-    joined. Released packets: ``rel_node``, ``rel_t`` (R,), ``rel_count`` (R,)
-    candidate datagrams each, ``rel_sizes`` and ``rel_data`` those candidates
-    joined. Segment updates: ``seg_node``, ``seg_len``, ``seg_lam`` (U,) and
-    the rows ``t`` (S,), ``q`` (S, 4) scalar first sensor→ENU, ``in_gap`` (S,).
-    Joint updates: ``joint_names`` and, per update, ``joint_index`` into them
-    and ``joint_len``; rows ``joint_t``, ``joint_angle``, ``joint_pitch`` (rad).
-    ``corrections``: the ``bridge+fill`` corrections' rows as columns
+    joined. Released packets, one entry per published segment update:
+    ``seg_node``, ``seg_seq``, ``seg_arrival`` (s), ``seg_len`` rows,
+    ``seg_lam`` (U,) and the rows ``t`` (S,), ``q`` (S, 4) scalar first
+    sensor→ENU, ``in_gap`` (S,). Joint updates: ``joint_names`` and, per
+    update, ``joint_index`` into them and ``joint_len``; rows ``joint_t``,
+    ``joint_angle``, ``joint_pitch`` (rad). ``corrections``: the
+    ``bridge+fill`` corrections' rows as columns
     (:func:`~.corrections.correction_columns`, with ``node``), empty without any.
     """
 
     times: np.ndarray
     sizes: np.ndarray
     data: bytes
-    rel_node: np.ndarray
-    rel_t: np.ndarray
-    rel_count: np.ndarray
-    rel_sizes: np.ndarray
-    rel_data: bytes
     seg_node: np.ndarray
+    seg_seq: np.ndarray
+    seg_arrival: np.ndarray
     seg_len: np.ndarray
     seg_lam: np.ndarray
     t: np.ndarray
@@ -97,7 +103,7 @@ class PackedBatch:
     def nbytes(self) -> int:
         """A bound on what the batch adds to the file (rows; HDF5 chunks come on top)."""
         samples = int(self.t.shape[0]) + int(self.joint_t.shape[0]) + len(self.corrections.get("t", ()))
-        return self.n_datagrams * (DATAGRAM_BYTES + 12) + int(self.rel_node.shape[0]) * 512 + samples * 64
+        return self.n_datagrams * (DATAGRAM_BYTES + 12) + int(self.seg_node.shape[0]) * 512 + samples * 64
 
     def estimate_rows(self) -> np.ndarray:
         """``lam`` per estimate row, as the batch estimator reports it: λ at the first sample after the gap, else 0."""
@@ -108,28 +114,53 @@ class PackedBatch:
         return lam
 
 
-def split_joined(sizes: np.ndarray, data: bytes) -> list[bytes]:
-    """The byte strings that ``b"".join`` made ``data`` of, given their ``sizes``."""
-    ends = np.cumsum(sizes).tolist()
-    starts = [0] + ends[:-1]
-    return [data[a:b] for a, b in zip(starts, ends)]
+#: Per-packet columns of :class:`PackedBatch` (name, dtype), then its per-row columns (name, dtype, trailing shape).
+_PACKET_COLUMNS = (("seg_node", np.int64), ("seg_seq", np.int64), ("seg_arrival", np.float64), ("seg_len", np.int64),
+                   ("seg_lam", np.int64))
+_ROW_COLUMNS = (("t", np.float64, ()), ("q", np.float64, (4,)), ("in_gap", np.bool_, ()))
+
+
+def _update_columns(ups: list[SegmentUpdate]) -> tuple:
+    """The packed columns of a run of per-packet updates."""
+    n = len(ups)
+    return (np.fromiter((u.node_id for u in ups), np.int64, n), np.fromiter((u.seq for u in ups), np.int64, n),
+            np.fromiter((u.arrival_time for u in ups), np.float64, n), np.fromiter(map(len, ups), np.int64, n),
+            np.fromiter((u.lam for u in ups), np.int64, n),
+            _cat([u.t for u in ups], np.float64), _cat([u.q for u in ups], np.float64, (4,)),
+            _cat([u.in_gap for u in ups], np.bool_))
+
+
+def _batch_columns(b: SegmentBatch) -> tuple:
+    """The packed columns of a :class:`~.updates.SegmentBatch` (its own arrays: no object per packet)."""
+    return (b.node_id, b.seq, b.arrival_time, np.diff(b.start), b.lam, b.t, b.q, b.in_gap)
+
+
+def _segment_columns(parts: list) -> dict[str, np.ndarray]:
+    """Per-packet and per-row columns of ``parts`` (updates and batches, in order), concatenated."""
+    chunks, run = [], []
+    for part in parts:
+        if isinstance(part, SegmentBatch):
+            if run:
+                chunks.append(_update_columns(run))
+                run = []
+            chunks.append(_batch_columns(part))
+        else:
+            run.append(part)
+    if run:
+        chunks.append(_update_columns(run))
+    specs = [(name, dtype, ()) for name, dtype in _PACKET_COLUMNS] + list(_ROW_COLUMNS)
+    return {name: _cat([c[k] for c in chunks], dtype, trail) for k, (name, dtype, trail) in enumerate(specs)}
 
 
 def pack(batch: RecordBatch) -> PackedBatch:
     """``batch`` as a :class:`PackedBatch` (the same rows; the objects are not kept)."""
-    segs, joints, rel = batch.segments, batch.joints, batch.released
+    joints = batch.joints
     names: dict[str, int] = {}
     joint_index = _i64(names.setdefault(u.name, len(names)) for u in joints)
-    cands = [c for _, _, cs in rel for c in cs]
     return PackedBatch(
         times=np.asarray(batch.times, np.float64), sizes=np.fromiter(map(len, batch.blobs), np.int32, len(batch.blobs)),
         data=b"".join(batch.blobs),
-        rel_node=_i64(r[0] for r in rel), rel_t=np.fromiter((r[1] for r in rel), np.float64, len(rel)),
-        rel_count=np.fromiter((len(r[2]) for r in rel), np.int32, len(rel)),
-        rel_sizes=np.fromiter(map(len, cands), np.int32, len(cands)), rel_data=b"".join(cands),
-        seg_node=_i64(u.node_id for u in segs), seg_len=_i64(len(u) for u in segs), seg_lam=_i64(u.lam for u in segs),
-        t=_cat([u.t for u in segs], np.float64), q=_cat([u.q for u in segs], np.float64, (4,)),
-        in_gap=_cat([u.in_gap for u in segs], np.bool_),
+        **_segment_columns(batch.segments),
         joint_names=list(names), joint_index=joint_index, joint_len=_i64(len(u) for u in joints),
         joint_t=_cat([u.t for u in joints], np.float64), joint_angle=_cat([u.angle_rad for u in joints], np.float64),
         joint_pitch=_cat([u.pitch_difference_rad for u in joints], np.float64),

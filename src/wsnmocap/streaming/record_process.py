@@ -65,7 +65,8 @@ def _child(spec: dict, inbox, outbox) -> None:
         for nid, segment, config in spec["nodes"]:
             writer.add_node(nid, segment, config)
         bw = BatchWriter(writer, spec["node_configs"], min_free_bytes=spec["min_free_bytes"],
-                         fit_statistics=spec["fit_statistics"])
+                         fit_statistics=spec["fit_statistics"], recent_bytes=spec["recent_bytes"],
+                         hold_horizon=spec["hold_horizon"])
         writing = InlineWriter(bw)
     except Exception as exc:
         outbox.put(("failed", f"{exc}"))
@@ -128,7 +129,8 @@ class WriterProcess:
         self._died: str | None = None
         self._closing = False
         self._path = spec["path"]
-        self._counts = {"flushed_datagrams": 0, "packets_logged": 0, "unmatched_updates": 0, "write_errors": 0,
+        self._counts = {"flushed_datagrams": 0, "packets_logged": 0, "shed_datagrams": 0, "unmatched_updates": 0,
+                        "write_errors": 0,
                         "written_batches": 0, "dropped_batches": 0, "dropped_datagrams": 0, "write_seconds": 0.0,
                         "error": None}
 

@@ -29,10 +29,12 @@ from __future__ import annotations
 
 import errno
 import logging
+import math
 import os
 import queue
 import threading
 import time
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -42,16 +44,70 @@ from ..io.recording import RecordingWriter
 from .body import NodeConfig
 from .corrections import CorrectionTable
 from .datagrams import DatagramTable
-from .record_batch import PackedBatch, RecordBatch, pack, split_joined  # noqa: F401 (RecordBatch, pack: re-exported)
+from .record_batch import PackedBatch, RecordBatch, pack  # noqa: F401 (RecordBatch, pack: re-exported)
 from .wire import Packet, receiver_view, try_decode_packet
 
-__all__ = ["RecordBatch", "PackedBatch", "pack", "BatchWriter", "WriterThread", "InlineWriter", "RecordingStopped", "free_bytes", "DEFAULT_MIN_FREE_BYTES"]
+__all__ = ["RecordBatch", "PackedBatch", "pack", "BatchWriter", "WriterThread", "InlineWriter", "RecordingStopped", "free_bytes", "DEFAULT_MIN_FREE_BYTES",
+           "DEFAULT_RECENT_BYTES", "RecentIndex"]
 
 log = logging.getLogger(__name__)
 
 #: Free space kept on the recording's file system (bytes): HDF5 allocates whole chunks (the datagram
 #: table's are 4096 × 117 B ≈ 0.5 MB) and its metadata on top of the rows themselves.
 DEFAULT_MIN_FREE_BYTES = 4 << 20
+
+
+#: Bytes of datagrams kept waiting for the receiver's verdict (about 30 s of 200 nodes' packets).
+DEFAULT_RECENT_BYTES = 8 << 20
+# What one entry of the index costs beyond its bytes (key tuple, list, dict slot), for the byte bound.
+_ENTRY_OVERHEAD = 200
+
+
+class RecentIndex:
+    """Datagrams naming a configured node, by (node, seq, arrival), until an update names them.
+
+    Bounded twice by :meth:`shed`: entries older than ``horizon`` s (of
+    arrival time, before the newest added) go, and the oldest go while the
+    entries hold more than ``max_bytes``; both count in ``shed_count``.
+    """
+
+    def __init__(self, horizon: float, max_bytes: int):
+        self.horizon = horizon
+        self.max_bytes = max_bytes
+        self._d: OrderedDict[tuple[int, int, float], list[bytes]] = OrderedDict()
+        self.nbytes = 0
+        self.shed_count = 0
+        self._newest = -math.inf
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def held(self) -> int:
+        """Datagrams waiting (several may share a key)."""
+        return sum(map(len, self._d.values()))
+
+    def add(self, key: tuple[int, int, float], data: bytes) -> None:
+        entry = self._d.get(key)
+        if entry is None:
+            self._d[key] = [data]
+        else:
+            entry.append(data)
+        self.nbytes += len(data) + _ENTRY_OVERHEAD
+        self._newest = max(self._newest, key[2])
+
+    def pop(self, key: tuple[int, int, float]) -> list[bytes] | None:
+        entry = self._d.pop(key, None)
+        if entry is not None:
+            self.nbytes -= sum(len(b) + _ENTRY_OVERHEAD for b in entry)
+        return entry
+
+    def shed(self) -> None:
+        """Let the oldest entries go until both bounds hold."""
+        d, oldest = self._d, self._newest - self.horizon
+        while d and (self.nbytes > self.max_bytes or next(iter(d))[2] < oldest):
+            _, old = d.popitem(last=False)
+            self.nbytes -= sum(len(b) + _ENTRY_OVERHEAD for b in old)
+            self.shed_count += len(old)
 
 
 class RecordingStopped(OSError):
@@ -68,9 +124,11 @@ class BatchWriter:
     """Writes :class:`~.record_batch.PackedBatch` es into a :class:`~wsnmocap.io.recording.RecordingWriter` (h5py side)."""
 
     def __init__(self, writer: RecordingWriter, nodes: dict[int, NodeConfig], *, min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
-                 fit_statistics=lambda s: s):
+                 fit_statistics=lambda s: s, recent_bytes: int = DEFAULT_RECENT_BYTES, hold_horizon: float = 30.0):
         self.writer = writer
         self.nodes = nodes
+        self._node_ids = np.array(sorted(nodes), np.int64)
+        self.recent = RecentIndex(float(hold_horizon), int(recent_bytes))
         self.min_free_bytes = int(min_free_bytes)
         self.fit_statistics = fit_statistics
         self.datagrams = DatagramTable()
@@ -118,21 +176,42 @@ class BatchWriter:
             self.write_errors += 1
             log.exception("statistics not stored")
 
+    def _index_datagrams(self, batch: PackedBatch) -> None:
+        """Put the batch's datagrams that name a configured node into the waiting index (node, seq, arrival)."""
+        sizes = batch.sizes.astype(np.int64)
+        start = np.cumsum(sizes) - sizes
+        buf = np.frombuffer(batch.data, np.uint8)
+        long = np.flatnonzero(sizes >= 4)
+        head = start[long]
+        node = buf[head + 1].astype(np.int64)
+        mine = np.isin(node, self._node_ids)
+        sel, node = long[mine], node[mine]
+        seq = buf[head[mine] + 2].astype(np.int64) | buf[head[mine] + 3].astype(np.int64) << 8
+        data, times = batch.data, batch.times
+        for i, nid, s, a, n in zip(sel.tolist(), node.tolist(), seq.tolist(), start[sel].tolist(), sizes[sel].tolist()):
+            self.recent.add((nid, s, float(times[i])), data[a:a + n])
+
     def _released_packets(self, batch: PackedBatch) -> dict[int, list[tuple[float, Packet]]]:
-        """Node id -> (arrival, packet) of each released packet, in release order."""
-        cands = split_joined(batch.rel_sizes, batch.rel_data)
+        """Node id -> (arrival, packet) of each released packet, in release order.
+
+        Each published update names its datagram by (node, seq, arrival): the
+        batch's datagrams join the waiting index first (a packet is released
+        after its datagram was tapped, in this batch or an earlier one), then
+        every update takes its own out, then the index sheds down to its bounds.
+        """
+        self._index_datagrams(batch)
         by_node: dict[int, list[tuple[float, Packet]]] = {}
-        k = 0
-        for nid, t, n in zip(batch.rel_node.tolist(), batch.rel_t.tolist(), batch.rel_count.tolist()):
+        for nid, seq, t in zip(batch.seg_node.tolist(), batch.seg_seq.tolist(), batch.seg_arrival.tolist()):
+            cands = self.recent.pop((nid, seq, t)) or ()
             # Several datagrams can share node, sequence number and arrival time (a corrupt copy): take the valid one.
             # A v2 packet is logged as its samples (receiver_view), as the receiver used them.
-            decoded = (receiver_view(p) for p in map(try_decode_packet, cands[k : k + n]) if not isinstance(p, Exception))
+            decoded = (receiver_view(p) for p in map(try_decode_packet, cands) if not isinstance(p, Exception))
             pk = next((p for p in decoded if isinstance(p, Packet) and p.node_id == nid), None)
-            k += n
             if pk is None:
                 self.unmatched_updates += 1
             else:
                 by_node.setdefault(nid, []).append((t, pk))
+        self.recent.shed()
         return by_node
 
     def _log_packets(self, batch: PackedBatch) -> None:
@@ -213,6 +292,7 @@ class _Writing:
         """What was written: rows committed, packets logged, unmatched updates, write errors; and the state."""
         bw = self.batch_writer
         return {"flushed_datagrams": bw.datagrams.n_committed, "packets_logged": bw.packets_logged,
+                "shed_datagrams": bw.recent.shed_count,
                 "unmatched_updates": bw.unmatched_updates, "write_errors": bw.write_errors,
                 "written_batches": self.written_batches, "dropped_batches": self.dropped_batches,
                 "dropped_datagrams": self.dropped_datagrams, "write_seconds": self.write_seconds, "error": self.error}

@@ -33,10 +33,16 @@ the recording cleanly (:attr:`Recorder.error`). The session calls
 their own once ``auto_flush_after`` s have passed, so a killed process loses
 at most the last ``flush_interval`` s (plus the batches still queued).
 
-Datagrams that name a configured node wait, until the receiver's update names
-them, in an index bounded in bytes (``recent_bytes``), not in time: junk
-naming a real node cannot grow memory; what the bound sheds is counted
-(``shed_datagrams``; those datagrams stay in ``/datagrams``).
+The listener methods keep what they are handed as it is: the batched receive
+path's :class:`~.updates.SegmentBatch` (``on_segment_batch``) and drained
+datagram lists (``on_datagram_batch``) go in without a Python object per
+packet, and give the same file as the per-packet calls. Which datagram a
+released packet came from is found by the writer (off the live path): datagrams
+that name a configured node wait there, until an update names them by (node,
+sequence number, arrival time), in an index bounded in bytes
+(``recent_bytes``), not in time: junk naming a real node cannot grow memory;
+what the bound sheds is counted (``shed_datagrams``; those datagrams stay in
+``/datagrams``).
 
 :func:`~.reevaluate.reevaluate` runs a recording again with another strategy.
 """
@@ -48,7 +54,6 @@ import logging
 import math
 import multiprocessing
 import time
-from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
@@ -58,10 +63,10 @@ from .body import BodyConfig, NodeConfig, body_from_dict, body_to_dict, sensor_t
 from .datagrams import DATAGRAM_BYTES, DATAGRAMS_GROUP, DatagramLog, read_datagrams
 from .record_process import WriterProcess
 from .record_batch import RecordBatch, pack
-from .record_writer import DEFAULT_MIN_FREE_BYTES, BatchWriter, InlineWriter, WriterThread
+from .record_writer import DEFAULT_MIN_FREE_BYTES, DEFAULT_RECENT_BYTES, BatchWriter, InlineWriter, WriterThread
 from .reevaluate import Reevaluation, body_from_recording, reevaluate
 from .transports import Datagram
-from .updates import JointUpdate, SegmentUpdate
+from .updates import JointUpdate, SegmentBatch, SegmentUpdate
 
 __all__ = [
     "DATAGRAM_BYTES",
@@ -82,10 +87,6 @@ JOINT_COLUMNS = ("angle_rad", "pitch_difference_rad")
 _RECORDER_FORMAT = "wsnmocap-recorder"
 # The format caps JSON attributes at 60000 characters; statistics of many nodes are compacted below that.
 _STATS_LIMIT = 59000
-#: Bytes of datagrams kept waiting for the receiver's verdict (about 30 s of 200 nodes' packets).
-DEFAULT_RECENT_BYTES = 8 << 20
-# What one entry of the index costs beyond its bytes (key tuple, list, dict slot), for the byte bound.
-_ENTRY_OVERHEAD = 200
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -107,45 +108,6 @@ def _fit_statistics(stats: dict) -> dict:
         return compact
     totals = {k: sum(int(n.get(k) or 0) for n in nodes.values()) for k in keys}
     return {**{k: v for k, v in stats.items() if k != "nodes"}, "node_totals": totals, "n_nodes": len(nodes), "nodes_omitted": True}
-
-
-# ------------------------------------------------------------------ waiting datagrams
-class _RecentIndex:
-    """Datagrams naming a configured node, by (node, seq, arrival), until an update names them.
-
-    Bounded twice: entries older than ``horizon`` s (of arrival time) go, and
-    the oldest go once the entries hold more than ``max_bytes``; both count in
-    ``shed``.
-    """
-
-    def __init__(self, horizon: float, max_bytes: int):
-        self.horizon = horizon
-        self.max_bytes = max_bytes
-        self._d: OrderedDict[tuple[int, int, float], list[bytes]] = OrderedDict()
-        self.nbytes = 0
-        self.shed = 0
-
-    def __len__(self) -> int:
-        return len(self._d)
-
-    def add(self, key: tuple[int, int, float], data: bytes) -> None:
-        entry = self._d.get(key)
-        if entry is None:
-            self._d[key] = [data]
-        else:
-            entry.append(data)
-        self.nbytes += len(data) + _ENTRY_OVERHEAD
-        d = self._d
-        while d and (self.nbytes > self.max_bytes or next(iter(d))[2] < key[2] - self.horizon):
-            _, old = d.popitem(last=False)
-            self.nbytes -= sum(len(b) + _ENTRY_OVERHEAD for b in old)
-            self.shed += len(old)
-
-    def pop(self, key: tuple[int, int, float]) -> list[bytes] | None:
-        entry = self._d.pop(key, None)
-        if entry is not None:
-            self.nbytes -= sum(len(b) + _ENTRY_OVERHEAD for b in entry)
-        return entry
 
 
 # ------------------------------------------------------------------ the recorder
@@ -213,11 +175,10 @@ class Recorder:
         # A packet held longer than this before release is still recorded in /datagrams, not in its node's tables.
         self.hold_horizon = max(30.0, 4 * (body.receiver.reorder_timeout or 0.0))
         self._nodes: dict[int, NodeConfig] = {n.node_id: n for n in body.nodes}
-        self._writing = self._start_writing(path, metadata, overwrite, background, max_pending, min_free_bytes)
-        self._recent = _RecentIndex(self.hold_horizon, recent_bytes)
+        self._writing = self._start_writing(path, metadata, overwrite, background, max_pending, min_free_bytes,
+                                            recent_bytes)
         self._batch = RecordBatch()
         self.datagrams = 0
-        self._unmatched = 0
         self._statistics_errors = 0
         self.flushes = 0
         self.flush_seconds = 0.0
@@ -225,7 +186,7 @@ class Recorder:
         self._last_flush = -math.inf
         self.flush()
 
-    def _start_writing(self, path, metadata, overwrite, background, max_pending, min_free_bytes):
+    def _start_writing(self, path, metadata, overwrite, background, max_pending, min_free_bytes, recent_bytes):
         if background not in (False, True, "thread", "process"):
             raise ValueError(f"background must be False, 'thread' or 'process' (True), got {background!r}")
         nodes = [(str(n.node_id), n.segment, self._sensor_config(n)) for n in self.body.nodes]
@@ -234,7 +195,8 @@ class Recorder:
             background = "thread"
         if background in (True, "process"):
             spec = {"path": str(path), "metadata": self._metadata(metadata), "overwrite": overwrite, "nodes": nodes,
-                    "node_configs": self._nodes, "min_free_bytes": min_free_bytes, "fit_statistics": _fit_statistics}
+                    "node_configs": self._nodes, "min_free_bytes": min_free_bytes, "fit_statistics": _fit_statistics,
+                    "recent_bytes": recent_bytes, "hold_horizon": self.hold_horizon}
             self.writer = None  # in the child process
             self.path = Path(path)
             return WriterProcess(spec, max_pending=max_pending)
@@ -243,7 +205,8 @@ class Recorder:
         self.path = writer.path
         for nid, segment, config in nodes:
             writer.add_node(nid, segment, config)
-        batch_writer = BatchWriter(writer, self._nodes, min_free_bytes=min_free_bytes, fit_statistics=_fit_statistics)
+        batch_writer = BatchWriter(writer, self._nodes, min_free_bytes=min_free_bytes, fit_statistics=_fit_statistics,
+                                   recent_bytes=recent_bytes, hold_horizon=self.hold_horizon)
         return WriterThread(batch_writer, max_pending=max_pending) if background == "thread" else InlineWriter(batch_writer)
 
     def _metadata(self, metadata: dict | None) -> dict:
@@ -273,39 +236,51 @@ class Recorder:
         }
 
     # -- listener ------------------------------------------------------------
+    # Each method only keeps what it is given (no per-packet object is made); pack() flattens it at the flush,
+    # and the writer finds each released packet's datagram (node, seq, arrival) off the live path.
     def on_datagram(self, datagram: Datagram) -> None:
         """Keep the datagram (any bytes) and its arrival time."""
         if self._closed:
             return
-        t, data = float(datagram.arrival_time), bytes(datagram.data)
-        self._batch.times.append(t)
-        self._batch.blobs.append(data)
+        self._batch.times.append(float(datagram.arrival_time))
+        self._batch.blobs.append(bytes(datagram.data))
         self.datagrams += 1
-        if len(data) >= 4 and data[1] in self._nodes:
-            self._recent.add((data[1], data[2] | data[3] << 8, t), data)
+        self._auto_flush()
+
+    def on_datagram_batch(self, datagrams: list[Datagram]) -> None:
+        """Keep every datagram of a drained batch (the receiver's ``feed_batch``), as :meth:`on_datagram` each."""
+        if self._closed:
+            return
+        self._batch.times.extend([float(d.arrival_time) for d in datagrams])
+        self._batch.blobs.extend([bytes(d.data) for d in datagrams])
+        self.datagrams += len(datagrams)
         self._auto_flush()
 
     def on_segment(self, update: SegmentUpdate) -> None:
         if self._closed:
             return
         self._batch.segments.append(update)
-        candidates = self._recent.pop((update.node_id, update.seq, update.arrival_time))
-        if candidates is None:
-            self._unmatched += 1
-        else:
-            self._batch.released.append((update.node_id, update.arrival_time, candidates))
+        self._auto_flush()
+
+    def on_segment_batch(self, batch: SegmentBatch) -> None:
+        """Keep a batch of released packets as its columns (the same rows as its packets' :meth:`on_segment`)."""
+        if self._closed:
+            return
+        self._batch.segments.append(batch)
         self._auto_flush()
 
     def on_joint(self, update: JointUpdate) -> None:
         if self._closed:
             return
         self._batch.joints.append(update)
+        self._auto_flush()
 
     def on_correction(self, correction) -> None:
         """Keep a ``bridge+fill`` correction (table ``/corrections/<node>``, :mod:`.corrections`)."""
         if self._closed:
             return
         self._batch.corrections.append(correction)
+        self._auto_flush()
 
     def _auto_flush(self) -> None:
         if self._clock() - self._last_flush >= self.auto_flush_after:
@@ -337,7 +312,8 @@ class Recorder:
 
     @property
     def unmatched_updates(self) -> int:
-        return self._unmatched + self._writing.counts()["unmatched_updates"]
+        """Published updates whose datagram the writer did not find (shed, or in a dropped batch)."""
+        return self._writing.counts()["unmatched_updates"]
 
     @property
     def write_errors(self) -> int:
@@ -346,7 +322,7 @@ class Recorder:
     @property
     def shed_datagrams(self) -> int:
         """Datagrams the waiting index let go (too old, or over ``recent_bytes``); they stay in ``/datagrams``."""
-        return self._recent.shed
+        return self._writing.counts()["shed_datagrams"]
 
     @property
     def dropped_datagrams(self) -> int:
@@ -358,8 +334,8 @@ class Recorder:
         c = self._writing.counts()
         return {"datagrams": self.datagrams, "flushed_datagrams": c["flushed_datagrams"],
                 "dropped_datagrams": c["dropped_datagrams"], "dropped_batches": c["dropped_batches"],
-                "shed_datagrams": self.shed_datagrams, "pending_batches": self._writing.pending,
-                "packets_logged": c["packets_logged"], "unmatched_updates": self._unmatched + c["unmatched_updates"],
+                "shed_datagrams": c["shed_datagrams"], "pending_batches": self._writing.pending,
+                "packets_logged": c["packets_logged"], "unmatched_updates": c["unmatched_updates"],
                 "write_errors": c["write_errors"] + self._statistics_errors,
                 "write_seconds": round(c.get("write_seconds", 0.0), 6), "error": c["error"]}
 
