@@ -448,6 +448,7 @@ def _all_datasets(path):
 
 def test_batched_listener_calls_record_the_same_file_as_per_packet_calls(rec, tmp_path):
     from wsnmocap.streaming import SegmentBatch
+    from wsnmocap.streaming.joint_batch import JointBank
     from wsnmocap.streaming.transports import Datagram
 
     body = load_body(DOCS / "body-arm.toml")
@@ -464,6 +465,8 @@ def test_batched_listener_calls_record_the_same_file_as_per_packet_calls(rec, tm
     before = len(events.calls)
     rx.flush()
     chunks.append(events.calls[before:])
+    keep = int(np.ceil(body.receiver.track_seconds * body.rate)) + body.samples_per_packet
+    bank = JointBank(list(body.segments), body.joints, keep)
     one = Recorder(tmp_path / "one.h5", body, clock=lambda: 0.0)
     batched = Recorder(tmp_path / "batched.h5", body, clock=lambda: 0.0)
     for i, calls in enumerate(chunks):
@@ -478,9 +481,13 @@ def test_batched_listener_calls_record_the_same_file_as_per_packet_calls(rec, tm
         for u in head:
             batched.on_segment(u)
         batched.on_segment_batch(SegmentBatch.from_updates(segs[len(head):]))
-        for kind, x in calls:
-            if kind == "joint":
-                batched.on_joint(x)
+        joints = bank.update_batch(SegmentBatch.from_updates(segs))  # the same rows, one call (test_joint_batch)
+        if i % 4 == 1 or joints is None:
+            for kind, x in calls:
+                if kind == "joint":
+                    batched.on_joint(x)
+        else:
+            batched.on_joint_batch(joints)
         if i % 3 == 2:  # flushes at the same places in both
             one.flush()
             batched.flush()
@@ -516,3 +523,22 @@ def test_a_correction_flushes_on_its_own_once_the_interval_passed(tmp_path):
     from wsnmocap.streaming.corrections import read_corrections
 
     assert len(read_corrections(tmp_path / "c.h5")[1]["t"]) == 4
+
+
+def test_a_joint_batch_of_several_joints_packs_as_its_updates():
+    from wsnmocap.joints import Joint
+    from wsnmocap.streaming.joint_batch import JointBank
+    from wsnmocap.streaming.record_batch import RecordBatch, pack
+
+    rng = np.random.default_rng(3)
+    bank = JointBank(["a", "b", "c"], [Joint("ab", "a", "b"), Joint("bc", "b", "c")], 40)
+    q = rng.normal(size=(30, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    t = np.r_[np.arange(6.0), np.arange(6.0), np.arange(6.0), np.arange(6.0, 12.0), np.arange(6.0, 12.0)]
+    jb = bank.update([0, 1, 2, 1, 0], [0] * 5, [0, 6, 12, 18, 24, 30], t, q, np.arange(30) % 5 == 0, 3.0)
+    # ab: b's rows 0..5 (after b's packet), then 6..11 (once a reached them); bc: c's rows.
+    assert len(jb) == 2 and jb.joint.tolist() == [0, 1] and np.diff(jb.start).tolist() == [12, 6]
+    whole, each = pack(RecordBatch(joints=[jb])), pack(RecordBatch(joints=jb.updates()))
+    assert whole.joint_names == each.joint_names == ["ab", "bc"]
+    for name in ("joint_index", "joint_len", "joint_t", "joint_angle", "joint_pitch"):
+        assert np.array_equal(getattr(whole, name), getattr(each, name)), name

@@ -3,7 +3,8 @@
 The listener methods collect what the receiver hands them, without turning it
 into anything (:class:`RecordBatch`: the datagrams' times and bytes, the
 published :class:`~.updates.SegmentUpdate` / :class:`~.updates.SegmentBatch`
-and :class:`~.updates.JointUpdate` objects, in call order). :func:`pack`
+and :class:`~.updates.JointUpdate` / :class:`~.joint_batch.JointBatch` objects,
+in call order). :func:`pack`
 turns a batch into a :class:`PackedBatch` of a few flat NumPy arrays and
 joined byte strings, once per flush:
 
@@ -45,16 +46,12 @@ class RecordBatch:
     times: list[float] = field(default_factory=list)
     blobs: list[bytes] = field(default_factory=list)
     segments: list = field(default_factory=list)
-    joints: list[JointUpdate] = field(default_factory=list)
+    joints: list = field(default_factory=list)  # JointUpdate and JointBatch objects, in order
     corrections: list[CorrectionUpdate] = field(default_factory=list)
     statistics: dict | None = None
 
     def __len__(self) -> int:
         return len(self.times) + len(self.segments) + len(self.joints) + len(self.corrections)
-
-
-def _i64(values) -> np.ndarray:
-    return np.fromiter(values, np.int64)
 
 
 def _cat(arrays: list, dtype, trail=()) -> np.ndarray:
@@ -152,18 +149,32 @@ def _segment_columns(parts: list) -> dict[str, np.ndarray]:
     return {name: _cat([c[k] for c in chunks], dtype, trail) for k, (name, dtype, trail) in enumerate(specs)}
 
 
+def _joint_columns(parts: list) -> dict:
+    """Joint columns of ``parts`` (:class:`~.updates.JointUpdate` and :class:`~.joint_batch.JointBatch`, in order)."""
+    names: dict[str, int] = {}
+    index, lens, t, angle, pitch = [], [], [], [], []
+    for u in parts:
+        if isinstance(u, JointUpdate):
+            index.append(np.array([names.setdefault(u.name, len(names))], np.int64))
+            lens.append(np.array([len(u)], np.int64))
+        else:  # a JointBatch: its groups as they are
+            index.append(np.array([names.setdefault(u.names[j], len(names)) for j in u.joint.tolist()], np.int64))
+            lens.append(np.diff(u.start))
+        t.append(u.t)
+        angle.append(u.angle_rad)
+        pitch.append(u.pitch_difference_rad)
+    return {"joint_names": list(names), "joint_index": _cat(index, np.int64), "joint_len": _cat(lens, np.int64),
+            "joint_t": _cat(t, np.float64), "joint_angle": _cat(angle, np.float64),
+            "joint_pitch": _cat(pitch, np.float64)}
+
+
 def pack(batch: RecordBatch) -> PackedBatch:
     """``batch`` as a :class:`PackedBatch` (the same rows; the objects are not kept)."""
-    joints = batch.joints
-    names: dict[str, int] = {}
-    joint_index = _i64(names.setdefault(u.name, len(names)) for u in joints)
     return PackedBatch(
         times=np.asarray(batch.times, np.float64), sizes=np.fromiter(map(len, batch.blobs), np.int32, len(batch.blobs)),
         data=b"".join(batch.blobs),
         **_segment_columns(batch.segments),
-        joint_names=list(names), joint_index=joint_index, joint_len=_i64(len(u) for u in joints),
-        joint_t=_cat([u.t for u in joints], np.float64), joint_angle=_cat([u.angle_rad for u in joints], np.float64),
-        joint_pitch=_cat([u.pitch_difference_rad for u in joints], np.float64),
+        **_joint_columns(batch.joints),
         statistics=batch.statistics,
         corrections=correction_columns(batch.corrections) if batch.corrections else {},
     )

@@ -275,6 +275,13 @@ class Recorder:
         self._batch.joints.append(update)
         self._auto_flush()
 
+    def on_joint_batch(self, batch) -> None:
+        """Keep a :class:`~.joint_batch.JointBatch` as its columns (the same rows as its updates' :meth:`on_joint`)."""
+        if self._closed:
+            return
+        self._batch.joints.append(batch)
+        self._auto_flush()
+
     def on_correction(self, correction) -> None:
         """Keep a ``bridge+fill`` correction (table ``/corrections/<node>``, :mod:`.corrections`)."""
         if self._closed:
