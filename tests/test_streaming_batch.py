@@ -136,6 +136,7 @@ def _stats(rx):
     for node in s["nodes"].values():  # publication times differ: a batch is published when it has been read
         node.pop("latency_p50_s")
         node.pop("latency_p99_s")
+    s.pop("joint_updates")  # the batched path updates a joint once per batch
     return s
 
 
@@ -148,9 +149,14 @@ def test_feed_batch_gives_bit_identical_estimates_to_feeding_one_by_one(seed, ba
     rx1, one = _run(items, timeout=timeout)
     rx2, many = _run(items, sizes, timeout=timeout)
     assert len(one.segments) == len(many.segments) > 0
-    for a, b in zip(one.segments, many.segments):
-        assert all(getattr(a, f) == getattr(b, f) for f in _SEGMENT_FIELDS)
-        assert all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True) for f in _SEGMENT_ARRAYS)
+    # Per node the same updates in the same order (between nodes the order may differ: tests/test_receiver_batch.py).
+    for node in (H, F):
+        ua = [u for u in one.segments if u.node_id == node]
+        ub = [u for u in many.segments if u.node_id == node]
+        assert len(ua) == len(ub) > 0
+        for a, b in zip(ua, ub):
+            assert all(getattr(a, f) == getattr(b, f) for f in _SEGMENT_FIELDS)
+            assert all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True) for f in _SEGMENT_ARRAYS)
     ja, jb = one.joint_arrays("elbow"), many.joint_arrays("elbow")
     assert ja["t"].size > 0 and all(np.array_equal(ja[k], jb[k], equal_nan=True) for k in ja)
     assert [(d.data, d.arrival_time, d.source) for d in one.datagrams] == [(d.data, d.arrival_time, d.source) for d in many.datagrams]

@@ -9,6 +9,11 @@ dtype (header fields, ``(P, 9)`` int16 readings, CRC), and only the CRC
 length, a failed CRC, a version without a batch decoder) goes through
 ``decode_packet`` one by one, so error reasons and counts do not change.
 
+:func:`v1_columns` is the batched receive path's form: the valid version-1
+datagrams of one length as columns (node id, sequence number, counter, the
+``(k, P, 9)`` readings, CRC) and no packet objects, the rest left to the
+per-datagram path.
+
 The step is pluggable by version byte: :data:`BATCH_DECODERS` maps a version
 to a function ``(joined bytes, count, length) -> list of packets`` (or None
 when the length is not one of that version's), used for datagrams of that
@@ -19,12 +24,13 @@ from __future__ import annotations
 
 import binascii
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from .wire import BYTES_PER_SAMPLE, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, decode_packet
+from .wire import BYTES_PER_SAMPLE, packet_size, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, decode_packet
 
-__all__ = ["BATCH_DECODERS", "decode_many", "v1_dtype"]
+__all__ = ["BATCH_DECODERS", "V1Columns", "decode_many", "packet_of_columns", "v1_columns", "v1_dtype"]
 
 # Below this many datagrams of one kind the joined view costs more than it saves.
 _MIN_GROUP = 4
@@ -91,3 +97,51 @@ def decode_many(datas: Sequence[bytes]) -> list:
             for i, pk in zip(idx, packets):
                 out[i] = pk
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class V1Columns:
+    """The valid version-1 datagrams of one length in a batch, as columns (row ``r`` is datagram ``rows[r]``).
+
+    rows : (k,) int64
+        Positions of these datagrams in the batch, ascending.
+    node_id, seq, counter, crc : (k,) int64
+        Header fields and the trailing CRC (each row's CRC has been checked).
+    raw : (k, P, 9) int16
+        The readings, as :func:`~.wire.decode_packet` gives them per packet.
+    """
+
+    rows: np.ndarray
+    node_id: np.ndarray
+    seq: np.ndarray
+    counter: np.ndarray
+    crc: np.ndarray
+    raw: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.rows.shape[0])
+
+
+def v1_columns(datas: Sequence, samples_per_packet: int) -> V1Columns:
+    """The datagrams of ``datas`` that :func:`~.wire.decode_packet` reads as version-1 packets of ``samples_per_packet`` samples.
+
+    A datagram qualifies when it is ``bytes`` of length ``8 + 18·P`` with
+    version byte 1 and a matching CRC: exactly the datagrams ``decode_packet``
+    turns into a v1 :class:`~.wire.Packet` with ``P`` samples. Every other
+    datagram (other length or version, bad CRC, not ``bytes``) is left out, for
+    the per-datagram path to decode and count.
+    """
+    length = packet_size(samples_per_packet)
+    crc_hqx = binascii.crc_hqx
+    rows = []
+    for i, d in enumerate(datas):
+        if type(d) is bytes and len(d) == length and d[0] == WIRE_VERSION and crc_hqx(d[:-CRC_SIZE], 0xFFFF) == d[-2] | d[-1] << 8:
+            rows.append(i)
+    rec = np.frombuffer(b"".join([datas[i] for i in rows]), dtype=v1_dtype(samples_per_packet), count=len(rows))
+    return V1Columns(rows=np.array(rows, dtype=np.int64), node_id=rec["node_id"].astype(np.int64), seq=rec["seq"].astype(np.int64),
+                     counter=rec["counter"].astype(np.int64), crc=rec["crc"].astype(np.int64), raw=rec["raw"].astype(np.int16))
+
+
+def packet_of_columns(cols: V1Columns, j: int) -> Packet:
+    """Row ``j`` of ``cols`` as the :class:`~.wire.Packet` :func:`~.wire.decode_packet` gives for that datagram."""
+    return _packet(int(cols.node_id[j]), int(cols.seq[j]), int(cols.counter[j]), cols.raw[j].copy(), WIRE_VERSION)

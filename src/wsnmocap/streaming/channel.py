@@ -97,12 +97,14 @@ class _Track:
     def clear(self) -> None:
         self._lo = self._hi = 0
 
-    def append(self, t, q, gap) -> None:
+    def append(self, t, q, gap, pitch=None) -> None:
+        """Add rows; ``pitch`` (the rows' :func:`~wsnmocap.joints.pitch_rows`, computed by the caller for many rows at once) is optional."""
         n = t.shape[0]
         if n == 0:
             return
         if n >= self.keep:
             t, q, gap = t[-self.keep :], q[-self.keep :], gap[-self.keep :]
+            pitch = None if pitch is None else pitch[-self.keep :]
             n = self.keep
             self._lo = self._hi = 0
         if self._hi + n > self._t.shape[0]:
@@ -116,7 +118,9 @@ class _Track:
         self._t[self._hi : e] = t
         self._q[self._hi : e] = q
         self._g[self._hi : e] = gap
-        if self.with_pitch:
+        if self.with_pitch and pitch is not None:
+            self._p[self._hi : e] = pitch
+        elif self.with_pitch:
             # The rows just stored are a C-contiguous float64 view: the kernel writes the pitches in place.
             jt.pitch_rows(self._q[self._hi : e], self._p[self._hi : e])
         else:
@@ -351,6 +355,46 @@ class _NodeChannel:
         self.pending_lost += k
         self.next = m
 
+    def take_in_order(self, seq: int, counter: int, crc: int, arrival: float) -> int | None:
+        """The batched path's sequencing of a valid v1 packet with ``P`` samples: its unwrapped number, or None.
+
+        A number when this channel is in the simple state (session started,
+        nothing held, no candidate restart, no v2 bridge, not silent past
+        ``resync_after``) and the packet is the next expected one, with the
+        right counter and no implausible jump: then :meth:`accept` would
+        release it at once, and the sequencing state and counters are updated
+        exactly as :meth:`accept` and :meth:`_release` update them (the
+        caller does the rest of the release). None otherwise, with nothing
+        changed: the packet must go through :meth:`accept`.
+        """
+        if (not self.started or self.buffer or self.candidate is not None or self.next is None or self.pending_lost
+                or self.v2 is not None or arrival - self.last_arrival > self.s.resync_after):
+            return None
+        h = self.highest
+        u = h + _signed16(seq - h)
+        if u != self.next or u <= h or counter != (self.anchor_counter + self.P * (u - self.anchor_u)) & 0xFFFF:
+            return None
+        s = self.s
+        jump = (u - h) * self.P / self.rate
+        if jump > s.resync_after or (s.jump_tolerance is not None and jump > (arrival - self.highest_arrival) + s.jump_tolerance):
+            return None
+        st = self.stats
+        st.packets += 1
+        st.received += 1
+        self.last_arrival = max(self.last_arrival, arrival)
+        self.highest = u
+        self.highest_arrival = arrival
+        self._remember(u, crc)
+        return u
+
+    def _remember(self, u: int, crc: int) -> None:
+        """Packet ``u`` (CRC ``crc``) released: the next one expected is ``u + 1``; the history keeps its CRC."""
+        self.next = u + 1
+        self.history[u] = crc
+        if len(self.history) > 2 * self.s.history_packets:
+            cut = self.next - self.s.history_packets
+            self.history = {k: v for k, v in self.history.items() if k >= cut}
+
     # -- estimation ----------------------------------------------------------------------
 
     def _finish_fills_after_failure(self) -> list:
@@ -364,11 +408,7 @@ class _NodeChannel:
     def _release(self, u: int, packet: Packet, arrival: float, crc: int) -> None:
         st = self.stats
         st.received += 1
-        self.next = u + 1
-        self.history[u] = crc
-        if len(self.history) > 2 * self.s.history_packets:
-            cut = self.next - self.s.history_packets
-            self.history = {k: v for k, v in self.history.items() if k >= cut}
+        self._remember(u, crc)
         if self.pending_lost:
             # A run may have been given up in several steps; it ends here.
             st.burst_lengths[self.pending_lost] += 1

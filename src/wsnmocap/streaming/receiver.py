@@ -15,8 +15,10 @@ every registered listener (``on_segment``, ``on_joint``).
 
 Sequencing (jitter buffer, restarts, clock model) lives in :mod:`.channel`;
 statistics in :mod:`.counters`. :meth:`Receiver.feed_batch` takes many
-datagrams per call (a transport's drained batch) with the same results as
-feeding them one by one.
+datagrams per call (a transport's drained batch) and releases the common case
+(in-order v1 packets of nodes in the simple state) a batch at a time
+(:mod:`.fast_path`), per node with the same values and counters as feeding
+the datagrams one by one.
 
 The receiver is not thread-safe: feed it from one thread (or one event loop).
 """
@@ -34,13 +36,14 @@ import numpy as np
 from .. import joints as jt
 from ..calibration.bodyfile import live_convention_of
 from ..hybrid import LossTolerantEstimator
-from .batch_decode import decode_many
+from .batch_decode import packet_of_columns, v1_columns
 from .body import BodyConfig
 from .channel import _NodeChannel
 from .counters import NodeStats, ReceiverStats
+from .fast_path import FastLane
 from .joint_rows import joint_fill, joint_span
 from .transports import Datagram, DatagramQueue
-from .updates import JointUpdate, SegmentUpdate
+from .updates import JointUpdate, SegmentBatch, SegmentUpdate
 from .wire import CRC_SIZE, DecodeError, decode_packet, receiver_view
 
 __all__ = ["NodeStats", "ReceiverStats", "Receiver", "consume"]
@@ -94,6 +97,12 @@ class Receiver:
         self.stats = ReceiverStats()
         self._listeners: list = []
         self._on_segment: list = []
+        self._on_segment_batch: list = []  # listeners taking a SegmentBatch
+        self._on_segment_each: list = []  # on_segment of the listeners without on_segment_batch
+        self._on_segment_wrapped: list = []  # on_segment_batch of the listeners without on_segment
+        self._on_datagram_batch: list = []  # the same three for datagrams
+        self._on_datagram_each: list = []
+        self._on_datagram_wrapped: list = []
         self._on_joint: list = []
         self._on_datagram: list = []
         # Indices (configuration order) of the channels whose jitter buffer holds packets.
@@ -104,6 +113,7 @@ class Receiver:
                          for i, n in enumerate(body.nodes)]
         self._channels = {ch.node_id: ch for ch in self._ordered}
         self._by_segment = {ch.segment: ch for ch in self._channels.values()}
+        self._lane = FastLane(self._ordered, body)
         in_joint = {s for j in body.joints for s in (j.parent, j.child)}
         for ch in self._channels.values():
             ch.track.with_pitch = ch.segment in in_joint
@@ -126,15 +136,23 @@ class Receiver:
 
     # -- listeners -------------------------------------------------------------------------
 
+    _LISTENER_METHODS = ("on_segment", "on_segment_batch", "on_joint", "on_datagram", "on_datagram_batch", "on_correction")
+
     def add_listener(self, listener) -> None:
-        """Register an object with any of ``on_segment``, ``on_joint``, ``on_datagram``, ``on_correction``.
+        """Register an object with any of ``on_segment``, ``on_segment_batch``, ``on_joint``, ``on_datagram``, ``on_correction``.
 
         ``on_correction`` (:class:`~.corrections.CorrectionUpdate`) comes right
         after the ``on_segment`` of the last packet a ``bridge+fill`` gap's fill reads.
+        A listener with ``on_segment_batch`` gets each :class:`~.updates.SegmentBatch`
+        of :meth:`feed_batch`'s fast path whole (and, without ``on_segment``,
+        every packet released one at a time as a batch of one). One with
+        ``on_datagram_batch`` gets the datagrams of each :meth:`feed_batch` as
+        one list (in feed order, before any is decoded) instead of ``on_datagram``
+        calls (and a list of one per :meth:`feed`, without ``on_datagram``).
         """
-        methods = {name: getattr(listener, name, None) for name in ("on_segment", "on_joint", "on_datagram", "on_correction")}
+        methods = {name: getattr(listener, name, None) for name in self._LISTENER_METHODS}
         if not any(callable(m) for m in methods.values()):
-            raise ValueError(f"listener {listener!r} has none of on_segment, on_joint, on_datagram, on_correction")
+            raise ValueError(f"listener {listener!r} has none of {', '.join(self._LISTENER_METHODS)}")
         self._listeners.append(listener)
         self._rebuild()
 
@@ -148,6 +166,16 @@ class Receiver:
 
         self._on_segment, self._on_joint, self._on_datagram = bound("on_segment"), bound("on_joint"), bound("on_datagram")
         self._on_correction = bound("on_correction")
+        self._on_segment_batch = bound("on_segment_batch")
+        self._on_datagram_batch = bound("on_datagram_batch")
+        self._on_datagram_each = [x.on_datagram for x in self._listeners
+                                  if callable(getattr(x, "on_datagram", None)) and not callable(getattr(x, "on_datagram_batch", None))]
+        self._on_datagram_wrapped = [x.on_datagram_batch for x in self._listeners
+                                     if callable(getattr(x, "on_datagram_batch", None)) and not callable(getattr(x, "on_datagram", None))]
+        self._on_segment_each = [x.on_segment for x in self._listeners
+                                 if callable(getattr(x, "on_segment", None)) and not callable(getattr(x, "on_segment_batch", None))]
+        self._on_segment_wrapped = [x.on_segment_batch for x in self._listeners
+                                    if callable(getattr(x, "on_segment_batch", None)) and not callable(getattr(x, "on_segment", None))]
 
     def _call(self, methods: list, arg) -> None:
         for m in methods:
@@ -169,8 +197,11 @@ class Receiver:
         now = self._time(arrival_time)
         before = self.stats.segment_updates
         self.stats.datagrams += 1
-        if self._on_datagram:
-            self._call(self._on_datagram, self._datagram(data, now, source))
+        if self._on_datagram or self._on_datagram_wrapped:
+            d = self._datagram(data, now, source)
+            self._call(self._on_datagram, d)
+            if self._on_datagram_wrapped:
+                self._call(self._on_datagram_wrapped, [d])
         try:
             self._feed(data, now)
             self._expire(now)
@@ -203,30 +234,96 @@ class Receiver:
     def feed_batch(self, datagrams: Sequence[Datagram]) -> int:
         """Process many datagrams (a transport's drained batch); return the segment updates released.
 
-        The same, datagram for datagram, as :meth:`feed_datagram` on each in
-        turn (same updates, statistics and listener calls, in the same order),
-        but the bytes are decoded together (:func:`~.batch_decode.decode_many`).
+        Per node the same as :meth:`feed_datagram` on each in turn: the same
+        updates (values bit for bit), counters, corrections, joint values and
+        ``on_datagram`` calls. The common case (valid v1 packets that their
+        node releases at once) is released together and published as one
+        :class:`~.updates.SegmentBatch` (:mod:`.fast_path`); the rest goes
+        through the per-datagram path after it, each node's packets in arrival
+        order. What differs: the order of updates *between* nodes, the
+        publication times (one per batch), and how a joint's rows are cut
+        into updates (one per joint per batch for the fast rows).
         """
         before = self.stats.segment_updates
+        nows = [self._time(d.arrival_time) for d in datagrams]
+        self.stats.datagrams += len(nows)
+        if self._on_datagram or self._on_datagram_batch:
+            self._tap(datagrams, nows)
+        datas = [d.data for d in datagrams]
         try:
-            decoded = decode_many([d.data for d in datagrams])
+            slow = self._feed_fast(datas, nows)
         except Exception:
             self.stats.internal_errors += 1
-            log.exception("batch decoding failed; decoding one datagram at a time")
-            decoded = [None] * len(datagrams)
-        for d, packet in zip(datagrams, decoded):
-            now = self._time(d.arrival_time)
-            self.stats.datagrams += 1
-            if self._on_datagram:
-                plain = type(d.data) is bytes and d.arrival_time == now
-                self._call(self._on_datagram, d if plain else self._datagram(d.data, now, d.source))
+            log.exception("receiver failed on a batch of %d datagrams; they were dropped", len(datas))
+            return self.stats.segment_updates - before
+        self._feed_slow(datas, nows, slow)
+        return self.stats.segment_updates - before
+
+    def _tap(self, datagrams, nows: list[float]) -> None:
+        """The batch's datagrams (with the arrival times used) to ``on_datagram_batch`` once, to ``on_datagram`` one by one."""
+        taps = [d if type(d.data) is bytes and d.arrival_time == now else self._datagram(d.data, now, d.source)
+                for d, now in zip(datagrams, nows)]
+        if self._on_datagram_batch:
+            self._call(self._on_datagram_batch, taps)
+        if self._on_datagram_each:
+            for d in taps:
+                self._call(self._on_datagram_each, d)
+
+    def _feed_fast(self, datas: list, nows: list[float]) -> list:
+        """Release the batch's fast rows (one :class:`SegmentBatch`); return ``(position, packet or DecodeError)`` of the rest."""
+        lane = self._lane
+        cols = v1_columns(datas, self.body.samples_per_packet)
+        rows, nodes, seqs = cols.rows.tolist(), cols.node_id.tolist(), cols.seq.tolist()
+        counters, crcs = cols.counter.tolist(), cols.crc.tolist()
+        index_of = lane.index_of
+        blocked: set[int] = set()  # channels with a datagram on the per-datagram path: their later ones follow it
+        slow, take_j, take_c, take_u, take_a = [], [], [], [], []
+        j, m = 0, len(rows)
+        for i, now in enumerate(nows):
+            if j < m and rows[j] == i:
+                c = index_of.get(nodes[j])
+                if c is not None and c not in blocked:
+                    u = lane.take(c, seqs[j], counters[j], crcs[j], now)
+                    if u is not None:
+                        take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
+                        j += 1
+                        continue
+                    blocked.add(c)
+                slow.append((i, packet_of_columns(cols, j)))
+                j += 1
+                continue
+            packet = _decode(datas[i])
+            if not isinstance(packet, DecodeError):
+                c = index_of.get(packet.node_id)
+                if c is not None:
+                    blocked.add(c)
+            slow.append((i, packet))
+        if take_j:
+            self._publish_batch(lane.release(cols.raw[take_j], take_c, take_u, take_a, self.clock()))
+        return slow
+
+    def _feed_slow(self, datas: list, nows: list[float], slow: list) -> None:
+        """The per-datagram path for ``slow``, with the timeouts checked at every datagram's arrival, in order.
+
+        A timeout check at a time no later than one already made, with nothing
+        fed since, releases nothing (timeouts only grow with time), so it is skipped.
+        """
+        holding = self._holding
+        if not slow and not holding:
+            return
+        k, last = 0, -math.inf
+        for i, now in enumerate(nows):
             try:
-                self._dispatch(packet if packet is not None else _decode(d.data), d.data, now)
-                self._expire(now)
+                if k < len(slow) and slow[k][0] == i:
+                    self._dispatch(slow[k][1], datas[i], now)
+                    k += 1
+                    last = -math.inf
+                if holding and now > last:
+                    self._expire(now)
+                    last = now
             except Exception:
                 self.stats.internal_errors += 1
                 log.exception("receiver failed on a datagram; it was dropped")
-        return self.stats.segment_updates - before
 
     def _feed(self, data, now: float) -> None:
         self._dispatch(_decode(data), data, now)
@@ -289,7 +386,21 @@ class Receiver:
     def _publish_segment(self, ch: _NodeChannel, update: SegmentUpdate) -> None:
         self.stats.segment_updates += 1
         self._call(self._on_segment, update)
+        if self._on_segment_wrapped:
+            self._call(self._on_segment_wrapped, SegmentBatch.from_updates([update]))
         for js in self._joints_of.get(ch.segment, ()):
+            self._update_joint(js)
+
+    def _publish_batch(self, batch: SegmentBatch) -> None:
+        """Publish the fast path's released packets: the batch to those taking it, its updates to the others; joints once each."""
+        self.stats.segment_updates += len(batch)
+        if self._on_segment_batch:
+            self._call(self._on_segment_batch, batch)
+        if self._on_segment_each:
+            for update in batch.updates():
+                self._call(self._on_segment_each, update)
+        joints_of = self._joints_of
+        for js in dict.fromkeys(js for seg in dict.fromkeys(batch.segment) for js in joints_of.get(seg, ())):
             self._update_joint(js)
 
     def _publish_correction(self, ch: _NodeChannel, correction) -> None:

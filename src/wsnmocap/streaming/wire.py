@@ -57,6 +57,7 @@ __all__ = [
     "try_decode_packet",
     "receiver_view",
     "packets_from_counts",
+    "counts_to_si_rows",
 ]
 
 #: Protocol version written in byte 0.
@@ -246,6 +247,19 @@ def packets_from_counts(node_id: int, counts, samples_per_packet: int = MAX_SAMP
     ]
 
 
+def counts_to_si_rows(raw: np.ndarray, scale: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Many packets' counts at once: ``raw (k, P, 9)`` int16 with per-packet ``scale`` and ``limit`` ``(k, 9)``.
+
+    Returns ``values (k, P, 9)`` float64 (gyro rad/s, acc m/s², mag µT in
+    columns 0:3, 3:6, 6:9) and ``saturated (k, P)``; row ``r`` is bit for bit
+    :meth:`SensorConfig.to_si_saturated` of ``raw[r]`` for the node whose
+    :attr:`~SensorConfig.scale` and :attr:`~SensorConfig.limit` are
+    ``scale[r]``, ``limit[r]`` (the same one multiplication per value).
+    """
+    v = raw.astype(np.float64) * scale[:, None, :]
+    return v, (np.abs(v) >= limit[:, None, :]).any(axis=2)
+
+
 def _lsb3(name: str, v) -> tuple[float, float, float]:
     arr = np.broadcast_to(np.asarray(v, dtype=np.float64), (3,)) if np.ndim(v) == 0 else np.asarray(v, dtype=np.float64)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
@@ -293,6 +307,11 @@ class SensorConfig:
     def scale(self) -> np.ndarray:
         """``(9,)`` SI value of one count for ``[gx gy gz ax ay az mx my mz]``."""
         return self._scale.copy()
+
+    @property
+    def limit(self) -> np.ndarray:
+        """``(9,)`` full scale per axis (gyro rad/s ×3, acc m/s² ×3, mag µT ×3): a value at or beyond it is saturated."""
+        return self._limit.copy()
 
     def to_si(self, raw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Counts ``(N, 9)`` → ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT, each ``(N, 3)`` float64.

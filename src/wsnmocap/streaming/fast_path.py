@@ -1,0 +1,228 @@
+"""The batched receive path's common case, a batch at a time: in-order v1 packets of nodes in the simple state.
+
+:meth:`~.receiver.Receiver.feed_batch` splits a batch in two. The **fast
+rows** are the valid version-1 packets (:func:`~.batch_decode.v1_columns`)
+that their node's channel would release at once and alone
+(:meth:`~.channel._NodeChannel.take_in_order`: session started, nothing held,
+no candidate restart, the next expected sequence number, no v2 bridge). Every
+other datagram, and every later datagram of a node once one of its datagrams
+was not a fast row, goes through the per-datagram path (``_dispatch``,
+``ch.accept``), so each node's packets are still sequenced in arrival order.
+
+The fast rows are released together (:class:`FastLane`): raw counts → SI
+and saturation for all rows (:func:`~.wire.counts_to_si_rows`), the
+estimators (:class:`~wsnmocap.hybrid.bank.EstimatorBank` over the nodes
+whose estimator it can run, ``push_packet`` for the others), the mounting
+inverse, sample indices and times, pitch, latency, track; one
+:class:`~.updates.SegmentBatch` is published. Per node, every value
+(quaternions, gap flags, λ, sample indices, times, saturation) and every
+counter is what the per-datagram path gives, bit for bit
+(tests/test_receiver_batch.py). A node with several fast rows in one batch
+has them estimated in *rounds* (round ``r`` = each node's ``r``-th row), so
+each estimator sees its packets in order and its state is checked between
+them as after every packet. Quaternions are Hamilton, scalar first
+``[w, x, y, z]``, sensor→ENU (segment→ENU with a ``[calibration]``).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import NamedTuple
+
+import numpy as np
+
+from .. import joints as jt
+from .. import quaternion as qt
+from ..filters import layout
+from .updates import SegmentBatch
+from .wire import counts_to_si_rows
+
+try:  # the compiled multi-node estimator (issue 15); until it is there, one push_packet per row
+    from ..hybrid.bank import EstimatorBank
+except ImportError:  # pragma: no cover - depends on what has landed
+    EstimatorBank = None
+
+__all__ = ["FastLane", "LoopBank", "make_bank"]
+
+log = logging.getLogger("wsnmocap.streaming.receiver")
+
+
+class BankResult(NamedTuple):
+    """What ``push_packets`` returns (the :class:`~wsnmocap.hybrid.bank.EstimatorBank` API)."""
+
+    q: np.ndarray
+    in_gap: np.ndarray
+    lam: np.ndarray
+    mu: np.ndarray
+    start: np.ndarray
+    needs_reset: np.ndarray
+
+
+class LoopBank:
+    """Stand-in for :class:`~wsnmocap.hybrid.bank.EstimatorBank` with its API: ``push_packet`` per row, in order.
+
+    ``bankable(i)``: estimator ``i`` is started and not VQF (the estimators
+    ``push_packet`` runs through its fast path).
+    """
+
+    def __init__(self, estimators):
+        self.estimators = list(estimators)
+
+    def bankable(self, i: int) -> bool:
+        est = self.estimators[i]
+        return est._vqf_carry is None and est.filter.initialized
+
+    def push_packets(self, rows, gyr, acc, mag, lost_before, dt, reset_non_finite: bool = False) -> BankResult:
+        """``push_packet`` row by row; with ``reset_non_finite`` a filter left non-finite is reset (``needs_reset``)."""
+        parts, needs_reset = [], np.zeros(len(rows), dtype=bool)
+        for j, i in enumerate(rows):
+            est = self.estimators[int(i)]
+            parts.append(est.push_packet(gyr[j], acc[j], mag[j], dt=float(dt[j]), lost_before=int(lost_before[j])))
+            f = est.filter
+            if f.initialized and not np.isfinite(f._state[layout.Q]).all():
+                needs_reset[j] = True
+                if reset_non_finite:
+                    est.reset()
+        start = np.zeros(len(parts) + 1, dtype=np.int64)
+        np.cumsum([len(p.q) for p in parts], out=start[1:])
+        return BankResult(np.concatenate([p.q for p in parts]), np.concatenate([p.in_gap for p in parts]),
+                          np.concatenate([p.lam for p in parts]), np.concatenate([p.mu for p in parts]), start, needs_reset)
+
+
+def make_bank(estimators):
+    """The estimator bank of ``estimators``: the compiled one when it is available, else :class:`LoopBank`."""
+    return LoopBank(estimators) if EstimatorBank is None else EstimatorBank(estimators)
+
+
+def _rounds(channels: list[int]) -> list[list[int]]:
+    """Row positions grouped so that no channel appears twice in a group, each channel's rows in order."""
+    seen: dict[int, int] = {}
+    out: list[list[int]] = []
+    for r, c in enumerate(channels):
+        n = seen.get(c, 0)
+        seen[c] = n + 1
+        if n == len(out):
+            out.append([])
+        out[n].append(r)
+    return out
+
+
+class FastLane:
+    """Releases a batch's fast rows of the channels ``ordered`` (a receiver's, configuration order)."""
+
+    def __init__(self, ordered, body):
+        self.channels = list(ordered)
+        self.P = body.samples_per_packet
+        self.rate = body.rate
+        self.index_of = {ch.node_id: ch.index for ch in self.channels}
+        self.scale = np.array([ch.cfg.sensors.scale for ch in self.channels]).reshape(-1, 9)
+        self.limit = np.array([ch.cfg.sensors.limit for ch in self.channels]).reshape(-1, 9)
+        self.bank = make_bank([ch.estimator for ch in self.channels])
+
+    # -- sequencing ---------------------------------------------------------------------------
+
+    def take(self, ci: int, seq: int, counter: int, crc: int, arrival: float) -> int | None:
+        """Channel ``ci``'s unwrapped number for this packet if it is a fast row (state updated), else None."""
+        return self.channels[ci].take_in_order(seq, counter, crc, arrival)
+
+    # -- release ------------------------------------------------------------------------------
+
+    def release(self, raw: np.ndarray, chans: list[int], us: list[int], arrivals: list[float], now: float) -> SegmentBatch:
+        """Release fast rows: ``raw (k, P, 9)`` of channels ``chans``, numbers ``us``, arrival times; published at ``now``."""
+        ci = np.array(chans, dtype=np.int64)
+        v, sat = counts_to_si_rows(raw, self.scale[ci], self.limit[ci])
+        q, in_gap = self._estimate(chans, ci, v)
+        self._mount(q, chans)
+        idx, t = self._times(chans, us)
+        k, P = len(chans), self.P
+        flat_q = q.reshape(k * P, 4)
+        pitch = np.empty(k * P)
+        jt.pitch_rows(flat_q, pitch)
+        n_sat = np.count_nonzero(sat, axis=1).tolist()
+        for r, c in enumerate(chans):
+            ch = self.channels[c]
+            ch.stats.saturated_samples += n_sat[r]
+            ch.stats.latencies.append(now - arrivals[r])
+            ch.track.append(t[r], q[r], in_gap[r], pitch[r * P:(r + 1) * P])
+        return SegmentBatch(
+            node_id=np.array([self.channels[c].node_id for c in chans], dtype=np.int64),
+            segment=tuple(self.channels[c].segment for c in chans),
+            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([self.channels[c].session for c in chans], dtype=np.int64),
+            lam=np.zeros(k, dtype=np.int64), arrival_time=np.array(arrivals, dtype=np.float64), published_time=now,
+            start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=flat_q,
+            in_gap=in_gap.reshape(-1), saturated=sat.reshape(-1))
+
+    def _estimate(self, chans: list[int], ci: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(q (k, P, 4), in_gap (k, P))``: each row's packet pushed to its node's estimator, rows of a node in order."""
+        k, P = len(chans), self.P
+        q = np.empty((k, P, 4))
+        gap = np.empty((k, P), dtype=bool)
+        gyr, acc, mag = v[:, :, 0:3], v[:, :, 3:6], v[:, :, 6:9]
+        for rows in _rounds(chans) if len(set(chans)) < k else [list(range(k))]:
+            banked = [r for r in rows if self.bank.bankable(chans[r])]
+            if banked:
+                self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap)
+            if len(banked) < len(rows):
+                for r in sorted(set(rows) - set(banked)):
+                    self._push_one(r, chans[r], gyr, acc, mag, q, gap)
+                    self._check_state(self.channels[chans[r]])
+        return q, gap
+
+    def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> None:
+        R = np.array(banked, dtype=np.int64)
+        n, P = len(banked), self.P
+        dt = np.array([self.channels[chans[r]].dt for r in banked])
+        try:
+            res = self.bank.push_packets(ci[R], gyr[R], acc[R], mag[R], np.zeros(n, dtype=np.int64), dt, reset_non_finite=True)
+            q[R] = res.q.reshape(n, P, 4)
+            gap[R] = res.in_gap.reshape(n, P)
+            if res.needs_reset.any():  # the bank reset them, as the receiver does after every packet
+                for r in np.flatnonzero(res.needs_reset).tolist():
+                    self.channels[chans[banked[r]]].stats.filter_resets += 1
+        except Exception:
+            log.exception("estimator bank failed on %d packets; re-initialising their estimators", n)
+            for r in banked:
+                self._failed(r, chans[r], q, gap)
+
+    def _push_one(self, r: int, c: int, gyr, acc, mag, q, gap) -> None:
+        ch = self.channels[c]
+        try:
+            res = ch.estimator.push_packet(gyr[r], acc[r], mag[r], dt=ch.dt, lost_before=0)
+            q[r] = res.q
+            gap[r] = res.in_gap
+        except Exception:
+            log.exception("estimator of node %d failed; re-initialising it", ch.node_id)
+            self._failed(r, c, q, gap)
+
+    def _failed(self, r: int, c: int, q, gap) -> None:
+        # What _release does when push_packet raises (no lost samples before a fast row).
+        ch = self.channels[c]
+        q[r] = np.nan
+        gap[r] = False
+        ch.estimator.reset()
+        ch.stats.filter_resets += 1
+
+    @staticmethod
+    def _check_state(ch) -> None:
+        f = ch.estimator.filter
+        if f.initialized and not np.isfinite(f._state[layout.Q]).all():
+            # As after every packet on the per-datagram path: a non-finite state never persists.
+            ch.estimator.reset()
+            ch.stats.filter_resets += 1
+
+    def _mount(self, q: np.ndarray, chans: list[int]) -> None:
+        """``q ⊗ m⁻¹`` in place for the rows of nodes with a mounting (segment calibration)."""
+        rows = [r for r, c in enumerate(chans) if self.channels[c].mounting_inverse is not None]
+        if rows:
+            m = np.repeat(np.array([self.channels[chans[r]].mounting_inverse for r in rows]), self.P, axis=0)
+            q[rows] = qt.multiply(q[rows].reshape(-1, 4), m).reshape(len(rows), self.P, 4)
+
+    def _times(self, chans: list[int], us: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Sample indices ``(k, P)`` int64 and times ``(k, P)`` s, as ``_release`` computes them (λ = 0)."""
+        P = self.P
+        chs = [self.channels[c] for c in chans]
+        c0 = np.array([ch.anchor_counter + (u - ch.anchor_u) * P for ch, u in zip(chs, us)], dtype=np.int64)
+        ref = np.array([ch.anchor_counter + P - 1 for ch in chs], dtype=np.int64)
+        a0 = np.array([ch.anchor_arrival for ch in chs], dtype=np.float64)
+        idx = c0[:, None] + np.arange(P, dtype=np.int64)
+        return idx, a0[:, None] + (idx - ref[:, None]) / self.rate
