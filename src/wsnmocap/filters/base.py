@@ -172,6 +172,19 @@ class FusionFilter:
         return np.zeros((3, 3))
 
     # -- state ---------------------------------------------------------------------
+    # The started flag lives in a one-element array, like the state in its vector, so an
+    # EstimatorBank can hold many filters' flags as one array (views) and check them at once.
+    @property
+    def _initialized(self) -> bool:
+        return bool(self._started[0])
+
+    @_initialized.setter
+    def _initialized(self, value: bool) -> None:
+        if "_started" not in self.__dict__:
+            # Subclasses that do not call FusionFilter.__init__ (VQFFilter) get the array here.
+            self._started = np.zeros(1, dtype=np.bool_)
+        self._started[0] = value
+
     @property
     def initialized(self) -> bool:
         """False until the state was set or seeded from a first valid sample."""

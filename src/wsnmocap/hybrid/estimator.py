@@ -19,8 +19,11 @@ from ..arrays import as_bool_mask, as_rows
 from ..filters.vqf import VQFFilter
 from .carry import C_LASTQ, CARRY_SIZE
 from .kernel import run_recovery, run_window_recovery
-from .strategy import ADAPTIVE_GAIN, COV_INFLATE, GATED, SLERP_OUTPUT, SLERP_STATE, WINDOW, RecoverySettings, parse_strategy, strategy_name
-from .window import W_SIZE
+from .strategy import (
+    ADAPTIVE_GAIN, COV_INFLATE, GATED, SETTINGS_SIZE, SLERP_OUTPUT, SLERP_STATE, WINDOW, RecoverySettings, parse_strategy,
+    strategy_name,
+)
+from .window import W_SIZE, WP_SIZE
 from .vqf_loop import VQF_FLAGS, VQFCarry, run_vqf_recovery
 
 
@@ -104,7 +107,6 @@ class LossTolerantEstimator:
         if str(single_frame).lower() not in METHODS:
             raise ValueError(f"unknown single_frame estimator {single_frame!r}; choose one of {', '.join(METHODS)}")
         self.single_frame = str(single_frame).lower()
-        self.settings = settings or RecoverySettings()
         self._vqf_carry = VQFCarry() if isinstance(self.filter, VQFFilter) else None
         if self._vqf_carry is not None and self.flags & ~VQF_FLAGS:
             raise ValueError(
@@ -123,10 +125,26 @@ class LossTolerantEstimator:
             )
         self._carry = np.zeros(CARRY_SIZE)
         self._wcarry = np.zeros(W_SIZE)
+        # The settings as the kernels read them, refreshed in place when ``settings`` is replaced: these
+        # (like the carries and the filter's state) may be rows of an EstimatorBank's arrays (.bank), so
+        # they are only ever written in place.
         self._vector_of: RecoverySettings | None = None
-        self._vector = np.empty(0)
+        self._vector = np.zeros(SETTINGS_SIZE)
+        self._wvector = np.zeros(WP_SIZE)
+        self.settings = settings or RecoverySettings()
         # Last timestamp seen by run(t=...), so chunked runs get the batch's time steps.
         self._last_t: float | None = None
+
+    @property
+    def settings(self) -> RecoverySettings:
+        """The recovery settings (frozen); assigning new ones takes effect from the next sample."""
+        return self._settings
+
+    @settings.setter
+    def settings(self, value: RecoverySettings) -> None:
+        self._settings = value
+        # Now, not at the next call: an EstimatorBank reads the vectors without asking the estimator.
+        self._settings_vector()
 
     def reset(self) -> None:
         """Forget the filter state and every carried gap; the next valid sample re-initialises."""
@@ -203,12 +221,13 @@ class LossTolerantEstimator:
     def _recover(self, g, a, m, d, rec, q_s, out_q, in_gap, lam, mu) -> None:
         """The compiled recovery loop (with the ``window`` step when the strategy has it) on prepared arrays."""
         f = self.filter
+        s = self._settings_vector()
         if self.flags & WINDOW:
             # The window's prior is gated's learned gap uncertainty.
-            run_window_recovery(f.kind, self.flags | GATED, f._state, f._params, self._settings_vector(), self._carry,
-                                self._wcarry, self.settings.window_params(), g, a, m, d, rec, q_s, out_q, in_gap, lam, mu)
+            run_window_recovery(f.kind, self.flags | GATED, f._state, f._params, s, self._carry,
+                                self._wcarry, self._wvector, g, a, m, d, rec, q_s, out_q, in_gap, lam, mu)
         else:
-            run_recovery(f.kind, self.flags, f._state, f._params, self._settings_vector(), self._carry,
+            run_recovery(f.kind, self.flags, f._state, f._params, s, self._carry,
                          g, a, m, d, rec, q_s, out_q, in_gap, lam, mu)
 
     def push_packet(self, gyr, acc, mag=None, *, dt: float, lost_before: int = 0) -> RecoveryResult:
@@ -269,9 +288,13 @@ class LossTolerantEstimator:
         return self._result(out_q, in_gap, lam, mu)
 
     def _settings_vector(self) -> np.ndarray:
-        """``self.settings.as_vector()``, rebuilt only when ``settings`` was replaced (it is frozen)."""
+        """``self.settings.as_vector()``, rebuilt only when ``settings`` was replaced (it is frozen).
+
+        Rebuilt in place, with ``_wvector`` (``window_params()``), so a bank's view of them stays valid.
+        """
         if self._vector_of is not self.settings:
-            self._vector = self.settings.as_vector()
+            self._vector[:] = self.settings.as_vector()
+            self._wvector[:] = self.settings.window_params()
             self._vector_of = self.settings
         return self._vector
 
