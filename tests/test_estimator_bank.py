@@ -269,38 +269,34 @@ def poisoned_batch(rng, ests):
     return rows, g, a, m, lb, dt
 
 
-def test_needs_reset_marks_the_packets_that_leave_a_filter_non_finite():
-    rng = np.random.default_rng(5)
-    ests = [started(LossTolerantEstimator("madgwick", "slerp"), rng) for _ in range(2)]
+def check_against_receiver_loop(strategy, seed, reset_non_finite):
+    """The poisoned batch through the bank and through push_packet per packet (resetting as channel._release
+    does when ``reset_non_finite``); returns the bank's needs_reset and the reference's."""
+    rng = np.random.default_rng(seed)
+    ests = [started(LossTolerantEstimator("madgwick", strategy), rng) for _ in range(2)]
     ref = copy.deepcopy(ests)
     bank = EstimatorBank(ests)
     batch = poisoned_batch(rng, [ests[0], ref[0]])
-    res = bank.push_packets(*batch)
-    rows, g, a, m, lb, dt = batch
-    for j in range(len(rows)):
-        f = ref[rows[j]]
-        assert_same_result(res, j, f.push_packet(g[j], a[j], m[j], dt=DT, lost_before=int(lb[j])))
-        assert res.needs_reset[j] == (not np.all(np.isfinite(f.filter.q)))
-    assert res.needs_reset.tolist() == [True, False, True, True, False]
-
-
-def test_reset_non_finite_does_what_the_receiver_does_after_each_packet():
-    rng = np.random.default_rng(6)
-    ests = [started(LossTolerantEstimator("madgwick", "interp+gated"), rng) for _ in range(2)]
-    ref = copy.deepcopy(ests)
-    bank = EstimatorBank(ests)
-    batch = poisoned_batch(rng, [ests[0], ref[0]])
-    res = bank.push_packets(*batch, reset_non_finite=True)
+    res = bank.push_packets(*batch, reset_non_finite=reset_non_finite)
     rows, g, a, m, lb, dt = batch
     resets = []
     for j in range(len(rows)):
         f = ref[rows[j]]
         assert_same_result(res, j, f.push_packet(g[j], a[j], m[j], dt=DT, lost_before=int(lb[j])))
-        # channel._release's rule
         resets.append(f.filter.initialized and not np.all(np.isfinite(f.filter.q)))
-        if resets[-1]:
+        if resets[-1] and reset_non_finite:
             f.reset()
-    assert res.needs_reset.tolist() == resets == [True, False, False, False, False]
     for e, f in zip(ests, ref):
         assert_same_estimator(e, f)
-    assert ests[0].filter.initialized and bank.bankable(0)  # re-seeded by its next packet after the reset
+    return res.needs_reset.tolist(), resets, bank
+
+
+def test_needs_reset_marks_the_packets_that_leave_a_filter_non_finite():
+    needs_reset, resets, _ = check_against_receiver_loop("slerp", 5, reset_non_finite=False)
+    assert needs_reset == resets == [True, False, True, True, False]
+
+
+def test_reset_non_finite_does_what_the_receiver_does_after_each_packet():
+    needs_reset, resets, bank = check_against_receiver_loop("interp+gated", 6, reset_non_finite=True)
+    assert needs_reset == resets == [True, False, False, False, False]
+    assert bank.estimators[0].filter.initialized and bank.bankable(0)  # re-seeded by its next packet after the reset
