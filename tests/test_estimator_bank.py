@@ -200,6 +200,7 @@ def test_not_bankable_rows_report_why_and_are_refused_before_any_state_changes()
     for i, (_, why) in enumerate(refused, start=1):
         assert not bank.bankable(i) and why in bank.why_not_bankable(i)
     assert "not started" in bank.why_not_bankable(len(ests) - 1)
+    assert bank.bankable_rows(np.arange(len(ests))).tolist() == [bank.bankable(i) for i in range(len(ests))]
     before = copy.deepcopy(ests[0])
     for i in range(1, len(ests)):
         with pytest.raises(ValueError, match=rf"rows: row {i} is not bankable"):

@@ -163,6 +163,20 @@ class EstimatorBank:
         """True when estimator ``i`` can take the compiled path now (see the module docstring)."""
         return self.why_not_bankable(i) is None
 
+    def bankable_rows(self, rows) -> np.ndarray:
+        """:meth:`bankable` of many rows at once, as a (k,) bool array (no Python per row).
+
+        From the bank's arrays: the row was adopted (a bankable kind, not taken by a newer bank) and its
+        filter is started. A filter replaced after adoption is caught by :meth:`bankable` only.
+        """
+        r = _int_vector(rows, "rows")
+        self._check_range(r)
+        return self._adopted[r] & self._started[r]
+
+    def _check_range(self, rows: np.ndarray) -> None:
+        if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
+            raise ValueError(f"rows must be bank rows in [0, {len(self)}), got {int(rows.min())}..{int(rows.max())}")
+
     def _check_rows(self, rows: np.ndarray) -> None:
         """Refuse a batch with a row that is not bankable (one array test: no Python per packet)."""
         bad = ~(self._adopted[rows] & self._started[rows])
@@ -196,7 +210,7 @@ class EstimatorBank:
         _bank_loop(self._kind, self._flags, self.state, self.params, self.settings_vectors, self.carry, self.wcarry, self.wparams,
                    self._convert, self._rotation, rows, g, a, m, lb, d, start, np.empty((n, 3)), np.empty((n, 3)),
                    np.empty((n, 3)), np.empty(n), np.empty(n, dtype=np.bool_), _NO_ROWS, out.q, out.in_gap, out.lam, out.mu,
-                   out.needs_reset, deferred, reset_non_finite)
+                   out.needs_reset, deferred, reset_non_finite, np.zeros(len(self), dtype=np.bool_))
         if reset_non_finite and out.needs_reset.any():
             self._reset_and_rerun(rows, g, a, m, lb, d, out, deferred)
         return out
@@ -218,8 +232,7 @@ class EstimatorBank:
         """The arguments of :meth:`push_packets` as the compiled loop takes them; ValueError naming the bad one."""
         r = _int_vector(rows, "rows")
         k = r.shape[0]
-        if k and (r.min() < 0 or r.max() >= len(self)):
-            raise ValueError(f"rows must be bank rows in [0, {len(self)}), got {int(r.min())}..{int(r.max())}")
+        self._check_range(r)
         g = _packet_samples(gyr, "gyr", k, None)
         a = _packet_samples(acc, "acc", k, g.shape[1])
         m = _packet_samples(mag, "mag", k, g.shape[1])
@@ -291,17 +304,18 @@ def _to_frame(rotation, r, out_q, s0, s1):
         out_q[k, 3] = pw * qz + px * qy - py * qx + pz * qw
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _bank_loop(kind, flags, state, params, svec, carry, wcarry, wparams, convert, rotation, rows, gyr, acc, mag,
                lost_before, dt, start, g, a, m, d, rec, q_single, out_q, in_gap, lam, mu, needs_reset, deferred,
-               defer_after_reset):
+               defer_after_reset, stopped):
     """Packet ``j`` runs the recovery loop on bank row ``rows[j]``, as ``push_packet`` does on that estimator.
 
     ``g``, ``a``, ``m``, ``d``, ``rec`` are scratch for the whole batch (no allocation per packet).
     With ``defer_after_reset`` a row whose filter went non-finite is not run again in this batch:
-    its later packets are marked ``deferred`` (the caller resets it and runs them one by one).
+    its later packets are marked ``deferred`` (the caller resets it and runs them one by one);
+    ``stopped`` (one per bank row, False) marks those rows. No reference counting (``_nrt=False``):
+    the row views and slices live only while the caller holds the arrays (kernel.py's reason).
     """
-    stopped = np.zeros(state.shape[0], dtype=np.bool_)
     for j in range(rows.shape[0]):
         r = rows[j]
         s0 = start[j]
