@@ -470,6 +470,15 @@ class SinkListener:
             BodyFrame(float(t[i]), {name: q[i]}, {}, {name: bool(gap[i])}) for i in range(len(t))
         )
 
+    def on_segment_batch(self, batch) -> None:
+        """The frames of every packet of a :class:`~wsnmocap.streaming.updates.SegmentBatch`, in order, in one call."""
+        t = np.asarray(batch.t, dtype=np.float64) + self.clock_offset
+        q, gap, start = np.asarray(batch.q, dtype=np.float64), np.asarray(batch.in_gap, dtype=bool), batch.start.tolist()
+        frames = []
+        for i, name in enumerate(batch.segment):
+            frames += [BodyFrame(float(t[r]), {name: q[r]}, {}, {name: bool(gap[r])}) for r in range(start[i], start[i + 1])]
+        self.sink.publish_many(frames)
+
     def on_joint(self, update) -> None:
         name = update.name
         t = np.asarray(update.t, dtype=np.float64) + self.clock_offset

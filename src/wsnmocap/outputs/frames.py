@@ -103,6 +103,10 @@ class FrameAligner:
         self.rate, self.dt = rate, 1.0 / rate
         self.max_wait, self.max_fill = float(max_wait), float(max_fill)
         self._rows = {s: _Rows() for s in self.segments}
+        self._index = {s: i for i, s in enumerate(self.segments)}
+        # Each segment's newest sample time (a segment not heard from yet: just behind the anchor), kept as
+        # rows arrive, so deciding whether a frame is due costs a few array operations, not a pass over the body.
+        self._latest = np.empty(len(self.segments))
         self._anchor: float | None = None
         self._k = 0  # next frame to emit
 
@@ -119,7 +123,10 @@ class FrameAligner:
             return []
         if self._anchor is None:
             self._anchor = float(t[0])
-        self._rows[segment].add(t, q, gap)
+            self._latest[:] = self._anchor - self.dt
+        rows = self._rows[segment]
+        rows.add(t, q, gap)
+        self._latest[self._index[segment]] = rows.latest
         return self._ready(final=False)
 
     def flush(self) -> list[BodyFrame]:
@@ -133,17 +140,16 @@ class FrameAligner:
         if self._anchor is None:
             return []
         # a segment not heard from yet counts as just behind the first sample: it holds frames for max_wait once
-        latest = {s: (r.latest if r.t.size else self._anchor - self.dt) for s, r in self._rows.items()}
-        lead = max(latest.values())
+        latest = self._latest
+        lead = float(latest.max())
         if self._time(self._k) < lead - self.max_fill:  # everything was silent: skip ahead
             self._k = math.ceil((lead - self.max_fill - self._anchor) / self.dt - 1e-9)
         half = self.dt / 2
         out = []
         while self._time(self._k) <= lead + half:
             tk = self._time(self._k)
-            waiting = [s for s, v in latest.items() if tk - half > v >= lead - self.max_wait]
-            if waiting and not final:
-                break
+            if not final and np.any((latest < tk - half) & (latest >= lead - self.max_wait)):
+                break  # a segment that is not silent has not reached this instant yet
             out.append(self._frame(tk))
             self._k += 1
         if out:
@@ -198,6 +204,19 @@ class AlignedFrameListener:
 
     def on_segment(self, update) -> None:
         self._publish(self.aligner.add(update.segment, update.t, update.q, update.in_gap))
+
+    def on_segment_batch(self, batch) -> None:
+        """The packets of a :class:`~wsnmocap.streaming.updates.SegmentBatch` in order, as :meth:`on_segment` each.
+
+        The frames are those of the per-packet calls (each packet's rows go in
+        before the next one's, so a frame never sees rows of a later packet),
+        handed to the sink with one :meth:`~.base.Sink.publish_many`.
+        """
+        frames, add, start = [], self.aligner.add, batch.start.tolist()
+        for i, segment in enumerate(batch.segment):
+            a, b = start[i], start[i + 1]
+            frames += add(segment, batch.t[a:b], batch.q[a:b], batch.in_gap[a:b])
+        self._publish(frames)
 
     def flush(self) -> None:
         self._publish(self.aligner.flush())

@@ -28,7 +28,7 @@ from rich.text import Text
 from ..arrays import check_int
 
 from .receiver import NodeStats, Receiver
-from .updates import SegmentUpdate
+from .updates import SegmentBatch, SegmentUpdate
 
 __all__ = ["BURST_BUCKETS", "burst_sparkline", "StatusBoard", "statistics_table"]
 
@@ -73,19 +73,32 @@ def _rate(lost: int, received: int) -> str:
     return "–" if n == 0 else f"{100.0 * lost / n:.1f}%"
 
 
-def _row(nid, segment: str, d: Mapping, lam_now) -> list[str]:
-    return [
+#: Columns of a body with wire-v2 nodes (``bridge``/``bridge+fill``), from the node's ``v2`` statistics block.
+_V2_COLUMNS = ("bridged", "fills", "refused")
+_V2_CAPTION = ("; bridged: gaps bridged from the node's orientation / gaps; fills: gaps rebuilt (corrections sent); "
+               "refused: histories that contradicted the node's orientation (ignored)")
+_V2_KEYS = ("gaps", "bridged", "corrections", "history_inconsistent")
+
+
+def _row(nid, segment: str, d: Mapping, lam_now, v2: bool = False) -> list[str]:
+    row = [
         str(nid), segment, str(d["received"]), str(d["lost"]), _rate(d["lost"], d["received"]),
         "–" if lam_now is None else str(lam_now), burst_sparkline(d.get("burst_lengths", {})),
         _ms(d.get("latency_p50_s")), _ms(d.get("latency_p99_s")), str(d["duplicates"]), str(d["reordered"]),
         str(d["late"]), str(d["crc_errors"]), str(d.get("restarts", 0) + d.get("resyncs", 0)), str(d.get("pending", 0)),
         str(d.get("conflicts", 0)),
     ]
+    if v2:
+        c = d.get("v2")
+        row += ["–"] * 3 if c is None else [f"{c['bridged']}/{c['gaps']}", str(c["corrections"]),
+                                            str(c["history_inconsistent"])]
+    return row
 
 
-def _table(title: str | None = None) -> Table:
-    t = Table(title=title, caption=_CAPTION, expand=False, pad_edge=False, header_style="bold")
-    for c in _COLUMNS:
+def _table(title: str | None = None, v2: bool = False) -> Table:
+    t = Table(title=title, caption=_CAPTION + (_V2_CAPTION if v2 else ""), expand=False, pad_edge=False,
+              header_style="bold")
+    for c in _COLUMNS + (_V2_COLUMNS if v2 else ()):
         t.add_column(c, justify="left" if c in ("segment",) or c.startswith("bursts") else "right", no_wrap=True)
     return t
 
@@ -94,12 +107,19 @@ def _totals(nodes) -> dict:
     keys = ("received", "lost", "duplicates", "reordered", "late", "crc_errors", "restarts", "resyncs", "pending", "conflicts")
     out = {k: 0 for k in keys}
     bursts: dict[int, int] = {}
+    v2: dict[str, int] | None = None
     for d in nodes:
         for k in keys:
             out[k] += int(d.get(k, 0))
         for k, v in d.get("burst_lengths", {}).items():
             bursts[int(k)] = bursts.get(int(k), 0) + int(v)
+        if d.get("v2") is not None:
+            v2 = v2 or dict.fromkeys(_V2_KEYS, 0)
+            for k in _V2_KEYS:
+                v2[k] += int(d["v2"].get(k, 0))
     out["burst_lengths"] = bursts
+    if v2 is not None:
+        out["v2"] = v2
     return out
 
 
@@ -139,6 +159,10 @@ class StatusBoard:
     def on_segment(self, update: SegmentUpdate) -> None:
         self.lam_now[update.node_id] = int(update.lam)
 
+    def on_segment_batch(self, batch: SegmentBatch) -> None:
+        """As :meth:`on_segment` for each packet of the batch (the last packet of a node wins)."""
+        self.lam_now.update(zip(batch.node_id.tolist(), batch.lam.tolist()))
+
     def _header(self) -> Text:
         rx = self.receiver
         s = rx.stats
@@ -176,18 +200,25 @@ class StatusBoard:
                 return st.lost / n if n else 0.0
 
             shown = sorted(sorted(ids, key=loss, reverse=True)[: self.max_rows])
-        table = _table()
+        v2 = {nid: self._v2_counts(nid) for nid in ids}
+        wide = any(c is not None for c in v2.values())
+        table = _table(v2=wide)
         seg = {n.node_id: n.segment for n in rx.body.nodes}
         for nid in shown:
-            d = {**stats[nid].as_dict(), "pending": rx.pending(nid)}
-            table.add_row(*_row(nid, seg[nid], d, self.lam_now.get(nid)))
+            d = {**stats[nid].as_dict(), "pending": rx.pending(nid), "v2": v2[nid]}
+            table.add_row(*_row(nid, seg[nid], d, self.lam_now.get(nid), wide))
         if len(shown) < len(ids):
-            table.add_row(f"+{len(ids) - len(shown)}", "more nodes", *[""] * (len(_COLUMNS) - 2))
-            tot = _totals({**vars(stats[n]), "pending": rx.pending(n)} for n in ids)
-            row = _row("all", f"{len(ids)} nodes", tot, None)
+            table.add_row(f"+{len(ids) - len(shown)}", "more nodes", *[""] * (len(table.columns) - 2))
+            tot = _totals({**vars(stats[n]), "pending": rx.pending(n), "v2": v2[n]} for n in ids)
+            row = _row("all", f"{len(ids)} nodes", tot, None, wide)
             row[7] = row[8] = ""
             table.add_row(*row)
         return Group(self._header(), table)
+
+    def _v2_counts(self, node_id: int) -> dict | None:
+        """The node's wire-v2 counters (``statistics()["nodes"][id]["v2"]``), None for a v1 strategy."""
+        bridge = getattr(self.receiver._channels[node_id], "v2", None)  # the receiver keeps no public handle to it
+        return None if bridge is None else bridge.as_dict()
 
 
 def statistics_table(statistics: Mapping, *, max_rows: int = 64) -> Group:
@@ -197,15 +228,16 @@ def statistics_table(statistics: Mapping, *, max_rows: int = 64) -> Group:
     more than one node a totals row is added.
     """
     nodes = statistics.get("nodes", {})
-    table = _table("receiver statistics")
+    wide = any(d.get("v2") is not None for d in nodes.values())
+    table = _table("receiver statistics", v2=wide)
     items = sorted(nodes.items(), key=lambda kv: int(kv[0]))
     for nid, d in items[:max_rows]:
-        table.add_row(*_row(nid, d.get("segment", ""), d, None))
+        table.add_row(*_row(nid, d.get("segment", ""), d, None, wide))
     if len(items) > max_rows:
-        table.add_row(f"+{len(items) - max_rows}", "more nodes", *[""] * (len(_COLUMNS) - 2))
+        table.add_row(f"+{len(items) - max_rows}", "more nodes", *[""] * (len(table.columns) - 2))
     if len(items) > 1:
         tot = _totals(d for _, d in items)
-        row = _row("all", f"{len(items)} nodes", tot, None)
+        row = _row("all", f"{len(items)} nodes", tot, None, wide)
         row[7] = row[8] = ""
         table.add_row(*row)
     dec = statistics.get("decode_errors", {})

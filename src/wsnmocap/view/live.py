@@ -165,6 +165,32 @@ class LiveFeed:
         self._maybe_status(msgs)
         self.server.publish(msgs)
 
+    def on_segment_batch(self, batch) -> None:
+        """The packets of a :class:`~wsnmocap.streaming.updates.SegmentBatch`: one ``seg`` message each, one publish.
+
+        The messages are those of :meth:`on_segment` per packet (the page
+        already takes several per WebSocket message); ``released_wall`` is the
+        batch's, the moment the feed got its rows, and a ``status`` message
+        that is due follows the batch's rows.
+        """
+        now_wall, now = self.wall(), self.clock()
+        start = batch.start.tolist()
+        msgs = []
+        for i, (segment, nid, lam, session, arrival) in enumerate(zip(
+                batch.segment, batch.node_id.tolist(), batch.lam.tolist(), batch.session.tolist(),
+                batch.arrival_time.tolist())):
+            rows = slice(start[i], start[i + 1])
+            self._last_arrival[nid] = arrival
+            self._lam[nid] = lam
+            recent = self._recent.get(segment)
+            if recent is not None and self._joints_of[segment]:
+                recent.append(session, batch.t[rows], batch.q[rows], batch.sample_index[rows])
+            msgs.append(rows_message(segment, nid, batch.t[rows], batch.q[rows], batch.in_gap[rows],
+                                     batch.sample_index[rows], lam=lam, arrival_wall=arrival - now + now_wall,
+                                     released_wall=now_wall))
+        self._maybe_status(msgs)
+        self.server.publish(msgs)
+
     def on_correction(self, u) -> None:
         """Publish a late correction (wire v2: rows the receiver rebuilt) with the joint rows it changes."""
         recent = self._recent.get(u.segment)
