@@ -150,6 +150,24 @@ class BodyFrame:
         object.__setattr__(self, "in_gap", in_gap)
 
 
+    @classmethod
+    def trusted(cls, t: float, segments: dict, joints: dict, in_gap: dict) -> "BodyFrame":
+        """A frame from parts already in the checked form, not checked again (the frame aligner's hot path).
+
+        ``t`` a positive finite float; ``segments`` names → read-only float64
+        ``(4,)`` arrays (scalar first, sensor → ENU); ``joints`` names → float
+        (rad); ``in_gap`` names → bool; names valid. The caller guarantees it;
+        anything else must use the constructor.
+        """
+        t = float(t)
+        if not (math.isfinite(t) and t > 0.0):
+            raise ValueError(f"BodyFrame.t must be finite and positive (LSL clock seconds), got {t!r}")
+        frame = object.__new__(cls)
+        for name, value in (("t", t), ("segments", segments), ("joints", joints), ("in_gap", in_gap)):
+            object.__setattr__(frame, name, value)
+        return frame
+
+
 class Sink(abc.ABC):
     """Base class of every output.
 

@@ -41,6 +41,9 @@ from .base import BodyFrame, Sink
 
 __all__ = ["FrameAligner", "AlignedFrameListener"]
 
+# Frames between two trims of the segments' rows.
+_TRIM_FRAMES = 10
+
 
 class _Rows:
     """Recent rows of one segment, times ascending."""
@@ -104,11 +107,15 @@ class FrameAligner:
         self.max_wait, self.max_fill = float(max_wait), float(max_fill)
         self._rows = {s: _Rows() for s in self.segments}
         self._index = {s: i for i, s in enumerate(self.segments)}
+        self._joint_names = [n for n, _, _ in self.joints]
+        self._joint_parent = np.array([self._index[p] for _, p, _ in self.joints], np.intp)
+        self._joint_child = np.array([self._index[c] for _, _, c in self.joints], np.intp)
         # Each segment's newest sample time (a segment not heard from yet: just behind the anchor), kept as
         # rows arrive, so deciding whether a frame is due costs a few array operations, not a pass over the body.
         self._latest = np.empty(len(self.segments))
         self._anchor: float | None = None
         self._k = 0  # next frame to emit
+        self._next_trim = 0
 
     def add(self, segment: str, t, q, in_gap) -> list[BodyFrame]:
         """Add rows of ``segment`` (``t`` (n,) s, ``q`` (n, 4), ``in_gap`` (n,)); return the frames now complete."""
@@ -152,26 +159,32 @@ class FrameAligner:
                 break  # a segment that is not silent has not reached this instant yet
             out.append(self._frame(tk))
             self._k += 1
-        if out:
+        if out and self._k >= self._next_trim:
+            # Not after every frame: each trim visits every segment, and a few frames' rows more cost nothing.
+            self._next_trim = self._k + _TRIM_FRAMES
             for r in self._rows.values():
                 r.trim(self._time(self._k) - self.dt)
         return out
 
     def _frame(self, tk: float) -> BodyFrame:
         half = self.dt / 2
-        segs, gaps = {}, {}
-        for s, r in self._rows.items():
-            i = int(np.searchsorted(r.t, tk + half, side="right")) - 1
-            if i < 0:
-                segs[s], gaps[s] = np.full(4, np.nan), True
-                continue
-            segs[s] = r.q[i]
-            gaps[s] = bool(r.gap[i]) or r.latest < tk - half or not np.isfinite(r.q[i]).all()
+        q = np.full((len(self.segments), 4), np.nan)
+        gap = np.ones(len(self.segments), bool)  # no estimate yet: in gap
+        for k, r in enumerate(self._rows.values()):
+            i = int(r.t.searchsorted(tk + half, side="right")) - 1
+            if i >= 0:
+                q[k] = r.q[i]
+                gap[k] = r.gap[i]
+        # Silent (its newest sample older than this instant) or not finite: in gap too.
+        gap |= (self._latest < tk - half) | ~np.isfinite(q).all(axis=1)
+        gaps = dict(zip(self.segments, gap.tolist()))
         joints = {}
-        for n, p, c in self.joints:
-            a = jt.relative_rotation_angle(segs[p][None, :], segs[c][None, :])
-            joints[n] = float(a[0])
-        return BodyFrame(tk, segs, joints, gaps)
+        if self.joints:
+            # Every joint of the frame in one call (a body of 125 arms: one call, not 125).
+            angles = jt.relative_rotation_angle(q[self._joint_parent], q[self._joint_child])
+            joints = dict(zip(self._joint_names, angles.tolist()))
+        q.flags.writeable = False
+        return BodyFrame.trusted(tk, dict(zip(self.segments, q)), joints, gaps)
 
 
 class AlignedFrameListener:
