@@ -11,6 +11,12 @@ before ``run_recovery`` was rebuilt from named steps::
 
 Do not regenerate it to make this test pass: a difference means the kernel's
 arithmetic changed. Quaternions: scalar first, sensor→ENU.
+
+The EKF step changed its arithmetic on purpose after the record (issue 15, for speed):
+symmetric Joseph update, fused multiply-adds, the division off the critical path. Exact
+identities, so the cases on the EKF (:func:`changed_last_bits`) must match the record to
+round-off, :data:`Q_TOL`, with every other field bit for bit; all other cases stay bit for
+bit, and a chunked run still equals a batch run bit for bit.
 """
 
 from __future__ import annotations
@@ -53,6 +59,15 @@ CASES = [
     # Recorded with the window's first defaults; window_smooth and window_noise changed later on purpose.
     ("madgwick-window", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
+
+
+# Quaternion components: the identities move the record's last bits (≤ 5e-15 seen), nothing more.
+Q_TOL = 1e-13
+
+
+def changed_last_bits(name: str) -> bool:
+    """The case runs the EKF, whose arithmetic changed after the record."""
+    return next(c for c in CASES if c[0] == name)[1] == "ekf"
 
 
 def make_inputs(seed: int = 20261216) -> dict[str, np.ndarray]:
@@ -109,17 +124,22 @@ def inputs(reference):
     return {k[len("input_"):]: v for k, v in reference.items() if k.startswith("input_")}
 
 
-def assert_identical(got, reference, name):
+def assert_identical(got, reference, name, last_bits=False):
+    """``got`` equals the record bit for bit, NaNs included (``last_bits``: q to :data:`Q_TOL`, NaN where the record has NaN)."""
     for f in FIELDS:
         want = reference[f"{name}/{f}"]
         assert got[f].dtype == want.dtype and got[f].shape == want.shape, (name, f)
+        if last_bits and f == "q":
+            np.testing.assert_array_equal(np.isnan(got[f]), np.isnan(want), err_msg=f"{name}: NaN rows of q moved")
+            np.testing.assert_allclose(got[f], want, rtol=0, atol=Q_TOL, err_msg=f"{name}: q differs from the record")
+            continue
         # Bitwise, NaNs included: the same arithmetic gives the same bits.
         assert np.array_equal(got[f].view(np.uint8), want.view(np.uint8)), f"{name}: {f} differs from the recorded output"
 
 
 @pytest.mark.parametrize("name, filt, strategy, overrides", CASES, ids=[c[0] for c in CASES])
 def test_batch_run_matches_recorded_output(reference, inputs, name, filt, strategy, overrides):
-    assert_identical(run_case(inputs, filt, strategy, overrides), reference, name)
+    assert_identical(run_case(inputs, filt, strategy, overrides), reference, name, changed_last_bits(name))
 
 
 @pytest.mark.parametrize("name", ["madgwick-interp+gated", "ekf-ekf+interp+slerp", "mahony-adaptive-gain+slerp"])
@@ -132,7 +152,11 @@ def test_chunked_run_matches_recorded_output(reference, inputs, name):
         r = est.run(inputs["gyr"][sl], inputs["acc"][sl], inputs["mag"][sl], dt=inputs["dt"][sl],
                     received=inputs["received"][sl])
         parts.append({f: getattr(r, f) for f in FIELDS})
-    assert_identical({f: np.concatenate([p[f] for p in parts]) for f in FIELDS}, reference, name)
+    chunked = {f: np.concatenate([p[f] for p in parts]) for f in FIELDS}
+    assert_identical(chunked, reference, name, changed_last_bits(name))
+    batch = run_case(inputs, filt, strategy, overrides)
+    for f in FIELDS:
+        assert np.array_equal(chunked[f].view(np.uint8), batch[f].view(np.uint8)), f"{name}: chunked {f} differs from the batch run"
 
 
 def test_reference_cases_exercise_every_branch(reference):

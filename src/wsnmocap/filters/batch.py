@@ -51,7 +51,7 @@ def run_mahony(state, gyr, acc, mag, dt, use, params, out_q, updated):
             out_q[k, c] = state[c]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def run_ekf(state, gyr, acc, mag, dt, use, params, out_q, updated):
     """EKF over N samples; skipped samples hold the state (no prediction either)."""
     use_mag = params[7] != 0.0

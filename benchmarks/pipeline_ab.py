@@ -1,0 +1,96 @@
+"""Before/after of the pipeline rows in ONE process: a git revision's wsnmocap against this checkout's.
+
+``make bench`` times one version; on a shared machine two runs minutes apart see
+different load, so a kernel change is judged here instead: the revision's
+``src/wsnmocap`` is exported (``git archive``) into a temporary folder as the
+package ``wsnmocap_base``, and its rows, this checkout's rows and vqf's
+``BasicVQF`` run in the same interleaved rounds on ``make bench``'s sequence and
+loss (``run.PIPELINE_LOSS``). Printed per row: best CPU time of this thread per
+call, the ratio to ``BasicVQF``, and the largest difference between the two
+versions' quaternions (scalar first, sensor→ENU)::
+
+    .venv/bin/python benchmarks/pipeline_ab.py --base main --strategies hold,ekf,gated --ekf-batch
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+# Must precede every numba import (numba reads its configuration once).
+os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="wsnmocap-ab-numba-")
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+
+
+def export_base(rev: str, into: Path) -> None:
+    """``src/wsnmocap`` of ``rev`` as the package ``into/wsnmocap_base`` (its imports are relative)."""
+    tar = subprocess.run(["git", "-C", str(HERE.parent), "archive", rev, "src/wsnmocap"], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=tar, check=True)
+    (into / "src" / "wsnmocap").rename(into / "wsnmocap_base")
+
+
+def calls(strategies, ekf_batch, seq, received):
+    """``name -> fn``: BasicVQF, then each row in both versions."""
+    import vqf
+    import wsnmocap_base.filters
+    import wsnmocap_base.hybrid
+    import wsnmocap.filters
+    import wsnmocap.hybrid
+    from wsnmocap.hybrid.strategy import COV_INFLATE
+
+    g, a, m, dt = seq.gyr, seq.acc, seq.mag, seq.dt
+    out = {"BasicVQF": lambda: vqf.BasicVQF(dt).updateBatch(g, a, m)["quat9D"]}
+    for st in strategies:
+        flt = "ekf" if wsnmocap.hybrid.parse_strategy(st) & COV_INFLATE else "madgwick"
+        for tag, pkg in (("base", wsnmocap_base), ("new", wsnmocap)):
+            est = pkg.hybrid.LossTolerantEstimator
+            out[f"{st} {tag}"] = lambda est=est, flt=flt, st=st: est(flt, strategy=st).run(g, a, m, dt=dt, received=received).q
+    if ekf_batch:
+        for tag, pkg in (("base", wsnmocap_base), ("new", wsnmocap)):
+            out[f"EKF batch {tag}"] = lambda ekf=pkg.filters.EKF: ekf().run(g, a, m, dt=dt).q
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", default="main", help="git revision to compare against [main]")
+    ap.add_argument("--strategies", default="hold,ekf,gated,interp+gated", help="comma-separated pipeline rows")
+    ap.add_argument("--ekf-batch", action="store_true", help="also time EKF().run (no loss)")
+    ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds (best of)")
+    args = ap.parse_args(argv)
+    strategies = [s for s in args.strategies.split(",") if s]
+
+    tmp = Path(tempfile.mkdtemp(prefix="wsnmocap-ab-"))
+    export_base(args.base, tmp)
+    sys.path.insert(0, str(tmp))
+    sys.path.insert(0, str(HERE))
+    import run as bench
+    from bench_common import make_sequence, time_round_robin
+
+    seq = make_sequence()
+    fns = calls(strategies, args.ekf_batch, seq, bench.pipeline_loss_mask(len(seq)))
+    for fn in fns.values():
+        fn()  # compile before timing
+    load = os.getloadavg()[0]
+    t = time_round_robin(fns, len(seq), args.rounds)
+    vqf_cpu = min(t["BasicVQF"].cpu_times)
+    print(f"base {args.base} vs this checkout; {len(seq):,} samples, loss {bench.PIPELINE_LOSS} (seed {bench.PIPELINE_LOSS_SEED}), "
+          f"{args.rounds} interleaved rounds, nice {os.nice(0)}; load {load:.2f} → {os.getloadavg()[0]:.2f}")
+    print(f"BasicVQF {vqf_cpu * 1e3:.2f} ms CPU; ratio = BasicVQF CPU time / row CPU time (best of rounds)")
+    for row in strategies + (["EKF batch"] if args.ekf_batch else []):
+        b, n = t[f"{row} base"], t[f"{row} new"]
+        cb, cn = min(b.cpu_times), min(n.cpu_times)
+        print(f"  {row:16s} base {cb * 1e3:6.2f} ms {vqf_cpu / cb:5.2f}x   new {cn * 1e3:6.2f} ms {vqf_cpu / cn:5.2f}x   "
+              f"max |Δq| {np.nanmax(np.abs(b.result - n.result)):.1e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
