@@ -207,7 +207,9 @@ def assert_equal_runs(body, items, sizes=(1, 3, 16, 64, 500), between=None) -> d
         assert _stats(ref_pins) == _stats(pins)
         for j in body.joints:
             ja, jb = ref.joint_arrays(j.name), col.joint_arrays(j.name)
-            assert all(np.array_equal(ja[k], jb[k], equal_nan=True) for k in ja), j.name
+            assert ja["t"].size > 0 and all(np.array_equal(ja[k], jb[k], equal_nan=True) for k in ja), j.name
+            isb = [[u.isb_rad for u in c.joints if u.name == j.name and u.isb_rad is not None] for c in (ref, col)]
+            assert len(isb[0]) == 0 or np.array_equal(np.vstack(isb[0]), np.vstack(isb[1]), equal_nan=True)
         taps = [(d.data, d.arrival_time, d.source) for d in ref.datagrams]
         assert taps == [(d.data, d.arrival_time, d.source) for d in col.datagrams]
         assert taps == [(d.data, d.arrival_time, d.source) for ds in tap.datagram_lists for d in ds]
@@ -262,6 +264,7 @@ def test_the_fast_lane_takes_the_common_case(monkeypatch):
 
 def test_feed_batch_applies_the_mounting_like_feed():
     body = arms_body(1, calibrated=True)
+    assert Receiver(body)._joints[0].isb is not None  # the arm model gives the elbow ISB angles: compared too
     assert_equal_runs(body, stream(body, seed=7, loss=0.05), sizes=(1, 16, 200))
 
 

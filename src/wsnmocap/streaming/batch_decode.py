@@ -23,6 +23,7 @@ version; a version without an entry is decoded one datagram at a time.
 from __future__ import annotations
 
 import binascii
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -36,6 +37,7 @@ __all__ = ["BATCH_DECODERS", "V1Columns", "decode_many", "packet_of_columns", "v
 _MIN_GROUP = 4
 
 
+@functools.lru_cache(maxsize=None)
 def v1_dtype(p: int) -> np.dtype:
     """Structured dtype of a version-1 packet carrying ``p`` samples (little-endian, no padding)."""
     return np.dtype([("version", "u1"), ("node_id", "u1"), ("seq", "<u2"), ("counter", "<u2"),

@@ -56,11 +56,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .. import joints as jt
 from .. import quaternion as qt
 from ..hybrid import LossTolerantEstimator
 from .body import BodyConfig, NodeConfig
 from .counters import LatencyWindow, NodeStats
+from .joint_batch import JointBank
 from .updates import SegmentUpdate
 from .v2_channel import live_bridge_for, publish_fills
 from .wire import Packet
@@ -73,64 +73,6 @@ _LOST = -1  # history marker of a slot declared lost
 def _signed16(d: int) -> int:
     d &= 0xFFFF
     return d - 0x10000 if d >= 0x8000 else d
-
-
-class _Track:
-    """The latest published orientations of one segment, sample times ascending.
-
-    Each row keeps the time, the quaternion, the gap flag and the segment's
-    pitch (:func:`wsnmocap.joints.pitch`), computed once per update rather
-    than once per joint.
-    """
-
-    def __init__(self, keep: int, with_pitch: bool = True):
-        self.keep = max(int(keep), 1)
-        self.with_pitch = with_pitch
-        cap = 2 * self.keep
-        self._t = np.empty(cap)
-        self._q = np.empty((cap, 4))
-        self._g = np.empty(cap, dtype=bool)
-        self._p = np.empty(cap)
-        self._lo = 0
-        self._hi = 0
-
-    def clear(self) -> None:
-        self._lo = self._hi = 0
-
-    def append(self, t, q, gap, pitch=None) -> None:
-        """Add rows; ``pitch`` (the rows' :func:`~wsnmocap.joints.pitch_rows`, computed by the caller for many rows at once) is optional."""
-        n = t.shape[0]
-        if n == 0:
-            return
-        if n >= self.keep:
-            t, q, gap = t[-self.keep :], q[-self.keep :], gap[-self.keep :]
-            pitch = None if pitch is None else pitch[-self.keep :]
-            n = self.keep
-            self._lo = self._hi = 0
-        if self._hi + n > self._t.shape[0]:
-            # Keep the newest rows that still fit the window, moved to the front.
-            k = min(self._hi - self._lo, self.keep - n)
-            s = slice(self._hi - k, self._hi)
-            for a in (self._t, self._q, self._g, self._p):
-                a[:k] = a[s].copy()
-            self._lo, self._hi = 0, k
-        e = self._hi + n
-        self._t[self._hi : e] = t
-        self._q[self._hi : e] = q
-        self._g[self._hi : e] = gap
-        if self.with_pitch and pitch is not None:
-            self._p[self._hi : e] = pitch
-        elif self.with_pitch:
-            # The rows just stored are a C-contiguous float64 view: the kernel writes the pitches in place.
-            jt.pitch_rows(self._q[self._hi : e], self._p[self._hi : e])
-        else:
-            self._p[self._hi : e] = np.nan
-        self._hi = e
-        self._lo = max(self._lo, e - self.keep)
-
-    def view(self):
-        s = slice(self._lo, self._hi)
-        return self._t[s], self._q[s], self._g[s], self._p[s]
 
 
 class _NodeChannel:
@@ -157,7 +99,8 @@ class _NodeChannel:
         self.mounting_inverse = qt.conjugate(cal.mounting(self.segment)) if cal and self.segment in cal.segments else None
         self.stats = NodeStats(latencies=LatencyWindow(self.s.latency_window))
         self.session = 0
-        self.track = _Track(int(np.ceil(self.s.track_seconds * self.rate)) + self.P)
+        # The segment's orientation track (the receiver swaps in its JointBank's, shared with the joints).
+        self.track = JointBank([self.segment], (), int(np.ceil(self.s.track_seconds * self.rate)) + self.P).track(0)
         self._publish = publish
         self._clock = clock
         self._new_session()

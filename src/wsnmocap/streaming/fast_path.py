@@ -13,8 +13,10 @@ The fast rows are released together (:class:`FastLane`): raw counts → SI
 and saturation for all rows (:func:`~.wire.counts_to_si_rows`), the
 estimators (:class:`~wsnmocap.hybrid.bank.EstimatorBank` over the nodes
 whose estimator it can run, ``push_packet`` for the others), the mounting
-inverse, sample indices and times, pitch, latency, track; one
-:class:`~.updates.SegmentBatch` is published. Per node, every value
+inverse, sample indices and times, latency; one
+:class:`~.updates.SegmentBatch` is published (the receiver's
+:class:`~.joint_batch.JointBank` then appends its rows to the tracks and
+evaluates the joints, in one call). Per node, every value
 (quaternions, gap flags, λ, sample indices, times, saturation) and every
 counter is what the per-datagram path gives, bit for bit
 (tests/test_receiver_batch.py). A node with several fast rows in one batch
@@ -31,7 +33,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .. import joints as jt
 from .. import quaternion as qt
 from ..filters import layout
 from .updates import SegmentBatch
@@ -135,21 +136,17 @@ class FastLane:
         self._mount(q, chans)
         idx, t = self._times(chans, us)
         k, P = len(chans), self.P
-        flat_q = q.reshape(k * P, 4)
-        pitch = np.empty(k * P)
-        jt.pitch_rows(flat_q, pitch)
         n_sat = np.count_nonzero(sat, axis=1).tolist()
         for r, c in enumerate(chans):
-            ch = self.channels[c]
-            ch.stats.saturated_samples += n_sat[r]
-            ch.stats.latencies.append(now - arrivals[r])
-            ch.track.append(t[r], q[r], in_gap[r], pitch[r * P:(r + 1) * P])
+            st = self.channels[c].stats
+            st.saturated_samples += n_sat[r]
+            st.latencies.append(now - arrivals[r])
         return SegmentBatch(
             node_id=np.array([self.channels[c].node_id for c in chans], dtype=np.int64),
             segment=tuple(self.channels[c].segment for c in chans),
             seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([self.channels[c].session for c in chans], dtype=np.int64),
             lam=np.zeros(k, dtype=np.int64), arrival_time=np.array(arrivals, dtype=np.float64), published_time=now,
-            start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=flat_q,
+            start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=q.reshape(k * P, 4),
             in_gap=in_gap.reshape(-1), saturated=sat.reshape(-1))
 
     def _estimate(self, chans: list[int], ci: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -41,9 +41,9 @@ from .body import BodyConfig
 from .channel import _NodeChannel
 from .counters import NodeStats, ReceiverStats
 from .fast_path import FastLane
-from .joint_rows import joint_fill, joint_span
+from .joint_batch import JointBank
 from .transports import Datagram, DatagramQueue
-from .updates import JointUpdate, SegmentBatch, SegmentUpdate
+from .updates import SegmentBatch, SegmentUpdate
 from .wire import CRC_SIZE, DecodeError, decode_packet, receiver_view
 
 __all__ = ["NodeStats", "ReceiverStats", "Receiver", "consume"]
@@ -100,6 +100,8 @@ class Receiver:
         self._on_segment_batch: list = []  # listeners taking a SegmentBatch
         self._on_segment_each: list = []  # on_segment of the listeners without on_segment_batch
         self._on_segment_wrapped: list = []  # on_segment_batch of the listeners without on_segment
+        self._on_joint_batch: list = []  # listeners taking a JointBatch, and on_joint of the others
+        self._on_joint_each: list = []
         self._on_datagram_batch: list = []  # the same three for datagrams
         self._on_datagram_each: list = []
         self._on_datagram_wrapped: list = []
@@ -114,29 +116,27 @@ class Receiver:
         self._channels = {ch.node_id: ch for ch in self._ordered}
         self._by_segment = {ch.segment: ch for ch in self._channels.values()}
         self._lane = FastLane(self._ordered, body)
-        in_joint = {s for j in body.joints for s in (j.parent, j.child)}
-        for ch in self._channels.values():
-            ch.track.with_pitch = ch.segment in in_joint
         self._joints = [_JointState(j, body) for j in body.joints]
-        self._joints_of: dict[str, list[_JointState]] = {s: [] for s in self._by_segment}
-        for js in self._joints:
-            self._joints_of[js.joint.parent].append(js)
-            self._joints_of[js.joint.child].append(js)
+        # Every segment's track and the joints between them: one compiled call per batch (and per packet on the per-datagram path).
+        keep = self._ordered[0].track.keep
+        self._joint_bank = JointBank([ch.segment for ch in self._ordered], body.joints, keep,
+                                     conventions={js.joint.name: js.isb for js in self._joints if js.isb is not None})
+        in_joint = {s for j in body.joints for s in (j.parent, j.child)}
+        self._in_joint = [ch.segment in in_joint for ch in self._ordered]
+        for ch in self._ordered:
+            ch.track = self._joint_bank.track(ch.index)
         for lis in listeners:
             self.add_listener(lis)
         if in_joint:
             # Compile (or load from numba's cache) the joint kernels now, not on the first packet.
-            one = np.array([[1.0, 0.0, 0.0, 0.0]])
-            jt.pitch_rows(one, np.empty(1))
-            jt.relative_rotation_angle_rows(one, one, np.empty(1))
-            t1, o1 = np.zeros(1), np.empty(1)
-            joint_span(t1, t1, -1.0)
-            joint_fill(t1, one, np.zeros(1, dtype=np.bool_), t1, t1, one, np.zeros(1, dtype=np.bool_), t1, 0, 1, o1, o1, o1,
-                       np.empty(1, dtype=np.bool_))
+            none = np.zeros(0, dtype=np.int64)
+            self._joint_bank.update(none, none, np.zeros(1, dtype=np.int64), np.empty(0), np.empty((0, 4)), np.empty(0, bool), 0.0)
+            self._joint_bank.evaluate(0, 0.0)
 
     # -- listeners -------------------------------------------------------------------------
 
-    _LISTENER_METHODS = ("on_segment", "on_segment_batch", "on_joint", "on_datagram", "on_datagram_batch", "on_correction")
+    _LISTENER_METHODS = ("on_segment", "on_segment_batch", "on_joint", "on_joint_batch", "on_datagram", "on_datagram_batch",
+                         "on_correction")
 
     def add_listener(self, listener) -> None:
         """Register an object with any of ``on_segment``, ``on_segment_batch``, ``on_joint``, ``on_datagram``, ``on_correction``.
@@ -148,7 +148,9 @@ class Receiver:
         every packet released one at a time as a batch of one). One with
         ``on_datagram_batch`` gets the datagrams of each :meth:`feed_batch` as
         one list (in feed order, before any is decoded) instead of ``on_datagram``
-        calls (and a list of one per :meth:`feed`, without ``on_datagram``).
+        calls (and a list of one per :meth:`feed`, without ``on_datagram``), and
+        one with ``on_joint_batch`` each :class:`~.joint_batch.JointBatch`
+        instead of its ``on_joint`` updates.
         """
         methods = {name: getattr(listener, name, None) for name in self._LISTENER_METHODS}
         if not any(callable(m) for m in methods.values()):
@@ -167,6 +169,9 @@ class Receiver:
         self._on_segment, self._on_joint, self._on_datagram = bound("on_segment"), bound("on_joint"), bound("on_datagram")
         self._on_correction = bound("on_correction")
         self._on_segment_batch = bound("on_segment_batch")
+        self._on_joint_batch = bound("on_joint_batch")
+        self._on_joint_each = [x.on_joint for x in self._listeners
+                               if callable(getattr(x, "on_joint", None)) and not callable(getattr(x, "on_joint_batch", None))]
         self._on_datagram_batch = bound("on_datagram_batch")
         self._on_datagram_each = [x.on_datagram for x in self._listeners
                                   if callable(getattr(x, "on_datagram", None)) and not callable(getattr(x, "on_datagram_batch", None))]
@@ -388,55 +393,34 @@ class Receiver:
         self._call(self._on_segment, update)
         if self._on_segment_wrapped:
             self._call(self._on_segment_wrapped, SegmentBatch.from_updates([update]))
-        for js in self._joints_of.get(ch.segment, ()):
-            self._update_joint(js)
+        if self._in_joint[ch.index]:
+            self._publish_joints(self._joint_bank.evaluate(ch.index, self.clock()))
 
     def _publish_batch(self, batch: SegmentBatch) -> None:
-        """Publish the fast path's released packets: the batch to those taking it, its updates to the others; joints once each."""
+        """Publish the fast path's released packets: the batch to those taking it, its updates to the others; then the joints."""
         self.stats.segment_updates += len(batch)
         if self._on_segment_batch:
             self._call(self._on_segment_batch, batch)
         if self._on_segment_each:
             for update in batch.updates():
                 self._call(self._on_segment_each, update)
-        joints_of = self._joints_of
-        for js in dict.fromkeys(js for seg in dict.fromkeys(batch.segment) for js in joints_of.get(seg, ())):
-            self._update_joint(js)
+        # The tracks take the rows and every joint is evaluated after each packet, in release order, in one call.
+        self._publish_joints(self._joint_bank.update_batch(batch))
+
+    def _publish_joints(self, joints) -> None:
+        """A :class:`~.joint_batch.JointBatch` (or None: no new rows) to the joint listeners."""
+        if joints is None:
+            return
+        self.stats.joint_updates += len(joints)
+        if self._on_joint_batch:
+            self._call(self._on_joint_batch, joints)
+        if self._on_joint_each:
+            for update in joints.updates():
+                self._call(self._on_joint_each, update)
 
     def _publish_correction(self, ch: _NodeChannel, correction) -> None:
         if self._on_correction:
             self._call(self._on_correction, correction)
-
-    def _update_joint(self, js: _JointState) -> None:
-        j = js.joint
-        tp, qp, gp, pp = self._by_segment[j.parent].track.view()
-        tc, qc, gc, pc = self._by_segment[j.child].track.view()
-        if tp.size == 0 or tc.size == 0:
-            return
-        lo, hi = joint_span(tp, tc, js.last_t)
-        if hi <= lo:
-            return
-        js.last_t = float(tc[hi - 1])
-        k = hi - lo
-        t, angle, pitch, gap = np.empty(k), np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
-        n = joint_fill(tp, qp, gp, pp, tc, qc, gc, pc, lo, hi, t, angle, pitch, gap)
-        if n == 0:
-            return
-        # angle = joints.relative_rotation_angle(parent, child), pitch = joints.pitch_difference_angle(parent, child)
-        update = JointUpdate(
-            name=j.name, parent=j.parent, child=j.child, t=t[:n], angle_rad=angle[:n],
-            pitch_difference_rad=pitch[:n], in_gap=gap[:n], published_time=self.clock(),
-            isb_angles=() if js.isb is None else js.isb.angles,
-            isb_rad=None if js.isb is None else self._isb_rows(js, tp, qp, qc, t[:n], hi),
-        )
-        self.stats.joint_updates += 1
-        self._call(self._on_joint, update)
-
-    @staticmethod
-    def _isb_rows(js: _JointState, tp, qp, qc, times, hi: int) -> np.ndarray:
-        """ISB angles of the published rows: the last ``len(times)`` child rows before ``hi``, parent held."""
-        ip = np.searchsorted(tp, times, side="right") - 1
-        return js.isb.rows(np.ascontiguousarray(qp[ip]), np.ascontiguousarray(qc[hi - len(times):hi]))
 
     # -- inspection ------------------------------------------------------------------------
 
