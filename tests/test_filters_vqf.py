@@ -181,3 +181,65 @@ def test_missing_package_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "vqf", None)
     with pytest.raises(ImportError, match=r"wsnmocap\[vqf\]"):
         VQFFilter()
+
+
+@pytest.mark.parametrize("lost,after", [(1, 0), (1, 1), (24, 25), (7, 0), (300, 3), (5, 200)])
+def test_lowpass_pulse_response_is_vqfs_own_filter_fed_the_pulse(lost, after):
+    """The closed form against VQF's C++ filterStep, run step by step from a zero state."""
+    from wsnmocap.filters.vqf import lowpass_pulse_response
+
+    co = vqf.VQF(DT).coeffs
+    b, a = np.asarray(co["accLpB"]), np.asarray(co["accLpA"])
+    state = np.zeros(2)
+    y = np.nan
+    for k in range(lost + after):
+        y = vqf.VQF.filterStep(1.0 if k < lost else 0.0, b, a, state)
+    s, out = lowpass_pulse_response(b, a, lost, after)
+    np.testing.assert_allclose(s, state, rtol=1e-10, atol=1e-13)
+    assert out == pytest.approx(y, rel=1e-10, abs=1e-13)
+
+
+def test_give_missed_velocity_adds_the_pulse_to_the_acc_lowpass_and_nothing_else():
+    _, g, a, m = moving_sensor(n=400, seed=4)
+    f = VQFFilter(ts=DT)
+    assert not f.give_missed_velocity([0.3, -0.2, 0.0], 10, 5)  # no VQF state yet
+    f.run(g[:100], a[:100], m[:100], dt=DT)  # 2 s: the low-pass still averages its first tau_acc = 3 s
+    assert not f.give_missed_velocity([0.3, -0.2, 0.0], 10, 5)
+    f.run(g[100:], a[100:], m[100:], dt=DT)
+    before = f.vqf_state
+    dv = np.array([0.3, -0.2, 0.1])
+    assert f.give_missed_velocity(dv, 12, 25)
+    after = f.vqf_state
+    changed = {k for k in before if not np.array_equal(np.asarray(before[k]), np.asarray(after[k]))}
+    assert changed == {"accLpState", "lastAccLp"}
+    # The pulse in the gyro frame I (the low-pass's frame), replayed through VQF's own filterStep per axis.
+    x = qt.rotate(qt.conjugate(np.asarray(before["accQuat"])), dv) / (12 * DT)
+    co = f.vqf.coeffs
+    for i in range(3):
+        st = np.zeros(2)
+        for k in range(12 + 25):
+            y = vqf.VQF.filterStep(x[i] if k < 12 else 0.0, np.asarray(co["accLpB"]), np.asarray(co["accLpA"]), st)
+        np.testing.assert_allclose(np.asarray(after["accLpState"])[2 * i:2 * i + 2] - np.asarray(before["accLpState"])[2 * i:2 * i + 2],
+                                   st, rtol=1e-9, atol=1e-12)
+        assert after["lastAccLp"][i] - before["lastAccLp"][i] == pytest.approx(y, rel=1e-9, abs=1e-12)
+
+
+def test_gap_velocity_window_is_wsnmocaps_and_checked():
+    f = make_filter("vqf", gap_velocity_window=0.3, ts=DT)
+    assert "gapVelocityWindow" not in f.params and f.gap_velocity_samples == 15
+    assert make_filter("vqf", gap_velocity_window=0).gap_velocity_samples == 0
+    with pytest.raises(ValueError, match="gap_velocity_window"):
+        make_filter("vqf", gap_velocity_window=-1.0)
+
+
+def test_only_a_public_orientation_set_marks_a_given_gap():
+    _, g, a, m = moving_sensor(n=50)
+    f = VQFFilter(q0=[1.0, 0.0, 0.0, 0.0])
+    assert not f.orientation_given  # a start orientation is no gap's
+    f.run(g, a, m, dt=DT)
+    f._set_q_enu(np.array([0.0, 1.0, 0.0, 0.0]))  # the loop's own re-seeds (slerp, the true-reseed bound)
+    assert not f.orientation_given
+    f.q = [0.0, 0.0, 1.0, 0.0]
+    assert f.orientation_given
+    f.step(g[0], a[0], m[0], dt=DT)
+    assert not f.orientation_given

@@ -62,6 +62,9 @@ TS_RTOL = 1e-6
 
 _VQF_DEFAULT = "the vqf package's own default (VQFParams; Laidig & Seel 2023), not re-tuned here"
 
+#: Settings of this wrapper that are not VQF's parameters (kept out of :meth:`BasicVQFSettings.vqf_params`).
+OWN_SETTINGS = ("gap_velocity_window",)
+
 
 def _import_vqf():
     try:
@@ -80,6 +83,10 @@ class BasicVQFSettings:
                              meaning="Time constant of the acc low-pass (2nd-order Butterworth, cut-off √2/(2π·τ)): small trusts acc, large the gyro.")
     tau_mag: float = setting(9.0, "s", chosen_by=_VQF_DEFAULT,
                              meaning="Time constant of the heading (magnetometer) correction, a first-order low-pass of cut-off 1/(2π·τ).")
+    gap_velocity_window: float = setting(
+        1.0, "s", chosen_by="leave-one-group-out CV on BROAD, bridge+fill at ge:p=0.028,r=0.25 (docs/vqf.md); wsnmocap's, not VQF's",
+        meaning="After a gap whose rotation was set from outside (the v2 bridge), the received samples this long on each "
+                "side estimate the velocity change the accelerometer low-pass missed, which it is then given (0 disables).")
 
     def __post_init__(self):
         for f in fields(self):
@@ -89,10 +96,11 @@ class BasicVQFSettings:
                     raise ValueError(f"{f.name} must be True or False, got {v!r}")
             else:
                 check_real(v, f.name)
+        check_real(self.gap_velocity_window, "gap_velocity_window", lo=0)
 
     def vqf_params(self) -> dict:
-        """The settings under VQF's own (camel-case) parameter names."""
-        return {_camel(k): v for k, v in asdict(self).items()}
+        """The settings under VQF's own (camel-case) parameter names (this wrapper's own settings left out)."""
+        return {_camel(k): v for k, v in asdict(self).items() if k not in OWN_SETTINGS}
 
 
 @documented
@@ -216,8 +224,13 @@ class VQFFilter(FusionFilter):
         self._pending: FilterState | None = None
         self._initialized = False
         self._last_t: float | None = None
+        self._lowpass = None  # VQF's acc low-pass coefficients (b, a), read when VQF is made
+        #: Set by the public ``q``/``state`` setters, cleared when samples are fused: the loss-tolerant
+        #: loop reads it at a gap's first received sample as "this gap's rotation was given" (the bridge).
+        self.orientation_given = False
         if q0 is not None:
             self.q = q0
+            self.orientation_given = False
 
     # -- settings ------------------------------------------------------------------------
     @property
@@ -256,6 +269,8 @@ class VQFFilter(FusionFilter):
             self._ts = float(dt)
         cls = getattr(self._module, self._vqf_class)
         self._vqf = cls(self._ts, **self._settings.vqf_params())
+        co = self._vqf.coeffs
+        self._lowpass = (np.asarray(co["accLpB"], dtype=np.float64), np.asarray(co["accLpA"], dtype=np.float64))
         if self._pending is not None:
             pending, self._pending = self._pending, None
             self._set_q_enu(pending.q)
@@ -318,6 +333,39 @@ class VQFFilter(FusionFilter):
         st["gyrQuat"] = np.array(normalize_s(*mul_s(*st["gyrQuat"], d[0], d[1], d[2], d[3])))
         self._vqf.state = st
 
+    @property
+    def gap_velocity_samples(self) -> int:
+        """``gap_velocity_window`` in samples at ``ts`` (0: off, or ``ts`` not known yet)."""
+        w = self._settings.gap_velocity_window
+        return int(round(w / self._ts)) if w and self._ts else 0
+
+    def give_missed_velocity(self, dv, lost: int, after: int) -> bool:
+        """Give VQF's accelerometer low-pass a velocity change it never saw; False if it cannot take one yet.
+
+        ``dv`` (3,) m/s in VQF's 6D earth frame (z up): the change over
+        ``lost`` samples that were never fused, ``after`` fused samples ago.
+        The low-pass (VQF's 2nd-order filter of the acc in the gyro frame I,
+        linear) gets exactly the response it would have had to a constant
+        ``dv / (lost·ts)`` over those samples: its state and last output are
+        added to. Why: VQF aligns the inclination with that low-passed vector,
+        and motion with translation only averages to gravity when no part of
+        it is missing; one lost part of an oscillation tilts the filter for
+        seconds (docs/vqf.md). Nothing else of the state changes. False (and
+        nothing done) while VQF still averages its first ``tau_acc`` seconds.
+        """
+        if self._vqf is None or lost < 1 or after < 0:
+            return False
+        st = self._vqf.state
+        lp = np.asarray(st["accLpState"], dtype=np.float64)
+        if not np.all(np.isfinite(lp)):
+            return False
+        x = qt.rotate(qt.conjugate(np.asarray(st["accQuat"])), np.asarray(dv, dtype=np.float64)) / (lost * self._ts)
+        s, y = lowpass_pulse_response(*self._lowpass, int(lost), int(after))
+        st["accLpState"] = lp + np.outer(x, s).reshape(-1)
+        st["lastAccLp"] = np.asarray(st["lastAccLp"]) + x * y
+        self._vqf.state = st
+        return True
+
     def _bias(self) -> np.ndarray:
         if self._vqf is None:
             return np.zeros(3) if self._pending is None else self._pending.bias.copy()
@@ -343,6 +391,7 @@ class VQFFilter(FusionFilter):
         if v.shape != (4,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
             raise ValueError(f"q must be one finite non-zero quaternion [w, x, y, z], got {value!r}")
         self._set_q_enu(frames.convert(qt.normalize(v), self._frame, "ENU"))
+        self.orientation_given = True
 
     @property
     def state(self) -> FilterState:
@@ -361,6 +410,7 @@ class VQFFilter(FusionFilter):
             raise ValueError("state needs a finite non-zero q (4,) and a finite bias (3,)")
         self._set_q_enu(q if abs(np.linalg.norm(q) - 1.0) <= 1e-12 else qt.normalize(q))
         self._set_bias(b)
+        self.orientation_given = True
 
     def reset(self, q0=None) -> None:
         """Forget the state (a fresh VQF at the same ``ts``); ``q0`` (frame ``self.frame``) seeds it if given."""
@@ -382,9 +432,14 @@ class VQFFilter(FusionFilter):
         Returns the orientations (scalar first, sensor→ENU). The caller has
         checked dt (:meth:`check_dt`). Used by the loss-tolerant estimator.
         """
+        return self.fuse_6d(gyr, acc, mag)[0]
+
+    def fuse_6d(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`fuse`, returning VQF's 6D orientations (sensor → its 6D earth frame, z up) as well."""
         out = self._vqf.updateBatch(gyr, acc, mag if self._use_mag else None)
         self._initialized = True
-        return out["quat9D"] if self._use_mag else out["quat6D"]
+        self.orientation_given = False
+        return (out["quat9D"] if self._use_mag else out["quat6D"]), out["quat6D"]
 
     def fuse_one(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray | None) -> np.ndarray:
         """:meth:`fuse` for one sample (``(3,)`` rows): VQF's ``update``, cheaper than a one-row batch."""
@@ -395,6 +450,7 @@ class VQFFilter(FusionFilter):
             self._vqf.update(gyr, acc)
             q = self._vqf.getQuat6D()
         self._initialized = True
+        self.orientation_given = False
         return np.asarray(q)
 
     def step(self, gyr, acc, mag=None, dt: float = 0.02) -> np.ndarray:
@@ -463,6 +519,22 @@ class BasicVQFFilter(VQFFilter):
 
     def _set_bias(self, b: np.ndarray) -> None:
         return None
+
+
+def lowpass_pulse_response(b, a, lost: int, after: int) -> tuple[np.ndarray, float]:
+    """VQF's 2nd-order low-pass (``filterStep``: ``y = b0·x + s0``, direct form II transposed, ``a`` = [a1, a2])
+    from a zero state, fed 1 for ``lost`` steps and then 0 for ``after`` steps: its state ``(2,)`` and last output."""
+    b0, b1, b2 = (float(v) for v in b)
+    a1, a2 = (float(v) for v in a)
+    f = np.array([[-a1, 1.0], [-a2, 0.0]])
+    g = np.array([b1 - a1 * b0, b2 - a2 * b0])
+    # Constant input: the state after L steps is (I − F)⁻¹ (I − F^L) g; then F per zero step.
+    s_lost = np.linalg.solve(np.eye(2) - f, (np.eye(2) - np.linalg.matrix_power(f, lost)) @ g)
+    if after == 0:
+        prev = np.linalg.solve(np.eye(2) - f, (np.eye(2) - np.linalg.matrix_power(f, lost - 1)) @ g)
+        return s_lost, b0 + float(prev[0])
+    before_last = np.linalg.matrix_power(f, after - 1) @ s_lost
+    return f @ before_last, float(before_last[0])
 
 
 def usable_runs(usable: np.ndarray) -> list[tuple[int, int]]:

@@ -23,7 +23,13 @@ with the same meaning as in :mod:`.strategy`:
   (through ``gyrQuat``), ``slerp-output`` changes that output only.
 
 Bias, rest detection and magnetic-disturbance state carry over every gap
-untouched. Everything remembered between calls lives in :class:`VQFCarry`,
+untouched. A gap whose rotation was given from outside (the orientation set
+while the gap is open: the v2 bridge) also gets its velocity change: the
+received samples of ``gap_velocity_window`` seconds on each side estimate it
+(:func:`missed_velocity`) and, once the window after the gap has been fused
+(or the next gap comes first), VQF's accelerometer low-pass is given it
+(:meth:`~wsnmocap.filters.vqf.VQFFilter.give_missed_velocity`).
+Everything remembered between calls lives in :class:`VQFCarry`,
 so a recording in one call and packet by packet give identical results.
 Quaternions: Hamilton, scalar first, sensor→ENU.
 """
@@ -58,6 +64,29 @@ class VQFCarry:
     lam: int = 0
     gap_t: float = 0.0
     gap_q: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    #: The last received samples' VQF 6D orientations and acc rows (at most the velocity window).
+    tail_q6: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    tail_acc: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: A given gap waiting for the samples after it.
+    velocity: _GapVelocity | None = None
+
+
+def missed_velocity(before, after, dt: float) -> np.ndarray:
+    """The velocity change (m/s, horizontal, 6D earth frame) over a gap, from the specific force on each side.
+
+    ``before`` / ``after`` (K, 3) m/s², the received samples' specific force
+    in VQF's 6D earth frame (z up) right before and right after the gap, in
+    time order. Assumes the velocity averages to zero over each window
+    (motion that goes and comes back, as every body segment's does): the
+    velocity at each side of the gap is then the window's mean velocity
+    relative to its sample next to the gap, and the change is their
+    difference. The vertical part only scales the filtered vector, so it is
+    left at zero, which also keeps gravity's magnitude out of it.
+    """
+    k0, k1 = len(before), len(after)
+    v0 = (np.arange(1, k0 + 1)[:, None] * before[:, :2]).sum(axis=0) * (dt / k0)
+    v1 = -(np.arange(k1, 0, -1)[:, None] * after[:, :2]).sum(axis=0) * (dt / k1)
+    return np.array([v1[0] - v0[0], v1[1] - v0[1], 0.0])
 
 
 @dataclass
@@ -97,6 +126,7 @@ def run_vqf_recovery(f: VQFFilter, flags: int, s: RecoverySettings, single_frame
     # Inside the call the carry holds views (rows are never rewritten); own copies outlive it.
     carry.gyr, carry.acc, carry.mag = carry.gyr.copy(), carry.acc.copy(), carry.mag.copy()
     carry.last_q, carry.gap_q = carry.last_q.copy(), carry.gap_q.copy()
+    carry.tail_q6, carry.tail_acc = carry.tail_q6.copy(), carry.tail_acc.copy()
     return out.q, out.in_gap, out.lam, out.mu
 
 
@@ -113,6 +143,8 @@ def _count_gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i
     """:func:`_gap`'s bookkeeping for held outputs; the rows themselves are written by :func:`_hold_rows`."""
     if i1 <= i0 or not f.initialized:
         return
+    if carry.velocity is not None:
+        _give_velocity(f, carry)
     if carry.lam == 0:
         carry.gap_q = carry.last_q if carry.have else f._q_enu()
     carry.lam += i1 - i0
@@ -140,6 +172,8 @@ def _gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i1: int
     if not f.initialized:
         out.q[i0:i1] = np.nan
         return
+    if carry.velocity is not None:
+        _give_velocity(f, carry)
     if carry.lam == 0:
         carry.gap_q = carry.last_q if carry.have else f._q_enu()
     carry.lam += i1 - i0
@@ -166,17 +200,24 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     g, a, m, a0, m0 = rows
     lam = carry.lam if f.initialized else 0
     mu = s.rho / (lam / s.tau + s.rho) if lam else 1.0
+    w = f.gap_velocity_samples
+    fresh = bool(lam) or not carry.have or start > 0  # the run does not continue the previous call's last one
+    if w and lam and carry.have and f.orientation_given and len(carry.tail_q6):
+        carry.velocity = _GapVelocity(qt.rotate(carry.tail_q6, carry.tail_acc), lam)
     blended = False
     if lam and carry.have:
         if flags & INTERP:
             _feed_interp(f, s, carry, g[start], a[start], m[start], lam)
         elif flags & DT_STRETCH:
-            w = (g[start] - f._bias()) * carry.gap_t
-            f.rotate_sensor(np.array(from_rotvec_s(w[0], w[1], w[2])))
+            dw = (g[start] - f._bias()) * carry.gap_t
+            f.rotate_sensor(np.array(from_rotvec_s(dw[0], dw[1], dw[2])))
     first = start
     if lam and q_s is not None:
         qd = f.fuse_one(g[start], a0[start], None if m0 is None else m0[start])
         out.q[start] = qd
+        if w:
+            _after_fused(f, carry, np.asarray(f.vqf.getQuat6D())[None, :], a0[start:start + 1], w, fresh)
+            fresh = False
         if np.isfinite(q_s[0]):
             blended = True
             # q_f = SLERP(q_s, q_d, μ), the compiled loop's own SLERP.
@@ -184,8 +225,17 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
             if flags & SLERP_STATE:
                 f._set_q_enu(out.q[start])
         first = start + 1
-    if end > first:
-        out.q[first:end] = f.fuse(g[first:end], a0[first:end], None if m0 is None else m0[first:end])
+    while end > first:
+        # A gap waiting for its velocity change is given it after exactly w samples: fuse up to there first.
+        stop = end if carry.velocity is None else min(end, first + w - carry.velocity.count)
+        m_rows = None if m0 is None else m0[first:stop]
+        if w:
+            out.q[first:stop], q6 = f.fuse_6d(g[first:stop], a0[first:stop], m_rows)
+            _after_fused(f, carry, q6, a0[first:stop], w, fresh)
+            fresh = False
+        else:
+            out.q[first:stop] = f.fuse(g[first:stop], a0[first:stop], m_rows)
+        first = stop
     out.lam[start] = lam
     if blended:
         out.mu[start] = mu
@@ -195,6 +245,42 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     carry.have = True
     carry.lam = 0
     carry.gap_t = 0.0
+
+
+@dataclass
+class _GapVelocity:
+    """A given gap waiting for the samples after it (:func:`missed_velocity`)."""
+
+    before: np.ndarray  # (K, 3) specific force, 6D earth frame, before the gap
+    lost: int
+    q6: list = field(default_factory=list)
+    acc: list = field(default_factory=list)
+    count: int = 0
+
+
+def _after_fused(f: VQFFilter, carry: VQFCarry, q6, acc, w: int, fresh: bool) -> None:
+    """Book fused rows (their 6D orientations and acc): the window before the next gap, and a waiting gap's after it."""
+    if fresh or len(q6) >= w:
+        carry.tail_q6, carry.tail_acc = q6[-w:], acc[-w:]
+    else:
+        carry.tail_q6 = np.concatenate((carry.tail_q6, q6))[-w:]
+        carry.tail_acc = np.concatenate((carry.tail_acc, acc))[-w:]
+    v = carry.velocity
+    if v is not None:
+        v.q6.append(q6.copy())
+        v.acc.append(acc.copy())
+        v.count += len(q6)
+        if v.count >= w:
+            _give_velocity(f, carry)
+
+
+def _give_velocity(f: VQFFilter, carry: VQFCarry) -> None:
+    """Give VQF the waiting gap's velocity change, estimated from the samples fused since (all it will get)."""
+    v, carry.velocity = carry.velocity, None
+    if not v.count:
+        return
+    after = qt.rotate(np.concatenate(v.q6), np.concatenate(v.acc))
+    f.give_missed_velocity(missed_velocity(v.before, after, f.ts), v.lost, v.count)
 
 
 def _feed_interp(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, g1, a1, m1, lam: int) -> None:
