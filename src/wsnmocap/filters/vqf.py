@@ -225,6 +225,7 @@ class VQFFilter(FusionFilter):
         self._initialized = False
         self._last_t: float | None = None
         self._lowpass = None  # VQF's acc low-pass coefficients (b, a), read when VQF is made
+        self._gap_w = None  # gap_velocity_window in samples, once ts is known
         #: Set by the public ``q``/``state`` setters, cleared when samples are fused: the loss-tolerant
         #: loop reads it at a gap's first received sample as "this gap's rotation was given" (the bridge).
         self.orientation_given = False
@@ -336,8 +337,9 @@ class VQFFilter(FusionFilter):
     @property
     def gap_velocity_samples(self) -> int:
         """``gap_velocity_window`` in samples at ``ts`` (0: off, or ``ts`` not known yet)."""
-        w = self._settings.gap_velocity_window
-        return int(round(w / self._ts)) if w and self._ts else 0
+        if self._gap_w is None and self._ts:
+            self._gap_w = int(round(self._settings.gap_velocity_window / self._ts))
+        return self._gap_w or 0
 
     def give_missed_velocity(self, dv, lost: int, after: int) -> bool:
         """Give VQF's accelerometer low-pass a velocity change it never saw; False if it cannot take one yet.
@@ -432,7 +434,10 @@ class VQFFilter(FusionFilter):
         Returns the orientations (scalar first, sensor→ENU). The caller has
         checked dt (:meth:`check_dt`). Used by the loss-tolerant estimator.
         """
-        return self.fuse_6d(gyr, acc, mag)[0]
+        out = self._vqf.updateBatch(gyr, acc, mag if self._use_mag else None)
+        self._initialized = True
+        self.orientation_given = False
+        return out["quat9D"] if self._use_mag else out["quat6D"]
 
     def fuse_6d(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`fuse`, returning VQF's 6D orientations (sensor → its 6D earth frame, z up) as well."""

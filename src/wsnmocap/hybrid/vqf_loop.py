@@ -64,9 +64,9 @@ class VQFCarry:
     lam: int = 0
     gap_t: float = 0.0
     gap_q: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
-    #: The last received samples' VQF 6D orientations and acc rows (at most the velocity window).
-    tail_q6: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
-    tail_acc: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: The last received run's fused pieces ``(6D orientations, acc rows)``, just enough to cover the
+    #: velocity window: views inside a call (cheap at every gap), joined into one own copy at its end.
+    tail: list = field(default_factory=list)
     #: A given gap waiting for the samples after it.
     velocity: _GapVelocity | None = None
 
@@ -126,7 +126,9 @@ def run_vqf_recovery(f: VQFFilter, flags: int, s: RecoverySettings, single_frame
     # Inside the call the carry holds views (rows are never rewritten); own copies outlive it.
     carry.gyr, carry.acc, carry.mag = carry.gyr.copy(), carry.acc.copy(), carry.mag.copy()
     carry.last_q, carry.gap_q = carry.last_q.copy(), carry.gap_q.copy()
-    carry.tail_q6, carry.tail_acc = carry.tail_q6.copy(), carry.tail_acc.copy()
+    if carry.tail:
+        q6, acc = _joined(carry.tail, f.gap_velocity_samples)
+        carry.tail = [(q6.copy(), acc.copy())]
     return out.q, out.in_gap, out.lam, out.mu
 
 
@@ -202,8 +204,9 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     mu = s.rho / (lam / s.tau + s.rho) if lam else 1.0
     w = f.gap_velocity_samples
     fresh = bool(lam) or not carry.have or start > 0  # the run does not continue the previous call's last one
-    if w and lam and carry.have and f.orientation_given and len(carry.tail_q6):
-        carry.velocity = _GapVelocity(qt.rotate(carry.tail_q6, carry.tail_acc), lam)
+    if w and lam and carry.have and f.orientation_given and carry.tail:
+        q6, acc = _joined(carry.tail, w)
+        carry.velocity = _GapVelocity(qt.rotate(q6, acc), lam)
     blended = False
     if lam and carry.have:
         if flags & INTERP:
@@ -214,10 +217,7 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     first = start
     if lam and q_s is not None:
         qd = f.fuse_one(g[start], a0[start], None if m0 is None else m0[start])
-        out.q[start] = qd
-        if w:
-            _after_fused(f, carry, np.asarray(f.vqf.getQuat6D())[None, :], a0[start:start + 1], w, fresh)
-            fresh = False
+        out.q[start] = qd  # a blended (re-seeded) sample: not in the velocity windows, which start after it
         if np.isfinite(q_s[0]):
             blended = True
             # q_f = SLERP(q_s, q_d, μ), the compiled loop's own SLERP.
@@ -225,17 +225,15 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
             if flags & SLERP_STATE:
                 f._set_q_enu(out.q[start])
         first = start + 1
-    while end > first:
-        # A gap waiting for its velocity change is given it after exactly w samples: fuse up to there first.
-        stop = end if carry.velocity is None else min(end, first + w - carry.velocity.count)
-        m_rows = None if m0 is None else m0[first:stop]
-        if w:
-            out.q[first:stop], q6 = f.fuse_6d(g[first:stop], a0[first:stop], m_rows)
-            _after_fused(f, carry, q6, a0[first:stop], w, fresh)
-            fresh = False
+    if end > first:
+        if not w:
+            out.q[first:end] = f.fuse(g[first:end], a0[first:end], None if m0 is None else m0[first:end])
+        elif fresh and carry.velocity is None:
+            # The usual run (no gap waiting for its velocity): one batch, and it is the window before the next gap.
+            out.q[first:end], q6 = f.fuse_6d(g[first:end], a0[first:end], None if m0 is None else m0[first:end])
+            carry.tail = [(q6, a0[first:end])]
         else:
-            out.q[first:stop] = f.fuse(g[first:stop], a0[first:stop], m_rows)
-        first = stop
+            _fuse_windowed(f, carry, rows, first, end, out, w, fresh)
     out.lam[start] = lam
     if blended:
         out.mu[start] = mu
@@ -258,13 +256,25 @@ class _GapVelocity:
     count: int = 0
 
 
+def _fuse_windowed(f: VQFFilter, carry: VQFCarry, rows, first: int, end: int, out: _Out, w: int, fresh: bool) -> None:
+    """Fuse ``first:end`` booking the windows; a waiting gap is given its velocity after exactly ``w`` samples."""
+    g, _, _, a0, m0 = rows
+    while end > first:
+        stop = end if carry.velocity is None else min(end, first + w - carry.velocity.count)
+        out.q[first:stop], q6 = f.fuse_6d(g[first:stop], a0[first:stop], None if m0 is None else m0[first:stop])
+        _after_fused(f, carry, q6, a0[first:stop], w, fresh)
+        fresh = False
+        first = stop
+
+
 def _after_fused(f: VQFFilter, carry: VQFCarry, q6, acc, w: int, fresh: bool) -> None:
     """Book fused rows (their 6D orientations and acc): the window before the next gap, and a waiting gap's after it."""
-    if fresh or len(q6) >= w:
-        carry.tail_q6, carry.tail_acc = q6[-w:], acc[-w:]
-    else:
-        carry.tail_q6 = np.concatenate((carry.tail_q6, q6))[-w:]
-        carry.tail_acc = np.concatenate((carry.tail_acc, acc))[-w:]
+    if fresh:
+        carry.tail = []
+    carry.tail.append((q6, acc))
+    # Keep only the pieces the window needs (views: nothing is copied at a gap).
+    while len(carry.tail) > 1 and sum(len(p[0]) for p in carry.tail[1:]) >= w:
+        carry.tail.pop(0)
     v = carry.velocity
     if v is not None:
         v.q6.append(q6.copy())
@@ -272,6 +282,13 @@ def _after_fused(f: VQFFilter, carry: VQFCarry, q6, acc, w: int, fresh: bool) ->
         v.count += len(q6)
         if v.count >= w:
             _give_velocity(f, carry)
+
+
+def _joined(pieces, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """The last ``w`` rows of ``(6D orientations, acc)`` pieces, as two arrays."""
+    if len(pieces) == 1:
+        return pieces[0][0][-w:], pieces[0][1][-w:]
+    return np.concatenate([p[0] for p in pieces])[-w:], np.concatenate([p[1] for p in pieces])[-w:]
 
 
 def _give_velocity(f: VQFFilter, carry: VQFCarry) -> None:
