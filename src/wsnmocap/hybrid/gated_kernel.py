@@ -3,7 +3,10 @@
 Called by the recovery loop (:mod:`.kernel`) on row ``k`` of its sample
 arrays, so no row views are built per sample. Steps that take arrays are
 compiled without numba's reference counting (``_nrt=False``; why in
-:mod:`.kernel`), steps on scalars are inlined (``inline="always"``).
+:mod:`.kernel`), steps on scalars are inlined (``inline="always"``). The steps
+of :func:`gated_update` are inlined into it too: it is compiled ``_nrt=False``,
+so inlining adds no reference counting there, and the calls it saves cost 8–10 %
+of the ``gated`` row (``benchmarks/pipeline_ab.py``; outputs bit for bit the same).
 Everything remembered lives in the ``carry`` vector (:mod:`.carry`).
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
@@ -25,7 +28,7 @@ from .strategy import (
 _MIN_SPREAD_SAMPLES = 3
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _premultiply(q, ang, ax, ay, az):
     """``q[0:4] ← exp(ang·a) ⊗ q[0:4]`` (earth-frame rotation by ``ang`` rad about unit axis a), normalised."""
     h = 0.5 * ang
@@ -41,7 +44,7 @@ def _premultiply(q, ang, ax, ay, az):
     q[0], q[1], q[2], q[3] = nw / nn, nx / nn, ny / nn, nz / nn
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _rotate_abar(carry, ang, ax, ay, az):
     """Rotate the running mean up direction ``carry[C_ABAR:+3]`` by ``ang`` rad about the unit axis a (Rodrigues)."""
     v = C_ABAR
@@ -65,7 +68,7 @@ def _dip(ax, ay, az, an, mx, my, mz, mn):
     return np.arcsin(c)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _track_up(state, carry, ax, ay, az, an, dt, s):
     """Measured up direction ``v = R(q)·acc/|acc|`` in the earth frame and the running spread (rad) of it.
 
@@ -90,7 +93,7 @@ def _track_up(state, carry, ax, ay, az, an, dt, s):
     return v0, v1, v2, np.sqrt(max(carry[C_AVAR], 0.0))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _correct_tilt(state, carry, v0, v1, v2, dev, spread, wn, s):
     """Turn the measured up ``v`` toward the earth's up by the Kalman weight of P_t; True when ``state`` moved.
 
@@ -122,7 +125,7 @@ def _correct_tilt(state, carry, v0, v1, v2, dev, spread, wn, s):
     return changed
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
     """Turn the horizontal field toward north by the Kalman weight of P_h; True when ``state`` moved.
 
@@ -150,7 +153,7 @@ def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
     return changed
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _follow_references(carry, an, mn, dip, ref, dt, s):
     """Running references of |acc|, |mag| and the dip (rad), from samples that agree with them (so transients do not drag them)."""
     if not ref:
