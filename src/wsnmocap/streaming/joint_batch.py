@@ -42,8 +42,11 @@ __all__ = ["JointBank", "JointBatch", "BankTrack"]
 
 
 @njit(cache=True)
-def _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, a, b):
-    """Rows ``a:b`` of ``t, q, gap`` onto track ``s``: ``channel._Track.append``, row for row."""
+def _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, a, b, pitch, has_pitch):
+    """Rows ``a:b`` of ``t, q, gap`` onto track ``s``: ``channel._Track.append``, row for row.
+
+    The rows' pitch is ``pitch[a:b]`` when ``has_pitch`` (computed by the caller), else computed here.
+    """
     n = b - a
     if n == 0:
         return
@@ -71,7 +74,12 @@ def _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, a, b):
         bq[s, e, 2] = q[r, 2]
         bq[s, e, 3] = q[r, 3]
         bg[s, e] = gap[r]
-        bp[s, e] = pitch_s(q[r, 0], q[r, 1], q[r, 2], q[r, 3]) if with_pitch[s] else np.nan
+        if not with_pitch[s]:
+            bp[s, e] = np.nan
+        elif has_pitch:
+            bp[s, e] = pitch[r]
+        else:
+            bp[s, e] = pitch_s(q[r, 0], q[r, 1], q[r, 2], q[r, 3])
         e += 1
     hi[s] = e
     lo[s] = max(lo[s], e - keep)
@@ -120,7 +128,7 @@ def _update(bt, bq, bg, bp, lo, hi, sess, with_pitch, keep, seg, session, start,
             lo[s] = 0  # a new session (restart, resync): the receiver clears the track
             hi[s] = 0
         sess[s] = session[i]
-        _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, start[i], start[i + 1])
+        _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, start[i], start[i + 1], t, False)
         ne, n = _evaluate(bt, bq, bg, bp, lo, hi, s, jptr, jidx, jparent, jchild, last_t, ev_joint, ev_start, ne, n,
                           out_t, out_angle, out_pitch, out_gap, out_qp, out_qc)
     ev_start[ne] = n
@@ -191,10 +199,13 @@ class BankTrack:
         b.lo[self.index] = b.hi[self.index] = 0
         b.session[self.index] = -1  # whichever session comes next owns the track
 
-    def append(self, t, q, gap) -> None:
+    def append(self, t, q, gap, pitch=None) -> None:
+        """Add rows; ``pitch`` (the rows' :func:`~wsnmocap.joints.pitch_rows`, computed by the caller) is optional."""
         b = self._bank
         t, q, gap = np.ascontiguousarray(t, np.float64), np.ascontiguousarray(q, np.float64), np.ascontiguousarray(gap, bool)
-        _append(b.t, b.q, b.g, b.p, b.lo, b.hi, b.with_pitch, b.keep, self.index, t, q, gap, 0, t.shape[0])
+        given = pitch is not None
+        p = np.ascontiguousarray(pitch, np.float64) if given else t
+        _append(b.t, b.q, b.g, b.p, b.lo, b.hi, b.with_pitch, b.keep, self.index, t, q, gap, 0, t.shape[0], p, given)
 
     def view(self):
         """``(t, q, in_gap, pitch)`` of the rows kept, times ascending (views: do not write)."""
