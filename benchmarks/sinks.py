@@ -300,7 +300,7 @@ def main(argv=None) -> dict:
     res["date_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     print(f"{a.nodes} nodes, {packets} packets, batches of {a.batch}; load {res['loadavg_before']} → {res['loadavg_after']}")
     for k, v in res.items():
-        if isinstance(v, float):
+        if isinstance(v, float) and k != "seconds":
             print(f"  {k:40s} {v:8.2f} µs/packet")
     if not a.no_save:
         RESULTS.write_text(json.dumps(res, indent=2) + "\n")
