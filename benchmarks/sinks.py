@@ -14,9 +14,9 @@ listener calls of a whole stream and prints µs per packet:
   timer does): ``on_datagram`` + ``on_segment`` + ``on_joint`` per packet, against ``on_datagram_batch`` +
   ``on_segment_batch`` + ``on_joint_batch`` per batch; and the **datagram tap** alone (``on_datagram`` per
   datagram against ``on_datagram_batch``);
-* **joints**: the per-packet receiver's step (``channel._Track.append`` and ``Receiver._update_joint``'s
-  kernels and ``JointUpdate``, per packet) against :class:`~wsnmocap.streaming.joint_batch.JointBank`
-  (one compiled call per batch and its ``JointUpdate`` objects);
+* **joints**: the per-packet receiver's step (a track append, ``JointBank.evaluate`` and its ``JointUpdate``
+  objects, per packet) against :meth:`~wsnmocap.streaming.joint_batch.JointBank.update_batch` (one compiled
+  call per batch and its ``JointUpdate`` objects);
 * **frame aligner** (LSL / OSC / WebSocket frames, a sink that drops them): ``AlignedFrameListener.on_segment``
   against ``on_segment_batch``; with ``--before REV`` also the aligner of git revision ``REV`` per packet;
 * **page feed** (``view.live.LiveFeed``, a server that drops the messages): ``on_segment`` against
@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import math
 import os
 import subprocess
 import sys
@@ -142,38 +141,19 @@ def recorder_rows(bodies, streams, folder: Path, packets: int) -> dict:
 
 
 def joint_rows(bodies, streams, packets: int) -> dict:
-    from wsnmocap.streaming.channel import _Track
-    from wsnmocap.streaming.joint_rows import joint_fill, joint_span
-    from wsnmocap.streaming.updates import JointUpdate
-
     def per_packet():
+        # The receiver's per-packet path: the channel appends to its track, then each touched joint is evaluated.
         for body, chunks in zip(bodies, streams):
             keep = int(np.ceil(body.receiver.track_seconds * body.rate)) + body.samples_per_packet
-            tracks = {s: _Track(keep) for s in body.segments}
-            joints_of = {s: [] for s in body.segments}
-            last = {}
-            for j in body.joints:
-                joints_of[j.parent].append(j)
-                joints_of[j.child].append(j)
-                last[j.name] = -math.inf
+            bank = JointBank(list(body.segments), body.joints, keep)
+            index = {s: i for i, s in enumerate(body.segments)}
             for c in chunks:
                 for u in c["updates"]:
-                    tracks[u.segment].append(u.t, u.q, u.in_gap)
-                    for j in joints_of[u.segment]:  # Receiver._update_joint before the batch path
-                        tp, qp, gp, pp = tracks[j.parent].view()
-                        tc, qc, gc, pc = tracks[j.child].view()
-                        if tp.size == 0 or tc.size == 0:
-                            continue
-                        lo, hi = joint_span(tp, tc, last[j.name])
-                        if hi <= lo:
-                            continue
-                        last[j.name] = float(tc[hi - 1])
-                        k = hi - lo
-                        t, a, p, g = np.empty(k), np.empty(k), np.empty(k), np.empty(k, dtype=np.bool_)
-                        n = joint_fill(tp, qp, gp, pp, tc, qc, gc, pc, lo, hi, t, a, p, g)
-                        if n:
-                            JointUpdate(name=j.name, parent=j.parent, child=j.child, t=t[:n], angle_rad=a[:n],
-                                        pitch_difference_rad=p[:n], in_gap=g[:n], published_time=0.0)
+                    i = index[u.segment]
+                    bank.track(i).append(u.t, u.q, u.in_gap)
+                    jb = bank.evaluate(i, 0.0)
+                    if jb is not None:
+                        jb.updates()
 
     def batched():
         for body, chunks in zip(bodies, streams):

@@ -165,23 +165,25 @@ def test_bad_arguments_are_value_errors():
         bank.update([0], [0], [0], [0.0], [[1.0, 0, 0, 0]], [False], 0.0)
 
 
-def test_a_bank_track_is_a_drop_in_for_the_channel_track_with_or_without_given_pitch():
+def test_a_bank_track_keeps_the_newest_rows_with_or_without_given_pitch():
+    """The window is the last ``keep`` rows appended since the last clear (the receiver's track contract)."""
     from wsnmocap import joints as jt
-    from wsnmocap.streaming.channel import _Track
 
     rng = np.random.default_rng(8)
-    bank = JointBank(["a", "b"], [Joint("j", "a", "b")], 13)
-    mine, theirs = bank.track(0), _Track(13)
-    for k, n in enumerate([5, 6, 1, 13, 20, 6, 6, 6, 3]):  # wraps, and a packet longer than the track
+    keep = 13
+    bank = JointBank(["a", "b"], [Joint("j", "a", "b")], keep)
+    track, every = bank.track(0), [[], [], [], []]
+    for k, n in enumerate([5, 6, 1, 13, 20, 6, 6, 6, 3]):  # wraps the storage, and a packet longer than the track
         q = rng.normal(size=(n, 4))
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         t, gap = np.arange(n) + 100.0 * k, rng.random(n) < 0.3
         pitch = np.empty(n)
         jt.pitch_rows(q, pitch)
-        given = pitch + 1.0 if k % 2 else None  # a given pitch is stored as given (the channel track does so)
-        mine.append(t, q, gap, given)
-        theirs.append(t, q, gap, given)
-        for x, y in zip(mine.view(), theirs.view()):
-            assert np.array_equal(x, y)
-    mine.clear()
-    assert len(mine.view()[0]) == 0
+        given = pitch + 1.0 if k % 2 else None  # a given pitch is stored as given
+        track.append(t, q, gap, given)
+        for rows, x in zip(every, (t, q, gap, pitch if given is None else given)):
+            rows.append(x)
+        for got, rows in zip(track.view(), every):
+            assert np.array_equal(got, np.concatenate(rows)[-keep:])
+    track.clear()
+    assert len(track.view()[0]) == 0
