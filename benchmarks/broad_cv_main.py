@@ -19,7 +19,8 @@ GATE["gate_sigma"] = [0.0, 1.5, 6.0]
 # gate_min (0.01 rad) and gate_wmin (0) were probed too (halved/doubled; 0.05, 0.2) before they became fixed
 # constants: docs/recovery-defaults.md has those rows.
 WINDOW = {n: [getattr(D, n) * 0.5, getattr(D, n) * 2.0] for n in (
-    "window_noise", "window_spread", "window_tau", "window_acc", "window_mag", "window_tmax", "window_smooth")}
+    "window_noise", "window_spread", "window_tau", "window_acc", "window_mag", "window_tmax", "window_smooth",
+    "window_iron_tau", "window_iron_prior")}
 
 # The cross-validation grid (coordinate descent, two passes).
 GRID = {
@@ -28,7 +29,9 @@ GRID = {
     "window_tau": [0.05, 0.1, 0.2, 0.4],
     "window_acc": [0.0, 1.75, 3.5, 7.0],
     "window_mag": [1.25, 2.5, 5.0, 10.0],
-    "window_tmax": [1.5, 3.0, 6.0],
+    "window_tmax": [3.0, 6.0, 20.0],
+    "window_iron_tau": [5.0, 10.0, 20.0, 40.0],
+    "window_iron_prior": [0.03, 0.1, 0.3, 1.0],
     "gate_rate": [0.05, 0.1, 0.2, 0.4],
     "gate_learn": [5.0, 10.0, 20.0],
 }

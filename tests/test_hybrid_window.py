@@ -117,13 +117,42 @@ def test_body_acceleration_averages_away_but_a_single_sample_does_not():
     err, wc = run_core(q, gyr, acc, mag, start, 0.1, steps=150)
     single = np.degrees(np.arctan2(np.abs(push[:, 0]), 9.81)).max()
     assert single > 30.0
-    # The mean's error falls about as 1/T (a bounded velocity change over a growing window): never as bad
-    # as one sample, and its envelope halves from the second second to the third.
+    # The mean's error falls about as 1/T (a bounded velocity change over a growing window). In the first
+    # half period it is as large as one sample's (the means are trusted fast: window_tau 0.05 s); from the
+    # second half period on it is well below it, and its envelope halves from the second second to the third.
     e = np.degrees(err)
-    assert e.max() < 0.8 * single
+    assert e[:25].max() < 1.2 * single and e[25:50].max() < 0.6 * single
     assert e[50:100].max() < 12.0 and e[100:150].max() < 0.7 * e[50:100].max() and e[-1] < 1.5
     # The residual uncertainty shrinks with the evidence.
     assert 0.0 < wc[W.W_POST_T] < 0.01
+
+
+def test_the_window_averages_acceleration_vectors_not_their_directions():
+    """Shaken along (1, 0, 1)/√2 at 2 Hz, 6 m/s²: over whole periods the vectors' mean is gravity exactly,
+    while the mean of the unit directions is 5° off (normalising weighs each sample by 1/|acc|)."""
+    n = 200
+    q = np.tile(qt.from_axis_angle([1.0, 0.0, 0.0], np.radians(15.0)), (n, 1))
+    t = np.arange(n) * DT
+    push = 6.0 * np.sin(2 * np.pi * 2.0 * t + 0.3)[:, None] * (np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0))
+    acc = qt.rotate(qt.conjugate(q), UP + push)
+    mag = qt.rotate(qt.conjugate(q), np.tile(NORTH, (n, 1)))
+    start = qt.multiply(qt.from_rotvec([np.radians(20.0), 0.0, 0.0]), q[0])
+    err, _ = run_core(q, np.zeros((n, 3)), acc, mag, start, 10.0, steps=150)
+    u = (UP + push[:150]) / np.linalg.norm(UP + push[:150], axis=1, keepdims=True)
+    m = u.mean(axis=0)
+    assert np.degrees(np.arctan2(np.hypot(m[0], m[1]), m[2])) > 5.0
+    # Ends of whole periods (25 samples each): the estimate is the truth up to Gauss–Newton's convergence.
+    assert np.degrees(err[[24, 49, 99, 149]]).max() < 1e-3
+
+
+@pytest.mark.parametrize("angle, axis", [(170.0, (0.6, -0.64, 0.48)), (150.0, (0.0, 1.0, 0.0)), (120.0, (0.0, 0.0, 1.0))])
+def test_a_prediction_far_off_with_no_prior_is_found_at_once(angle, axis):
+    """A prediction 120-170° off and P = 100 rad²: the estimate starts from TRIAD of the means when that costs
+    less, so it does not settle in a wrong basin (Gauss–Newton from the prediction alone stays 70-90° off)."""
+    q, gyr, acc, mag = wobble(300, noise=0.0)
+    start = qt.multiply(qt.from_rotvec(np.radians(angle) * np.asarray(axis) / np.linalg.norm(axis)), q[100])
+    err, _ = run_core(q, gyr, acc, mag, start, 100.0, k0=100, steps=60)
+    assert np.degrees(err).max() < 0.2 and np.degrees(err[-1]) < 2e-3
 
 
 def test_trust_grows_smoothly_and_the_window_hands_over_after_tmax():
@@ -146,17 +175,26 @@ def test_trust_grows_smoothly_and_the_window_hands_over_after_tmax():
     np.testing.assert_allclose(err[50:], err[50], atol=3e-5)
 
 
-def test_the_low_pass_smooths_the_correction_and_reaches_the_same_estimate():
-    """window_smooth applies δ through a first-order low-pass: the same answer, later, in smaller steps."""
+def test_the_low_pass_smooths_later_changes_but_not_the_first_correction():
+    """window_smooth applies δ through a first-order low-pass after the gap's first sample (where the output
+    jumps from the held orientation anyway): the same answer, later, in smaller steps.
+
+    The first sample's acc is tilted 30° (a tap), so the first estimate is wrong and the clean samples after it
+    move the raw estimate back by ~41° in one step; the low-pass spreads that move over its time constant.
+    """
     q, gyr, acc, mag = wobble(300, noise=0.0)
+    acc = acc.copy()
+    acc[100] = qt.rotate(qt.conjugate(q[100]), qt.rotate(qt.from_rotvec([np.radians(30.0), 0.0, 0.0]), UP))
     start = qt.multiply(qt.from_rotvec(np.radians(40.0) * np.array([0.6, -0.64, 0.48])), q[100])
     raw, _ = run_core(q, gyr, acc, mag, start, 10.0, k0=100, steps=150)
     smooth, _ = run_core(q, gyr, acc, mag, start, 10.0, k0=100, steps=150, smooth=0.2)
-    assert np.degrees(smooth[-1]) < 0.05
-    e0 = np.radians(40.0)
-    assert np.abs(np.diff(np.r_[e0, smooth])).max() < 0.25 * np.abs(np.diff(np.r_[e0, raw])).max()
-    # After one time constant (10 samples) about 1 - 1/e of the correction is applied.
-    assert 0.25 < smooth[10] / smooth[0] < 0.5
+    assert smooth[0] == raw[0] and np.degrees(raw[0]) > 40.0
+    assert np.degrees(raw[0] - raw[1]) > 35.0
+    assert np.abs(np.diff(smooth)).max() < 0.15 * np.abs(np.diff(raw)).max()
+    # After one time constant (10 samples) about 1/e of the move is left (a little more: the raw estimate
+    # itself still moves); at the end both agree.
+    assert 0.3 < (smooth[10] - raw[-1]) / (smooth[0] - raw[-1]) < 0.5
+    assert np.degrees(abs(smooth[-1] - raw[-1])) < 0.01 and np.degrees(raw[-1]) < 0.1
 
 
 def test_the_window_uncertainty_carries_into_the_next_gap():

@@ -40,12 +40,14 @@ sample after ``λ`` consecutive lost samples:
 ``bridge+fill``     ``bridge``, and the lost samples are rebuilt from the
                     packet's orientation history (a late correction)
 ``window``          ``gated``'s learned gap uncertainty as the prior, then an
-                    estimate from every sample since the gap: acc and mag
-                    directions rotated into one frame with the gyro and
+                    estimate from every sample since the gap: acc vectors and
+                    mag directions rotated into one frame with the gyro and
                     averaged (body acceleration averages away), the MAP
                     correction from the two means and the prior, trusted as
-                    the evidence grows and the samples agree; the filter
-                    carries on from it (:mod:`wsnmocap.hybrid.window`)
+                    the evidence grows and the samples agree; a magnet carried
+                    with the sensor is learned from gyro and mag and taken
+                    off the mag samples; the filter carries on from it
+                    (:mod:`wsnmocap.hybrid.window`)
 ==================  ==========================================================
 
 Combinations join names with ``+`` (``interp+slerp``, ``interp+gated``, ...);
@@ -216,8 +218,8 @@ _TUNE_RECOVERY = ("benchmarks/tune_recovery.py (docs/recovery-defaults.md): simu
 _BROAD_GATED = ("wsnmocap eval / sweep on BROAD at 50 Hz with 10 % loss (docs/evaluation.md): noise model fitted to "
                 "TRIAD's inclination error, then swept; in-sample. Sensitivity (halved/doubled): "
                 "benchmarks/tune_recovery.py --broad, docs/recovery-defaults.md")
-_WINDOW_SMOOTH = ("held fixed in the BROAD cross-validation (a smoothness trade-off): 0.1 s gives 23.3° post-gap and 2.5× the lossless hand-over jerk, "
-                  "0.2 s 24.1° and 1.67× (docs/recovery-defaults.md)")
+_WINDOW_SMOOTH = ("held fixed in the BROAD cross-validation (a smoothness trade-off): 0.1 s gives 13.50° post-gap and 1.40× the lossless hand-over jerk "
+                  "(worst trial 4.4×), 0.2 s 13.92° and 1.09× (worst 2.4×) (docs/evaluation.md, raw-node causal recovery)")
 _BROAD_WINDOW = ("leave-one-group-out cross-validation on BROAD, 11 trials, 50 Hz, ge:p=0.028,r=0.25, 5 seeds "
                  "(benchmarks/tune_recovery.py --broad; in- and out-of-sample in docs/evaluation.md)")
 
@@ -277,18 +279,22 @@ class RecoverySettings:
                                meaning="``gated``: minimum Kalman weight for a sample to be used (0: every sample).")
     window_noise: float = setting(0.1, "rad", chosen_by=_BROAD_WINDOW,
                                   meaning="``window``: noise floor of a mean direction.")
-    window_spread: float = setting(2.0, "", chosen_by=_BROAD_WINDOW,
+    window_spread: float = setting(1.0, "", chosen_by=_BROAD_WINDOW,
                                    meaning="``window``: weight of the angular spread of the rotated samples.")
-    window_tau: float = setting(0.1, "s", chosen_by=_BROAD_WINDOW,
+    window_tau: float = setting(0.05, "s", chosen_by=_BROAD_WINDOW,
                                 meaning="``window``: evidence time: the noise of the means falls as ``1 / (1 + T/window_tau)``.")
     window_acc: float = setting(3.5, "", chosen_by=_BROAD_WINDOW,
                                 meaning="``window``: weight of the mean ``| |acc|/g_ref − 1 |``.")
-    window_mag: float = setting(5.0, "", chosen_by=_BROAD_WINDOW,
+    window_mag: float = setting(1.25, "", chosen_by=_BROAD_WINDOW,
                                 meaning="``window``: weight of the mean ``|mag|`` deviation plus the dip deviation of the means.")
-    window_tmax: float = setting(3.0, "s", chosen_by=_BROAD_WINDOW,
+    window_tmax: float = setting(20.0, "s", chosen_by=_BROAD_WINDOW,
                                  meaning="``window``: the filter carries on alone this long after the gap.")
     window_smooth: float = setting(0.2, "s", chosen_by=_WINDOW_SMOOTH,
                                    meaning="``window``: time constant of the low-pass through which the correction is applied (0: none).")
+    window_iron_tau: float = setting(5.0, "s", chosen_by=_BROAD_WINDOW,
+                                     meaning="``window``: memory of the carried magnet's field learned from gyro and mag (:mod:`wsnmocap.hybrid.hard_iron`).")
+    window_iron_prior: float = setting(0.1, "s", chosen_by=_BROAD_WINDOW,
+                                       meaning="``window``: weight of 'no magnet' in that estimate, in seconds of turning evidence.")
 
     def __post_init__(self):
         check_int(self.rho, "rho", lo=1)
@@ -307,7 +313,7 @@ class RecoverySettings:
         for name in ("window_spread", "window_acc", "window_mag", "window_smooth"):
             check_real(getattr(self, name), name, lo=0)
         for name in ("gate_noise", "gate_ref_tau", "gate_min", "gate_learn", "gate_window", "window_noise", "window_tau",
-                     "window_tmax"):
+                     "window_tmax", "window_iron_tau", "window_iron_prior"):
             check_real(getattr(self, name), name, lo=0, lo_open=True)
 
     def as_vector(self) -> np.ndarray:
@@ -323,7 +329,8 @@ class RecoverySettings:
     def window_params(self) -> np.ndarray:
         """The ``window`` parameters in the order :mod:`.window` reads them."""
         return np.array([self.window_noise, self.window_spread, self.window_tau, self.window_mag, self.window_tmax,
-                         self.window_acc, self.window_smooth], dtype=np.float64)
+                         self.window_acc, self.window_smooth, self.window_iron_tau, self.window_iron_prior],
+                        dtype=np.float64)
 
 
 # Index of each RecoverySettings field in RecoverySettings.as_vector(), in field order (a test
@@ -331,5 +338,5 @@ class RecoverySettings:
 (S_RHO, S_TAU, S_PREDICT, S_INTERP_ACCMAG, S_GAIN_BOOST, S_GAIN_DECAY, S_GAP_RATE, S_GATE_RATE, S_GATE_NOISE,
  S_GATE_ACC, S_GATE_MAG, S_GATE_SIGMA, S_GATE_REF_TAU, S_GATE_MIN, S_GATE_GYR, S_GATE_LEARN, S_GATE_DISP,
  S_GATE_WINDOW, S_GATE_WMIN, S_WINDOW_NOISE, S_WINDOW_SPREAD, S_WINDOW_TAU, S_WINDOW_ACC, S_WINDOW_MAG,
- S_WINDOW_TMAX, S_WINDOW_SMOOTH) = range(26)
-SETTINGS_SIZE = 26
+ S_WINDOW_TMAX, S_WINDOW_SMOOTH, S_WINDOW_IRON_TAU, S_WINDOW_IRON_PRIOR) = range(28)
+SETTINGS_SIZE = 28

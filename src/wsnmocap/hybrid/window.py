@@ -4,29 +4,38 @@ A gap leaves an orientation error E that the gyro cannot see: it integrates
 the rotation since the gap exactly (up to its drift), so the orientation
 ``q_base`` propagated from the prediction at the gap's end carries the same
 constant error E at every later sample. Rotated into the earth frame with
-``q_base``, every accelerometer direction since the gap is ``E⁻¹·up`` plus
+``q_base``, every accelerometer *vector* since the gap is ``E⁻¹·g·up`` plus
 body acceleration, and every magnetometer direction ``E⁻¹·north`` plus
-disturbance. Body acceleration averages away over time (it integrates to a
-change of velocity, which stays bounded), so the mean direction of the
-rotated samples is a measurement of E whose noise falls with the time since
-the gap and grows with how much the samples disagree. TRIAD on the two
-means gives E; the output is the fraction ``f = P / (P + R)`` of it, with P
-the uncertainty the gap left (learned by ``gated``'s virtual gaps: small when
-little can have happened) and R the measurement noise:
+disturbance. Body acceleration integrates to a change of velocity, which
+stays bounded, so the mean of the rotated acc vectors (not of their unit
+directions: normalising first weighs each sample by 1/|acc| and keeps a
+bias that does not average away) is gravity up to ``Δv/T``. The two mean
+directions and the prior P (the uncertainty the gap left, learned by
+``gated``'s virtual gaps: small when little can have happened) give the MAP
+correction δ = argmin ``|δ|²_P⁻¹ + |exp(δ)·u_a − up|²/R_a +
+|exp(δ)·u_m − north|²/R_m`` (Gauss–Newton, started from the better of the
+previous δ and TRIAD of the means, so a weak prior after a large turn cannot
+leave it in a wrong basin), with
 
-* tilt: ``R_t = (noise² + (spread·s_a)²) / (1 + T/tau)``,
-  ``s_a = sqrt(2·(1 − |mean of the unit up directions|))`` the angular spread;
-* heading: ``R_h = (noise² + (spread·s_m)² + (mag·d_m)²) / (1 + T/tau) + tan²(δ)·P_t⁺``
-  with ``d_m`` the mean deviation of ``|mag|`` and of the dip angle δ from
-  their running references and ``P_t⁺`` the tilt variance left after the
-  tilt correction (a wrong tilt turns the heading by about ε·tan δ).
+* ``R_a = (noise² + (spread·s_a)² + (acc·d_a)²) / (1 + T/tau)²``, ``s_a²`` the
+  variance of the rotated acc vectors over their mean's square norm and
+  ``d_a`` the mean ``| |acc|/g_ref − 1 |``;
+* ``R_m = (noise² + (spread·s_m)² + (mag·d_m)²) / (1 + T/tau)²``, ``s_m`` the
+  angular spread of the mag directions and ``d_m`` the mean deviation of
+  ``|mag|`` and of the means' dip from their running references.
+
+A magnet carried with the sensor adds a constant field ``b`` to the
+magnetometer; :mod:`.hard_iron` learns it from gyro and mag while samples
+arrive, and a window takes each mag sample without it when that brings
+``|mag|`` nearer the earth's field.
 
 The correction is re-computed from the same sums at every sample (not
 applied incrementally, which would count the same evidence again and
-again), so ``f`` and the output move smoothly as evidence arrives. After
-``tmax`` seconds, or at the next gap, the filter continues alone from the
-window's last estimate (no jump) and the window's remaining uncertainty
-``P·R / (P + R)`` is carried into the next gap's prior.
+again) and applied through a low-pass (``smooth``) after the first sample
+(where the output jumps from the held orientation anyway). After ``tmax``
+seconds, or at the next gap, the filter continues alone from the window's
+last estimate (no jump) and the window's remaining uncertainty is carried
+into the next gap's prior.
 
 Everything here is a function of (orientation, samples since the gap) and
 knows nothing about the filter: :func:`window_start` at the first sample
@@ -39,13 +48,14 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
+from .hard_iron import I_SIZE
 
 # Layout of the window carry vector.
 W_ON = 0  # 1.0 while a window is open
 W_T = 1  # time since the gap's end, s
 W_N = 2  # samples in the sums
 W_QB = 3  # 3:7 gyro-only orientation propagated from the prediction at the gap's end
-W_SA = 7  # 7:10 sum of unit acc directions in q_base's earth frame
+W_SA = 7  # 7:10 sum of acc vectors (m/s², not unit directions) in q_base's earth frame
 W_SM = 10  # 10:13 sum of unit mag directions in q_base's earth frame
 W_DEV = 13  # sum of the per-sample |mag| + dip deviations
 W_NM = 14  # samples in the mag sums
@@ -58,11 +68,14 @@ W_POST_H = 20  # current posterior heading uncertainty, rad²
 W_D = 21  # 21:24 the current correction δ (earth-frame rotation vector, rad)
 W_DEVA = 24  # sum of the per-sample | |acc|/g_ref - 1 |
 W_DS = 25  # 25:28 the correction applied: δ low-passed with time constant window_smooth
-W_SIZE = 28
+W_SAA = 28  # sum of |acc|², (m/s²)²
+W_B = 29  # 29:32 the carried magnet's field subtracted from mag in this window (µT, sensor frame; :mod:`.hard_iron`)
+W_IRON = 32  # 32:32 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
+W_SIZE = W_IRON + I_SIZE
 
 # Order of the window parameters (RecoverySettings.window_params()).
-WP_NOISE, WP_SPREAD, WP_TAU, WP_MAG, WP_TMAX, WP_ACC, WP_SMOOTH = 0, 1, 2, 3, 4, 5, 6
-WP_SIZE = 7
+WP_NOISE, WP_SPREAD, WP_TAU, WP_MAG, WP_TMAX, WP_ACC, WP_SMOOTH, WP_IRON_TAU, WP_IRON_PRIOR = 0, 1, 2, 3, 4, 5, 6, 7, 8
+WP_SIZE = 9
 
 
 @njit(cache=True, _nrt=False)
@@ -81,9 +94,11 @@ def window_start(wc, q, p_tilt, p_head):
         wc[W_QB + c] = q[c]
     for c in range(6):
         wc[W_SA + c] = 0.0
+    wc[W_SAA] = 0.0
     for c in range(3):
         wc[W_D + c] = 0.0
         wc[W_DS + c] = 0.0
+        wc[W_B + c] = 0.0
     wc[W_T] = 0.0
     wc[W_N] = 0.0
     wc[W_NM] = 0.0
@@ -94,6 +109,12 @@ def window_start(wc, q, p_tilt, p_head):
     wc[W_POST_T] = wc[W_PT]
     wc[W_POST_H] = wc[W_PH]
     wc[W_ON] = 1.0
+
+
+@njit(cache=True, _nrt=False)
+def window_set_offset(wc, bx, by, bz):
+    """The carried magnet's field (µT, sensor frame) this window subtracts from mag where that helps."""
+    wc[W_B], wc[W_B + 1], wc[W_B + 2] = bx, by, bz
 
 
 @njit(cache=True, _nrt=False)
@@ -111,16 +132,25 @@ def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     an = np.sqrt(ax * ax + ay * ay + az * az)
     if not (np.isfinite(an) and an > 0.0):
         return
-    ex, ey, ez = rotate_s(qw, qx, qy, qz, ax / an, ay / an, az / an)
+    # The vectors, not their directions: body acceleration integrates to a bounded change of velocity only
+    # in the mean of the vectors (normalising first weighs the samples by 1/|acc| and biases the mean).
+    ex, ey, ez = rotate_s(qw, qx, qy, qz, ax, ay, az)
     wc[W_SA] += ex
     wc[W_SA + 1] += ey
     wc[W_SA + 2] += ez
+    wc[W_SAA] += an * an
     wc[W_N] += 1.0
     if g_ref > 0.0 and np.isfinite(g_ref):
         wc[W_DEVA] += abs(an / g_ref - 1.0)
     mn = np.sqrt(mx * mx + my * my + mz * mz)
     if not (np.isfinite(mn) and mn > 0.0):
         return
+    # Without the carried magnet's field when that brings |mag| nearer the earth's (a magnet taken off
+    # since it was learned, or none at all, leaves the sample as it is).
+    cx, cy, cz = mx - wc[W_B], my - wc[W_B + 1], mz - wc[W_B + 2]
+    cn = np.sqrt(cx * cx + cy * cy + cz * cz)
+    if m_ref > 0.0 and np.isfinite(m_ref) and cn > 0.0 and abs(cn - m_ref) < abs(mn - m_ref):
+        mx, my, mz, mn = cx, cy, cz, cn
     ex, ey, ez = rotate_s(qw, qx, qy, qz, mx / mn, my / mn, mz / mn)
     wc[W_SM] += ex
     wc[W_SM + 1] += ey
@@ -136,6 +166,13 @@ def _spread2(sx, sy, sz, n):
     """Mean squared angle (rad², small-angle) of n unit vectors about their mean, from their sum."""
     r = np.sqrt(sx * sx + sy * sy + sz * sz) / n
     return max(0.0, 2.0 * (1.0 - min(r, 1.0)))
+
+
+@njit(cache=True, inline="always")
+def _rel_var(sx, sy, sz, s2, n):
+    """Variance of n vectors about their mean over the mean's square norm (rad², small-angle), from their sums."""
+    m2 = (sx * sx + sy * sy + sz * sz) / (n * n)
+    return max(0.0, s2 / n - m2) / m2 if m2 > 0.0 else 0.0
 
 
 @njit(cache=True, _nrt=False)
@@ -209,7 +246,7 @@ def _noises(wc, wp, dip_ref):
     na = np.sqrt(sx * sx + sy * sy + sz * sz)
     if use_a:
         da = wp[WP_ACC] * wc[W_DEVA] / n
-        r_a = (noise2 + k2 * _spread2(sx, sy, sz, n) + da * da) / ev
+        r_a = (noise2 + k2 * _rel_var(sx, sy, sz, wc[W_SAA], n) + da * da) / ev
         use_a = na > 0.0
     if use_m:
         mx, my, mz = wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]
@@ -261,6 +298,64 @@ def _unit3(x, y, z):
     return x / n, y / n, z / n
 
 
+@njit(cache=True, inline="always")
+def _log_s(w, x, y, z):
+    """Rotation vector (rad) of a unit quaternion, the shorter way round."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    sn = np.sqrt(x * x + y * y + z * z)
+    if sn < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    f = 2.0 * np.arctan2(sn, w) / sn
+    return f * x, f * y, f * z
+
+
+@njit(cache=True, inline="always")
+def _triad_s(ua, use_m, um):
+    """The rotation taking unit ``ua`` onto up (shortest arc) and then, if ``use_m``, the horizontal part of unit ``um``
+    onto north (a turn about up): TRIAD with the accelerometer primary, ENU, as a 4-tuple."""
+    c = ua[2]
+    if c > -0.999999:
+        tw, tx, ty, tz = 1.0 + c, ua[1], -ua[0], 0.0
+    else:
+        tw, tx, ty, tz = 0.0, 1.0, 0.0, 0.0  # upside down: a half turn about east
+    tn = np.sqrt(tw * tw + tx * tx + ty * ty + tz * tz)
+    tw, tx, ty, tz = tw / tn, tx / tn, ty / tn, tz / tn
+    if not use_m:
+        return tw, tx, ty, tz
+    lx, ly, _ = rotate_s(tw, tx, ty, tz, um[0], um[1], um[2])
+    h = np.arctan2(lx, ly)  # the turn about up that takes the horizontal field to north (+y)
+    return mul_s(np.cos(0.5 * h), 0.0, 0.0, np.sin(0.5 * h), tw, tx, ty, tz)
+
+
+@njit(cache=True, inline="always")
+def _cost(d0, d1, d2, p_t, p_h, ua, wa, use_m, um, north, wm):
+    """The MAP cost of δ (see :func:`_estimate`)."""
+    dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
+    j = (d0 * d0 + d1 * d1) / p_t + d2 * d2 / p_h
+    u0, u1, u2 = rotate_s(dw, dx, dy, dz, ua[0], ua[1], ua[2])
+    j += wa * (u0 * u0 + u1 * u1 + (u2 - 1.0) ** 2)
+    if use_m:
+        u0, u1, u2 = rotate_s(dw, dx, dy, dz, um[0], um[1], um[2])
+        j += wm * ((u0 - north[0]) ** 2 + (u1 - north[1]) ** 2 + (u2 - north[2]) ** 2)
+    return j
+
+
+@njit(cache=True, _nrt=False)
+def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
+    """Move δ to the TRIAD solution of the two means when that costs less than the current δ.
+
+    Gauss–Newton from the previous sample's δ cannot leave a wrong basin of the cost: after a gap that
+    turned the sensor far (a weak prior) it can settle upside down. TRIAD is the cost's minimum without the
+    prior, so starting from the better of the two finds the global one.
+    """
+    tw, tx, ty, tz = _triad_s(ua, use_m, um)
+    t0, t1, t2 = _log_s(tw, tx, ty, tz)
+    if _cost(t0, t1, t2, p_t, p_h, ua, wa, use_m, um, north, wm) < _cost(
+            wc[W_D], wc[W_D + 1], wc[W_D + 2], p_t, p_h, ua, wa, use_m, um, north, wm):
+        wc[W_D], wc[W_D + 1], wc[W_D + 2] = t0, t1, t2
+
+
 @njit(cache=True, _nrt=False)
 def _estimate(wc, wp, dip_ref, dt):
     """``exp(δ) ⊗ q_base`` as a 4-tuple, δ the MAP correction from the prior P and the two mean directions.
@@ -276,12 +371,15 @@ def _estimate(wc, wp, dip_ref, dt):
         ua = _unit3(wc[W_SA], wc[W_SA + 1], wc[W_SA + 2])
         um = _unit3(wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]) if use_m else (0.0, 0.0, 0.0)  # use_m: |sum| > 0
         north = (0.0, np.cos(dip_ref), -np.sin(dip_ref))
+        _restart_from_triad(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
         for _ in range(2):
             _gauss_newton(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
     # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a first-order low-pass
-    # keeps the output (and the filter re-seeded with it) smooth.
+    # keeps the output (and the filter re-seeded with it) smooth. Not at the gap's first sample: the output
+    # jumps there from the held orientation anyway, and a correction spread over the next samples would
+    # leave most of the first 0.2 s uncorrected for no smoothness gained.
     a = 1.0
-    if wp[WP_SMOOTH] > 0.0 and np.isfinite(dt) and dt > 0.0:
+    if wc[W_T] > 0.0 and wp[WP_SMOOTH] > 0.0 and np.isfinite(dt) and dt > 0.0:
         a = 1.0 - np.exp(-dt / wp[WP_SMOOTH])
     for c in range(3):
         wc[W_DS + c] = wc[W_D + c] if a >= 1.0 else wc[W_DS + c] + a * (wc[W_D + c] - wc[W_DS + c])

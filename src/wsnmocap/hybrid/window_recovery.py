@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 from . import window as W
+from .hard_iron import iron_add, iron_gap, iron_normal
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
 
@@ -20,7 +21,14 @@ from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap_closed, out_q):
     """After the loop handled received row ``k`` (``gap_closed``: it ended a gap): open, feed and apply the window."""
     if gap_closed:
+        iron_gap(wcarry, W.W_IRON)
+    iron_add(wcarry, W.W_IRON, gyr[k, 0], gyr[k, 1], gyr[k, 2], mag[k, 0], mag[k, 1], mag[k, 2], dt,
+             wparams[W.WP_IRON_TAU])
+    if gap_closed:
         W.window_start(wcarry, state, carry[C_PT], carry[C_PH])
+        a = iron_normal(wcarry, W.W_IRON, wparams[W.WP_IRON_PRIOR])
+        b = W._solve3(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
+        W.window_set_offset(wcarry, b[0], b[1], b[2])
         carry[C_PT] = 0.0
         carry[C_PH] = 0.0
     if W.window_active(wcarry):

@@ -1,0 +1,134 @@
+"""A magnet carried with the sensor (hard iron), learned from the gyro while samples arrive.
+
+A magnet fixed to the sensor adds a constant vector ``b`` (µT, sensor frame)
+to every magnetometer sample: ``m_k = R_kᵀ·f + b`` with ``f`` the earth's
+field and ``R_k`` the sensor's orientation. Rotated into the frame of a
+gyro-only orientation ``G_k`` integrated since the run of received samples
+began (``G_k = C·R_k`` for an unknown constant ``C``, the gyro being exact over
+seconds), every sample reads ``e_k = G_k·m_k = C·f + G_k·b``: linear in the
+unknown constant ``c = C·f`` and in ``b``. Eliminating ``c`` (its least-squares
+value is the weighted mean) leaves, per run of samples with weights ``w``,
+
+    ``(Σw·I − S_Rᵀ·S_R / Σw)·b = S_Re − S_Rᵀ·S_e / Σw``
+
+with ``S_R = Σ w·G_k``, ``S_e = Σ w·e_k`` and ``S_Re = Σ w·G_kᵀ·e_k``. A gap
+breaks the gyro chain, so each run keeps its own sums and adds its normal
+equations to the total when it ends. All sums fade with time constant
+``tau`` (the magnet may be moved or taken off) and ``b`` is solved with a
+ridge ``prior·I`` toward 0 (no magnet): a run that turned the sensor about
+too few axes says little, and ``b`` stays near 0.
+
+Everything lives in a slice of the window's carry vector (``I_*`` offsets
+from its start); the functions are compiled without reference counting (see
+:mod:`.kernel`). Quaternions: Hamilton, scalar first, sensor→frame.
+"""
+
+import numpy as np
+from numba import njit
+
+from ..quaternion import from_rotvec_s, mul_s, rotate_s
+
+I_ON = 0  # 1.0 once the current run has a sample
+I_Q = 1  # 1:5 gyro-only orientation G since the run began
+I_N = 5  # Σw of the run, s
+I_SR = 6  # 6:15 S_R of the run, row-major
+I_SE = 15  # 15:18 S_e of the run, µT·s
+I_SRE = 18  # 18:21 S_Re of the run, µT·s
+I_M = 21  # 21:27 the ended runs' normal matrix: m00, m11, m22, m01, m02, m12 (s)
+I_V = 27  # 27:30 the ended runs' right-hand side, µT·s
+I_SIZE = 30
+
+
+@njit(cache=True, inline="always")
+def _matrix(w, x, y, z):
+    """The rotation matrix of a unit quaternion, row-major, as a 9-tuple."""
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+@njit(cache=True, inline="always")
+def _run_normal(hc, o):
+    """The current run's normal equations (6 entries of the symmetric matrix, then 3 of the right-hand side)."""
+    n = hc[o + I_N]
+    if n <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    r = o + I_SR
+    e = o + I_SE
+    # S_Rᵀ·S_R / n and S_Rᵀ·S_e / n, column by column.
+    g00 = (hc[r] * hc[r] + hc[r + 3] * hc[r + 3] + hc[r + 6] * hc[r + 6]) / n
+    g11 = (hc[r + 1] * hc[r + 1] + hc[r + 4] * hc[r + 4] + hc[r + 7] * hc[r + 7]) / n
+    g22 = (hc[r + 2] * hc[r + 2] + hc[r + 5] * hc[r + 5] + hc[r + 8] * hc[r + 8]) / n
+    g01 = (hc[r] * hc[r + 1] + hc[r + 3] * hc[r + 4] + hc[r + 6] * hc[r + 7]) / n
+    g02 = (hc[r] * hc[r + 2] + hc[r + 3] * hc[r + 5] + hc[r + 6] * hc[r + 8]) / n
+    g12 = (hc[r + 1] * hc[r + 2] + hc[r + 4] * hc[r + 5] + hc[r + 7] * hc[r + 8]) / n
+    h0 = (hc[r] * hc[e] + hc[r + 3] * hc[e + 1] + hc[r + 6] * hc[e + 2]) / n
+    h1 = (hc[r + 1] * hc[e] + hc[r + 4] * hc[e + 1] + hc[r + 7] * hc[e + 2]) / n
+    h2 = (hc[r + 2] * hc[e] + hc[r + 5] * hc[e + 1] + hc[r + 8] * hc[e + 2]) / n
+    s = o + I_SRE
+    return (n - g00, n - g11, n - g22, -g01, -g02, -g12, hc[s] - h0, hc[s + 1] - h1, hc[s + 2] - h2)
+
+
+@njit(cache=True, _nrt=False)
+def iron_reset(hc, o):
+    """Forget everything learned (``hc[o:o + I_SIZE]``)."""
+    for c in range(I_SIZE):
+        hc[o + c] = 0.0
+
+
+@njit(cache=True, _nrt=False)
+def iron_gap(hc, o):
+    """A gap broke the gyro chain: the run's normal equations join the total and a new run begins."""
+    e = _run_normal(hc, o)
+    for c in range(6):
+        hc[o + I_M + c] += e[c]
+    for c in range(3):
+        hc[o + I_V + c] += e[6 + c]
+    for c in range(I_ON, I_SRE + 3):
+        hc[o + c] = 0.0
+
+
+@njit(cache=True, _nrt=False)
+def iron_add(hc, o, gx, gy, gz, mx, my, mz, dt, tau):
+    """Add a received sample (gyro rad/s, mag µT, sensor frame; step ``dt`` s); the sums fade with ``tau`` s."""
+    if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
+        return
+    if not (np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
+        return
+    if hc[o + I_ON] == 0.0:
+        hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = 1.0, 0.0, 0.0, 0.0
+        hc[o + I_ON] = 1.0
+    else:
+        dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
+        w, x, y, z = mul_s(hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3], dw, dx, dy, dz)
+        nn = np.sqrt(w * w + x * x + y * y + z * z)
+        hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = w / nn, x / nn, y / nn, z / nn
+    lam = np.exp(-dt / tau)
+    for c in range(I_N, I_V + 3):
+        hc[o + c] *= lam
+    w, x, y, z = hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3]
+    g = _matrix(w, x, y, z)
+    e0, e1, e2 = rotate_s(w, x, y, z, mx, my, mz)
+    hc[o + I_N] += dt
+    for c in range(9):
+        hc[o + I_SR + c] += dt * g[c]
+    hc[o + I_SE] += dt * e0
+    hc[o + I_SE + 1] += dt * e1
+    hc[o + I_SE + 2] += dt * e2
+    # Gᵀ·e = m: the sample itself.
+    hc[o + I_SRE] += dt * mx
+    hc[o + I_SRE + 1] += dt * my
+    hc[o + I_SRE + 2] += dt * mz
+
+
+@njit(cache=True, _nrt=False)
+def iron_normal(hc, o, prior):
+    """The normal equations of ``b`` from everything learned, with the ridge ``prior`` (s) toward 0.
+
+    Returns the symmetric matrix (a00, a01, a02, a11, a12, a22) and the right-hand side (b0, b1, b2);
+    ``b`` (µT, sensor frame) is their solution.
+    """
+    e = _run_normal(hc, o)
+    return (hc[o + I_M] + e[0] + prior, hc[o + I_M + 3] + e[3], hc[o + I_M + 4] + e[4], hc[o + I_M + 1] + e[1] + prior,
+            hc[o + I_M + 5] + e[5], hc[o + I_M + 2] + e[2] + prior, hc[o + I_V] + e[6], hc[o + I_V + 1] + e[7],
+            hc[o + I_V + 2] + e[8])
