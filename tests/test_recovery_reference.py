@@ -56,8 +56,9 @@ CASES = [
     ("ekf-ekf", "ekf", "ekf", {}),
     ("ekf-ekf+interp+slerp", "ekf", "ekf+interp+slerp", {}),
     ("ekf-gated", "ekf", "gated", {}),
-    # Recorded with the window's first defaults; window_smooth and window_noise changed later on purpose.
-    ("madgwick-window", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
+    # The window's estimate changed on purpose in session 4 (mean of acc vectors, TRIAD start, the carried
+    # magnet's field; issue 12): this case was re-recorded then, alone (every other case's bytes kept).
+    ("madgwick-window-s4", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 
 
