@@ -5,6 +5,8 @@ prior uncertainty is the one ``gated`` learned for the gap (its P, read from
 the carry and then cleared, so ``gated``'s own per-sample correction does not
 pull a second time); while the window is open it replaces the filter's
 orientation by the window's estimate, so the filter carries on from it.
+At every received sample it also feeds :mod:`.hard_iron` (a magnet carried with
+the sensor, learned from gyro and mag); a window opens with that field to take off.
 Everything carried lives in ``carry`` and ``wcarry``: batch and
 packet-by-packet runs agree. Quaternions: Hamilton, scalar first, sensor→ENU.
 """
