@@ -11,6 +11,10 @@ batches of ``--batch`` packets. The same packets run through independent copies 
 estimators with ``push_packet`` and through an :class:`EstimatorBank`, in one process, one after
 the other per round (best of ``--rounds``), and the outputs are checked to be bit-identical.
 Prints CPU µs per packet (``time.process_time``) and the load average; ``--json`` writes them.
+
+``run per node`` is the floor the per-packet overhead is measured against: each node's packets
+joined into one stream (lost samples as NaN rows) and run by one ``LossTolerantEstimator.run``
+call per node, which gives the same outputs (checked).
 """
 
 from __future__ import annotations
@@ -84,14 +88,52 @@ def run_bank(bank, packets, batch: int):
     return out
 
 
+def per_node_streams(nodes: int, packets):
+    """Each node's packets joined into one stream (lost samples as NaN rows, received False), for ``run``."""
+    rows, g, a, m, lb, _ = packets
+    out = []
+    for node in range(nodes):
+        js = np.flatnonzero(rows == node)
+        n = int(lb[js].sum()) + P * js.size
+        G, A, M = (np.full((n, 3), np.nan) for _ in range(3))
+        rec = np.zeros(n, dtype=bool)
+        at = 0
+        for j in js:
+            at += lb[j]
+            G[at:at + P], A[at:at + P], M[at:at + P] = g[j], a[j], m[j]
+            rec[at:at + P] = True
+            at += P
+        out.append((G, A, M, rec))
+    return out
+
+
+def run_streams(ests, streams):
+    return [e.run(G, A, M, dt=1.0 / RATE, received=rec).q for e, (G, A, M, rec) in zip(ests, streams)]
+
+
+def per_node_q(results, rows, nodes: int):
+    """The bank's received-sample outputs regrouped per node (in each node's order)."""
+    q = np.concatenate([r.q for r in results])
+    start = np.concatenate([[0], np.cumsum(np.concatenate([np.diff(r.start) for r in results]))])
+    parts = [[] for _ in range(nodes)]
+    for j, node in enumerate(rows.tolist()):
+        parts[node].append(q[start[j]:start[j + 1]])
+    return [np.concatenate(p) if p else np.empty((0, 4)) for p in parts]
+
+
 def measure(strategy: str, nodes: int, packets, batch: int, rounds: int) -> dict:
     base = started_estimators(strategy, nodes, packets)
     skip = np.zeros(packets[0].shape[0], dtype=bool)
     skip[np.unique(packets[0], return_index=True)[1]] = True  # the seeding packets
     k = int((~skip).sum())
     kept = tuple(x[~skip] for x in packets)
-    best = {"push_packet": np.inf, "bank": np.inf}
+    best = {"push_packet": np.inf, "bank": np.inf, "run_per_node": np.inf}
+    streams = per_node_streams(nodes, kept)
     for _ in range(rounds):
+        whole = copy.deepcopy(base)
+        t0 = time.process_time()
+        q_whole = run_streams(whole, streams)
+        best["run_per_node"] = min(best["run_per_node"], time.process_time() - t0)
         ref = copy.deepcopy(base)
         t0 = time.process_time()
         q_ref = run_one_by_one(ref, packets, skip)
@@ -105,6 +147,8 @@ def measure(strategy: str, nodes: int, packets, batch: int, rounds: int) -> dict
         raise SystemExit(f"{strategy}: bank and push_packet outputs differ")
     if not all(np.array_equal(e.filter._state, f.filter._state) for e, f in zip(ref, bank.estimators)):
         raise SystemExit(f"{strategy}: bank and push_packet states differ")
+    if not all(np.array_equal(qw, qb, equal_nan=True) for qw, qb in zip(q_whole, per_node_q(res, kept[0], nodes))):
+        raise SystemExit(f"{strategy}: run over each node's stream differs from the packets")
     us = {name: 1e6 * t / k for name, t in best.items()}
     return {"strategy": strategy, "packets": k, **{f"{n}_us_per_packet": v for n, v in us.items()},
             "speedup": us["push_packet"] / us["bank"]}
@@ -127,7 +171,8 @@ def main(argv=None) -> int:
         r = measure(strategy, args.nodes, packets, args.batch, args.rounds)
         rows.append(r)
         print(f"  madgwick+{strategy:<14} push_packet {r['push_packet_us_per_packet']:7.2f}   "
-              f"bank {r['bank_us_per_packet']:6.2f}   ({r['speedup']:.1f}×, {r['packets']} packets)")
+              f"bank {r['bank_us_per_packet']:6.2f}   ({r['speedup']:.1f}×, {r['packets']} packets)   "
+              f"run per node {r['run_per_node_us_per_packet']:6.2f}")
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if args.json:
