@@ -118,6 +118,7 @@ class EstimatorBank:
         self._rotation = np.zeros((n, 4))
         self._why_not = [_not_bankable_kind(e) for e in ests]
         self._filters = [None] * n
+        self._scratch_rows = None
         for i, e in enumerate(ests):
             if self._why_not[i] is None:
                 self._adopt(i, e)
@@ -177,13 +178,6 @@ class EstimatorBank:
         if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
             raise ValueError(f"rows must be bank rows in [0, {len(self)}), got {int(rows.min())}..{int(rows.max())}")
 
-    def _check_rows(self, rows: np.ndarray) -> None:
-        """Refuse a batch with a row that is not bankable (one array test: no Python per packet)."""
-        bad = ~(self._adopted[rows] & self._started[rows])
-        if bad.any():
-            i = int(rows[np.argmax(bad)])
-            raise ValueError(f"rows: row {i} is not bankable ({self.why_not_bankable(i)}); run it with estimators[{i}].push_packet")
-
     def push_packets(self, rows, gyr, acc, mag, lost_before, dt, *, reset_non_finite: bool = False) -> BankResult:
         """Packets from many nodes in one compiled call; bit for bit ``estimators[rows[j]].push_packet`` for j in order.
 
@@ -199,18 +193,18 @@ class EstimatorBank:
         its later packets in the batch run through its ``push_packet`` (which re-seeds it).
         """
         rows, g, a, m, lb, d = self._checked(rows, gyr, acc, mag, lost_before, dt)
-        self._check_rows(rows)
         k, p = g.shape[0], g.shape[1]
-        start = np.zeros(k + 1, dtype=np.int64)
-        np.cumsum(lb + p, out=start[1:])
+        start = np.empty(k + 1, dtype=np.int64)
+        problem, j = _batch_problem(rows, self._adopted, self._started, lb, d, p, start)
+        if problem:
+            self._refuse(problem, j, rows, lb, d)
         n = int(start[-1])
         out = BankResult(np.empty((n, 4)), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.int64), np.empty(n), start,
                          np.zeros(k, dtype=np.bool_))
         deferred = np.zeros(k, dtype=np.bool_)
         _bank_loop(self._kind, self._flags, self.state, self.params, self.settings_vectors, self.carry, self.wcarry, self.wparams,
-                   self._convert, self._rotation, rows, g, a, m, lb, d, start, np.empty((n, 3)), np.empty((n, 3)),
-                   np.empty((n, 3)), np.empty(n), np.empty(n, dtype=np.bool_), _NO_ROWS, out.q, out.in_gap, out.lam, out.mu,
-                   out.needs_reset, deferred, reset_non_finite, np.zeros(len(self), dtype=np.bool_))
+                   self._convert, self._rotation, rows, g, a, m, lb, d, start, *self._scratch(n), _NO_ROWS, out.q, out.in_gap,
+                   out.lam, out.mu, out.needs_reset, deferred, reset_non_finite, np.zeros(len(self), dtype=np.bool_))
         if reset_non_finite and out.needs_reset.any():
             self._reset_and_rerun(rows, g, a, m, lb, d, out, deferred)
         return out
@@ -228,30 +222,45 @@ class EstimatorBank:
             if out.needs_reset[j]:
                 e.reset()
 
+    def _scratch(self, n: int) -> tuple:
+        """The loop's sample rows (g, a, m, dt, received) for ``n`` rows, kept between calls (grown when short)."""
+        if self._scratch_rows is None or self._scratch_rows[3].shape[0] < n:
+            n = max(n, 1024)
+            self._scratch_rows = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n, dtype=np.bool_))
+        return self._scratch_rows
+
+    def _refuse(self, problem: int, j: int, rows, lb, d) -> None:
+        """The ValueError for what :func:`_batch_problem` found at packet ``j``."""
+        if problem == _ROW_RANGE:
+            raise ValueError(f"rows must be bank rows in [0, {len(self)}), got {int(rows[j])} at packet {j}")
+        if problem == _NEGATIVE_LOST:
+            raise ValueError(f"lost_before must be >= 0 samples, got {int(lb[j])} at packet {j}")
+        if problem == _BAD_DT:
+            raise ValueError(f"dt must be finite and > 0 s, got {float(d[j])} at packet {j}")
+        i = int(rows[j])
+        raise ValueError(f"rows: row {i} is not bankable ({self.why_not_bankable(i)}); run it with estimators[{i}].push_packet")
+
     def _checked(self, rows, gyr, acc, mag, lost_before, dt):
-        """The arguments of :meth:`push_packets` as the compiled loop takes them; ValueError naming the bad one."""
+        """The arguments of :meth:`push_packets` as arrays the compiled loop takes; ValueError naming a bad shape or type."""
         r = _int_vector(rows, "rows")
         k = r.shape[0]
-        self._check_range(r)
         g = _packet_samples(gyr, "gyr", k, None)
         a = _packet_samples(acc, "acc", k, g.shape[1])
         m = _packet_samples(mag, "mag", k, g.shape[1])
         lb = _int_vector(lost_before, "lost_before", k)
-        if k and lb.min() < 0:
-            raise ValueError(f"lost_before must be >= 0 samples, got {int(lb.min())}")
         try:
             d = np.ascontiguousarray(dt, dtype=np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"dt must be a (k,) array of sample periods (s), got {dt!r}") from None
         if d.shape != (k,):
             raise ValueError(f"dt must have shape ({k},) like rows, got {d.shape}")
-        if not np.all(np.isfinite(d) & (d > 0.0)):
-            raise ValueError(f"dt must be finite and > 0 s, got {d[~(np.isfinite(d) & (d > 0.0))][0]}")
         return r, g, a, m, lb, d
 
 
 def _int_vector(x, name: str, k: int | None = None) -> np.ndarray:
     """C-contiguous int64 copy (or view) of a 1-D integer array; ValueError naming ``name`` otherwise."""
+    if type(x) is np.ndarray and x.dtype == np.int64 and x.ndim == 1 and x.flags.c_contiguous and (k is None or x.shape[0] == k):
+        return x
     arr = np.asarray(x)
     if arr.ndim != 1 or not (arr.dtype.kind in "iu" or arr.size == 0):
         raise ValueError(f"{name} must be a 1-D integer array, got {arr.dtype} with shape {arr.shape}")
@@ -273,6 +282,32 @@ def _packet_samples(x, name: str, k: int, p: int | None) -> np.ndarray:
 
 
 # ----------------------------------------------------------------- the compiled loop
+# What _batch_problem finds (0: nothing).
+_ROW_RANGE, _NEGATIVE_LOST, _BAD_DT, _NOT_BANKABLE = 1, 2, 3, 4
+
+
+@njit(cache=True, _nrt=False)
+def _batch_problem(rows, adopted, started, lost_before, dt, p, start):
+    """Check a batch before anything runs and fill ``start`` (row offsets); (problem, packet) or (0, -1).
+
+    One compiled pass instead of a dozen numpy reductions: the fixed cost of a call is what
+    small batches pay per packet.
+    """
+    start[0] = 0
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        if r < 0 or r >= adopted.shape[0]:
+            return _ROW_RANGE, j
+        if lost_before[j] < 0:
+            return _NEGATIVE_LOST, j
+        if not (np.isfinite(dt[j]) and dt[j] > 0.0):
+            return _BAD_DT, j
+        if not (adopted[r] and started[r]):
+            return _NOT_BANKABLE, j
+        start[j + 1] = start[j] + lost_before[j] + p
+    return 0, -1
+
+
 @njit(cache=True, _nrt=False)
 def _stage_packet(j, lb, gyr, acc, mag, dt, s0, s1, g, a, m, d, rec, out_q, in_gap, lam, mu):
     """Rows ``s0:s1`` as ``push_packet`` builds them: ``lb`` lost (NaN) rows, then packet ``j``'s samples."""
