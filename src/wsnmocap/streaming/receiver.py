@@ -304,7 +304,12 @@ class Receiver:
                     blocked.add(c)
             slow.append((i, packet))
         if take_j:
-            self._publish_batch(lane.release(cols.raw[take_j], take_c, take_u, take_a, self.clock()))
+            try:
+                self._publish_batch(lane.release(cols.raw[take_j], take_c, take_u, take_a, self.clock()))
+            except Exception:
+                # As feed_datagram loses one datagram: the fast rows are lost, the rest of the batch still goes on.
+                self.stats.internal_errors += 1
+                log.exception("receiver failed releasing %d in-order packets of a batch; they were dropped", len(take_j))
         return slow
 
     def _feed_slow(self, datas: list, nows: list[float], slow: list) -> None:

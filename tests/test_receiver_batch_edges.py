@@ -1,0 +1,97 @@
+"""Edge cases of the batched receive path found by mutation review (see tests/test_receiver_batch.py for the main claim).
+
+Each test feeds the same datagrams through ``feed_batch`` and one by one and
+asserts per-node bit-identical updates and identical counters, in a case the
+scenario tests reach only by chance: sequence numbers and sample counters
+wrapping at 2**16 inside the stream, and a node falling silent past
+``resync_after`` and coming back with the next sequence number.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from test_receiver_batch import P, PERIOD, SRC, arms_body, assert_equal_runs, node_counts
+from wsnmocap.streaming import encode_packet, packets_from_counts
+
+
+def _items(body, seed: int, seconds: float, seq0: int, counter0: int, pause_after: int | None = None, pause: float = 0.0):
+    items = []
+    for node_id, c in node_counts(body, seed, seconds).items():
+        for k, p in enumerate(packets_from_counts(node_id, c, P, seq0=seq0 + node_id, counter0=counter0 + 7 * node_id)):
+            t = 100.0 + (k + 1) * PERIOD + node_id * 0.003
+            if pause_after is not None and k >= pause_after:
+                t += pause
+            items.append((t, encode_packet(p), SRC))
+    items.sort(key=lambda x: x[0])
+    return items
+
+
+def test_sequence_and_counter_wraparound_inside_a_batch():
+    """seq and counter wrap at 2**16 mid-stream: published seq stays 16-bit, times and indices run on, as one by one."""
+    body = arms_body(1)
+    items = _items(body, seed=11, seconds=4.0, seq0=65536 - 12, counter0=65536 - 40)
+    stats = assert_equal_runs(body, items, sizes=(1, 8, 64))
+    assert sum(n["received"] for n in stats["nodes"].values()) > 50
+    assert sum(n["restarts"] for n in stats["nodes"].values()) == 0
+
+
+def test_sequence_numbers_published_by_the_batch_path_are_the_wire_numbers():
+    from test_receiver_batch import run
+
+    body = arms_body(1)
+    items = _items(body, seed=12, seconds=4.0, seq0=65536 - 12, counter0=65536 - 40)
+    _, col, tap = run(body, items, 8)
+    lane = [b for b in tap.batches if len(b) > 1]  # the fast lane's batches (per-datagram releases come as batches of one)
+    seqs = np.concatenate([b.seq for b in lane])
+    assert seqs.min() >= 0 and seqs.max() < 65536
+    assert (seqs < 20).any() and (seqs > 65500).any()  # the stream did wrap inside the fast lane
+    idx = {u.node_id: np.concatenate([x.sample_index for x in col.segments if x.node_id == u.node_id]) for u in col.segments}
+    for node, ix in idx.items():
+        assert np.array_equal(np.diff(ix), np.ones(len(ix) - 1, dtype=np.int64)), node  # sample indices do not wrap
+
+
+def test_a_silence_past_resync_after_goes_through_the_per_datagram_path():
+    """Every node pauses longer than resync_after and resumes with the next numbers: a resync, as one by one."""
+    body = arms_body(1)
+    pause = body.receiver.resync_after + 0.5
+    items = _items(body, seed=13, seconds=4.0, seq0=100, counter0=1000, pause_after=12, pause=pause)
+    stats = assert_equal_runs(body, items, sizes=(1, 8, 64))
+    assert sum(n["resyncs"] for n in stats["nodes"].values()) >= 2
+
+
+def test_a_failure_releasing_the_fast_rows_loses_only_them(monkeypatch):
+    """An internal error in the fast lane's release is counted once; the batch's other datagrams are still processed.
+
+    (It used to drop the whole batch: every other node's datagrams, decode errors and unknown nodes uncounted.)
+    """
+    from wsnmocap.streaming import Packet, Receiver, VirtualClock
+    from wsnmocap.streaming.fast_path import FastLane
+    from wsnmocap.streaming.transports import Datagram
+
+    body = arms_body(1)
+    items = _items(body, seed=14, seconds=3.0, seq0=5, counter0=50)
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    first, second, third = items[:20], items[20:40], items[40:60]
+    clock.advance_to(first[-1][0])
+    rx.feed_batch([Datagram(b, t, s) for t, b, s in first])
+    before = rx.statistics()
+
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(FastLane, "release", broken)
+    junk = Datagram(b"\x01\x02\x03", second[0][0], SRC)
+    stranger = Datagram(encode_packet(Packet(99, 1, P, np.zeros((P, 9), np.int16))), second[0][0], SRC)
+    clock.advance_to(second[-1][0])
+    rx.feed_batch([junk, stranger] + [Datagram(b, t, s) for t, b, s in second])
+    s = rx.statistics()
+    assert s["internal_errors"] == before["internal_errors"] + 1
+    assert sum(s["decode_errors"].values()) == sum(before["decode_errors"].values()) + 1
+    assert s["unknown_nodes"] == {99: 1}
+    assert s["datagrams"] == before["datagrams"] + len(second) + 2
+
+    monkeypatch.undo()
+    clock.advance_to(third[-1][0])
+    assert rx.feed_batch([Datagram(b, t, s) for t, b, s in third]) > 0  # the session goes on
