@@ -95,3 +95,17 @@ def test_a_failure_releasing_the_fast_rows_loses_only_them(monkeypatch):
     monkeypatch.undo()
     clock.advance_to(third[-1][0])
     assert rx.feed_batch([Datagram(b, t, s) for t, b, s in third]) > 0  # the session goes on
+
+
+def test_a_counter_jump_with_the_next_sequence_number_is_a_restart_as_one_by_one():
+    """A node whose sample counter jumps while its seq goes on (a reboot keeping seq): not a fast row, a restart."""
+    body = arms_body(1)
+    items = []
+    for node_id, c in node_counts(body, 15, 4.0).items():
+        for k, p in enumerate(packets_from_counts(node_id, c, P, seq0=300 + node_id, counter0=4000 + node_id)):
+            if node_id == 1 and k >= 15:
+                p = type(p)(p.node_id, p.seq, (p.counter + 600 * P) % 65536, p.raw)
+            items.append((100.0 + (k + 1) * PERIOD + node_id * 0.003, encode_packet(p), SRC))
+    items.sort(key=lambda x: x[0])
+    stats = assert_equal_runs(body, items, sizes=(1, 8, 64))
+    assert stats["nodes"][1]["restarts"] >= 1 and stats["nodes"][2]["restarts"] == 0
