@@ -29,70 +29,22 @@ them as after every packet. Quaternions are Hamilton, scalar first
 from __future__ import annotations
 
 import logging
-from typing import NamedTuple
-
 import numpy as np
 
 from .. import quaternion as qt
 from ..filters import layout
+from ..hybrid.bank import EstimatorBank
 from .updates import SegmentBatch
 from .wire import counts_to_si_rows
 
-try:  # the compiled multi-node estimator (issue 15); until it is there, one push_packet per row
-    from ..hybrid.bank import EstimatorBank
-except ImportError:  # pragma: no cover - depends on what has landed
-    EstimatorBank = None
-
-__all__ = ["FastLane", "LoopBank", "make_bank"]
+__all__ = ["FastLane", "make_bank"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
 
 
-class BankResult(NamedTuple):
-    """What ``push_packets`` returns (the :class:`~wsnmocap.hybrid.bank.EstimatorBank` API)."""
-
-    q: np.ndarray
-    in_gap: np.ndarray
-    lam: np.ndarray
-    mu: np.ndarray
-    start: np.ndarray
-    needs_reset: np.ndarray
-
-
-class LoopBank:
-    """Stand-in for :class:`~wsnmocap.hybrid.bank.EstimatorBank` with its API: ``push_packet`` per row, in order.
-
-    ``bankable(i)``: estimator ``i`` is started and not VQF (the estimators
-    ``push_packet`` runs through its fast path).
-    """
-
-    def __init__(self, estimators):
-        self.estimators = list(estimators)
-
-    def bankable(self, i: int) -> bool:
-        est = self.estimators[i]
-        return est._vqf_carry is None and est.filter.initialized
-
-    def push_packets(self, rows, gyr, acc, mag, lost_before, dt, reset_non_finite: bool = False) -> BankResult:
-        """``push_packet`` row by row; with ``reset_non_finite`` a filter left non-finite is reset (``needs_reset``)."""
-        parts, needs_reset = [], np.zeros(len(rows), dtype=bool)
-        for j, i in enumerate(rows):
-            est = self.estimators[int(i)]
-            parts.append(est.push_packet(gyr[j], acc[j], mag[j], dt=float(dt[j]), lost_before=int(lost_before[j])))
-            f = est.filter
-            if f.initialized and not np.isfinite(f._state[layout.Q]).all():
-                needs_reset[j] = True
-                if reset_non_finite:
-                    est.reset()
-        start = np.zeros(len(parts) + 1, dtype=np.int64)
-        np.cumsum([len(p.q) for p in parts], out=start[1:])
-        return BankResult(np.concatenate([p.q for p in parts]), np.concatenate([p.in_gap for p in parts]),
-                          np.concatenate([p.lam for p in parts]), np.concatenate([p.mu for p in parts]), start, needs_reset)
-
-
 def make_bank(estimators):
-    """The estimator bank of ``estimators``: the compiled one when it is available, else :class:`LoopBank`."""
-    return LoopBank(estimators) if EstimatorBank is None else EstimatorBank(estimators)
+    """The compiled :class:`~wsnmocap.hybrid.bank.EstimatorBank` of ``estimators``."""
+    return EstimatorBank(estimators)
 
 
 def _rounds(channels: list[int]) -> list[list[int]]:
