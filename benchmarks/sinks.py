@@ -223,27 +223,24 @@ def output_rows(bodies, streams, packets: int, before: str | None) -> dict:
         def publish(self, msgs):
             pass
 
+    def deliver(listener, chunks, batched):
+        for c in chunks:
+            if batched:
+                listener.on_segment_batch(c["batch"])
+            else:
+                for u in c["updates"]:
+                    listener.on_segment(u)
+
     def aligned(module, batched):
         def run():
             for al, chunks in zip(_aligners(bodies, module), streams):
-                for c in chunks:
-                    if batched:
-                        al.on_segment_batch(c["batch"])
-                    else:
-                        for u in c["updates"]:
-                            al.on_segment(u)
+                deliver(al, chunks, batched)
         return run
 
     def feed(batched):
         def run():
             for body, chunks in zip(bodies, streams):
-                f = LiveFeed(NullServer(), body_layout(body))
-                for c in chunks:
-                    if batched:
-                        f.on_segment_batch(c["batch"])
-                    else:
-                        for u in c["updates"]:
-                            f.on_segment(u)
+                deliver(LiveFeed(NullServer(), body_layout(body)), chunks, batched)
         return run
 
     out = {"aligner_per_packet": cpu_us_per_packet(aligned(frames, False), packets),

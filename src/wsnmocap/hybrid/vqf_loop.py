@@ -174,11 +174,7 @@ def _gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i1: int
     if not f.initialized:
         out.q[i0:i1] = np.nan
         return
-    if carry.velocity is not None:
-        _give_velocity(f, carry)
-    if carry.lam == 0:
-        carry.gap_q = carry.last_q if carry.have else f._q_enu()
-    carry.lam += i1 - i0
+    _count_gap(f, s, carry, d, i0, i1, out, timed)
     if not timed:
         out.q[i0:i1] = carry.gap_q
         return
