@@ -43,9 +43,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import machine_info  # noqa: E402
 from realtime import PERIOD, global_phase, make_bodies  # noqa: E402
+from stall_trace import StallTracer, summarize as summarize_stalls  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "soak.json"
 TICK = 0.005  # s, the stall probe's requested sleep
+TRACE_OVER = 0.010  # s: stalls longer than this get their stacks sampled (benchmarks/stall_trace.py)
 GOALS = {"good_lost": 0, "rss_dev_mb": 20.0, "lat_p99_ms": 5.0, "stall_max_ms": 20.0}
 
 
@@ -94,12 +96,13 @@ class _GcTimer:
             self.rows.add(time.monotonic(), info["generation"], time.perf_counter() - self._t0)
 
 
-async def _probe(stop: asyncio.Event, out: _Rows) -> None:
-    """Wake every TICK s and record (time, lateness): the loop's stalls."""
+async def _probe(stop: asyncio.Event, out: _Rows, tracer: StallTracer) -> None:
+    """Wake every TICK s and record (time, lateness): the loop's stalls (the tracer samples the long ones)."""
     loop = asyncio.get_running_loop()
     while not stop.is_set():
         t = loop.time()
         await asyncio.sleep(TICK)
+        tracer.beat()
         out.add(time.monotonic(), loop.time() - t - TICK)
 
 
@@ -124,7 +127,8 @@ def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
         t_end = await loop.run_in_executor(None, conn.recv)
         stop, stalls, rss = asyncio.Event(), _Rows(int(1.5 * (seconds + 10) / TICK), 2), []
         gc.callbacks.append(gc_timer)
-        probe = asyncio.ensure_future(_probe(stop, stalls))
+        tracer = StallTracer(TICK, threshold=TRACE_OVER).start()
+        probe = asyncio.ensure_future(_probe(stop, stalls, tracer))
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         while time.monotonic() < t_end:
             rss.append((time.monotonic(), _rss_mb()))
@@ -133,12 +137,13 @@ def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
         await asyncio.sleep(1.0)  # the last packets through the jitter buffer
         stop.set()
         await probe
+        tracer.stop()
         gc.callbacks.remove(gc_timer)
         session.request_stop()
         result = await task
         rc = resource.getrusage(resource.RUSAGE_CHILDREN)  # the recording process, ended by now
         conn.send({"result": result.as_dict(), "stalls": stalls.rows(), "rss": np.array(rss), "tap": tap.rows.rows(),
-                   "gc": gc_timer.rows.rows(),
+                   "gc": gc_timer.rows.rows(), "traced_stalls": tracer.stalls,
                    "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
                    "recorder_cpu_s": rc.ru_utime + rc.ru_stime})
 
@@ -266,6 +271,9 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
                                         "max_ms": 1e3 * float(gcs[gcs[:, 1] == g, 2].max()) if (gcs[:, 1] == g).any() else 0.0,
                                         "total_s": float(gcs[gcs[:, 1] == g, 2].sum())} for g in range(3)},
         "receiver_cpu_s": res["cpu_s"], "recorder_process_cpu_s": res["recorder_cpu_s"],
+        # What the long stalls were (stacks sampled during each, the kernel's view of the loop thread).
+        "stall_trace": summarize_stalls(res["traced_stalls"], since=warm, over=GOALS["stall_max_ms"] / 1e3),
+        "stall_trace_over_10ms": summarize_stalls(res["traced_stalls"], since=warm, over=TRACE_OVER, top=4),
     }
 
 

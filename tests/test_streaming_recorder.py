@@ -542,3 +542,38 @@ def test_a_joint_batch_of_several_joints_packs_as_its_updates():
     assert whole.joint_names == each.joint_names == ["ab", "bc"]
     for name in ("joint_index", "joint_len", "joint_t", "joint_angle", "joint_pitch"):
         assert np.array_equal(getattr(whole, name), getattr(each, name)), name
+
+
+@pytest.mark.parametrize("parts, grams", [(1, 1), (3, 7)])
+def test_rows_packed_as_they_come_write_the_file_one_pack_per_flush_writes(rec, tmp_path, parts, grams):
+    # The recorder packs every pack_parts listener objects / pack_datagrams datagrams as they come (so the
+    # flush on the event loop only merges pieces): the file must not change, and nothing waits unpacked longer.
+    items, _ = lossy_stream(rec)
+    body = arm_body()
+
+    def run(path, parts, grams):
+        clock = VirtualClock()
+        rx = Receiver(body, clock=clock)
+        r = Recorder(path, body, clock=clock, flush_interval=2.0, statistics=rx.statistics)
+        r.pack_parts, r.pack_datagrams = parts, grams
+        rx.add_listener(r)
+        most = [0, 0, 0]  # unpacked objects, unpacked datagrams, packed pieces waiting for the flush
+        for t, b in items:
+            clock.advance_to(t)
+            rx.feed(b, t)
+            u = r._batch
+            most = [max(most[0], len(u.segments) + len(u.joints) + len(u.corrections)),
+                    max(most[1], len(u.times)), max(most[2], len(r._packed))]
+            assert r.pending_datagrams == r.datagrams - r._writing.counts()["flushed_datagrams"]
+        rx.flush()
+        r.close(rx.statistics())
+        return most, r
+
+    (objs, grams_seen, pieces), r = run(tmp_path / "pieces.h5", parts, grams)
+    _, whole = run(tmp_path / "whole.h5", 10**9, 10**9)
+    assert objs < parts and grams_seen < grams and pieces > 10  # packed as they came, merged at each flush
+    assert r.packets_logged == whole.packets_logged > 150 and r.datagrams == whole.datagrams == len(items)
+    a, b = _all_datasets(tmp_path / "pieces.h5"), _all_datasets(tmp_path / "whole.h5")
+    assert sorted(a) == sorted(b) and any(k.startswith("joints/") for k in a)
+    for k in a:
+        assert a[k] == b[k], k

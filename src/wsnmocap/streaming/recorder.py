@@ -23,8 +23,10 @@
   source is given, and at :meth:`Recorder.close`), the body configuration and
   the recorder settings in the root ``metadata``.
 
-The listener methods only collect rows. :meth:`Recorder.flush` hands them,
-as one batch, to the writer (:mod:`.record_writer`): with ``background=True``
+The listener methods only collect rows, packing them into flat arrays every
+``PACK_PARTS`` objects (or ``PACK_DATAGRAMS`` datagrams) as they come, so that
+no call holds the event loop long. :meth:`Recorder.flush` merges the pieces
+and hands them, as one batch, to the writer (:mod:`.record_writer`): with ``background=True``
 (what a serve session uses) a thread behind a bounded queue, so a slow or
 full disk never stalls the live path; a batch the queue cannot take is
 dropped and counted, and a disk that runs full (or any write failure) stops
@@ -62,7 +64,7 @@ from ..io.recording import RecordingWriter
 from .body import BodyConfig, NodeConfig, body_from_dict, body_to_dict, sensor_table
 from .datagrams import DATAGRAM_BYTES, DATAGRAMS_GROUP, DatagramLog, read_datagrams
 from .record_process import WriterProcess
-from .record_batch import RecordBatch, pack
+from .record_batch import PackedBatch, RecordBatch, merge, pack
 from .record_writer import DEFAULT_MIN_FREE_BYTES, DEFAULT_RECENT_BYTES, BatchWriter, InlineWriter, WriterThread
 from .reevaluate import Reevaluation, body_from_recording, reevaluate
 from .transports import Datagram
@@ -87,6 +89,11 @@ JOINT_COLUMNS = ("angle_rad", "pitch_difference_rad")
 _RECORDER_FORMAT = "wsnmocap-recorder"
 # The format caps JSON attributes at 60000 characters; statistics of many nodes are compacted below that.
 _STATS_LIMIT = 59000
+#: Listener objects (segment / joint batches and updates, corrections) and datagrams collected before they are
+#: packed into arrays. Packing a whole second of 200 nodes at the flush held the event loop 20-40 ms (more when
+#: preempted meanwhile: the soak's stall trace, benchmarks/soak.py); packing as the rows come costs the same in
+#: total, in pieces well under a millisecond, and the flush only merges a few packed pieces.
+PACK_PARTS, PACK_DATAGRAMS = 64, 2048
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -178,6 +185,8 @@ class Recorder:
         self._writing = self._start_writing(path, metadata, overwrite, background, max_pending, min_free_bytes,
                                             recent_bytes)
         self._batch = RecordBatch()
+        self._packed: list[PackedBatch] = []  # pieces of the current flush interval already packed, in order
+        self.pack_parts, self.pack_datagrams = PACK_PARTS, PACK_DATAGRAMS
         self.datagrams = 0
         self._statistics_errors = 0
         self.flushes = 0
@@ -290,6 +299,10 @@ class Recorder:
         self._auto_flush()
 
     def _auto_flush(self) -> None:
+        b = self._batch
+        if len(b.segments) + len(b.joints) + len(b.corrections) >= self.pack_parts or len(b.times) >= self.pack_datagrams:
+            self._packed.append(pack(b))
+            self._batch = RecordBatch()
         if self._clock() - self._last_flush >= self.auto_flush_after:
             self.flush(wait=False)
 
@@ -311,7 +324,7 @@ class Recorder:
     @property
     def pending_datagrams(self) -> int:
         """Datagrams collected since the last flush."""
-        return len(self._batch.times)
+        return len(self._batch.times) + sum(p.n_datagrams for p in self._packed)
 
     @property
     def packets_logged(self) -> int:
@@ -370,7 +383,8 @@ class Recorder:
             except Exception:
                 self._statistics_errors += 1
                 log.exception("statistics source failed")
-        self._writing.submit(pack(batch))
+        parts, self._packed = [*self._packed, pack(batch)], []
+        self._writing.submit(parts[0] if len(parts) == 1 else merge(parts))
         self._last_flush = self._clock()
         self.flushes += 1
         if wait:

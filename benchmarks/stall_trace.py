@@ -1,0 +1,230 @@
+"""Tracing event-loop stalls: which code (or which scheduler decision) kept the loop from running.
+
+Not a test; used by ``benchmarks/soak.py`` (issue 9). A :class:`StallTracer` is
+a watchdog thread beside an asyncio loop:
+
+* the loop calls :meth:`StallTracer.beat` at every wake of a probe task
+  (every few milliseconds);
+* the watchdog looks every ``poll`` s; once the loop has not beaten for
+  ``threshold`` s beyond the probe's own sleep, it samples the loop thread's
+  Python stack (``sys._current_frames``) every ``poll`` s until the next beat;
+* each stall keeps what the kernel says the loop thread did meanwhile
+  (``/proc/self/task/<tid>/schedstat``: on-CPU and run-queue-wait
+  nanoseconds), what the process's other threads ran, and the collections
+  (``gc.callbacks``) that overlapped it.
+
+A stall is then classed by :func:`classify`: ``running <frame>`` (the thread
+itself ran 10 ms or more of Python or compiled code in it, or most of it: the
+innermost frame sampled most often), ``gc`` (a collection ran in it),
+``preempted`` (the thread was runnable but waited for a core: the machine,
+not the code), ``other-thread <name>`` (the
+thread was not runnable while another thread of the process ran: the GIL),
+``blocked <frame>`` (a system call or a lock). :func:`summarize` gives the
+top causes (count, max and total milliseconds, one example stack).
+
+Linux only for the scheduler figures (elsewhere they are NaN and the classes
+fall back to the stacks).
+"""
+
+from __future__ import annotations
+
+import collections
+import gc
+import math
+import os
+import sys
+import threading
+import time
+
+__all__ = ["StallTracer", "callback_of", "classify", "summarize"]
+
+
+def _schedstat(tid: int) -> tuple[float, float]:
+    """(on-CPU s, run-queue wait s) of thread ``tid`` so far (NaN where /proc has no schedstat)."""
+    try:
+        with open(f"/proc/self/task/{tid}/schedstat", "rb") as f:
+            run, wait, _ = f.read().split()
+        return int(run) * 1e-9, int(wait) * 1e-9
+    except (OSError, ValueError):
+        return math.nan, math.nan
+
+
+def _thread_cpu() -> dict[int, float]:
+    """On-CPU seconds of every thread of this process, by native thread id."""
+    out = {}
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for t in tids:
+        out[int(t)] = _schedstat(int(t))[0]
+    return out
+
+
+def _stack(frame, depth: int = 30) -> tuple[str, ...]:
+    """Innermost first: ``file:line func`` of each frame (file shortened to its last two parts)."""
+    out = []
+    while frame is not None and len(out) < depth:
+        code = frame.f_code
+        parts = code.co_filename.replace("\\", "/").rsplit("/", 2)
+        out.append(f"{'/'.join(parts[-2:])}:{frame.f_lineno} {code.co_name}")
+        frame = frame.f_back
+    return tuple(out)
+
+
+class StallTracer:
+    """Watchdog of one event loop (see the module docstring). Start it from the loop's thread."""
+
+    def __init__(self, tick: float, threshold: float = 0.015, poll: float = 0.004, max_stalls: int = 10_000):
+        self.tick, self.threshold, self.poll = float(tick), float(threshold), float(poll)
+        self.max_stalls = int(max_stalls)
+        self.stalls: list[dict] = []
+        self._ident = threading.get_ident()
+        self._tid = threading.get_native_id()
+        self._beat = time.perf_counter()
+        self._stop = threading.Event()
+        self._gc: collections.deque = collections.deque(maxlen=256)  # (start, end) of recent collections
+        self._gc_start = 0.0
+        self._thread = threading.Thread(target=self._watch, name="stall-tracer", daemon=True)
+
+    def beat(self) -> None:
+        """The loop ran: called from the loop's thread at every probe wake."""
+        self._beat = time.perf_counter()
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc_start = time.perf_counter()
+        else:
+            self._gc.append((self._gc_start, time.perf_counter(), info.get("generation")))
+
+    def start(self) -> "StallTracer":
+        self._beat = time.perf_counter()
+        gc.callbacks.append(self._on_gc)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+    def _watch(self) -> None:
+        limit = self.tick + self.threshold
+        own = threading.get_native_id()
+        last = (self._beat, _schedstat(self._tid), time.perf_counter())
+        while not self._stop.wait(self.poll):
+            beat, now = self._beat, time.perf_counter()
+            if now - beat <= limit:
+                last = (beat, _schedstat(self._tid), now)
+                continue
+            self._trace(beat, last, own)
+            last = (self._beat, _schedstat(self._tid), time.perf_counter())
+
+    def _trace(self, beat: float, before, own: int) -> None:
+        """Sample the loop thread until it beats again; keep the stall."""
+        sched0, others0 = before[1], _thread_cpu()
+        samples, elsewhere = [], collections.Counter()
+        names = {t.ident: t.name for t in threading.enumerate()}
+        me = threading.get_ident()
+        while self._beat == beat and not self._stop.is_set():
+            frames = sys._current_frames()
+            frame = frames.pop(self._ident, None)
+            if frame is not None:
+                samples.append(_stack(frame))
+            # What the other threads stand at (one of them may hold the GIL the loop thread waits for).
+            elsewhere.update(f"{names.get(i, i)}: {_stack(f, 1)[0]}" for i, f in frames.items() if i != me)
+            del frame, frames
+            time.sleep(self.poll)
+        end = self._beat
+        sched1, others1 = _schedstat(self._tid), _thread_cpu()
+        names = {t.native_id: t.name for t in threading.enumerate()}
+        other = {names.get(t, f"tid{t}"): others1[t] - others0.get(t, others1[t])
+                 for t in others1 if t not in (self._tid, own)}
+        gc_s = sum(max(0.0, min(e, end) - max(s, beat)) for s, e, _ in list(self._gc))
+        if len(self.stalls) < self.max_stalls:
+            self.stalls.append({
+                "t": time.monotonic() - (time.perf_counter() - beat), "wall_s": end - beat - self.tick,
+                "on_cpu_s": sched1[0] - sched0[0], "runqueue_s": sched1[1] - sched0[1],
+                "gc_s": gc_s, "other_threads_s": {k: v for k, v in other.items() if v > 0},
+                "samples": samples, "other_frames": dict(elsewhere.most_common(3)),
+            })
+
+
+def _innermost(samples: list[tuple[str, ...]]) -> tuple[str, tuple[str, ...]]:
+    """The innermost frame seen most often, and one stack showing it."""
+    if not samples:
+        return "no sample", ()
+    count = collections.Counter(s[0] for s in samples if s)
+    if not count:
+        return "no sample", ()
+    top = count.most_common(1)[0][0]
+    return top, next(s for s in samples if s and s[0] == top)
+
+
+def callback_of(stack: tuple[str, ...]) -> str:
+    """The event-loop callback a stack is in (the frame the loop's ``Handle._run`` called), or its outermost frame."""
+    for k, f in enumerate(stack):
+        if f.startswith("asyncio/events.py") and f.endswith(" _run") and k > 0:
+            file_line, func = stack[k - 1].split(" ", 1)
+            return f"{file_line.rsplit(':', 1)[0]} {func}"
+    return stack[-1] if stack else "no sample"
+
+
+def classify(stall: dict, code_over: float = 0.010) -> tuple[str, tuple[str, ...]]:
+    """(cause, example stack) of one stall (classes: module docstring).
+
+    A stall in which the loop thread itself ran ``code_over`` s or more is
+    ``running <frame>`` whatever else happened: that code holds the loop that
+    long even on an idle machine (preemption only stretches it).
+    """
+    wall = max(stall["wall_s"], 1e-9)
+    frame, stack = _innermost(stall["samples"])
+    if stall["on_cpu_s"] >= code_over and stall["gc_s"] < 0.5 * stall["on_cpu_s"]:
+        return f"running {frame}", stack
+    if stall["gc_s"] >= 0.5 * wall:
+        return "gc", stack
+    if stall["runqueue_s"] >= 0.5 * wall:
+        return "preempted (runnable, waiting for a core)", stack
+    if stall["on_cpu_s"] >= 0.5 * wall:
+        return f"running {frame}", stack
+    others = stall["other_threads_s"]
+    busiest = max(others, key=others.get) if others else None
+    if busiest is not None and others[busiest] >= 0.3 * wall:
+        return f"other-thread {busiest} (GIL) while at {frame}", stack
+    return f"blocked {frame}", stack
+
+
+def summarize(stalls: list[dict], since: float = -math.inf, over: float = 0.0, top: int = 8) -> dict:
+    """Top causes of the stalls after ``since`` (monotonic) longer than ``over`` s: count, max/total ms, example."""
+    by: dict[str, dict] = {}
+    kept = [s for s in stalls if s["t"] >= since and s["wall_s"] > over]
+    for s in kept:
+        cause, stack = classify(s)
+        e = by.setdefault(cause, {"count": 0, "max_ms": 0.0, "total_ms": 0.0, "on_cpu_ms": 0.0, "runqueue_ms": 0.0,
+                                  "example_stack": stack[:12]})
+        e["count"] += 1
+        e["total_ms"] += 1e3 * s["wall_s"]
+        e["on_cpu_ms"] += 1e3 * s["on_cpu_s"]
+        e["runqueue_ms"] += 1e3 * s["runqueue_s"]
+        if 1e3 * s["wall_s"] > e["max_ms"]:
+            e["max_ms"], e["example_stack"] = 1e3 * s["wall_s"], stack[:12]
+    causes = sorted(by.items(), key=lambda kv: -kv[1]["max_ms"])[:top]
+    callbacks: dict[str, dict] = {}
+    for s in kept:
+        e = callbacks.setdefault(callback_of(_innermost(s["samples"])[1]), {"count": 0, "max_ms": 0.0, "max_on_cpu_ms": 0.0})
+        e["count"] += 1
+        e["max_ms"] = round(max(e["max_ms"], 1e3 * s["wall_s"]), 2)
+        e["max_on_cpu_ms"] = round(max(e["max_on_cpu_ms"], 1e3 * s["on_cpu_s"]), 2)
+    longest = sorted(kept, key=lambda s: -s["wall_s"])[:5]
+    kinds = collections.Counter(classify(s)[0].split(" ")[0] for s in kept)
+    return {"traced": len(kept), "over_ms": 1e3 * over, "kinds": dict(kinds),
+            "max_on_cpu_ms": round(1e3 * max((s["on_cpu_s"] for s in kept), default=0.0), 2),
+            "by_callback": dict(sorted(callbacks.items(), key=lambda kv: -kv[1]["max_ms"])[:top]),
+            "causes": [{"cause": k, **{kk: (round(vv, 2) if isinstance(vv, float) else vv) for kk, vv in v.items()}}
+                       for k, v in causes],
+            "longest": [{"wall_ms": round(1e3 * s["wall_s"], 2), "on_cpu_ms": round(1e3 * s["on_cpu_s"], 2),
+                         "runqueue_ms": round(1e3 * s["runqueue_s"], 2), "gc_ms": round(1e3 * s["gc_s"], 2),
+                         "other_threads_ms": {k: round(1e3 * v, 2) for k, v in s["other_threads_s"].items()},
+                         "cause": classify(s)[0], "stack": list(_innermost(s["samples"])[1][:8]),
+                         "other_frames": s.get("other_frames", {})} for s in longest]}
