@@ -135,6 +135,52 @@ def _update(bt, bq, bg, bp, lo, hi, sess, with_pitch, keep, seg, session, start,
     return ne
 
 
+@njit(cache=True)
+def _group(ev_joint, ev_start, ne, owner, rank, joint, start, t, angle, pitch, gap, qp, qc,
+           g_t, g_angle, g_pitch, g_gap, g_qp, g_qc):
+    """Copy the rows of events ``0:ne`` into ``g_*`` grouped by joint; return the number of groups.
+
+    Groups are ordered by ``owner`` of their joint, then by the joint's first event; within a group
+    the rows keep event order (a stable sort of the rows by group). ``joint[:k]`` and ``start[:k + 1]``
+    receive the groups' joints and row offsets; ``rank`` (one per joint) is scratch, left all -1.
+    """
+    k = 0
+    for e in range(ne):
+        j = ev_joint[e]
+        if rank[j] < 0:
+            rank[j] = k
+            joint[k] = j
+            k += 1
+    order = np.argsort(owner[joint[:k]], kind="mergesort")
+    ordered = joint[:k][order]
+    for i in range(k):
+        joint[i] = ordered[i]
+        rank[ordered[i]] = i
+    count = np.zeros(k + 1, np.int64)
+    for e in range(ne):
+        count[rank[ev_joint[e]] + 1] += ev_start[e + 1] - ev_start[e]
+    start[0] = 0
+    for i in range(k):
+        start[i + 1] = start[i] + count[i + 1]
+        count[i + 1] = start[i]
+    for e in range(ne):
+        r = rank[ev_joint[e]]
+        w = count[r + 1]
+        for s in range(ev_start[e], ev_start[e + 1]):
+            g_t[w] = t[s]
+            g_angle[w] = angle[s]
+            g_pitch[w] = pitch[s]
+            g_gap[w] = gap[s]
+            for c in range(4):
+                g_qp[w, c] = qp[s, c]
+                g_qc[w, c] = qc[s, c]
+            w += 1
+        count[r + 1] = w
+    for i in range(k):
+        rank[joint[i]] = -1
+    return k
+
+
 @dataclass(frozen=True, eq=False)
 class JointBatch:
     """New joint rows of a batch, grouped by joint, in column form.
@@ -258,6 +304,10 @@ class JointBank:
         conventions = dict(conventions or {})
         self._conventions = tuple(conventions.get(n) for n in self.names)
         self.isb_angles = tuple(() if c is None else tuple(c.angles) for c in self._conventions)
+        self._any_convention = any(c is not None for c in self._conventions)
+        # Groups of a batch are ordered by their joint's owner first (all 0: first rows only); see _group.
+        self._owner = np.zeros(len(self.names), np.int64)
+        self._rank = np.full(len(self.names), -1, np.int64)
         # Joints touching each segment, in the receiver's order (joint order; parent end, then child end).
         touching: list[list[int]] = [[] for _ in range(S)]
         for j in range(len(self.names)):
@@ -325,23 +375,20 @@ class JointBank:
         """The events' rows grouped by joint, in the order the joints first had rows (copies of the buffers)."""
         if ne == 0:
             return None
-        ev_joint, ev_start = self._ev[0][:ne], self._ev[1][:ne + 1]
-        n = int(ev_start[-1])
-        uniq, first = np.unique(ev_joint, return_index=True)
-        ordered = uniq[np.argsort(first)]
-        rank = np.empty(len(self.names), np.int64)
-        rank[ordered] = np.arange(ordered.shape[0])
-        row_rank = np.repeat(rank[ev_joint], np.diff(ev_start))
-        perm = np.argsort(row_rank, kind="stable")
-        start = np.zeros(ordered.shape[0] + 1, np.int64)
-        np.cumsum(np.bincount(row_rank, minlength=ordered.shape[0]), out=start[1:])
-        out_t, out_angle, out_pitch, out_gap, out_qp, out_qc = (a[:n][perm] for a in self._out)
+        n = int(self._ev[1][ne])
+        g = np.empty(ne, np.int64)
+        start = np.empty(ne + 1, np.int64)
+        cols = (np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool), np.empty((n, 4)), np.empty((n, 4)))
+        k = _group(self._ev[0], self._ev[1], ne, self._owner, self._rank, g, start, *self._out, *cols)
+        out_t, out_angle, out_pitch, out_gap, out_qp, out_qc = cols
+        ordered, start = g[:k], start[:k + 1]
         isb = np.full((n, 3), np.nan)
-        for i, j in enumerate(ordered.tolist()):
-            conv = self._conventions[j]
-            if conv is not None:
-                rows = slice(int(start[i]), int(start[i + 1]))
-                isb[rows] = conv.rows(np.ascontiguousarray(out_qp[rows]), np.ascontiguousarray(out_qc[rows]))
+        if self._any_convention:
+            for i, j in enumerate(ordered.tolist()):
+                conv = self._conventions[j]
+                if conv is not None:
+                    rows = slice(int(start[i]), int(start[i + 1]))
+                    isb[rows] = conv.rows(np.ascontiguousarray(out_qp[rows]), np.ascontiguousarray(out_qc[rows]))
         return JointBatch(joint=ordered, start=start, t=out_t, angle_rad=out_angle, pitch_difference_rad=out_pitch,
                           in_gap=out_gap, isb_rad=isb, published_time=float(published_time), names=self.names,
                           parents=self.parents, children=self.children, isb_angles=self.isb_angles)
