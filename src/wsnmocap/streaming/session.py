@@ -44,10 +44,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 
 from ..extras import import_extra
-from .body import BodyConfig, EstimatorConfig
+from .body import BodyConfig
 from .corrections import CorrectionForwarder
 from .pinning import SourcePinning
 from .receiver import Receiver, consume
@@ -55,40 +54,11 @@ from .recorder import Recorder
 from .serve_config import OUTPUT_KEYS, ServeConfig, load_serve_file
 from .status import StatusBoard
 from .transports import DatagramQueue, SerialReader, open_serial, open_udp_receiver
+from .warmup import warm_up
 
 __all__ = ["OUTPUT_KEYS", "ServeConfig", "SessionResult", "Session", "load_serve_file", "warm_up", "run_session", "with_strategy"]
 
 log = logging.getLogger(__name__)
-
-def warm_up(body: BodyConfig) -> float:
-    """Run each distinct estimator recipe of ``body`` once on a synthetic packet (numba compile / cache load).
-
-    Without it the first packet of a session can take a second, during which
-    datagrams pile up. Returns the seconds it took.
-    """
-    t0 = time.perf_counter()
-    seen: list[EstimatorConfig] = []
-    P = body.samples_per_packet
-    gyr = np.full((P, 3), 0.01)
-    acc = np.tile([0.3, 0.2, 9.7], (P, 1))
-    mag = np.tile([20.0, 1.0, -40.0], (P, 1))
-    for n in body.nodes:
-        if any(n.estimator == e for e in seen):
-            continue
-        seen.append(n.estimator)
-        est = n.estimator.build()
-        try:
-            est.push_packet(gyr, acc, mag, dt=body.dt)
-            est.push_packet(gyr, acc, mag, dt=body.dt, lost_before=P)
-        except Exception:
-            log.exception("warm-up of estimator %r failed", n.estimator)
-    from .. import joints as jt
-
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (P, 1))
-    jt.pitch(q)
-    jt.relative_rotation_angle(q, q)
-    return time.perf_counter() - t0
-
 
 @dataclass
 class SessionResult:
