@@ -314,8 +314,9 @@ class VQFFilter(FusionFilter):
         if self._use_mag:
             h = 0.5 * float(st["delta"])
             left = mul_s(math.cos(h), 0.0, 0.0, math.sin(h), *left)
-        # Scalar products: this runs at every re-seeded gap.
-        st["gyrQuat"] = np.array(normalize_s(*mul_s(left[0], -left[1], -left[2], -left[3], q[0], q[1], q[2], q[3])))
+        # Scalar products on Python floats (this runs at every re-seeded gap); the state takes the tuple.
+        qw, qx, qy, qz = q.tolist()
+        st["gyrQuat"] = normalize_s(*mul_s(left[0], -left[1], -left[2], -left[3], qw, qx, qy, qz))
         self._vqf.state = st
         self._initialized = True
 
@@ -544,5 +545,13 @@ def lowpass_pulse_response(b, a, lost: int, after: int) -> tuple[np.ndarray, flo
 
 def usable_runs(usable: np.ndarray) -> list[tuple[int, int]]:
     """``(start, end)`` index pairs of the runs of True in a bool array."""
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], usable.astype(np.int8), [0]))))
-    return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+    n = usable.shape[0]
+    if n == 0:
+        return []
+    # Where the value changes, plus the ends when they are True (cheaper than a diff of a padded copy).
+    edges = (np.flatnonzero(usable[1:] != usable[:-1]) + 1).tolist()
+    if usable[0]:
+        edges.insert(0, 0)
+    if usable[-1]:
+        edges.append(n)
+    return list(zip(edges[0::2], edges[1::2]))

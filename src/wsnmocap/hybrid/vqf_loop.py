@@ -44,7 +44,7 @@ from .. import quaternion as qt
 from ..quaternion import from_rotvec_s, slerp_s
 from ..estimators import estimate
 from ..filters import layout
-from ..filters.vqf import VQFFilter, finite_rows, usable_runs, vqf_inputs
+from ..filters.vqf import TS_RTOL, VQFFilter, finite_rows, usable_runs, vqf_inputs
 from .strategy import BRIDGE, DT_STRETCH, FILL, INTERP, SLERP_OUTPUT, SLERP_STATE, RecoverySettings
 
 #: Strategy parts the VQF backend implements. ``bridge`` / ``bridge+fill`` act outside this loop
@@ -101,24 +101,27 @@ def run_vqf_recovery(f: VQFFilter, flags: int, s: RecoverySettings, single_frame
                      g, a, m, d, rec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run VQF filter ``f`` with recovery ``flags`` over N samples; returns (q ENU, in_gap, lam, mu) as the kernel does."""
     n = g.shape[0]
-    usable = rec & finite_rows(g) & (d > 0) & (d <= layout.MAX_DT)
-    f.check_dt(d[usable])
+    usable = usable_checked(f, rec, g, d)
     a0, m0 = vqf_inputs(a, m if f.use_mag else None)
     # Every row is written below (gaps by _gap or _hold_rows, received runs by _received): no NaN fill needed.
     out = _Out(np.empty((n, 4)), ~usable, np.zeros(n, dtype=np.int64), np.where(usable, 1.0, np.nan))
     runs = usable_runs(usable)
     q_single = None
     if runs and flags & (SLERP_STATE | SLERP_OUTPUT):
-        # Only a run's first sample can follow a gap: one vectorised estimate for all of them.
+        # Only a run's first sample can follow a gap: one vectorised estimate for all of them, and
+        # which of them are valid as Python bools (a NumPy test per gap costs more than the blend).
         q_single = estimate(a[[r[0] for r in runs]], m[[r[0] for r in runs]], method=single_frame)
+        q_single = (q_single, np.isfinite(q_single[:, 0]).tolist())
     timed = s.gap_output == "predict" or bool(flags & DT_STRETCH)
     # Held outputs need no work per gap: written at once after the loop from what each gap held.
     gap = _gap if timed else _count_gap
     lead_q = _held_at_start(f, carry)
+    w = f.gap_velocity_samples
+    rows = (g, a, m, a0, m0)
     pos = 0
     for i, (start, end) in enumerate(runs):
         gap(f, s, carry, d, pos, start, out, timed)
-        _received(f, flags, s, carry, (g, a, m, a0, m0), start, end, out, None if q_single is None else q_single[i])
+        _received(f, flags, s, carry, rows, start, end, out, None if q_single is None else (q_single[0][i], q_single[1][i]), w)
         pos = end
     gap(f, s, carry, d, pos, n, out, timed)
     if not timed:
@@ -130,6 +133,30 @@ def run_vqf_recovery(f: VQFFilter, flags: int, s: RecoverySettings, single_frame
         q6, acc = _joined(carry.tail, f.gap_velocity_samples)
         carry.tail = [(q6.copy(), acc.copy())]
     return out.q, out.in_gap, out.lam, out.mu
+
+
+def usable_checked(f: VQFFilter, rec, g, d) -> np.ndarray:
+    """(N,) bool: the samples VQF fuses (received, finite gyro, dt in (0, MAX_DT]), their dt checked by ``f.check_dt``.
+
+    When every dt lies in (0, MAX_DT] and within VQF's tolerance of its sample
+    time (the usual case: one rate), min and max say so for every row, which
+    spares the row-wise tests; anything else takes them (and ``check_dt``'s error).
+    """
+    if d.size:
+        lo, hi = float(d.min()), float(d.max())  # NaN in d: both NaN, every test below False
+        if lo > 0.0 and hi <= layout.MAX_DT:
+            usable = rec & finite_rows(g)
+            first = int(usable.argmax())
+            if usable[first]:
+                f.check_dt(d[first:first + 1])  # creates VQF at this dt if ts is not known yet
+                tol = TS_RTOL * f.ts
+                if abs(lo - f.ts) <= tol and abs(hi - f.ts) <= tol:
+                    return usable
+                f.check_dt(d[usable])
+            return usable
+    usable = rec & finite_rows(g) & (d > 0) & (d <= layout.MAX_DT)
+    f.check_dt(d[usable])
+    return usable
 
 
 def _held_at_start(f: VQFFilter, carry: VQFCarry) -> np.ndarray:
@@ -190,15 +217,15 @@ def _gap(f: VQFFilter, s: RecoverySettings, carry: VQFCarry, d, i0: int, i1: int
 
 
 def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, rows, start: int, end: int,
-              out: _Out, q_s) -> None:
+              out: _Out, q_s, w: int) -> None:
     """Fuse the run ``start:end`` of usable samples, doing the strategy's work at its first sample after a gap.
 
-    ``q_s``: the single-frame estimate at ``start`` (None without a blend).
+    ``q_s``: the single-frame estimate at ``start`` and whether it is valid (None without a blend);
+    ``w``: ``f.gap_velocity_samples``.
     """
     g, a, m, a0, m0 = rows
     lam = carry.lam if f.initialized else 0
     mu = s.rho / (lam / s.tau + s.rho) if lam else 1.0
-    w = f.gap_velocity_samples
     fresh = bool(lam) or not carry.have or start > 0  # the run does not continue the previous call's last one
     if w and lam and carry.have and f.orientation_given and carry.tail:
         q6, acc = _joined(carry.tail, w)
@@ -213,13 +240,16 @@ def _received(f: VQFFilter, flags: int, s: RecoverySettings, carry: VQFCarry, ro
     first = start
     if lam and q_s is not None:
         qd = f.fuse_one(g[start], a0[start], None if m0 is None else m0[start])
-        out.q[start] = qd  # a blended (re-seeded) sample: not in the velocity windows, which start after it
-        if np.isfinite(q_s[0]):
+        # A blended (re-seeded) sample: not in the velocity windows, which start after it.
+        if q_s[1]:
             blended = True
             # q_f = SLERP(q_s, q_d, μ), the compiled loop's own SLERP.
-            slerp_s(q_s, qd, mu, out.q[start])
+            qf = out.q[start]
+            slerp_s(q_s[0], qd, mu, qf)
             if flags & SLERP_STATE:
-                f._set_q_enu(out.q[start])
+                f._set_q_enu(qf)
+        else:
+            out.q[start] = qd
         first = start + 1
     if end > first:
         if not w:
@@ -315,8 +345,7 @@ def reseed_with_truth(f: VQFFilter, g, a, m, d, rec, q_true, out) -> None:
     instead of fusing that sample; a NaN truth row means its own step there.
     Lost samples hold the orientation.
     """
-    usable = rec & finite_rows(g) & (d > 0) & (d <= layout.MAX_DT)
-    f.check_dt(d[usable])
+    usable = usable_checked(f, rec, g, d)
     a0, m0 = vqf_inputs(a, m if f.use_mag else None)
     pos = 0
     for start, end in usable_runs(usable):
