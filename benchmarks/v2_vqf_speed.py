@@ -85,8 +85,9 @@ def main() -> None:
     for k in fns:
         w, c = t[k].best, min(t[k].cpu_times)
         row = f"| {k} | {w * 1e3:.1f} | {ref_w / w:.3f} | {c * 1e3:.1f} | {ref_c / c:.3f} | {(c - ref_c) / gaps * 1e6:.1f} |"
-        if a.base and k != REF and not k.endswith(" base"):
-            row += f" {np.nanmax(np.abs(t[k].result - t[k + ' base'].result)):.1e} |"
+        if a.base:
+            same = k != REF and not k.endswith(" base")
+            row += f" {np.nanmax(np.abs(t[k].result - t[k + ' base'].result)):.1e} |" if same else " |"
         print(row)
 
 
