@@ -1,6 +1,7 @@
 """Where ``bridge+fill``'s excess error comes from, and what other fills of the same gaps give.
 
-    nice -n 10 .venv/bin/python benchmarks/v2_fill.py [--trials all] [--seeds 5] [--filter madgwick|vqf]
+    nice -n 10 .venv/bin/python benchmarks/v2_fill.py [--trials all] [--seeds 5] [--filter madgwick|vqf] \
+        [--spans 1,1,2,2,4] [--exp-bits 2] [--history-bits 76]
 
 One process, the real v2 path (``evaluation.packet_v2``), BROAD at 50 Hz,
 6-sample packets, ``ge:p=0.028,r=0.25``. For each trial and seed the filter
@@ -17,10 +18,21 @@ RMSE over the same filter's lossless total, and the in-gap RMSE. Variants:
   spans' coverage alone gives;
 * ``exact-ends`` — Hermite through the node's *exact* orientation at every
   lost packet's end (a perfect history at packet resolution);
+* ``c2-3``, ``bessel-3`` — the three-packet fill's knots (packet ends) with
+  other tangents than the built Hermite's (mean of the neighbouring chord
+  rates): a C2 cubic spline through all recovered knots (block-tridiagonal
+  solve for the knot rates, each neighbour's rate carried into the knot's
+  frame, clamped to the measured rates at the gap's ends), or Bessel
+  tangents (chord rates weighted by the other side's length);
 * ``true-node`` — the node's own orientation at every lost sample: no
   interpolation error at all, only the pre-gap estimate's error carried
   (what any history could at best give; the rest is lost within-packet motion);
 * ``lossless`` — the lossless run's output at the lost samples (for scale).
+
+``--history-bits N`` other than the wire's :data:`wsnmocap.node.HISTORY_BITS`
+is a counterfactual: the history words are encoded and decoded at that width
+without going through bytes (the packet has no room for them), to measure
+what a share of bytes buys (docs/evaluation.md, "What each share of bytes buys").
 """
 
 from __future__ import annotations
@@ -38,14 +50,47 @@ from wsnmocap.evaluation.packet_v2 import v2_trial
 from wsnmocap.evaluation.runner import loss_seed
 from wsnmocap.evaluation.trials import load, resolve_trials
 from wsnmocap.hybrid import run_bridged
-from wsnmocap.hybrid.bridge import fill_gap, packet_increment
-from wsnmocap.hybrid.bridged import BridgeCounts, gap_fill
+from wsnmocap.hybrid.bridge import _hermite_segment, fill_gap, packet_increment
+from wsnmocap.hybrid.bridged import BridgeCounts, gap_ends, gap_fill
 from wsnmocap.loss import inject
-from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, node_stream
+from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, HISTORY_BITS, node_stream
 from wsnmocap.node.ranges import EVAL_FULL_SCALE
 
 PROFILE = "ge:p=0.028,r=0.25"
 P = 6
+
+
+def counterfactual_history_bits(bits: int) -> None:
+    """Make every v2 evaluation in this process use ``bits``-bit history words, bypassing the wire.
+
+    Only for measuring what a wider (or narrower) history would buy; the
+    samples, cumulative orientations (Q14) and decoding are otherwise those of
+    the real path.
+    """
+    from wsnmocap.evaluation import packet_v2
+    from wsnmocap.node import history as hm
+    from wsnmocap.node.roundtrip import DecodedStream
+
+    hm.HISTORY_BITS, hm.PREDICT_BIT = int(bits), int(bits) - 1
+
+    def decode_stream(ns, p, spans, exp_bits):
+        spans = np.array([int(x) for x in spans])
+        k, m = len(spans), ns.counts.shape[0] // p
+        ends = hm.q14_to_quat(hm.quat_to_q14(ns.q[p - 1: m * p: p]))
+        offs = np.concatenate([[0], np.cumsum(spans)])
+        hist, step = np.empty((m, k, 3)), np.empty((m, k))
+        for i in range(m):
+            h = np.full((k, 3), np.nan)
+            for j in range(k):
+                a, b = i - 1 - offs[j + 1], i - 1 - offs[j]
+                if a >= 0:
+                    h[j] = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[b]))
+            hist[i], _, step[i] = hm.decode_history(hm.encode_history(h, k, exp_bits, spans, None), k, exp_bits, spans)
+        fs = ns.full_scale
+        samples = ns.counts[:m * p].astype(np.float64) * np.array(fs.gyr_lsb + fs.acc_lsb + fs.mag_lsb)
+        return DecodedStream(samples, ends, hist, step, 0)
+
+    packet_v2.decode_stream = decode_stream
 
 
 @dataclasses.dataclass
@@ -111,6 +156,59 @@ def fill_ends_only(ctx, g):
     return fill_gap(ends, ctx["gyr"][(g.pre + 1) * P - 1], ctx["gyr"][g.post * P], P, ctx["dt"])
 
 
+def _knots(ctx, g, fill_packets=3):
+    """The packet ends ``bridge+fill`` recovers for gap ``g`` (rows 0..L, NaN unrecovered)."""
+    return gap_ends(ctx["packets"], g.pre, g.post, _node_last(ctx, g), BridgeCounts(), fill_packets)
+
+
+def c2_knot_rates(knots, t, rate_first, rate_last):
+    """Body rates (rad/s) at ``knots`` ``(n+1, 4)`` at times ``t`` for a C2 cubic spline, ends clamped."""
+    n = len(knots) - 1
+    if n < 2:
+        return [rate_first, rate_last]
+    h = np.diff(t)
+    d = [qt.as_rotvec(qt.multiply(qt.conjugate(knots[i]), knots[i + 1])) / h[i] for i in range(n)]
+    rot = qt.to_matrix(knots)
+    a, b = np.zeros((3 * (n - 1), 3 * (n - 1))), np.zeros(3 * (n - 1))
+    for k in range(n - 1):
+        i, r = k + 1, slice(3 * k, 3 * k + 3)
+        left, right = rot[i].T @ rot[i - 1], rot[i].T @ rot[i + 1]  # neighbour's body frame → knot i's
+        a[r, r] = 2 * (1 / h[i - 1] + 1 / h[i]) * np.eye(3)
+        b[r] = 3 * (d[i - 1] / h[i - 1] + d[i] / h[i])
+        if i == 1:
+            b[r] -= left @ rate_first / h[0]
+        else:
+            a[r, 3 * k - 3:3 * k] = left / h[i - 1]
+        if i == n - 1:
+            b[r] -= right @ rate_last / h[i]
+        else:
+            a[r, 3 * k + 3:3 * k + 6] = right / h[i]
+    return [rate_first, *np.linalg.solve(a, b).reshape(-1, 3), rate_last]
+
+
+def fill_tangents(ctx, g, kind):
+    """Node orientation in the gap through the three-packet knots with ``kind`` tangents (``c2``, ``bessel``)."""
+    ends, dt = _knots(ctx, g), ctx["dt"]
+    w0, w1 = ctx["gyr"][(g.pre + 1) * P - 1], ctx["gyr"][g.post * P]
+    known = np.flatnonzero(np.all(np.isfinite(ends), axis=1))
+    t = known * P * dt
+    if kind == "c2":
+        rates = c2_knot_rates(ends[known], t, w0, w1)
+    else:
+        rates = [w0]
+        for a, i, b in zip(known[:-2], known[1:-1], known[2:]):
+            h0, h1 = (i - a) * P * dt, (b - i) * P * dt
+            back = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[i])) / h0
+            fwd = qt.as_rotvec(qt.multiply(qt.conjugate(ends[i]), ends[b])) / h1
+            rates.append((h1 * back + h0 * fwd) / (h0 + h1))
+        rates.append(w1)
+    out = np.empty(((ends.shape[0] - 1) * P, 4))
+    for j, (a, b) in enumerate(zip(known[:-1], known[1:])):
+        n = (b - a) * P
+        out[a * P:b * P] = _hermite_segment(ends[a], ends[b], rates[j], rates[j + 1], n * dt, np.arange(1, n + 1) / n)
+    return out
+
+
 VARIANTS = {
     "ends-only": _node_fill(fill_ends_only),
     "fill1": lambda c, g: fill_library(c, g, 1),
@@ -121,6 +219,8 @@ VARIANTS = {
     "exact1": lambda c, g: fill_library(c, g, 1, _exact_packets(c)),
     "exact3": lambda c, g: fill_library(c, g, 3, _exact_packets(c)),
     "exact-ends": _node_fill(fill_exact_ends),
+    "c2-3": _node_fill(lambda c, g: fill_tangents(c, g, "c2")),
+    "bessel-3": _node_fill(lambda c, g: fill_tangents(c, g, "bessel")),
     "true-node": _node_fill(lambda c, g: c["node_q"][(g.pre + 1) * P:g.post * P]),
 }
 
@@ -172,7 +272,15 @@ def main():
     ap.add_argument("--beta", type=float, default=None)
     ap.add_argument("--spans", default=",".join(map(str, DEFAULT_SPANS)), help="history layout: packets per entry")
     ap.add_argument("--exp-bits", type=int, default=DEFAULT_EXP_BITS)
+    ap.add_argument("--history-bits", type=int, default=HISTORY_BITS,
+                    help="history word width; other than the wire's: a counterfactual that bypasses the bytes")
+    ap.add_argument("--variants", default=None, help="comma-separated subset of the fill variants")
     a = ap.parse_args()
+    if a.history_bits != HISTORY_BITS:
+        counterfactual_history_bits(a.history_bits)
+    if a.variants:
+        for name in [v for v in VARIANTS if v not in a.variants.split(",")]:
+            VARIANTS.pop(name)
     opts = {"madgwick": {"beta": a.beta}} if a.beta is not None else None
     method = parse_method(f"hold@{a.filter}", filter_options=opts)
     per = {}
@@ -186,7 +294,7 @@ def main():
     for gs, _, _ in per.values():
         groups += [g for g in gs if g not in groups]
     keys = list(next(iter(per.values()))[1])
-    print(f"\n{a.filter}, spans {a.spans}, exp bits {a.exp_bits}: group | lossless total° | " + " | ".join(f"{k} total× (gap°)" for k in keys[1:]))
+    print(f"\n{a.filter}, spans {a.spans}, exp bits {a.exp_bits}, {a.history_bits}-bit history: group | lossless total° | " + " | ".join(f"{k} total× (gap°)" for k in keys[1:]))
     for grp in groups:
         mem = [v for v in per.values() if grp in v[0]]
         ll = np.mean([v[2] for v in mem])

@@ -30,8 +30,8 @@ def test_axes_parse_to_layouts_and_bad_layouts_are_named():
         parse_axis("history_spans=1/0/2")
     with pytest.raises(ValueError, match="history_spans=1/1/1/1/1/1/1/1/1/1 history_exp_bits=3"):
         grid_methods(parse_methods("bridge"), [("history_spans", ["1/1/1/1/1/1/1/1/1/1"]), ("history_exp_bits", [3])])
-    with pytest.raises(ValueError, match="history_spans=1/1/2/2/4 history_exp_bits=0: .*bit 63"):
-        grid_methods(parse_methods("bridge"), [("history_exp_bits", [0])])
+    # Every layout the word holds leaves its last bit for the prediction flag: a shared exponent is valid.
+    assert grid_methods(parse_methods("bridge"), [("history_exp_bits", [0])])[0].history_layout() == (tuple(DEFAULT_SPANS), 0)
     with pytest.raises(ValueError, match="packet_format 'v2'"):
         plan_cells([constant_rotation_trial(n=300)], grid_methods(parse_methods("hold"), [("history_exp_bits", [1])]),
                    ["none"], [0])

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from wsnmocap import quaternion as qt
 from wsnmocap.node import decode_history, encode_history, mantissa_bits, q14_to_quat, quat_to_q14
 from wsnmocap.node.wire_v2 import (
-    DecodeError, PacketV2, decode_v2, encode_v2, node_packets, pack12, unpack12, v2_packet_size,
+    DecodeError, PacketV2, decode_v2, encode_v2, node_packets, pack12, pack_tail, unpack12, unpack_tail, v2_packet_size,
 )
 from wsnmocap.streaming import wire
 from wsnmocap.streaming.wire import crc16_ccitt_false, decode_packet, encode_packet, try_decode_packet
@@ -21,7 +21,7 @@ def v2_packet(p=6, seed=0, k=5) -> PacketV2:
     raw = np.hstack([rng.integers(-32768, 32768, (p, 3)), rng.integers(-2048, 2048, (p, 6))])
     q = qt.normalize(rng.normal(size=4))
     hist = rng.normal(scale=0.3, size=(k, 3))
-    return PacketV2(int(rng.integers(256)), int(rng.integers(65536)), int(rng.integers(2**32)), raw,
+    return PacketV2(int(rng.integers(256)), int(rng.integers(65536)), int(rng.integers(2**24)), raw,
                     quat_to_q14(q), encode_history(hist, k))
 
 
@@ -40,16 +40,31 @@ def test_byte_layout_known_answer():
     raw = np.zeros((1, 9), dtype=np.int16)
     raw[0, :3] = [1, -1, 256]
     raw[0, 3:] = [1, -1, 2047, -2048, 0, 0x123]
-    pk = PacketV2(7, 0x0102, 0x03040506, raw, np.array([16384, 0, 0, -1]), 0x1122334455667788)
+    pk = PacketV2(7, 0x0102, 0x030405, raw, np.array([16383, 0, 0, -1]), 0xABC)
     b = encode_v2(pk)
-    assert b[:8] == bytes([2, 7, 0x02, 0x01, 0x06, 0x05, 0x04, 0x03])
-    assert b[8:14] == bytes([1, 0, 0xFF, 0xFF, 0, 1])
+    assert b[:7] == bytes([2, 7, 0x02, 0x01, 0x05, 0x04, 0x03])
+    assert b[7:13] == bytes([1, 0, 0xFF, 0xFF, 0, 1])
     # pairs (1, -1), (2047, -2048), (0, 0x123): lo8(a), hi4(a) | lo4(b) << 4, hi8(b)
-    assert b[14:23] == bytes([0x01, 0xF0, 0xFF, 0xFF, 0x07, 0x80, 0x00, 0x30, 0x12])
-    assert b[23:31] == bytes([0x00, 0x40, 0, 0, 0, 0, 0xFF, 0xFF])
-    assert b[31:39] == (0x1122334455667788).to_bytes(8, "little")
+    assert b[13:22] == bytes([0x01, 0xF0, 0xFF, 0xFF, 0x07, 0x80, 0x00, 0x30, 0x12])
+    # one 136-bit integer: w = 0x3FFF in bits 0-14, z = -1 (0x7FFF) in bits 45-59, history 0xABC from bit 60
+    assert b[22:39] == bytes([0xFF, 0x3F, 0, 0, 0, 0xE0, 0xFF, 0xCF, 0xAB]) + bytes(8)
     assert b[39:] == crc16_ccitt_false(b[:39]).to_bytes(2, "little")
     assert decode_packet(b) == pk
+
+
+def test_widest_fields_round_trip_and_wider_ones_are_refused():
+    raw = np.zeros((6, 9), dtype=np.int16)
+    for q in ([16384, 0, 0, 0], [0, -16384, 0, 0], [0, 0, 16383, 0], [8192, -8192, 8192, -8192]):
+        pk = PacketV2(255, 0xFFFF, 2**24 - 1, raw, np.array(q), 2**76 - 1)
+        back = decode_v2(encode_v2(pk))
+        assert back == pk and back.history == 2**76 - 1 and back.counter == 2**24 - 1
+    with pytest.raises(ValueError, match="history"):
+        PacketV2(1, 1, 1, raw, np.array([16383, 0, 0, 0]), 2**76)
+    for q in ([0, 16384, 0, 0], [-1, 0, 0, 16383], [32768, 0, 0, 0]):
+        with pytest.raises(ValueError, match="q_end"):
+            PacketV2(1, 1, 1, raw, np.array(q))
+    # w is unsigned on the wire: bits 0-14 all set read back as 32767, not -1 (and fail the norm check)
+    assert unpack_tail(pack_tail([32767, 0, 0, -1], 5))[0] == [32767, 0, 0, -1]
 
 
 @settings(max_examples=200, deadline=None)
@@ -101,10 +116,11 @@ def test_wrong_version_and_non_unit_quaternion():
     with pytest.raises(DecodeError) as ei:
         decode_v2(_recrc(bytes([1]) + good[1:-2]))
     assert ei.value.reason == "version"
-    off = 8 + 15 * 6
-    for q in ([16384, 0, 0, 100], [0, 0, 0, 0], [11585, 11585, 11585, 0]):  # |q| = 1.00002 passes, the others not
+    off = 7 + 15 * 6
+    hist = unpack_tail(good[off:])[1]
+    for q in ([16383, 0, 0, 100], [0, 0, 0, 0], [11585, 11585, 11585, 0]):  # |q| = 1.00002 passes, the others not
         body = bytearray(good[:-2])
-        body[off:off + 8] = np.array(q, dtype="<i2").tobytes()
+        body[off:off + 17] = pack_tail(q, hist)
         r = try_decode_packet(_recrc(bytes(body)))
         norm = np.linalg.norm(q) / 16384
         if abs(norm - 1) <= 2e-3:
@@ -125,7 +141,7 @@ def test_packet_fields_are_validated():
     with pytest.raises(ValueError, match="12 bits"):
         PacketV2(1, 1, 1, np.full((6, 9), 2048), good.q_end)
     with pytest.raises(ValueError, match="counter"):
-        PacketV2(1, 1, 2**32, good.raw, good.q_end)
+        PacketV2(1, 1, 2**24, good.raw, good.q_end)
     with pytest.raises(ValueError, match="q_end"):
         PacketV2(1, 1, 1, good.raw, np.zeros(3, dtype=np.int16))
 
@@ -168,7 +184,7 @@ def test_predicted_history_round_trip_within_half_a_step(spans):
         h = np.array([rate * s for s in spans]) + rng.normal(scale=wobble, size=(5, 3))
         h[-1] = np.nan
         w = encode_history(h, 5, 2, spans, predict=True)
-        assert w >> 63 == 1
+        assert w >> 75 == 1
         back, known, steps = decode_history(w, 5, 2, spans)
         assert known.tolist() == [True] * 4 + [False]
         assert np.all(np.abs(back[:4] - h[:4]) <= steps[:4, None] / 2 + 1e-12)
@@ -185,13 +201,13 @@ def test_prediction_makes_steady_rotation_finer():
 
 
 def test_predicted_word_is_the_plain_word_plus_the_scaled_previous_entry():
-    # The documented formula, checked against the same bits read without prediction (bit 63 cleared).
+    # The documented formula, checked against the same bits read without prediction (bit 75 cleared).
     rng = np.random.default_rng(2)
     spans = (1, 1, 2, 2, 4)
     for _ in range(10):
         h = rng.normal(scale=0.2, size=(5, 3)) * np.array(spans)[:, None]
         w = encode_history(h, 5, 2, spans, predict=True)
-        raw = decode_history(w & ~(1 << 63), 5, 2, spans)[0]
+        raw = decode_history(w & ~(1 << 75), 5, 2, spans)[0]
         got = decode_history(w, 5, 2, spans)[0]
         want = raw.copy()
         for j in range(1, 5):
@@ -210,14 +226,17 @@ def test_automatic_mode_keeps_the_closer_chain():
         both = [encode_history(h, 5, 2, spans, predict=m) for m in (False, True)]
         assert auto in both
         assert np.sum(err(auto)) <= min(np.sum(err(w)) for w in both) + 1e-15
-    # A plain word decodes the same with or without spans (bit 63 clear): the old words keep their meaning.
+    # A plain word decodes the same with or without spans (bit 75 clear): the old words keep their meaning.
     plain = encode_history(h, 5, 2, spans, predict=False)
     assert np.array_equal(decode_history(plain, 5, 2)[0], decode_history(plain, 5, 2, spans)[0])
 
 
 def test_history_layout_errors_are_named():
-    with pytest.raises(ValueError, match="prediction"):
-        encode_history(np.zeros((5, 3)), 5, 0, predict=True)  # 4 + 5·(3·4) = 64 bits: bit 63 is a mantissa's
+    # Every layout leaves the word's last bit for the prediction flag: 4 + 6·(3·3) = 58 bits for K = 6
+    # (not 4 + 6·(3·4) = 76, which would take bit 75).
+    assert mantissa_bits(6, 0) == 3 and mantissa_bits(5, 2) == 4 and mantissa_bits(1, 0) == 23
+    assert all(4 + k * (e + 3 * mantissa_bits(k, e)) <= 75 for k in range(1, 8) for e in range(4)
+               if (71 - k * e) // (3 * k) >= 2)
 
     with pytest.raises(ValueError, match="exp_bits"):
         mantissa_bits(4, 4)
@@ -249,6 +268,10 @@ def test_q14_conversion_keeps_w_non_negative_and_unit():
     assert np.all(back[:, 0] >= 0)
     assert np.max(np.abs(np.linalg.norm(back, axis=1) - 1)) < 2.5e-4
     assert np.max(np.degrees(qt.angle_between(back, q))) < 0.01
+    # The 15-bit fields: w = 1 exactly (unsigned), a half turn's +1 component one count short.
+    assert quat_to_q14(np.array([1.0, 0, 0, 0])).tolist() == [16384, 0, 0, 0]
+    assert quat_to_q14(np.array([0.0, 1, 0, 0])).tolist() == [0, 16383, 0, 0]
+    assert quat_to_q14(np.array([0.0, 0, 0, -1])).tolist() == [0, 0, 0, -16384]
 
 
 def test_node_packets_history_matches_the_cumulative_values():

@@ -12,8 +12,8 @@ With ``--packet-format v2`` the history layout is sweepable too:
 ``history_spans`` (packets per entry joined by ``/``, e.g.
 ``history_spans=1/1/2/2/4,1/1/1/1/1/1``; the entry count K is their number)
 and ``history_exp_bits`` (per-entry exponent bits, ``history_exp_bits=1,2``);
-a layout whose 64-bit word leaves fewer than 2 bits per component, or no
-bit for the node's prediction flag (bit 63), is an error naming both.
+a layout whose 76-bit word leaves fewer than 2 bits per component is an
+error naming both (the word's last bit is always the node's prediction flag).
 """
 
 from __future__ import annotations

@@ -116,8 +116,8 @@ def _check_layout(spans: tuple, exp_bits) -> None:
     try:
         check_spans(spans or DEFAULT_SPANS, k)
         mantissa_bits(k, e)
-        if not predict_bit_free(k, e):
-            raise ValueError("the 64-bit word has no bit left for the node's prediction flag (bit 63)")
+        if not predict_bit_free(k, e):  # never, as the word reserves its last bit; kept as the invariant
+            raise ValueError("the history word has no bit left for the node's prediction flag")
     except ValueError as exc:
         raise ValueError(f"history_spans={'/'.join(map(str, spans or DEFAULT_SPANS))} history_exp_bits={e}: {exc}") from None
 

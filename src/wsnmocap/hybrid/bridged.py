@@ -24,7 +24,7 @@ from .bridge import bridge_orientation, closure_tolerance, fill_gap, packet_incr
 from .estimator import LossTolerantEstimator, RecoveryResult
 from .. import quaternion as qt
 
-__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "check_history", "gap_fill"]
+__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "check_history", "gap_fill", "gap_ends"]
 
 #: Received packets whose histories a gap's fill combines (the first after the gap and the next two):
 #: each re-measures the lost packet ends over shifted spans. Measured on BROAD (benchmarks/v2_fill.py,
@@ -174,6 +174,28 @@ def gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_last
     window of packets once those have arrived.
     """
     lost = post_pk - pre_pk - 1
+    ends = gap_ends(packets, pre_pk, post_pk, node_last, counts, fill_packets)
+    got = int(np.count_nonzero(np.all(np.isfinite(ends[1:-1]), axis=1))) + 1
+    counts.ends_recovered += got
+    counts.ends_lost += lost - got
+    node = fill_gap(ends, gyr[(pre_pk + 1) * p - 1], gyr[post_pk * p], p, dt)
+    base = qt.multiply(q_pre, qt.conjugate(qt.normalize(packets.q_end[pre_pk])))
+    q = qt.multiply(np.broadcast_to(base, node.shape), node)
+    if np.any(bias):
+        q = qt.multiply(q, qt.from_rotvec(-bias[None, :] * (dt * np.arange(1, node.shape[0] + 1))[:, None]))
+    return qt.normalize(q)
+
+
+def gap_ends(packets: NodePackets, pre_pk, post_pk, node_last, counts: BridgeCounts, fill_packets: int = 1) -> np.ndarray:
+    """The node's orientation ``(L + 1, 4)`` at the end of packet ``pre_pk`` and of each lost one (NaN: not recovered).
+
+    What :func:`gap_fill` interpolates between: the first packet's history
+    chained back from ``node_last`` and closed on the pre-gap value
+    (:func:`~wsnmocap.hybrid.bridge.recover_ends`; a contradicting history is
+    counted in ``counts`` and ignored), then refined with the histories of up
+    to ``fill_packets`` received packets. Scalar first, node frame.
+    """
+    lost = post_pk - pre_pk - 1
     hist = packets.history[post_pk]
     known = np.all(np.isfinite(hist), axis=1)
     offs = packets.span_offsets()
@@ -190,18 +212,9 @@ def gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_last
         er = recover_ends(packets.q_end[pre_pk], node_last, hist, np.zeros_like(known), 1.0, lost)
     counts.history_closed += int(er.closed)
     counts.beyond_history += int(lost > offs[-1] + 1)
-    ends = er.ends
     if fill_packets > 1:
-        ends = _refine_ends(packets, pre_pk, post_pk, ends, int(fill_packets), first_ok, counts)
-    got = int(np.count_nonzero(np.all(np.isfinite(ends[1:-1]), axis=1))) + 1
-    counts.ends_recovered += got
-    counts.ends_lost += lost - got
-    node = fill_gap(ends, gyr[(pre_pk + 1) * p - 1], gyr[post_pk * p], p, dt)
-    base = qt.multiply(q_pre, qt.conjugate(qt.normalize(packets.q_end[pre_pk])))
-    q = qt.multiply(np.broadcast_to(base, node.shape), node)
-    if np.any(bias):
-        q = qt.multiply(q, qt.from_rotvec(-bias[None, :] * (dt * np.arange(1, node.shape[0] + 1))[:, None]))
-    return qt.normalize(q)
+        return _refine_ends(packets, pre_pk, post_pk, er.ends, int(fill_packets), first_ok, counts)
+    return er.ends
 
 
 def _following(received, post_pk: int, count: int) -> list[int]:

@@ -5,21 +5,25 @@ Quaternions are Hamilton, scalar first ``[w, x, y, z]``; the node's cumulative
 :mod:`wsnmocap.node.integrator`).
 
 Cumulative value
-    ``Q`` at the packet's last sample, four int16 in Q14 (1.0 = 16384):
-    resolution 6.1e-5 per component, about 0.007° of rotation. All four are
-    sent (not three and a sign) so that a receiver can check ``|Q| = 1``.
+    ``Q`` at the packet's last sample, four 15-bit components in Q14
+    (1.0 = 16384): ``w ≥ 0`` unsigned (0 … 32767), ``x, y, z`` two's
+    complement (−16384 … 16383; +1.0, a half turn about an axis, is sent as
+    16383): resolution 6.1e-5 per component, about 0.007° of rotation.
+    All four are sent (not three and a sign) so that a receiver can check
+    ``|Q| = 1``.
 History
-    ``K`` rotation vectors (rad, body frame) packed into 64 bits. Entry ``j``
+    ``K`` rotation vectors (rad, body frame) packed into :data:`HISTORY_BITS`
+    (76) bits. Entry ``j``
     is the node's rotation over the ``spans[j]`` packets that precede entry
     ``j − 1``, starting from the previous packet's end: with ``E_c`` the end of
     the packet ``c`` packets before this one's predecessor and ``o_j`` the sum
     of the first ``j`` spans, ``h_j = log(Q(E_{o_{j+1}})⁻¹ ⊗ Q(E_{o_j}))``.
     Bits 0–3 hold a base exponent ``e0``; then, per entry, ``exp_bits`` bits
     of exponent offset ``d_j`` and three two's complement mantissas of
-    ``m = ⌊(60 − K·exp_bits) / 3K⌋`` bits (x, y, z); the value is
+    ``m = ⌊(71 − K·exp_bits) / 3K⌋`` bits (x, y, z); the value is
     ``mantissa · 2**(e0 + d_j − 14)`` rad. The mantissa ``−2**(m−1)`` means
-    "unknown" (not that many packets since power-on). Bit 63 (free in the
-    default layout, which uses 59 bits) set: entry ``j > 0`` is that value
+    "unknown" (not that many packets since power-on). Bit 75 (kept free by
+    every layout; the default uses bits 0–73) set: entry ``j > 0`` is that value
     plus the decoded entry ``j − 1`` times ``spans[j] / spans[j − 1]`` (the
     same rate over its own span), so smooth motion leaves small differences
     and finer steps; the node encodes both ways and keeps the one whose
@@ -27,7 +31,7 @@ History
     rotation is not in the history: the receiver gets it from the packet's
     gyro samples, which the node makes the mean rate of its integrated
     increment (``log(ΔQ) / T``). Default layout :data:`DEFAULT_SPANS`,
-    :data:`DEFAULT_EXP_BITS`: a burst of up to 11 lost packets is rebuilt at
+    :data:`DEFAULT_EXP_BITS`: a burst of up to 14 lost packets is rebuilt at
     the ends of the spans (packet resolution for the first two).
 """
 
@@ -39,6 +43,7 @@ from ..arrays import check_int
 
 __all__ = [
     "Q14",
+    "Q14_MAX",
     "HISTORY_BITS",
     "EXPONENT_BITS",
     "mantissa_bits",
@@ -52,26 +57,33 @@ __all__ = [
     "DEFAULT_EXP_BITS",
 ]
 
-#: The v2 history layout (measured: docs/evaluation.md, "Wire format v2"; benchmarks/v2_history.py):
-#: five entries spanning 1, 1, 2, 2 and 4 packets (the last 10 packets before this one), each with a
-#: 2-bit exponent offset and three 3-bit mantissas: 4 + 5·(2 + 9) = 59 of the 64 bits.
-DEFAULT_SPANS = (1, 1, 2, 2, 4)
+#: The v2 history layout (chosen by leave-one-group-out CV among nine layouts, benchmarks/v2_layout_cv.py;
+#: docs/evaluation.md "Wire format v2"): five entries spanning 1, 1, 3, 4 and 4 packets (the last 13
+#: packets before this one), each with a 2-bit exponent offset and three 4-bit mantissas:
+#: 4 + 5·(2 + 12) = 74 of the 76 bits.
+DEFAULT_SPANS = (1, 1, 3, 4, 4)
 DEFAULT_EXP_BITS = 2
 
 Q14 = 1 << 14
-HISTORY_BITS = 64
+#: Largest Q14 ``x, y, z`` component on the wire: 15-bit two's complement (+1.0 is sent as 16383).
+#: ``w ≥ 0`` is sent unsigned and reaches 1.0 (16384) exactly.
+Q14_MAX = Q14 - 1
+#: The history word: 64 bits until the counter went to 24 bits and the orientation to 15 bits per
+#: component (8 + 4 bits freed), which buys a fourth mantissa bit per component (docs/evaluation.md).
+HISTORY_BITS = 76
 EXPONENT_BITS = 4
 _EXP_OFFSET = 14
 
 
 def mantissa_bits(k: int, exp_bits: int = 0) -> int:
-    """Bits per component for ``k`` increments in 64 bits with ``exp_bits`` per-entry exponent bits.
+    """Bits per component for ``k`` increments in the history word with ``exp_bits`` per-entry exponent bits.
 
-    ``⌊(60 − k·exp_bits) / 3k⌋``; ValueError when that leaves fewer than 2.
+    ``⌊(HISTORY_BITS − 1 − 4 − k·exp_bits) / 3k⌋`` (``⌊(71 − k·exp_bits) / 3k⌋``: the last bit is
+    always left for the prediction flag); ValueError when that leaves fewer than 2.
     """
     k = check_int(k, "history length k", lo=1, hi=10)
     exp_bits = check_int(exp_bits, "history exp_bits", lo=0, hi=3)
-    m = (HISTORY_BITS - EXPONENT_BITS - k * exp_bits) // (3 * k)
+    m = (HISTORY_BITS - 1 - EXPONENT_BITS - k * exp_bits) // (3 * k)
     if m < 2:
         raise ValueError(f"a history of K = {k} with {exp_bits} exponent bits per entry leaves {m} bits per component")
     return m
@@ -88,10 +100,12 @@ def check_spans(spans, k: int) -> np.ndarray:
 
 
 def quat_to_q14(q) -> np.ndarray:
-    """Unit quaternion(s) ``[w, x, y, z]`` → int16 Q14, sign chosen so that ``w >= 0``."""
+    """Unit quaternion(s) ``[w, x, y, z]`` → Q14 int16: ``0 <= w <= 16384``, ``x, y, z`` within −16384 … 16383."""
     a = np.asarray(q, dtype=np.float64)
     a = np.where((a[..., :1] < 0), -a, a)
-    return np.clip(np.rint(a * Q14), -32768, 32767).astype(np.int16)
+    out = np.clip(np.rint(a * Q14), -Q14, Q14_MAX)
+    out[..., 0] = np.clip(np.rint(a[..., 0] * Q14), 0, Q14)
+    return out.astype(np.int16)
 
 
 def q14_to_quat(v) -> np.ndarray:
@@ -111,14 +125,14 @@ def _needed_exponent(x: float, top: int) -> int:
     return e
 
 
-#: Bit 63 of the word: 0 — every entry is its own value; 1 — entry ``j > 0`` is the difference from
+#: Bit 75 (the word's last) of the word: 0 — every entry is its own value; 1 — entry ``j > 0`` is the difference from
 #: the decoded entry ``j − 1`` scaled by ``spans[j] / spans[j − 1]`` (smooth motion: smaller numbers,
-#: finer steps). Only when the layout leaves bit 63 free (:func:`predict_bit_free`).
-PREDICT_BIT = 63
+#: finer steps). Only when the layout leaves it free (:func:`predict_bit_free`).
+PREDICT_BIT = HISTORY_BITS - 1
 
 
 def predict_bit_free(k: int, exp_bits: int = 0) -> bool:
-    """True when the layout's exponents and mantissas leave bit 63 unused (the default layout uses 59 bits)."""
+    """True when the layout's exponents and mantissas leave bit 75 unused (every layout :func:`mantissa_bits` accepts)."""
     return EXPONENT_BITS + int(k) * (int(exp_bits) + 3 * mantissa_bits(k, exp_bits)) <= PREDICT_BIT
 
 
@@ -168,19 +182,19 @@ def _encode_entries(h: np.ndarray, k: int, exp_bits: int, spans, predict: bool) 
 
 
 def encode_history(increments, k: int, exp_bits: int = 0, spans=None, predict: bool | None = False) -> int:
-    """``(k, 3)`` rotation vectors (rad; NaN rows unknown) → the 64-bit history word.
+    """``(k, 3)`` rotation vectors (rad; NaN rows unknown) → the 76-bit history word.
 
     Bits 0–3: the base exponent ``e0``; then per entry ``exp_bits`` bits of
     exponent offset ``o_j`` (none when 0: one shared exponent) and three
     ``m``-bit mantissas (:func:`mantissa_bits`). Entry ``j`` is
-    ``mantissa · 2**(e0 + o_j − 14)`` rad, plus, when bit 63 is set
+    ``mantissa · 2**(e0 + o_j − 14)`` rad, plus, when bit 75 is set
     (:data:`PREDICT_BIT`), the decoded entry ``j − 1`` times
     ``spans[j] / spans[j − 1]``. Each exponent is the smallest that
     represents the entry's (or, shared, every) known component, rounded to
     nearest; larger values are clipped (over 8 rad per entry: no human motion).
     ``predict``: False — plain entries; True — predicted; None — whichever
     reads back closer to the chain ends ``Σ_{i≤j} h_i`` (what the node would
-    do: encode both, keep the better; needs a free bit 63).
+    do: encode both, keep the better; needs a free bit 75).
     """
     h = np.asarray(increments, dtype=np.float64)
     if h.shape != (k, 3):
@@ -200,7 +214,7 @@ def encode_history(increments, k: int, exp_bits: int = 0, spans=None, predict: b
 
 
 def decode_history(word: int, k: int, exp_bits: int = 0, spans=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The 64-bit history word → ``(k, 3)`` increments (rad; NaN unknown), ``(k,)`` known mask, ``(k,)`` steps (rad)."""
+    """The 76-bit history word → ``(k, 3)`` increments (rad; NaN unknown), ``(k,)`` known mask, ``(k,)`` steps (rad)."""
     m = mantissa_bits(k, exp_bits)
     w = check_int(word, "history word", lo=0, hi=(1 << HISTORY_BITS) - 1)
     predict = bool((w >> PREDICT_BIT) & 1) and predict_bit_free(k, exp_bits)

@@ -7,17 +7,21 @@ fills the 116-byte 802.15.4 payload exactly, as v1 does)::
     0           1      version            (2)
     1           1      node id            (0..255)
     2           2      sequence number    (uint16, +1 per packet, wraps)
-    4           4      sample counter     (uint32, index of the packet's first sample since power-on)
-    8           6·P    gyro               (P × [gx gy gz], int16 counts)
-    8+6·P       9·P    acc, mag           (P × [ax ay az mx my mz], 12-bit two's complement, packed
+    4           3      sample counter     (uint24, index of the packet's first sample since power-on, wraps)
+    7           6·P    gyro               (P × [gx gy gz], int16 counts)
+    7+6·P       9·P    acc, mag           (P × [ax ay az mx my mz], 12-bit two's complement, packed
                                            in pairs: 3 bytes = lo8(a), hi4(a) | lo4(b) << 4, hi8(b))
-    8+15·P      8      cumulative Q       (node orientation at the last sample, 4 × int16 Q14, w x y z)
-    16+15·P     8      history            (uint64, see wsnmocap.node.history)
+    7+15·P      17     orientation and history, one 136-bit little-endian unsigned integer:
+                       bits 0–59    cumulative Q (node orientation at the last sample), 4 × 15 bits Q14:
+                                    w (unsigned, w ≥ 0) in bits 0–14, x y z (two's complement) 15–29,
+                                    30–44, 45–59
+                       bits 60–135  history (76 bits, see wsnmocap.node.history)
     24+15·P     2      CRC-16/CCITT-FALSE (over every byte before it)
 
-Length ``26 + 15·P`` (``1 ≤ P ≤ 6``). The 32-bit counter lets a receiver place
-lost samples exactly across any gap shorter than 2**32 samples (994 days at
-50 Hz); v1's 16-bit one aliases after 22 min. Quaternions are Hamilton, scalar
+Length ``26 + 15·P`` (``1 ≤ P ≤ 6``). The 24-bit counter lets a receiver place
+lost samples exactly across any gap shorter than 2**24 samples (93 h at
+50 Hz; the receiver unwraps it as v1's, which aliases after 22 min); bytes
+it does not need went to the history. Quaternions are Hamilton, scalar
 first ``[w, x, y, z]``.
 """
 
@@ -31,13 +35,14 @@ import numpy as np
 
 from .. import quaternion as qt
 from ..arrays import check_int
-from .history import Q14, check_spans, encode_history, q14_to_quat, quat_to_q14
+from .history import HISTORY_BITS, Q14, Q14_MAX, check_spans, encode_history, q14_to_quat, quat_to_q14
 
 __all__ = [
     "WIRE_V2",
     "V2_HEADER_SIZE",
     "V2_FIXED_SIZE",
     "V2_BYTES_PER_SAMPLE",
+    "V2_TAIL_SIZE",
     "COUNTER_V2_MODULUS",
     "QUAT_NORM_TOL",
     "DecodeError",
@@ -47,23 +52,28 @@ __all__ = [
     "decode_v2",
     "pack12",
     "unpack12",
+    "pack_tail",
+    "unpack_tail",
     "node_packets",
 ]
 
 WIRE_V2 = 2
-V2_HEADER_SIZE = 8
-#: header + cumulative Q + history + CRC.
-V2_FIXED_SIZE = V2_HEADER_SIZE + 8 + 8 + 2
+V2_HEADER_SIZE = 7
+#: Cumulative Q (4 × 15 bits) and the history word in one 136-bit field.
+_Q_BITS = 15
+V2_TAIL_SIZE = (4 * _Q_BITS + HISTORY_BITS) // 8
+#: header + orientation and history + CRC.
+V2_FIXED_SIZE = V2_HEADER_SIZE + V2_TAIL_SIZE + 2
 #: 6 gyro bytes + 9 bytes of packed 12-bit acc/mag.
 V2_BYTES_PER_SAMPLE = 15
-COUNTER_V2_MODULUS = 1 << 32
+COUNTER_V2_MODULUS = 1 << 24
 _MAX_P = 6
 #: |Q| must be within this of 1 (Q14 rounding moves it by < 2.5e-4).
 QUAT_NORM_TOL = 2e-3
 
-_HEADER = struct.Struct("<BBHI")
-_TAIL = struct.Struct("<4hQ")
+_HEADER = struct.Struct("<BBHHB")  # version, node, seq, counter low 16 bits, counter high 8 bits
 _CRC = struct.Struct("<H")
+_Q_MASK = (1 << _Q_BITS) - 1
 
 
 class DecodeError(ValueError):
@@ -95,15 +105,16 @@ class PacketV2:
 
     node_id, seq : as v1 (uint8, uint16)
     counter : int
-        Index of the packet's first sample since the node's power-on, uint32.
+        Index of the packet's first sample since the node's power-on, uint24 (mod 2**24).
     raw : (P, 9) int16
         ``[gx gy gz ax ay az mx my mz]`` counts; acc and mag must fit 12 bits
         (−2048..2047).
     q_end : (4,) int16
         The node's cumulative orientation at the packet's last sample, Q14,
-        ``[w, x, y, z]`` (see :mod:`wsnmocap.node.history`).
+        ``[w, x, y, z]``, within 15 bits: ``0 <= w <= 32767`` (unsigned), ``x, y, z`` −16384 … 16383
+        (see :mod:`wsnmocap.node.history`).
     history : int
-        The 64-bit history word.
+        The 76-bit history word.
     """
 
     node_id: int
@@ -116,7 +127,7 @@ class PacketV2:
 
     def __post_init__(self):
         for name, hi in (("node_id", 255), ("seq", 0xFFFF), ("counter", COUNTER_V2_MODULUS - 1),
-                         ("history", (1 << 64) - 1)):
+                         ("history", (1 << HISTORY_BITS) - 1)):
             object.__setattr__(self, name, _int_field(name, getattr(self, name), hi))
         if self.version != WIRE_V2:
             raise ValueError(f"PacketV2.version must be {WIRE_V2}, got {self.version!r}")
@@ -129,8 +140,9 @@ class PacketV2:
             raise ValueError("PacketV2.raw acc/mag counts must fit 12 bits (-2048..2047)")
         object.__setattr__(self, "raw", raw.astype(np.int16))
         q = np.asarray(self.q_end)
-        if q.shape != (4,) or not np.issubdtype(q.dtype, np.integer) or q.min() < -32768 or q.max() > 32767:
-            raise ValueError(f"PacketV2.q_end must be four int16 (Q14), got {q!r}")
+        if (q.shape != (4,) or not np.issubdtype(q.dtype, np.integer) or not 0 <= q[0] <= _Q_MASK
+                or q[1:].min() < -Q14 or q[1:].max() > Q14_MAX):
+            raise ValueError(f"PacketV2.q_end must be four 15-bit Q14 integers (w 0..32767, x y z -16384..16383), got {q!r}")
         object.__setattr__(self, "q_end", q.astype(np.int16))
 
     @property
@@ -180,10 +192,22 @@ def encode_v2(packet: PacketV2) -> bytes:
     if not isinstance(packet, PacketV2):
         raise ValueError(f"encode_v2 needs a PacketV2, got {type(packet).__name__}")
     r = packet.raw
-    body = (_HEADER.pack(WIRE_V2, packet.node_id, packet.seq, packet.counter)
-            + r[:, :3].astype("<i2").tobytes() + pack12(r[:, 3:])
-            + _TAIL.pack(*(int(x) for x in packet.q_end), packet.history))
+    body = (_HEADER.pack(WIRE_V2, packet.node_id, packet.seq, packet.counter & 0xFFFF, packet.counter >> 16)
+            + r[:, :3].astype("<i2").tobytes() + pack12(r[:, 3:]) + pack_tail(packet.q_end, packet.history))
     return body + _CRC.pack(binascii.crc_hqx(body, 0xFFFF))
+
+
+def pack_tail(q14, history: int) -> bytes:
+    """The 17-byte orientation-and-history field: ``Σ (q_i mod 2**15) << 15·i + history << 60``, little-endian."""
+    v = sum((int(x) & _Q_MASK) << (_Q_BITS * i) for i, x in enumerate(q14)) | (int(history) << (4 * _Q_BITS))
+    return v.to_bytes(V2_TAIL_SIZE, "little")
+
+
+def unpack_tail(data: bytes) -> tuple[list[int], int]:
+    """:func:`pack_tail`'s inverse: the Q14 components (``w`` unsigned, ``x, y, z`` signed 15-bit) and the history word."""
+    v = int.from_bytes(data[:V2_TAIL_SIZE], "little")
+    q = [(v >> (_Q_BITS * i)) & _Q_MASK for i in range(4)]
+    return q[:1] + [x - (1 << _Q_BITS) if x >> (_Q_BITS - 1) else x for x in q[1:]], v >> (4 * _Q_BITS)
 
 
 def decode_v2(data) -> PacketV2:
@@ -209,10 +233,11 @@ def decode_v2(data) -> PacketV2:
     p, rem = divmod(n - V2_FIXED_SIZE, V2_BYTES_PER_SAMPLE)
     if rem or not 1 <= p <= _MAX_P:
         raise DecodeError("length", f"v2 packet of {n} bytes is not 26 + 15·P bytes (1 <= P <= {_MAX_P})", b[1])
-    _, node_id, seq, counter = _HEADER.unpack_from(b, 0)
+    _, node_id, seq, c_lo, c_hi = _HEADER.unpack_from(b, 0)
+    counter = c_lo | (c_hi << 16)
     gyr = np.frombuffer(b, dtype="<i2", count=3 * p, offset=V2_HEADER_SIZE).reshape(p, 3)
     am = unpack12(b[V2_HEADER_SIZE + 6 * p: V2_HEADER_SIZE + 15 * p], 6 * p).reshape(p, 6)
-    *q, hist = _TAIL.unpack_from(b, V2_HEADER_SIZE + 15 * p)
+    q, hist = unpack_tail(b[V2_HEADER_SIZE + 15 * p:])
     norm = float(np.sqrt(sum(float(x) * x for x in q))) / Q14
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise DecodeError("quaternion", f"v2 cumulative orientation has norm {norm:.6f}, not 1 within {QUAT_NORM_TOL}", node_id)
