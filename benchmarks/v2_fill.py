@@ -70,6 +70,7 @@ def counterfactual_history_bits(bits: int) -> None:
     from wsnmocap.evaluation import packet_v2
     from wsnmocap.node import history as hm
     from wsnmocap.node.roundtrip import DecodedStream
+    from wsnmocap.node.wire_v2 import history_increments
 
     hm.HISTORY_BITS, hm.PREDICT_BIT = int(bits), int(bits) - 1
 
@@ -77,15 +78,10 @@ def counterfactual_history_bits(bits: int) -> None:
         spans = np.array([int(x) for x in spans])
         k, m = len(spans), ns.counts.shape[0] // p
         ends = hm.q14_to_quat(hm.quat_to_q14(ns.q[p - 1: m * p: p]))
-        offs = np.concatenate([[0], np.cumsum(spans)])
+        inc = history_increments(ends, spans)
         hist, step = np.empty((m, k, 3)), np.empty((m, k))
         for i in range(m):
-            h = np.full((k, 3), np.nan)
-            for j in range(k):
-                a, b = i - 1 - offs[j + 1], i - 1 - offs[j]
-                if a >= 0:
-                    h[j] = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[b]))
-            hist[i], _, step[i] = hm.decode_history(hm.encode_history(h, k, exp_bits, spans, None), k, exp_bits, spans)
+            hist[i], _, step[i] = hm.decode_history(hm.encode_history(inc[i], k, exp_bits, spans, None), k, exp_bits, spans)
         fs = ns.full_scale
         samples = ns.counts[:m * p].astype(np.float64) * np.array(fs.gyr_lsb + fs.acc_lsb + fs.mag_lsb)
         return DecodedStream(samples, ends, hist, step, 0)

@@ -55,6 +55,7 @@ __all__ = [
     "pack_tail",
     "unpack_tail",
     "node_packets",
+    "history_increments",
 ]
 
 WIRE_V2 = 2
@@ -265,14 +266,26 @@ def node_packets(node_id: int, counts, q, samples_per_packet: int, k: int, *, sp
     ends14 = quat_to_q14(qq[p - 1: m * p: p])
     ends = q14_to_quat(ends14)
     sp = check_spans(spans, k)
+    hist = history_increments(ends, sp)
+    return [PacketV2(node_id, (seq0 + i) % 0x10000, (counter0 + i * p) % COUNTER_V2_MODULUS,
+                     c[i * p:(i + 1) * p], ends14[i], encode_history(hist[i], k, exp_bits, sp, predict))
+            for i in range(m)]
+
+
+def history_increments(ends, spans) -> np.ndarray:
+    """``(M, K, 3)`` the rotation vectors (rad, NaN before power-on) each of ``M`` packets' history carries.
+
+    ``ends`` ``(M, 4)`` the node's orientation at each packet's end (scalar
+    first); entry ``j`` of packet ``i`` is the rotation from the end ``o_{j+1}``
+    packets before packet ``i − 1`` to the end ``o_j`` before it
+    (``o`` the cumulative ``spans``).
+    """
+    e = np.asarray(ends, dtype=np.float64)
+    sp = np.asarray(spans, dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sp)])  # entry j spans ends i-1-offsets[j+1] .. i-1-offsets[j]
-    out = []
-    for i in range(m):
-        hist = np.full((k, 3), np.nan)
-        for j in range(k):
-            a, b = i - 1 - offsets[j + 1], i - 1 - offsets[j]
-            if a >= 0:
-                hist[j] = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[b]))
-        out.append(PacketV2(node_id, (seq0 + i) % 0x10000, (counter0 + i * p) % COUNTER_V2_MODULUS,
-                            c[i * p:(i + 1) * p], ends14[i], encode_history(hist, k, exp_bits, sp, predict)))
+    out = np.full((e.shape[0], sp.size, 3), np.nan)
+    for j in range(sp.size):
+        i = np.arange(1 + offsets[j + 1], e.shape[0])
+        if i.size:
+            out[i, j] = qt.as_rotvec(qt.multiply(qt.conjugate(e[i - 1 - offsets[j + 1]]), e[i - 1 - offsets[j]]))
     return out
