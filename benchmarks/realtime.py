@@ -115,7 +115,7 @@ class _LatencyTap:
         self.rows.append((self.b, u.node_id, u.seq, u.arrival_time, u.published_time))
 
 
-def _receiver_main(n_nodes: int, conn, record: bool = True) -> None:
+def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True) -> None:
     import shutil
     import tempfile
 
@@ -123,18 +123,24 @@ def _receiver_main(n_nodes: int, conn, record: bool = True) -> None:
     taps = [_LatencyTap(i) for i in range(len(bodies))]
     folder = Path(tempfile.mkdtemp(prefix="wsnmocap-rt-bench-"))
     try:
-        _receive(bodies, taps, folder if record else None, conn)
+        _receive(bodies, taps, folder if record else None, conn, grouped)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _receive(bodies, taps, folder, conn) -> None:
-    """Run one session per body on one event loop (recording into ``folder`` unless None) and report to ``conn``."""
-    from wsnmocap.streaming import ServeConfig, Session
+def _receive(bodies, taps, folder, conn, grouped: bool = True) -> None:
+    """Run one session per body on one event loop (recording into ``folder`` unless None) and report to ``conn``.
 
+    ``grouped``: the sessions share one receive task (:class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`:
+    one estimator call and one joint call per wake-up for all bodies); else each runs its own.
+    """
+    from wsnmocap.streaming import ServeConfig, Session
+    from wsnmocap.streaming.receiver_group import SharedReceiveLoop
+
+    shared = SharedReceiveLoop() if grouped else None
     sessions = [Session(ServeConfig(body=b, udp_ports=(0,), status=False,
                                     record=None if folder is None else folder / f"body{i}.h5"),
-                        listeners=[taps[i]], install_signals=False)
+                        listeners=[taps[i]], install_signals=False, receive_loop=shared)
                 for i, b in enumerate(bodies)]
 
     async def main():
@@ -218,12 +224,12 @@ def _sender_main(n_nodes: int, seconds: float, conn) -> None:
                "late_max": float(late.max())})
 
 
-def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = True) -> dict:
+def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = True, grouped: bool = True) -> dict:
     ctx = mp.get_context("spawn")
     rx_parent, rx_child = ctx.Pipe()
     tx_parent, tx_child = ctx.Pipe()
     # Not a daemon: its sessions record from recording processes of their own (a daemon falls back to threads).
-    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record), daemon=False)
+    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record, grouped), daemon=False)
     tx = ctx.Process(target=_sender_main, args=(n_nodes, seconds, tx_child), daemon=True)
     rx.start()
     tx.start()
@@ -262,6 +268,7 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
         "nodes": n_nodes,
         "record": record,
         "receivers": len(make_bodies(n_nodes)),
+        "grouped": grouped,
         "offered_pps": n_nodes * RATE / P,
         "processed_pps": res["datagrams_in_window"] / window,
         "sent": sender.get("sent", n_packets),
@@ -455,7 +462,7 @@ def profile_batches(seconds: float = 8.0, sizes=(1, 16, 64)) -> dict:
     return out
 
 
-def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, record: bool = True) -> dict:
+def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, record: bool = True, grouped: bool = True) -> dict:
     """The in-process figure at ``n_nodes``: CPU µs of this process per packet, as one serve process runs them.
 
     One receiver per body of at most 250 nodes (as the loopback rows), each
@@ -465,14 +472,17 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
     over the batches is). The bodies' datagrams, merged in arrival order, are
     cut into runs of ``batch`` and each run is fed per body with
     ``feed_batch`` (a session's wake-up), then ``poll`` and the recorder's
-    flush timer, on a virtual clock. No network; bounded by ``seconds`` of
-    traffic.
+    flush timer, on a virtual clock. With ``grouped`` (the serve process's
+    :class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`) each run is
+    one :meth:`~wsnmocap.streaming.receiver_group.ReceiverGroup.feed` of all
+    bodies' datagrams instead. No network; bounded by ``seconds`` of traffic.
     """
     import shutil
     import tempfile
 
     from wsnmocap.streaming import Receiver, VirtualClock
     from wsnmocap.streaming.pinning import SourcePinning
+    from wsnmocap.streaming.receiver_group import ReceiverGroup
     from wsnmocap.streaming.recorder import Recorder
     from wsnmocap.streaming.session import warm_up
     from wsnmocap.streaming.transports import Datagram
@@ -495,17 +505,23 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
         merged.sort(key=lambda x: x[0])
         n_warm = START_PACKETS * n_nodes
         packets = len(merged) - n_warm
+        group = ReceiverGroup(pins) if grouped else None
 
         def feed(rows):
             for i in range(0, len(rows), batch):
                 part = rows[i : i + batch]
                 clock.advance_to(part[-1][0])
-                groups = defaultdict(list)
+                per_body = [[] for _ in pins]
                 for _, b, d in part:
-                    groups[b].append(d)
-                for b, ds in groups.items():
-                    pins[b].feed_batch(ds)
-                    pins[b].poll()
+                    per_body[b].append(d)
+                if group is not None:
+                    group.feed(per_body)
+                    group.poll()
+                else:
+                    for b, ds in enumerate(per_body):
+                        if ds:
+                            pins[b].feed_batch(ds)
+                            pins[b].poll()
                 for r in recs:
                     r.maybe_flush()
 
@@ -518,7 +534,7 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
         written = sum(r.packets_logged for r in recs)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
-    return {"nodes": n_nodes, "receivers": len(bodies), "record": record, "batch": batch, "packets": packets,
+    return {"nodes": n_nodes, "receivers": len(bodies), "grouped": grouped, "record": record, "batch": batch, "packets": packets,
             "cpu_us_per_packet": 1e6 * cpu / packets, "wall_us_per_packet": 1e6 * wall / packets,
             "max_pps_one_core": packets / cpu, "packets_recorded": written, "goal_us_per_packet": 15.0}
 
@@ -635,13 +651,14 @@ def fast_path_check(seconds: float = 8.0) -> dict:
 
 # ------------------------------------------------------------------ report
 def _table(rows) -> str:
-    head = ("nodes", "record", "rx", "offered/s", "processed/s", "kernel drop", "queue drop", "rx CPU", "arr→pub p50 ms",
+    head = ("nodes", "record", "rx", "grouped", "offered/s", "processed/s", "kernel drop", "queue drop", "rx CPU", "arr→pub p50 ms",
             "p99 ms", "max ms", "sent→pub p50 ms", "p99 ms", "sender late p99 ms", "goal met")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         ok = r["kernel_dropped"] == 0 and r["queue_dropped"] == 0 and r["lat_p99_ms"] < 5.0 and r["e2e_p99_ms"] < 5.0
         lines.append("| " + " | ".join([
-            str(r["nodes"]), "yes" if r.get("record") else "no", str(r["receivers"]), f"{r['offered_pps']:.0f}", f"{r['processed_pps']:.0f}",
+            str(r["nodes"]), "yes" if r.get("record") else "no", str(r["receivers"]), "yes" if r.get("grouped") else "no",
+            f"{r['offered_pps']:.0f}", f"{r['processed_pps']:.0f}",
             f"{r['kernel_dropped']} ({100 * r['kernel_dropped'] / max(r['sent'], 1):.1f}%)", str(r["queue_dropped"]),
             f"{100 * r['receiver_cpu']:.0f}%", f"{r['lat_p50_ms']:.2f}", f"{r['lat_p99_ms']:.2f}", f"{r['lat_max_ms']:.1f}",
             f"{r['e2e_p50_ms']:.2f}", f"{r['e2e_p99_ms']:.1f}", f"{r['sender_late_p99_ms']:.2f}", "yes" if ok else "no",
@@ -656,6 +673,8 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=float, default=2.0, help="seconds left out of the measurement")
     ap.add_argument("--no-profile", action="store_true", help="skip the in-process profile")
     ap.add_argument("--no-record", action="store_true", help="leave recording out of the loopback rows (default: every row records)")
+    ap.add_argument("--separate", action="store_true",
+                    help="each session runs its own receive task (default: the sessions share one, SharedReceiveLoop)")
     args = ap.parse_args(argv)
     counts = [int(x) for x in args.nodes.split(",") if x.strip()]
     load0 = os.getloadavg()
@@ -664,7 +683,7 @@ def main(argv=None) -> int:
     rows = []
     for n in counts:
         print(f"loopback: {n} nodes ({n * RATE / P:.0f} packets/s) for {args.seconds:g} s ...", flush=True)
-        rows.append(run_loopback(n, args.seconds, args.warmup, record=not args.no_record))
+        rows.append(run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate))
         r = rows[-1]
         print(f"  processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
               f"{r['queue_dropped']}, arrival→published p50 {r['lat_p50_ms']:.2f} ms p99 {r['lat_p99_ms']:.2f} ms, "
@@ -683,11 +702,13 @@ def main(argv=None) -> int:
             for k, v in prof["stages"].items():
                 print(f"  {k:40s} {v['us_per_packet']:7.1f} µs  {100 * v['share']:5.1f}%")
             print("\n" + prof["cprofile_top"])
-        inproc = [profile_nodes(n, record=not args.no_record) for n in (250, 2000)]
+        # Back to back in one process: the receivers grouped (the serve loop's default) and fed one by one.
+        inproc = [profile_nodes(n, record=not args.no_record, grouped=g) for n, g in ((250, True), (2000, True), (2000, False))]
         out["in_process"] = inproc
-        print("\nin-process figure (CPU of this process per packet; feed_batch of 64-datagram runs, recording in child processes):")
+        print("\nin-process figure (CPU of this process per packet; 64-datagram wake-ups, recording in child processes):")
         for r in inproc:
-            print(f"  {r['nodes']:5d} nodes ({r['receivers']} receivers): {r['cpu_us_per_packet']:.1f} µs/packet CPU, "
+            how = "one ReceiverGroup.feed per wake-up" if r["grouped"] else "feed_batch per receiver"
+            print(f"  {r['nodes']:5d} nodes ({r['receivers']} receivers, {how}): {r['cpu_us_per_packet']:.1f} µs/packet CPU, "
                   f"{r['wall_us_per_packet']:.1f} µs wall → {r['max_pps_one_core']:.0f} packets/s on one core "
                   f"(goal ≤ {r['goal_us_per_packet']:g} µs at 2,000 nodes)", flush=True)
         batches = profile_batches()

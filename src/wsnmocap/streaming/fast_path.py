@@ -37,7 +37,7 @@ from ..hybrid.bank import EstimatorBank
 from .updates import SegmentBatch
 from .wire import counts_to_si_rows
 
-__all__ = ["FastLane", "make_bank"]
+__all__ = ["BankRows", "FastLane", "make_bank"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
 
@@ -45,6 +45,23 @@ log = logging.getLogger("wsnmocap.streaming.receiver")
 def make_bank(estimators):
     """The compiled :class:`~wsnmocap.hybrid.bank.EstimatorBank` of ``estimators``."""
     return EstimatorBank(estimators)
+
+
+class BankRows:
+    """Rows ``offset ..`` of a shared :class:`~wsnmocap.hybrid.bank.EstimatorBank`, as a lane's own bank.
+
+    A :class:`~.receiver_group.ReceiverGroup` holds its members' estimators in one bank; each
+    member's lane reaches its channel ``c`` as the bank's row ``offset + c``.
+    """
+
+    def __init__(self, bank: EstimatorBank, offset: int):
+        self.bank, self.offset = bank, int(offset)
+
+    def bankable(self, c: int) -> bool:
+        return self.bank.bankable(self.offset + c)
+
+    def push_packets(self, rows, *args, **kwargs):
+        return self.bank.push_packets(np.asarray(rows, dtype=np.int64) + self.offset, *args, **kwargs)
 
 
 def _rounds(channels: list[int]) -> list[list[int]]:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -38,7 +39,7 @@ from ..joints import pitch_s
 from .joint_rows import joint_fill, joint_span
 from .updates import JointUpdate
 
-__all__ = ["JointBank", "JointBatch", "BankTrack"]
+__all__ = ["JointBank", "JointBatch", "JointSlice", "BankTrack", "join_banks"]
 
 
 @njit(cache=True)
@@ -275,9 +276,13 @@ class JointBank:
         Joint name → a live ISB convention (``rows(q_parent, q_child)``, e.g.
         :func:`~wsnmocap.calibration.bodyfile.live_convention_of`) for the
         joints that have one.
+    owners : sequence of int, optional
+        One number per joint: a batch's groups come ordered by their joint's
+        owner, then by first rows (:func:`join_banks`: the owner is the member).
     """
 
-    def __init__(self, segments: Sequence[str], joints: Sequence, keep: int, *, conventions: dict | None = None):
+    def __init__(self, segments: Sequence[str], joints: Sequence, keep: int, *, conventions: dict | None = None,
+                 owners: Sequence[int] | None = None):
         self.segments = tuple(segments)
         self._index = index = {s: i for i, s in enumerate(self.segments)}
         if len(index) != len(self.segments):
@@ -305,8 +310,10 @@ class JointBank:
         self._conventions = tuple(conventions.get(n) for n in self.names)
         self.isb_angles = tuple(() if c is None else tuple(c.angles) for c in self._conventions)
         self._any_convention = any(c is not None for c in self._conventions)
-        # Groups of a batch are ordered by their joint's owner first (all 0: first rows only); see _group.
-        self._owner = np.zeros(len(self.names), np.int64)
+        # Groups of a batch are ordered by their joint's owner first (all 0: by first rows only); see _group.
+        self.owners = np.zeros(len(self.names), np.int64) if owners is None else np.array(owners, np.int64)
+        if self.owners.shape != (len(self.names),) or (self.owners.size and self.owners.min() < 0):
+            raise ValueError(f"owners must be one number >= 0 per joint ({len(self.names)}), got {owners!r}")
         self._rank = np.full(len(self.names), -1, np.int64)
         # Joints touching each segment, in the receiver's order (joint order; parent end, then child end).
         touching: list[list[int]] = [[] for _ in range(S)]
@@ -319,6 +326,11 @@ class JointBank:
         self._max_degree = max((len(x) for x in touching), default=0)
         self._out_rows = -1
         self._ensure(0, 0)
+
+    @property
+    def conventions(self) -> tuple:
+        """The live ISB convention of each joint (None for a joint without one)."""
+        return self._conventions
 
     def track(self, segment: int) -> BankTrack:
         """The track of segment number ``segment`` (for a channel that appends its rows itself)."""
@@ -379,7 +391,7 @@ class JointBank:
         g = np.empty(ne, np.int64)
         start = np.empty(ne + 1, np.int64)
         cols = (np.empty(n), np.empty(n), np.empty(n), np.empty(n, bool), np.empty((n, 4)), np.empty((n, 4)))
-        k = _group(self._ev[0], self._ev[1], ne, self._owner, self._rank, g, start, *self._out, *cols)
+        k = _group(self._ev[0], self._ev[1], ne, self.owners, self._rank, g, start, *self._out, *cols)
         out_t, out_angle, out_pitch, out_gap, out_qp, out_qc = cols
         ordered, start = g[:k], start[:k + 1]
         isb = np.full((n, 3), np.nan)
@@ -392,3 +404,85 @@ class JointBank:
         return JointBatch(joint=ordered, start=start, t=out_t, angle_rad=out_angle, pitch_difference_rad=out_pitch,
                           in_gap=out_gap, isb_rad=isb, published_time=float(published_time), names=self.names,
                           parents=self.parents, children=self.children, isb_angles=self.isb_angles)
+
+
+class JointSlice:
+    """A member's part of a shared :class:`JointBank` (:func:`join_banks`), with the interface the receiver uses.
+
+    Segments ``seg0 ..`` and joints ``joint0 ..`` of the shared bank are the member's, in its order;
+    ``t, q, g, p, lo, hi, session, with_pitch, last_t`` are views of its rows. What it returns names the
+    member's own joints.
+    """
+
+    def __init__(self, shared: JointBank, member: int, seg0: int, segments: tuple, joint0: int, names: tuple,
+                 parents: tuple, children: tuple):
+        self.shared, self.member, self.seg0, self.segments, self.joint0 = shared, member, seg0, segments, joint0
+        self.names, self.parents, self.children = names, parents, children
+        self._index = {s: i for i, s in enumerate(segments)}
+        self.keep = shared.keep
+        rows, joints = slice(seg0, seg0 + len(segments)), slice(joint0, joint0 + len(names))
+        self.t, self.q, self.g, self.p = shared.t[rows], shared.q[rows], shared.g[rows], shared.p[rows]
+        self.lo, self.hi, self.session = shared.lo[rows], shared.hi[rows], shared.session[rows]
+        self.with_pitch, self.last_t = shared.with_pitch[rows], shared.last_t[joints]
+        self.conventions = shared.conventions[joints]
+        self.isb_angles = shared.isb_angles[joints]
+
+    def track(self, segment: int) -> BankTrack:
+        return self.shared.track(self.seg0 + int(segment))
+
+    def evaluate(self, segment: int, published_time: float) -> JointBatch | None:
+        joints = self.shared.evaluate(self.seg0 + int(segment), published_time)
+        return None if joints is None else self.local(joints, self.shared.owners[joints.joint])
+
+    def update_batch(self, batch, published_time: float | None = None) -> JointBatch | None:
+        """:meth:`JointBank.update_batch` of a batch of this member's packets."""
+        seg = np.fromiter((self.seg0 + self._index[s] for s in batch.segment), np.int64, len(batch))
+        when = batch.published_time if published_time is None else published_time
+        joints = self.shared.update(seg, batch.session, batch.start, batch.t, batch.q, batch.in_gap, when)
+        return None if joints is None else self.local(joints, self.shared.owners[joints.joint])
+
+    def local(self, joints: JointBatch, group_owners: np.ndarray) -> JointBatch | None:
+        """This member's groups of the shared bank's ``joints`` (owners of its groups: ``group_owners``), renamed."""
+        a, b = np.searchsorted(group_owners, [self.member, self.member + 1])  # groups come ordered by owner
+        if a == b:
+            return None
+        r0, r1, j0 = int(joints.start[a]), int(joints.start[b]), self.joint0
+        return JointBatch(joint=joints.joint[a:b] - j0, start=joints.start[a:b + 1] - r0, t=joints.t[r0:r1],
+                          angle_rad=joints.angle_rad[r0:r1], pitch_difference_rad=joints.pitch_difference_rad[r0:r1],
+                          in_gap=joints.in_gap[r0:r1], isb_rad=joints.isb_rad[r0:r1], published_time=joints.published_time,
+                          names=self.names, parents=self.parents, children=self.children, isb_angles=self.isb_angles)
+
+
+def join_banks(banks: Sequence) -> tuple[JointBank, list[JointSlice]]:
+    """One :class:`JointBank` holding the segments, joints and current state of ``banks`` (JointBanks or JointSlices).
+
+    Member ``m``'s segments and joints keep their order, after those of the members before it; its
+    joints' owner is ``m``. Returns the shared bank and each member's :class:`JointSlice` of it. The
+    members' ``keep`` must be equal (the tracks are rows of one array).
+    """
+    keeps = {b.keep for b in banks}
+    if len(keeps) != 1:
+        raise ValueError(f"banks must keep the same number of rows per track to share one bank, got {sorted(keeps)}")
+    segments, joints, conventions, owners, spans = [], [], {}, [], []
+    for m, b in enumerate(banks):
+        spans.append((len(segments), len(joints)))
+        segments += [f"{m}:{s}" for s in b.segments]
+        for name, parent, child, conv in zip(b.names, b.parents, b.children, b.conventions):
+            joints.append(_JointNames(f"{m}:{name}", f"{m}:{parent}", f"{m}:{child}"))
+            if conv is not None:
+                conventions[joints[-1].name] = conv
+        owners += [m] * len(b.names)
+    shared = JointBank(segments, joints, keeps.pop(), conventions=conventions, owners=owners)
+    slices = []
+    for m, (b, (s0, j0)) in enumerate(zip(banks, spans)):
+        part = JointSlice(shared, m, s0, tuple(b.segments), j0, tuple(b.names), tuple(b.parents), tuple(b.children))
+        for name in ("t", "q", "g", "p", "lo", "hi", "session", "with_pitch", "last_t"):
+            getattr(part, name)[...] = getattr(b, name)
+        slices.append(part)
+    return shared, slices
+
+
+class _JointNames(NamedTuple):
+    name: str
+    parent: str
+    child: str

@@ -134,6 +134,18 @@ class SourcePinning:
 
     def feed_batch(self, datagrams) -> int:
         """:meth:`feed_datagram` for a batch: conflicts dropped, runs of the rest fed with ``Receiver.feed_batch``."""
+        released, run = self.admit(datagrams)
+        return released + (self.receiver.feed_batch(run) if run else 0)
+
+    def admit(self, datagrams) -> tuple[int, list]:
+        """:meth:`feed_batch` up to the last datagram that pins a node; ``(segment updates released, the datagrams after it that pass)``.
+
+        Conflicts are dropped and counted; the runs before a datagram that pins
+        a node (and that datagram) are fed here. What is returned is left for
+        the caller to feed with ``Receiver.feed_batch`` (a
+        :class:`~.receiver_group.ReceiverGroup` feeds many members' at once),
+        in order, before anything else.
+        """
         released, run = 0, []
         for d in datagrams:
             verdict = self._verdict(d)
@@ -144,9 +156,7 @@ class SourcePinning:
                     released += self.receiver.feed_batch(run)
                     run = []
                 released += self._learn(d)
-        if run:
-            released += self.receiver.feed_batch(run)
-        return released
+        return released, run
 
     __call__ = feed_datagram
 

@@ -30,6 +30,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -57,6 +58,22 @@ def _decode(data):
         return decode_packet(data)
     except DecodeError as exc:
         return exc
+
+
+class _Taken(NamedTuple):
+    """A batch after sequencing: its datagrams' bytes and arrival times, the per-datagram rest, and the fast rows.
+
+    ``raw (k, P, 9)`` readings (None when k = 0), ``chans`` channel indices, ``us`` unwrapped sequence
+    numbers and ``arrivals`` of the fast rows, in batch order: what :meth:`.fast_path.FastLane.release` takes.
+    """
+
+    datas: list
+    nows: list
+    slow: list
+    raw: np.ndarray | None
+    chans: list
+    us: list
+    arrivals: list
 
 
 class _JointState:
@@ -250,19 +267,34 @@ class Receiver:
         into updates (one per joint per batch for the fast rows).
         """
         before = self.stats.segment_updates
+        taken = self._take_batch(datagrams)
+        if taken is not None:
+            if taken.chans:
+                try:
+                    self._publish_batch(self._lane.release(taken.raw, taken.chans, taken.us, taken.arrivals, self.clock()))
+                except Exception:
+                    self._fast_rows_failed(len(taken.chans))
+            self._feed_slow(taken.datas, taken.nows, taken.slow)
+        return self.stats.segment_updates - before
+
+    def _take_batch(self, datagrams: Sequence[Datagram]) -> "_Taken | None":
+        """A batch's first step (counted, tapped, sequenced): its fast rows taken and the rest, or None when it failed (dropped)."""
         nows = [self._time(d.arrival_time) for d in datagrams]
         self.stats.datagrams += len(nows)
         if self._on_datagram or self._on_datagram_batch:
             self._tap(datagrams, nows)
         datas = [d.data for d in datagrams]
         try:
-            slow = self._feed_fast(datas, nows)
+            return self._take_fast(datas, nows)
         except Exception:
             self.stats.internal_errors += 1
             log.exception("receiver failed on a batch of %d datagrams; they were dropped", len(datas))
-            return self.stats.segment_updates - before
-        self._feed_slow(datas, nows, slow)
-        return self.stats.segment_updates - before
+            return None
+
+    def _fast_rows_failed(self, n: int) -> None:
+        # As feed_datagram loses one datagram: the fast rows are lost, the rest of the batch still goes on.
+        self.stats.internal_errors += 1
+        log.exception("receiver failed releasing %d in-order packets of a batch; they were dropped", n)
 
     def _tap(self, datagrams, nows: list[float]) -> None:
         """The batch's datagrams (with the arrival times used) to ``on_datagram_batch`` once, to ``on_datagram`` one by one."""
@@ -274,8 +306,8 @@ class Receiver:
             for d in taps:
                 self._call(self._on_datagram_each, d)
 
-    def _feed_fast(self, datas: list, nows: list[float]) -> list:
-        """Release the batch's fast rows (one :class:`SegmentBatch`); return ``(position, packet or DecodeError)`` of the rest."""
+    def _take_fast(self, datas: list, nows: list[float]) -> "_Taken":
+        """Sequence the batch's fast rows (not released yet); ``slow`` lists ``(position, packet or DecodeError)`` of the rest."""
         lane = self._lane
         cols = v1_columns(datas, self.body.samples_per_packet)
         rows, nodes, seqs = cols.rows.tolist(), cols.node_id.tolist(), cols.seq.tolist()
@@ -303,14 +335,7 @@ class Receiver:
                 if c is not None:
                     blocked.add(c)
             slow.append((i, packet))
-        if take_j:
-            try:
-                self._publish_batch(lane.release(cols.raw[take_j], take_c, take_u, take_a, self.clock()))
-            except Exception:
-                # As feed_datagram loses one datagram: the fast rows are lost, the rest of the batch still goes on.
-                self.stats.internal_errors += 1
-                log.exception("receiver failed releasing %d in-order packets of a batch; they were dropped", len(take_j))
-        return slow
+        return _Taken(datas, nows, slow, cols.raw[take_j] if take_j else None, take_c, take_u, take_a)
 
     def _feed_slow(self, datas: list, nows: list[float], slow: list) -> None:
         """The per-datagram path for ``slow``, with the timeouts checked at every datagram's arrival, in order.
@@ -403,14 +428,17 @@ class Receiver:
 
     def _publish_batch(self, batch: SegmentBatch) -> None:
         """Publish the fast path's released packets: the batch to those taking it, its updates to the others; then the joints."""
+        self._publish_segments(batch)
+        # The tracks take the rows and every joint is evaluated after each packet, in release order, in one call.
+        self._publish_joints(self._joint_bank.update_batch(batch))
+
+    def _publish_segments(self, batch: SegmentBatch) -> None:
         self.stats.segment_updates += len(batch)
         if self._on_segment_batch:
             self._call(self._on_segment_batch, batch)
         if self._on_segment_each:
             for update in batch.updates():
                 self._call(self._on_segment_each, update)
-        # The tracks take the rows and every joint is evaluated after each packet, in release order, in one call.
-        self._publish_joints(self._joint_bank.update_batch(batch))
 
     def _publish_joints(self, joints) -> None:
         """A :class:`~.joint_batch.JointBatch` (or None: no new rows) to the joint listeners."""
@@ -422,6 +450,13 @@ class Receiver:
         if self._on_joint_each:
             for update in joints.updates():
                 self._call(self._on_joint_each, update)
+
+    def _share(self, bank_rows, joint_slice) -> None:
+        """Take the estimator rows and joint tracks a :class:`~.receiver_group.ReceiverGroup` holds for this receiver."""
+        self._lane.bank = bank_rows
+        self._joint_bank = joint_slice
+        for ch in self._ordered:
+            ch.track = joint_slice.track(ch.index)
 
     def _publish_correction(self, ch: _NodeChannel, correction) -> None:
         if self._on_correction:

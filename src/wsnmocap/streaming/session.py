@@ -50,6 +50,7 @@ from .body import BodyConfig
 from .corrections import CorrectionForwarder
 from .pinning import SourcePinning
 from .receiver import Receiver, consume
+from .receiver_group import SharedReceiveLoop
 from .recorder import Recorder
 from .serve_config import OUTPUT_KEYS, ServeConfig, load_serve_file
 from .status import StatusBoard
@@ -105,18 +106,28 @@ class Session:
     (default: a console on stderr). ``install_signals`` makes SIGINT and
     SIGTERM request a clean stop when the loop runs in the main thread.
 
+    ``receive_loop`` (a :class:`~.receiver_group.SharedReceiveLoop`) makes
+    the session's receiver a member of one receive task shared with the other
+    sessions given the same loop (one process serving several bodies: one
+    estimator call and one joint call per wake-up for all of them); by
+    default the session runs its own :func:`~.receiver.consume`.
+
     ``ready`` (a :class:`threading.Event`) is set once every input and output
     is open; then :attr:`udp_addresses`, :attr:`receiver`, :attr:`sinks` and
     :attr:`recorder` are in place.
     """
 
-    def __init__(self, config: ServeConfig, *, listeners: Iterable = (), console=None, install_signals: bool = True):
+    def __init__(self, config: ServeConfig, *, listeners: Iterable = (), console=None, install_signals: bool = True,
+                 receive_loop: SharedReceiveLoop | None = None):
         if not isinstance(config, ServeConfig):
             raise ValueError(f"config must be a ServeConfig, got {type(config).__name__}")
         self.config = config
         self.extra_listeners = list(listeners)
         self.console = console
         self.install_signals = install_signals
+        if receive_loop is not None and not isinstance(receive_loop, SharedReceiveLoop):
+            raise ValueError(f"receive_loop must be a SharedReceiveLoop or None, got {type(receive_loop).__name__}")
+        self.receive_loop = receive_loop
         self.ready = threading.Event()
         self.finished = threading.Event()
         self.udp_addresses: list[tuple[str, int]] = []
@@ -307,7 +318,10 @@ class Session:
             self.started = True
             _freeze_start_up_objects()
             self.ready.set()
-            consumer = asyncio.ensure_future(consume(self.queue, pins, poll_interval=c.poll_interval, stop=consume_stop))
+            if self.receive_loop is not None:
+                consumer = asyncio.ensure_future(self.receive_loop.serve(self.queue, pins, stop=consume_stop))
+            else:
+                consumer = asyncio.ensure_future(consume(self.queue, pins, poll_interval=c.poll_interval, stop=consume_stop))
             await self._tick(consumer, live)
         except (OSError, ValueError) as exc:
             # Expected failures (port in use, file exists, serial port missing): the message says it all.

@@ -143,6 +143,18 @@ class DatagramQueue:
             return out
         return [q.popleft() for _ in range(max_items)]
 
+    def take_all(self) -> list[Datagram]:
+        """Every queued datagram, oldest first (none: an empty list); does not wait."""
+        out = list(self._q)
+        self._q.clear()
+        return out
+
+    def share_wake_up(self, ready: asyncio.Event) -> None:
+        """Set ``ready`` (instead of this queue's own event) whenever datagrams are queued: one consumer waits for many queues."""
+        self._ready = ready
+        if self._q:
+            ready.set()
+
     def get_nowait(self) -> Datagram | None:
         return self._q.popleft() if self._q else None
 

@@ -108,6 +108,14 @@ class SegmentBatch:
     def __len__(self) -> int:
         return int(self.node_id.shape[0])
 
+    def packets(self, a: int, b: int) -> "SegmentBatch":
+        """Packets ``a:b`` as a batch of their own (views into this batch's arrays; row offsets from 0)."""
+        r0, r1 = int(self.start[a]), int(self.start[b])
+        return SegmentBatch(node_id=self.node_id[a:b], segment=self.segment[a:b], seq=self.seq[a:b], session=self.session[a:b],
+                            lam=self.lam[a:b], arrival_time=self.arrival_time[a:b], published_time=self.published_time,
+                            start=self.start[a:b + 1] - r0, sample_index=self.sample_index[r0:r1], t=self.t[r0:r1],
+                            q=self.q[r0:r1], in_gap=self.in_gap[r0:r1], saturated=self.saturated[r0:r1])
+
     def updates(self) -> list[SegmentUpdate]:
         """The per-packet :class:`SegmentUpdate` objects (views into this batch's arrays), in release order."""
         out = []

@@ -1,0 +1,237 @@
+"""Several receivers (one per body, i.e. per radio network of up to 256 node ids) fed by one call per wake-up.
+
+A serve process for 2,000 nodes runs eight :class:`~.receiver.Receiver`
+objects (the node id is one byte). Fed one by one, a wake-up made eight
+calls of about eight datagrams each, and the fixed cost of a call (the
+estimator bank's and the joint bank's compiled calls and the NumPy around
+them, building the batch objects) was paid eight times. A
+:class:`ReceiverGroup` pays it once: its members keep their own channels,
+counters, listeners, source pins and per-datagram path, but
+
+* one :class:`~wsnmocap.hybrid.bank.EstimatorBank` holds every member's
+  estimators (a member's fast lane reaches its rows through
+  :class:`~.fast_path.BankRows`), and
+* one :class:`~.joint_batch.JointBank` holds every member's segment tracks and
+  joints (a member reaches its part through a :class:`~.joint_batch.JointSlice`),
+
+so :meth:`ReceiverGroup.feed` sequences each member's datagrams as its own
+``feed_batch`` does, releases the fast rows of all members with one
+estimator call and one joint call, and publishes each member's share to that
+member's listeners (a :class:`~.updates.SegmentBatch` and a
+:class:`~.joint_batch.JointBatch` naming the member's own segments and
+joints). Per node every value and counter is what feeding the member alone
+with ``feed_batch`` gives, bit for bit (tests/test_receiver_group.py): the
+same kernels on the same rows in the same order per node; members share no
+state. A member can still be fed alone (``feed``, ``feed_batch``) at any time.
+
+:func:`consume_group` is the serve loop's receive task for a group: one task
+drains every member's :class:`~.transports.DatagramQueue` at each wake-up.
+Quaternions are Hamilton, scalar first ``[w, x, y, z]``, sensor→ENU.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+
+from .fast_path import BankRows, FastLane
+from .joint_batch import join_banks
+from .pinning import SourcePinning
+from .receiver import Receiver
+from .transports import DatagramQueue
+
+__all__ = ["ReceiverGroup", "SharedReceiveLoop", "consume_group"]
+
+log = logging.getLogger("wsnmocap.streaming.receiver")
+
+
+class ReceiverGroup:
+    """Members (each a :class:`~.receiver.Receiver` or the :class:`~.pinning.SourcePinning` in front of one) fed together.
+
+    The members' receivers must share one clock and have the same samples per
+    packet, rate and track length (``ValueError`` otherwise). Building the
+    group moves their estimators and tracks into the shared banks (values
+    copied, nothing reset); a later group over the same receivers takes them
+    over again.
+    """
+
+    def __init__(self, members: Sequence[Receiver | SourcePinning]):
+        self.members = list(members)
+        if not self.members:
+            raise ValueError("members must name at least one receiver")
+        self.receivers = [m.receiver if isinstance(m, SourcePinning) else m for m in self.members]
+        for i, rx in enumerate(self.receivers):
+            if not isinstance(rx, Receiver):
+                raise ValueError(f"members[{i}] must be a Receiver or a SourcePinning, got {type(self.members[i]).__name__}")
+        if len({id(rx) for rx in self.receivers}) != len(self.receivers):
+            raise ValueError("members: the same receiver appears twice")
+        first = self.receivers[0]
+        for i, rx in enumerate(self.receivers):
+            b = rx.body
+            if rx.clock is not first.clock:
+                raise ValueError(f"members[{i}]: every receiver must use the same clock (one publication time per wake-up)")
+            if (b.samples_per_packet, b.rate) != (first.body.samples_per_packet, first.body.rate):
+                raise ValueError(f"members[{i}]: samples_per_packet and rate must be those of members[0] "
+                                 f"({first.body.samples_per_packet}, {first.body.rate}), got ({b.samples_per_packet}, {b.rate})")
+        self.clock = first.clock
+        channels, self._offsets = [], []
+        for rx in self.receivers:
+            self._offsets.append(len(channels))
+            channels += rx._ordered
+        # The joint bank first: it refuses unequal track lengths before any estimator moves.
+        self._joints, slices = join_banks([rx._joint_bank for rx in self.receivers])
+        self._lane = FastLane(channels, first.body)
+        for rx, off, part in zip(self.receivers, self._offsets, slices):
+            rx._share(BankRows(self._lane.bank, off), part)
+        self._slices = slices
+
+    def feed(self, batches: Sequence[Sequence]) -> int:
+        """Feed ``batches[i]`` (member ``i``'s datagrams, :class:`~.transports.Datagram`, maybe none); return the segment updates released.
+
+        Each member gets what its own ``feed_batch`` of ``batches[i]`` gives
+        it (pins first when the member is a :class:`~.pinning.SourcePinning`);
+        the fast rows of all members are released together, then each
+        member's per-datagram rest, member by member.
+        """
+        if len(batches) != len(self.members):
+            raise ValueError(f"batches must have one entry per member ({len(self.members)}), got {len(batches)}")
+        before = sum(rx.stats.segment_updates for rx in self.receivers)
+        taken = []
+        for i, (member, datagrams) in enumerate(zip(self.members, batches)):
+            if not datagrams:
+                continue
+            run = member.admit(datagrams)[1] if isinstance(member, SourcePinning) else datagrams
+            t = self.receivers[i]._take_batch(run) if run else None
+            if t is not None:
+                taken.append((i, t))
+        fast = [(i, t) for i, t in taken if t.chans]
+        if fast:
+            self._release(fast)
+        for i, t in taken:
+            self.receivers[i]._feed_slow(t.datas, t.nows, t.slow)
+        return sum(rx.stats.segment_updates for rx in self.receivers) - before
+
+    def _release(self, fast: list) -> None:
+        """The fast rows of every member in ``fast``: one estimator call, one joint call, then each member's share published."""
+        chans = [self._offsets[i] + c for i, t in fast for c in t.chans]
+        now = self.clock()
+        try:
+            raw = np.concatenate([t.raw for _, t in fast]) if len(fast) > 1 else fast[0][1].raw
+            batch = self._lane.release(raw, chans, [u for _, t in fast for u in t.us],
+                                       [a for _, t in fast for a in t.arrivals], now)
+            joints = self._joints.update(np.array(chans, dtype=np.int64), batch.session, batch.start, batch.t, batch.q,
+                                         batch.in_gap, now)
+            owners = None if joints is None else self._joints.owners[joints.joint]
+        except Exception:
+            for i, t in fast:
+                self.receivers[i]._fast_rows_failed(len(t.chans))
+            return
+        k = 0
+        for i, t in fast:
+            rx, n = self.receivers[i], len(t.chans)
+            rx._publish_segments(batch.packets(k, k + n))
+            if joints is not None:
+                rx._publish_joints(self._slices[i].local(joints, owners))
+            k += n
+
+    def poll(self, now: float | None = None) -> int:
+        """Every member's :meth:`~.receiver.Receiver.poll`; the segment updates released."""
+        return sum(m.poll(now) for m in self.members)
+
+    def flush(self) -> int:
+        """Every member's :meth:`~.receiver.Receiver.flush`; the segment updates released."""
+        return sum(m.flush() for m in self.members)
+
+
+async def _wake_up(queues, ready: asyncio.Event, poll_interval: float) -> bool:
+    """Wait until a queue holds datagrams (True) or ``poll_interval`` passed (False)."""
+    if any(q.qsize() for q in queues):
+        return True
+    ready.clear()
+    try:
+        await asyncio.wait_for(ready.wait(), poll_interval)
+    except asyncio.TimeoutError:
+        return False
+    return True
+
+
+def _check_poll_interval(poll_interval) -> None:
+    if not (isinstance(poll_interval, (int, float)) and poll_interval > 0):
+        raise ValueError(f"poll_interval must be a positive number of seconds, got {poll_interval!r}")
+
+
+async def consume_group(queues: Sequence[DatagramQueue], group: ReceiverGroup, *, poll_interval: float = 0.05,
+                        stop: asyncio.Event | None = None) -> None:
+    """:func:`~.receiver.consume` for a group: member ``i`` is fed from ``queues[i]``, all members at each wake-up.
+
+    The queues are made to share one wake-up event (:meth:`~.transports.DatagramQueue.share_wake_up`).
+    On stop every member is flushed.
+    """
+    _check_poll_interval(poll_interval)
+    if len(queues) != len(group.members):
+        raise ValueError(f"queues must have one entry per member ({len(group.members)}), got {len(queues)}")
+    ready = asyncio.Event()
+    for q in queues:
+        q.share_wake_up(ready)
+    while stop is None or not stop.is_set():
+        if await _wake_up(queues, ready, poll_interval):
+            group.feed([q.take_all() for q in queues])
+        group.poll()
+    group.flush()
+
+
+class SharedReceiveLoop:
+    """One receive task for several :class:`~.session.Session` objects on one event loop (one body each).
+
+    A session given ``receive_loop=`` awaits :meth:`serve` instead of running
+    its own :func:`~.receiver.consume`: every session attached is a member of
+    one :class:`ReceiverGroup` (rebuilt when a session attaches), and one task
+    feeds all of them at each wake-up.
+    """
+
+    def __init__(self, poll_interval: float = 0.05):
+        _check_poll_interval(poll_interval)
+        self.poll_interval = float(poll_interval)
+        self._members: list = []  # (queue, pins), attach order
+        self._active: list[bool] = []
+        self._group: ReceiverGroup | None = None
+        self._ready: asyncio.Event | None = None
+        self._task: asyncio.Future | None = None
+
+    async def serve(self, queue: DatagramQueue, pins: SourcePinning | Receiver, *, stop: asyncio.Event) -> None:
+        """Feed ``pins`` from ``queue`` with the other members until ``stop`` is set; then drain the queue and flush.
+
+        Raises what ended the shared task, if it failed.
+        """
+        if self._ready is None:
+            self._ready = asyncio.Event()
+        self._members.append((queue, pins))
+        self._active.append(True)
+        me = len(self._members) - 1
+        self._group = ReceiverGroup([p for _, p in self._members])
+        queue.share_wake_up(self._ready)
+        if self._task is None or self._task.done():
+            self._task = asyncio.ensure_future(self._run())
+        stopped = asyncio.ensure_future(stop.wait())
+        try:
+            await asyncio.wait({stopped, self._task}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stopped.cancel()
+            self._active[me] = False
+        if self._task.done() and not self._task.cancelled() and self._task.exception() is not None:
+            raise self._task.exception()
+        rest = queue.take_all()
+        if rest:
+            pins.feed_batch(rest)
+        pins.flush()
+
+    async def _run(self) -> None:
+        while any(self._active):
+            queues = [q for q, _ in self._members]
+            if await _wake_up(queues, self._ready, self.poll_interval):
+                # A member that left gets nothing: its session drains its own queue.
+                self._group.feed([q.take_all() if on else [] for q, on in zip(queues, self._active)])
+            self._group.poll()

@@ -1,0 +1,172 @@
+"""ReceiverGroup (several bodies' receivers released together) against feeding each receiver alone.
+
+Each body has its own receiver, source pinning and datagram source; the
+streams of all bodies are merged in arrival order and cut into parts, and
+each part is fed either to every receiver alone (``feed_batch`` of its
+datagrams of that part) or to the group (one ``feed``). Per body, asserted
+exactly: every segment update (fields and arrays bit for bit), every counter
+of ``statistics()`` including ``joint_updates`` (the group cuts each member's
+joint rows as the member's own ``feed_batch`` does), every joint's rows and
+their names, the datagram taps. Both sides run on one virtual clock standing
+at each part's last arrival.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+
+import numpy as np
+import pytest
+
+from test_receiver_batch import PERIOD, SRC, arms_body, assert_same_updates, stream
+
+from wsnmocap.streaming import Receiver, ReceiverSettings, UpdateCollector, VirtualClock
+from wsnmocap.streaming.pinning import SourcePinning
+from wsnmocap.streaming.receiver_group import ReceiverGroup, consume_group
+from wsnmocap.streaming.transports import Datagram, DatagramQueue
+
+
+def bodies_and_items(scenarios: list[dict], seconds: float = 4.0):
+    """One body per scenario (1-3 arms; the same node ids and segment names in every body), each with its own source."""
+    bodies, items = [], []
+    for b, sc in enumerate(scenarios):
+        body = dataclasses.replace(arms_body(1 + b % 3, calibrated=sc.pop("calibrated", False)), name=f"body{b}")
+        bodies.append(body)
+        src = f"udp:127.0.0.1:{41000 + b}"
+        # the body's nodes send from its own source; spoofed packets keep theirs
+        items += [(t, b, Datagram(d, t, src if s == SRC else s)) for t, d, s in stream(body, seed=11 + b, seconds=seconds, **sc)]
+    items.sort(key=lambda x: (x[0], x[1]))
+    return bodies, items
+
+
+def run(bodies, items, size: int, grouped, pinned: bool = True):
+    """Feed ``items`` in parts of ``size``; ``grouped(part_index)`` says whether that part goes through the group."""
+    clock = VirtualClock()
+    cols = [UpdateCollector() for _ in bodies]
+    rxs = [Receiver(body, clock=clock, listeners=[c]) for body, c in zip(bodies, cols)]
+    members = [SourcePinning(rx) for rx in rxs] if pinned else rxs
+    group = ReceiverGroup(members)
+    for k, i in enumerate(range(0, len(items), size)):
+        part = items[i:i + size]
+        clock.advance_to(part[-1][0])
+        per_body = [[d for _, b, d in part if b == m] for m in range(len(bodies))]
+        if grouped(k):
+            group.feed(per_body)
+        else:
+            for member, ds in zip(members, per_body):
+                if ds:
+                    member.feed_batch(ds)
+        group.poll()
+    group.flush()
+    return members, cols
+
+
+def assert_same_per_body(bodies, a, b) -> None:
+    (ma, ca), (mb, cb) = a, b
+    for body, x, y, cx, cy in zip(bodies, ma, mb, ca, cb):
+        assert len(cx.segments) > 50
+        assert_same_updates(cx.segments, cy.segments)
+        assert x.statistics() == y.statistics()
+        for j in body.joints:
+            ja, jb = cx.joint_arrays(j.name), cy.joint_arrays(j.name)
+            assert ja["t"].size > 0 and all(np.array_equal(ja[k], jb[k], equal_nan=True) for k in ja), j.name
+            assert [u.name for u in cx.joints] == [u.name for u in cy.joints]
+            assert [len(u.t) for u in cx.joints] == [len(u.t) for u in cy.joints]
+        assert {u.name for u in cy.joints} <= {j.name for j in body.joints}  # the member's own joint names
+        isb = [[u.isb_rad for u in c.joints if u.isb_rad is not None] for c in (cx, cy)]
+        assert len(isb[0]) == len(isb[1]) and (not isb[0] or np.array_equal(np.vstack(isb[0]), np.vstack(isb[1]), equal_nan=True))
+        taps = [(d.data, d.arrival_time, d.source) for d in cx.datagrams]
+        assert taps == [(d.data, d.arrival_time, d.source) for d in cy.datagrams]
+
+
+SCENARIOS = [{}, {"loss": 0.1, "jitter": PERIOD}, {"restart": True, "corrupt": 0.05, "calibrated": True},
+             {"zeros": True, "wild": True, "junk": 40, "spoof": True}]
+
+
+@pytest.mark.parametrize("size", [1, 7, 48, 400])
+def test_a_group_feeds_each_member_as_its_own_feed_batch(size):
+    bodies, items = bodies_and_items([dict(s) for s in SCENARIOS])
+    alone = run(bodies, items, size, grouped=lambda k: False)
+    together = run(bodies, items, size, grouped=lambda k: True)
+    assert_same_per_body(bodies, alone, together)
+    stats = [m.statistics() for m in together[0]]
+    # each body's scenario shows in its own counters, and nowhere else
+    assert sum(n["lost"] for n in stats[1]["nodes"].values()) > 0 and sum(n["lost"] for n in stats[0]["nodes"].values()) == 0
+    assert sum(n["restarts"] for n in stats[2]["nodes"].values()) > 0
+    assert sum(n["conflicts"] for n in stats[3]["nodes"].values()) > 0
+    assert all(sum(n["conflicts"] for n in s["nodes"].values()) == 0 for s in stats[:3])
+    assert sum(s["segment_updates"] for s in stats) == sum(len(c.segments) for c in together[1])
+
+
+def test_members_fed_alone_between_group_feeds_stay_bit_identical():
+    """After grouping, a member's own feed_batch goes through the shared banks: mixing both paths changes nothing."""
+    bodies, items = bodies_and_items([{}, {"loss": 0.08}, {"jitter": PERIOD}])
+    alone = run(bodies, items, 30, grouped=lambda k: False, pinned=False)
+    mixed = run(bodies, items, 30, grouped=lambda k: k % 3 != 1, pinned=False)
+    assert_same_per_body(bodies, alone, mixed)
+
+
+def test_one_estimator_call_and_one_joint_call_per_group_feed(monkeypatch):
+    bodies, items = bodies_and_items([{}, {}, {}])
+    calls = {"bank": 0, "joints": 0}
+    import wsnmocap.hybrid.bank as hb
+    import wsnmocap.streaming.joint_batch as jbm
+
+    for mod, name, key in ((hb.EstimatorBank, "push_packets", "bank"), (jbm.JointBank, "update", "joints")):
+        plain = getattr(mod, name)
+        def counted(self, rows, *a, _plain=plain, _key=key, **kw):
+            calls[_key] += len(rows) > 0  # calls with packets (the receivers' constructors compile with none)
+            return _plain(self, rows, *a, **kw)
+
+        monkeypatch.setattr(mod, name, counted)
+    # 12 nodes in all, their packets a few ms apart every 0.12 s: a part of 12 holds one packet of each node
+    n_parts = len(range(0, len(items), 12))
+    run(bodies, items, 12, grouped=lambda k: True)
+    # every part after the start carries fast rows of all three bodies: one call each, not three
+    assert n_parts - 3 <= calls["bank"] <= n_parts and n_parts - 3 <= calls["joints"] <= n_parts
+
+
+def test_a_group_refuses_members_it_cannot_share():
+    clock = VirtualClock()
+    a = Receiver(arms_body(1), clock=clock)
+    with pytest.raises(ValueError, match="same clock"):
+        ReceiverGroup([a, Receiver(arms_body(1), clock=VirtualClock())])
+    with pytest.raises(ValueError, match="samples_per_packet and rate"):
+        ReceiverGroup([a, Receiver(dataclasses.replace(arms_body(1), rate=100.0), clock=clock)])
+    with pytest.raises(ValueError, match="same number of rows"):
+        ReceiverGroup([a, Receiver(arms_body(1, receiver=ReceiverSettings(track_seconds=0.5)), clock=clock)])
+    with pytest.raises(ValueError, match="appears twice"):
+        ReceiverGroup([a, SourcePinning(a)])
+    with pytest.raises(ValueError, match="one entry per member"):
+        ReceiverGroup([a]).feed([[], []])
+
+
+def test_consume_group_feeds_every_queue_and_flushes_on_stop():
+    bodies, items = bodies_and_items([{}, {"jitter": PERIOD}])
+
+    async def serve():
+        loop = asyncio.get_running_loop()
+        clock = VirtualClock()
+        clock.advance_to(items[-1][0] + 10.0)
+        cols = [UpdateCollector() for _ in bodies]
+        pins = [SourcePinning(Receiver(b, clock=clock, listeners=[c])) for b, c in zip(bodies, cols)]
+        queues = [DatagramQueue(100000, loop=loop) for _ in bodies]
+        stop = asyncio.Event()
+        task = asyncio.ensure_future(consume_group(queues, ReceiverGroup(pins), poll_interval=0.01, stop=stop))
+        for i in range(0, len(items), 50):
+            for _, b, d in items[i:i + 50]:
+                queues[b].put(d)
+            await asyncio.sleep(0)
+        while any(q.qsize() for q in queues):
+            await asyncio.sleep(0.005)
+        stop.set()
+        await task
+        return pins, cols
+
+    pins, cols = asyncio.run(serve())
+    for m, (p, c) in enumerate(zip(pins, cols)):
+        sent = sum(1 for _, b, _d in items if b == m)
+        assert p.statistics()["datagrams"] == sent
+        assert sum(n["received"] for n in p.statistics()["nodes"].values()) == len(c.segments) > 0
+        assert sum(n["pending"] for n in p.statistics()["nodes"].values()) == 0  # flushed
