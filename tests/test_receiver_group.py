@@ -170,3 +170,60 @@ def test_consume_group_feeds_every_queue_and_flushes_on_stop():
         assert p.statistics()["datagrams"] == sent
         assert sum(n["received"] for n in p.statistics()["nodes"].values()) == len(c.segments) > 0
         assert sum(n["pending"] for n in p.statistics()["nodes"].values()) == 0  # flushed
+
+
+def test_sessions_sharing_a_receive_loop_serve_each_body_as_alone():
+    """Two sessions (same node ids, own ports) on one event loop with one SharedReceiveLoop: each body's estimates are its own."""
+    import socket
+    import threading
+    import time
+
+    from wsnmocap.streaming import ServeConfig, Session, arm_body
+    from wsnmocap.streaming.emulator import Emulator, load_source
+    from wsnmocap.streaming.receiver_group import SharedReceiveLoop
+
+    bodies = [dataclasses.replace(arm_body(receiver=ReceiverSettings(jump_tolerance=None)), name=f"b{i}") for i in range(2)]
+    cols = [UpdateCollector() for _ in bodies]
+    shared = SharedReceiveLoop(poll_interval=0.01)
+    sessions = [Session(ServeConfig(body=b, udp_ports=(0,), status=False), listeners=[c], install_signals=False,
+                        receive_loop=shared) for b, c in zip(bodies, cols)]
+    results = {}
+
+    def serve():
+        async def main():
+            return await asyncio.gather(*(s.run() for s in sessions))
+
+        results["all"] = asyncio.run(main())
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    for s in sessions:
+        assert s.ready.wait(120), "session did not start"
+    plans = [Emulator(b, load_source("sim", b, duration=3.0, seed=5 + i)).plans for i, b in enumerate(bodies)]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = [[] for _ in bodies]
+    n = len(plans[0][0].packets)
+    for k in range(n):
+        for i, s in enumerate(sessions):
+            for plan in plans[i]:
+                sock.sendto(plan.packets[k], s.udp_addresses[0])
+                sent[i].append(plan.packets[k])
+        time.sleep(0.002)
+    sock.close()
+    deadline = time.monotonic() + 60
+    while any(s.receiver.stats.datagrams < len(d) for s, d in zip(sessions, sent)) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    for s in sessions:
+        s.request_stop()
+    th.join(60)
+    assert not th.is_alive() and all(not r.errors for r in results["all"])
+    for body, col, data in zip(bodies, cols, sent):
+        ref = UpdateCollector()
+        alone = Receiver(body, listeners=[ref])
+        for d in data:
+            alone.feed(d)
+        alone.flush()
+        for node in (1, 2):
+            a = np.vstack([u.q for u in ref.segments if u.node_id == node])
+            b = np.vstack([u.q for u in col.segments if u.node_id == node])
+            assert a.shape == b.shape == (n * 6, 4) and np.array_equal(a.view(np.uint8), b.view(np.uint8)), node
