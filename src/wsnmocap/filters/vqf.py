@@ -209,6 +209,9 @@ class VQFFilter(FusionFilter):
 
     _vqf_class = "VQF"
     _settings_class = VQFSettings
+    #: The started flag as a plain attribute, not the base class's one-element array: VQF never joins an
+    #: EstimatorBank (which shares those arrays), and the loss-tolerant loop reads and sets it at every gap.
+    _initialized = False
 
     def __init__(self, ts: float | None = None, *, use_mag: bool = True, q0=None, frame: str = "ENU", **settings):
         self._module = _import_vqf()
