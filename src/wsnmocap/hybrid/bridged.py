@@ -26,10 +26,12 @@ from .. import quaternion as qt
 
 __all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "check_history", "gap_fill", "gap_ends"]
 
-#: Received packets whose histories a gap's fill combines (the first after the gap and the next two):
-#: each re-measures the lost packet ends over shifted spans. Measured on BROAD (benchmarks/v2_fill.py,
-#: docs/evaluation.md "Wire format v2"); the cost is latency: the late correction comes two packets later.
-FILL_PACKETS = 3
+#: Received packets whose histories a gap's fill combines (the first after the gap and the next three):
+#: each re-measures the lost packet ends over shifted spans. Measured on BROAD with the 76-bit history
+#: (benchmarks/v2_fill.py --variants fill3,fill4,fill6; docs/evaluation.md "Wire format v2"): total over
+#: lossless 1.083 / 1.076 / 1.074 (Madgwick), 1.249 / 1.228 / 1.217 (VQF) for 3 / 4 / 6 packets. The cost is
+#: latency: the late correction comes three packets (0.36 s at 50 Hz, 6 samples) after the gap's end.
+FILL_PACKETS = 4
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ and the ones right after it (:data:`~wsnmocap.hybrid.bridged.FILL_PACKETS`
 received packets in a row, fewer when the next gap or the end of the stream
 comes first), on a window of the packets kept here, as soon as the last of
 them arrives, and handed back as a correction of the held rows
-(:class:`~.corrections.CorrectionUpdate`): with three packets, two packet
-periods (0.24 s at 50 Hz, 6 samples) after the gap's end.
+(:class:`~.corrections.CorrectionUpdate`): with four packets, three packet
+periods (0.36 s at 50 Hz, 6 samples) after the gap's end.
 
 A history that contradicts the node's cumulative orientation is counted
 (``history_inconsistent``) and ignored, as in batch. A v1 packet at a node
