@@ -16,8 +16,8 @@ GATE = {n: [getattr(D, n) * 0.5, getattr(D, n) * 2.0] for n in (
     "gate_rate", "gate_noise", "gate_acc", "gate_mag", "gate_ref_tau", "gate_gyr", "gate_learn",
     "gate_disp", "gate_window")}
 GATE["gate_sigma"] = [0.0, 1.5, 6.0]
-# gate_min (0.01 rad) and gate_wmin (0) were probed too (halved/doubled; 0.05, 0.2) before they became fixed
-# constants: docs/recovery-defaults.md has those rows.
+# gate_min (0.01 rad) and gate_wmin (0) were probed too (halved/doubled; 0.05, 0.2; docs/recovery-defaults.md has
+# those rows) and removed (issue 12): gate_min moved the result by under 0.15°, gate_wmin only made it worse.
 WINDOW = {n: [getattr(D, n) * 0.5, getattr(D, n) * 2.0] for n in (
     "window_noise", "window_spread", "window_tau", "window_acc", "window_mag", "window_tmax", "window_smooth",
     "window_iron_tau", "window_iron_prior")}

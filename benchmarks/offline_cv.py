@@ -3,8 +3,9 @@
 Same data, losses and score as ``wsnmocap eval --offline`` (BROAD at 50 Hz,
 6-sample packets, ``ge:p=0.028,r=0.25``, seeds 0-4, Madgwick β = 0.12; a
 trial's score is its total RMSE over the movement samples, mean over seeds).
-The grid is every combination of ``window``, ``balance`` and ``rate_floor``
-(:class:`wsnmocap.offline.OfflineSettings`); for each BROAD group that
+The grid is every combination of ``window``, ``balance``, ``rate_floor`` and
+``iron_prior`` (:class:`wsnmocap.offline.OfflineSettings`; ``iron_tau`` stays
+at the causal ``window_iron_tau``, 5 s); for each BROAD group that
 partitions the trials the setting with the lowest mean over the *other* groups'
 trials is scored on the group (*out-of-sample*), beside the setting chosen on
 all trials (*in-sample*). Scores are cached in ``$WSNMOCAP_TUNE_CACHE``
@@ -28,7 +29,9 @@ from wsnmocap import metrics
 from wsnmocap.evaluation.runner import code_identity
 from wsnmocap.offline import OfflineSettings, smooth
 
-GRID = {"window": (3.0, 5.0), "balance": (0.45, 0.9, 1.8, 3.6), "rate_floor": (1.0, 3.0, 10.0)}
+# balance 0.45 was worse than 0.9 everywhere in the previous round (14.06-14.99° against 13.55-14.66°) and is left out.
+GRID = {"window": (3.0, 5.0), "balance": (0.9, 1.8, 3.6), "rate_floor": (1.0, 3.0, 10.0),
+        "iron_prior": (0.03, 0.1, 0.3, 1.0)}
 
 
 def _total(q, tr):

@@ -34,7 +34,7 @@ LAYERS = {
     "resample": 3,
     "hybrid": 4,
     "node": 4,
-    "offline": 4,
+    "offline": 4.5,  # smooths recordings after the causal pieces (reuses hybrid.hard_iron), below evaluation
     "streaming": 5,
     "evaluation": 5,
     "experiments": 5,

@@ -50,7 +50,7 @@ def test_names_and_exclusions():
         with pytest.raises(ValueError, match="exclude"):
             parse_strategy(bad)
     for name, bad in (("gate_noise", 0.0), ("gate_window", -1.0), ("gate_acc", -0.1), ("gate_learn", float("nan")),
-                      ("gate_sigma", float("inf")), ("gate_min", 0.0)):
+                      ("gate_sigma", float("inf"))):
         with pytest.raises(ValueError, match=name):
             RecoverySettings(**{name: bad})
 
@@ -189,3 +189,26 @@ def test_any_loss_pattern_gives_unit_quaternions(packets, strategy, gap_output):
         q = res.q[started[0]:]
         assert np.all(np.isfinite(q))
         np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("strategy", ["gated", "interp+gated"])
+def test_the_correction_ends_and_the_plain_filter_carries_on(strategy):
+    """Once both uncertainties fall below (0.01 rad)² they are set to 0: the correction ends, and from then on the
+    strategy is the plain filter carried on from where the correction left it (no endless weak corrections, and
+    gated's cheap no-loss path again). Up to the last bits: setting the plain filter's q renormalises it."""
+    from wsnmocap.hybrid.carry import C_PH, C_PT
+
+    n = 1500
+    _, gyr, acc, mag = wobble(n)
+    rec = np.ones(n, bool)
+    rec[300:324] = False
+    est = make(strategy)
+    first = est.run(gyr[:330], acc[:330], mag[:330], dt=DT, received=rec[:330])
+    assert est._carry[C_PT] > 1e-3 and est._carry[C_PH] > 1e-3  # the gap left an uncertainty, still being corrected
+    assert not np.array_equal(first.q[324:], make("hold").run(gyr[:330], acc[:330], mag[:330], dt=DT, received=rec[:330]).q[324:])
+    est.run(gyr[330:900], acc[330:900], mag[330:900], dt=DT, received=rec[330:900])
+    assert est._carry[C_PT] == 0.0 and est._carry[C_PH] == 0.0
+    plain = Madgwick(0.1)
+    plain.q = est.filter.q
+    np.testing.assert_allclose(est.run(gyr[900:], acc[900:], mag[900:], dt=DT).q,
+                               plain.run(gyr[900:], acc[900:], mag[900:], dt=DT).q, rtol=0, atol=1e-13)

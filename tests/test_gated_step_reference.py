@@ -52,7 +52,7 @@ def tilt(q, c, v, dev, spread, wn, s):
     p = c["pt"]
     w = p / (p + r)
     sig2 = s[S.S_GATE_SIGMA] ** 2
-    if w >= s[S.S_GATE_WMIN] and w > 0.0 and not (sig2 > 0.0 and theta**2 > sig2 * (p + r)):
+    if w > 0.0 and not (sig2 > 0.0 and theta**2 > sig2 * (p + r)):
         c["pt"] = (1.0 - w) * p
         if sn > 1e-12:
             q, c["abar"] = turn(q, c["abar"], w * theta, axis / sn)
@@ -71,7 +71,7 @@ def heading(q, c, m, dev, tan_d, s):
         p = c["ph"]
         w = p / (p + r)
         sig2 = s[S.S_GATE_SIGMA] ** 2
-        if w >= s[S.S_GATE_WMIN] and not (sig2 > 0.0 and psi**2 > sig2 * (p + r)):
+        if not (sig2 > 0.0 and psi**2 > sig2 * (p + r)):
             q, c["abar"] = turn(q, c["abar"], w * psi, UP)
             c["ph"] = (1.0 - w) * p
             return q, True
@@ -90,7 +90,7 @@ def reference_update(q, c, g, a, m, dt, s):
         dev = abs(mn / c["mref"] - 1.0) + abs(dip - c["dref"])
         q, moved = heading(q, c, m, dev, min(5.0, abs(np.tan(c["dref"]))), s)
         changed |= moved
-    lim = s[S.S_GATE_MIN] ** 2
+    lim = 0.01**2  # the correction ends below (0.01 rad)²
     c["pt"] = 0.0 if c["pt"] < lim else c["pt"]
     c["ph"] = 0.0 if c["ph"] < lim else c["ph"]
     alpha = min(1.0, dt / s[S.S_GATE_REF_TAU])
@@ -136,7 +136,7 @@ def kernel_update(q, c, g, a, m, dt, s):
 
 
 # ----------------------------------------------------------------------------- tests
-@pytest.mark.parametrize("overrides", [{}, {"gate_wmin": 0.2, "gate_sigma": 0.0}], ids=["defaults", "wmin-nosigma"])
+@pytest.mark.parametrize("overrides", [{}, {"gate_sigma": 0.0}], ids=["defaults", "nosigma"])
 def test_gated_step_matches_the_plain_numpy_statement(overrides):
     """From 2,000 random states the compiled step lands where the straightforward formulas do (1e-12)."""
     s = RecoverySettings(**overrides).as_vector()

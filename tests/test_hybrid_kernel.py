@@ -26,7 +26,7 @@ def test_settings_vector_puts_every_field_at_its_named_index():
     values = {f.name: f.default for f in fields(RecoverySettings)}
     floats = [n for n in names if isinstance(values[n], float)]
     for i, n in enumerate(floats):
-        values[n] = 0.5 + 0.01 * i  # distinct, valid for every float field (gate_wmin <= 1 included)
+        values[n] = 0.5 + 0.01 * i  # distinct, valid for every float field
     values.update(rho=7, tau=3, gap_output="predict", interp_accmag=True)
     vec = RecoverySettings(**values).as_vector()
     assert vec.dtype == np.float64 and vec.shape == (S.SETTINGS_SIZE,)

@@ -49,7 +49,8 @@ CASES = [
     ("madgwick-adaptive-gain", "madgwick", "adaptive-gain", {}),
     ("madgwick-gated", "madgwick", "gated", {}),
     ("madgwick-interp+gated", "madgwick", "interp+gated", {}),
-    ("madgwick-dt-stretch+gated-wmin", "madgwick", "dt-stretch+gated", {"gate_wmin": 0.2, "gate_sigma": 0.0}),
+    # "madgwick-dt-stretch+gated-wmin" ({"gate_wmin": 0.2, "gate_sigma": 0.0}) is still in the record but no longer
+    # run: gate_wmin was removed (issue 12: switched on it only made BROAD worse).
     ("mahony-adaptive-gain+slerp", "mahony", "adaptive-gain+slerp", {"rho": 1, "tau": 2}),
     ("mahony-interp+gated", "mahony", "interp+gated", {"gap_output": "predict"}),
     ("ekf-hold", "ekf", "hold", {}),

@@ -20,12 +20,16 @@ from .carry import (
     C_VUU, C_VUY, C_VYY, N_VG, RING, VGAPS,
 )
 from .strategy import (
-    DT_STRETCH, INTERP, S_GATE_ACC, S_GATE_DISP, S_GATE_GYR, S_GATE_MAG, S_GATE_MIN, S_GATE_NOISE, S_GATE_REF_TAU,
-    S_GATE_SIGMA, S_GATE_WINDOW, S_GATE_WMIN,
+    DT_STRETCH, INTERP, S_GATE_ACC, S_GATE_DISP, S_GATE_GYR, S_GATE_MAG, S_GATE_NOISE, S_GATE_REF_TAU, S_GATE_SIGMA,
+    S_GATE_WINDOW,
 )
 
 # Samples after a gap before the spread of the measured up direction is trusted.
 _MIN_SPREAD_SAMPLES = 3
+# A P (rad²) below this is set to 0: the correction ends, the strategy is the plain filter again and skips the
+# correction's cost. A fixed cut, not a tuned constant: from (1e-4 rad)² to (0.05 rad)² it moved interp+gated's
+# BROAD post-gap RMSE by under 0.15° (issue 12; it was the setting gate_min).
+_P_END = 1e-4
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -113,10 +117,8 @@ def _correct_tilt(state, carry, v0, v1, v2, dev, spread, wn, s):
     theta = np.arctan2(sn, v2)
     p = carry[C_PT]
     w = p / (p + r_t) if np.isfinite(sd) else 0.0
-    # Body acceleration persists over many samples, so many weak corrections would add up to a
-    # strong wrong one: a sample must carry at least gate_wmin of the weight to be used.
     changed = False
-    if w >= s[S_GATE_WMIN] and w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
+    if w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
         if sn > 1e-12:
             _premultiply(state, w * theta, ax / sn, ay / sn, 0.0)
             _rotate_abar(carry, w * theta, ax / sn, ay / sn, 0.0)
@@ -145,7 +147,7 @@ def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
         psi = np.arctan2(e0, e1)
         p = carry[C_PH]
         w = p / (p + r_h)
-        if w >= s[S_GATE_WMIN] and not (sig2 > 0.0 and psi * psi > sig2 * (p + r_h)):
+        if not (sig2 > 0.0 and psi * psi > sig2 * (p + r_h)):
             _premultiply(state, w * psi, 0.0, 0.0, 1.0)
             _rotate_abar(carry, w * psi, 0.0, 0.0, 1.0)
             changed = True
@@ -202,10 +204,9 @@ def gated_update(state, carry, gyr, acc, mag, k, dt, s):
                 dev += abs(dip - carry[C_DREF])
             tan_d = min(5.0, abs(np.tan(carry[C_DREF])))
         changed |= _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s)
-    lim = s[S_GATE_MIN] * s[S_GATE_MIN]
-    if carry[C_PT] < lim:
+    if carry[C_PT] < _P_END:
         carry[C_PT] = 0.0
-    if carry[C_PH] < lim:
+    if carry[C_PH] < _P_END:
         carry[C_PH] = 0.0
     if acc_ok and mag_ok:
         _follow_references(carry, an, mn, dip, ref, dt, s)

@@ -69,6 +69,21 @@ def _run_normal(hc, o):
     return (n - g00, n - g11, n - g22, -g01, -g02, -g12, hc[s] - h0, hc[s + 1] - h1, hc[s + 2] - h2)
 
 
+@njit(cache=True, inline="always")
+def solve_symmetric3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
+    """``A⁻¹·b`` for a symmetric positive definite 3×3 A (cofactors), then A⁻¹'s diagonal: a 6-tuple."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a12 * a02 - a01 * a22
+    c02 = a01 * a12 - a11 * a02
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    inv = 1.0 / det
+    return (inv * (c00 * b0 + c01 * b1 + c02 * b2), inv * (c01 * b0 + c11 * b1 + c12 * b2),
+            inv * (c02 * b0 + c12 * b1 + c22 * b2), inv * c00, inv * c11, inv * c22)
+
+
 @njit(cache=True, _nrt=False)
 def iron_reset(hc, o):
     """Forget everything learned (``hc[o:o + I_SIZE]``)."""
@@ -132,3 +147,28 @@ def iron_normal(hc, o, prior):
     return (hc[o + I_M] + e[0] + prior, hc[o + I_M + 3] + e[3], hc[o + I_M + 4] + e[4], hc[o + I_M + 1] + e[1] + prior,
             hc[o + I_M + 5] + e[5], hc[o + I_M + 2] + e[2] + prior, hc[o + I_V] + e[6], hc[o + I_V + 1] + e[7],
             hc[o + I_V + 2] + e[8])
+
+
+@njit(cache=True)
+def iron_track(gyr, mag, dt, usable, tau, prior, out):
+    """The carried field (µT, sensor frame) learned from the usable rows up to each usable row, as a causal run learns
+    it (a gap between usable rows starts a new run), written to ``out`` (N, 3); NaN at unusable rows.
+
+    ``gyr`` rad/s, ``mag`` µT (N, 3), ``dt`` s (N,); ``tau`` (s) and ``prior`` (s) as in :func:`iron_add` and
+    :func:`iron_normal`. Run on the time-reversed recording (:func:`wsnmocap.offline.reverse_inputs`) it gives the
+    field learned from the rows *after* each row.
+    """
+    hc = np.zeros(I_SIZE)
+    gap = False
+    for k in range(gyr.shape[0]):
+        if not usable[k]:
+            gap = True
+            out[k, 0], out[k, 1], out[k, 2] = np.nan, np.nan, np.nan
+            continue
+        if gap:
+            iron_gap(hc, 0)
+            gap = False
+        iron_add(hc, 0, gyr[k, 0], gyr[k, 1], gyr[k, 2], mag[k, 0], mag[k, 1], mag[k, 2], dt[k], tau)
+        a = iron_normal(hc, 0, prior)
+        b = solve_symmetric3(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
+        out[k, 0], out[k, 1], out[k, 2] = b[0], b[1], b[2]

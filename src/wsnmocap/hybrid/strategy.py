@@ -31,7 +31,7 @@ sample after ``λ`` consecutive lost samples:
                     magnetometer with the Kalman weight ``P / (P + R)``, where
                     the sample's noise R grows with signs of body acceleration
                     and magnetic disturbance. The correction lasts until P is
-                    below ``gate_min²``, so a gap that ends during strong
+                    below (0.01 rad)², so a gap that ends during strong
                     motion is corrected once the measurements can be trusted.
 ``bridge``          (wire format v2 only) at the first packet after a gap the
                     filter is re-seeded with the pre-gap estimate carried
@@ -92,8 +92,10 @@ should point north, +y); ``sd_h = gate_noise + gate_mag·d_m`` with
 way, so the heading waits for the tilt.
 
 Either correction is skipped when its innovation exceeds
-``gate_sigma·sqrt(P + R)`` or its weight is below ``gate_wmin``; the filter is
-re-seeded with the result. At full weight the two steps give the TRIAD
+``gate_sigma·sqrt(P + R)``; the filter is re-seeded with the result. A P below
+(0.01 rad)² is set to 0: the correction ends and the strategy is the plain
+filter again (a fixed cut, not a tuned constant: anywhere from 1e-4 to
+0.05 rad it moved ``interp+gated``'s BROAD post-gap RMSE by under 0.15°). At full weight the two steps give the TRIAD
 estimate. The references g_ref, m_ref (norms) and δ_ref follow the
 measurements with time constant ``gate_ref_tau``, from samples whose acc and
 mag norms are within 10 % of them. Without loss P stays 0 and the strategy
@@ -265,8 +267,6 @@ class RecoverySettings:
                                 meaning="``gated``: innovation gate in standard deviations (0 disables it).")
     gate_ref_tau: float = setting(20.0, "s", chosen_by=_BROAD_GATED,
                                   meaning="``gated``: time constant of the running references of ``|acc|``, ``|mag|`` and the dip angle.")
-    gate_min: float = setting(0.01, "rad", chosen_by=_BROAD_GATED,
-                              meaning="``gated``: the correction ends when both standard deviations fall below it.")
     gate_gyr: float = setting(0.05, "s", chosen_by=_BROAD_GATED,
                               meaning="``gated``: growth of the inclination noise (rad) per rad/s of rotation rate.")
     gate_learn: float = setting(10.0, "s", chosen_by=_BROAD_GATED,
@@ -275,8 +275,6 @@ class RecoverySettings:
                                meaning="``gated``: inclination noise (rad) per rad of spread of the measured up direction, earth frame (0: ignored).")
     gate_window: float = setting(0.2, "s", chosen_by=_BROAD_GATED,
                                  meaning="``gated``: time constant of that spread.")
-    gate_wmin: float = setting(0.0, "", chosen_by=_BROAD_GATED,
-                               meaning="``gated``: minimum Kalman weight for a sample to be used (0: every sample).")
     window_noise: float = setting(0.1, "rad", chosen_by=_BROAD_WINDOW,
                                   meaning="``window``: noise floor of a mean direction.")
     window_spread: float = setting(1.0, "", chosen_by=_BROAD_WINDOW,
@@ -301,18 +299,15 @@ class RecoverySettings:
         check_int(self.tau, "tau", lo=1)
         if self.gap_output not in ("hold", "predict"):
             raise ValueError(f"gap_output must be 'hold' or 'predict', got {self.gap_output!r}")
-        for name in ("gain_boost", "gap_rate", "gate_rate", "gate_acc", "gate_mag", "gate_sigma", "gate_gyr", "gate_disp",
-                     "gate_wmin"):
+        for name in ("gain_boost", "gap_rate", "gate_rate", "gate_acc", "gate_mag", "gate_sigma", "gate_gyr", "gate_disp"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")
-        if self.gate_wmin > 1:
-            raise ValueError(f"gate_wmin must be a weight in [0, 1], got {self.gate_wmin}")
         if not (math.isfinite(self.gain_decay) and self.gain_decay > 0):
             raise ValueError(f"gain_decay must be a finite number of seconds > 0, got {self.gain_decay}")
         for name in ("window_spread", "window_acc", "window_mag", "window_smooth"):
             check_real(getattr(self, name), name, lo=0)
-        for name in ("gate_noise", "gate_ref_tau", "gate_min", "gate_learn", "gate_window", "window_noise", "window_tau",
+        for name in ("gate_noise", "gate_ref_tau", "gate_learn", "gate_window", "window_noise", "window_tau",
                      "window_tmax", "window_iron_tau", "window_iron_prior"):
             check_real(getattr(self, name), name, lo=0, lo_open=True)
 
@@ -336,7 +331,7 @@ class RecoverySettings:
 # Index of each RecoverySettings field in RecoverySettings.as_vector(), in field order (a test
 # checks the two agree). numba reads module-level integers as compile-time constants.
 (S_RHO, S_TAU, S_PREDICT, S_INTERP_ACCMAG, S_GAIN_BOOST, S_GAIN_DECAY, S_GAP_RATE, S_GATE_RATE, S_GATE_NOISE,
- S_GATE_ACC, S_GATE_MAG, S_GATE_SIGMA, S_GATE_REF_TAU, S_GATE_MIN, S_GATE_GYR, S_GATE_LEARN, S_GATE_DISP,
- S_GATE_WINDOW, S_GATE_WMIN, S_WINDOW_NOISE, S_WINDOW_SPREAD, S_WINDOW_TAU, S_WINDOW_ACC, S_WINDOW_MAG,
- S_WINDOW_TMAX, S_WINDOW_SMOOTH, S_WINDOW_IRON_TAU, S_WINDOW_IRON_PRIOR) = range(28)
-SETTINGS_SIZE = 28
+ S_GATE_ACC, S_GATE_MAG, S_GATE_SIGMA, S_GATE_REF_TAU, S_GATE_GYR, S_GATE_LEARN, S_GATE_DISP,
+ S_GATE_WINDOW, S_WINDOW_NOISE, S_WINDOW_SPREAD, S_WINDOW_TAU, S_WINDOW_ACC, S_WINDOW_MAG,
+ S_WINDOW_TMAX, S_WINDOW_SMOOTH, S_WINDOW_IRON_TAU, S_WINDOW_IRON_PRIOR) = range(26)
+SETTINGS_SIZE = 26

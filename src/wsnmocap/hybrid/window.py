@@ -48,7 +48,7 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
-from .hard_iron import I_SIZE
+from .hard_iron import I_SIZE, solve_symmetric3
 
 # Layout of the window carry vector.
 W_ON = 0  # 1.0 while a window is open
@@ -214,21 +214,6 @@ def _direction_terms(u0, u1, u2, t0, t1, t2, wgt):
             wgt * (0.0 - u0 * u1), wgt * (0.0 - u0 * u2), wgt * (0.0 - u1 * u2))
 
 
-@njit(cache=True, inline="always")
-def _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
-    """``A⁻¹·b`` for a symmetric positive definite 3×3 A (cofactors), then A⁻¹'s diagonal: a 6-tuple."""
-    c00 = a11 * a22 - a12 * a12
-    c01 = a12 * a02 - a01 * a22
-    c02 = a01 * a12 - a11 * a02
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    inv = 1.0 / det
-    return (inv * (c00 * b0 + c01 * b1 + c02 * b2), inv * (c01 * b0 + c11 * b1 + c12 * b2),
-            inv * (c02 * b0 + c12 * b1 + c22 * b2), inv * c00, inv * c11, inv * c22)
-
-
 @njit(cache=True, _nrt=False)
 def _noises(wc, wp, dip_ref):
     """Noise variances (rad²) of the mean up and north directions, and whether each can be used."""
@@ -283,7 +268,7 @@ def _gauss_newton(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
         e = _direction_terms(u0, u1, u2, north[0], north[1], north[2], wm)  # toward north
         b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
         a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
-    s0, s1, s2, v0, v1, v2 = _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+    s0, s1, s2, v0, v1, v2 = solve_symmetric3(a00, a01, a02, a11, a12, a22, b0, b1, b2)
     wc[W_D] = d0 + s0
     wc[W_D + 1] = d1 + s1
     wc[W_D + 2] = d2 + s2

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from . import window as W
-from .hard_iron import iron_add, iron_gap, iron_normal
+from .hard_iron import iron_add, iron_gap, iron_normal, solve_symmetric3
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
 
@@ -29,7 +29,7 @@ def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap
     if gap_closed:
         W.window_start(wcarry, state, carry[C_PT], carry[C_PH])
         a = iron_normal(wcarry, W.W_IRON, wparams[W.WP_IRON_PRIOR])
-        b = W._solve3(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
+        b = solve_symmetric3(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8])
         W.window_set_offset(wcarry, b[0], b[1], b[2])
         carry[C_PT] = 0.0
         carry[C_PH] = 0.0

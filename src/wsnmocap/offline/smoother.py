@@ -1,5 +1,8 @@
 """Offline smoothing of a recording with lost samples: two seeded passes, combined, gaps filled.
 
+0. **A magnet carried with the sensor** (:mod:`.magnet`) is learned from gyro
+   and mag before and after each sample and taken off the magnetometer
+   samples where that brings ``|mag|`` nearer the earth's field.
 1. **Forward pass** (:func:`.seeds.seeded_pass`): the fusion filter over
    every run of usable samples, restarted at each run's first sample from
    the gyro-rotated means of the next ``window`` seconds of accelerometer
@@ -37,6 +40,8 @@ from .. import quaternion as qt
 from ..arrays import as_bool_mask, as_rows, check_real
 from ..filters import FusionFilter
 from .hermite import hermite_fill
+from .magnet import without_carried_magnet
+from .reverse import reverse_inputs
 from .seeds import seeded_pass
 
 __all__ = ["OfflineSettings", "OfflineResult", "smooth", "reverse_inputs", "fill_gaps"]
@@ -47,21 +52,30 @@ class OfflineSettings:
     """Restart constants of :func:`smooth` (chosen by leave-one-BROAD-group-out CV, benchmarks/offline_cv.py).
 
     window : float, s
-        Samples after a gap end whose rotated means seed the restart. Default 3.
+        Samples after a gap end whose rotated means seed the restart. Default 5.
     balance : float, rad·s
         Weight of the window estimate against the prediction across the gap:
         they weigh the same when span × (rate_floor + |Δω|) × window length
         equals it (:mod:`.seeds`). Default 0.9.
     rate_floor : float, rad/s
         The rate change assumed in a gap whose end rates agree. Default 1.
+    iron_tau : float, s
+        Memory of the carried magnet's field (:mod:`.magnet`); the causal
+        ``window_iron_tau``, not tuned here. Default 5.
+    iron_prior : float, s
+        Weight of "no magnet" in that estimate, in seconds of turning
+        evidence. Default 0.03 (the causal ``window_iron_prior`` is 0.1: offline
+        both sides of a sample teach it, so less pull toward 0 pays).
     """
 
-    window: float = 3.0
+    window: float = 5.0
     balance: float = 0.9
     rate_floor: float = 1.0
+    iron_tau: float = 5.0
+    iron_prior: float = 0.03
 
     def __post_init__(self):
-        for name in ("window", "balance", "rate_floor"):
+        for name in ("window", "balance", "rate_floor", "iron_tau", "iron_prior"):
             check_real(getattr(self, name), f"offline {name}", lo=0, lo_open=True)
 
 
@@ -69,31 +83,15 @@ class OfflineSettings:
 class OfflineResult:
     """``q`` (N, 4) smoothed orientation; ``forward_weight`` (N,) weight of the forward pass (0.5 where both passes
     have an estimate, 1 or 0 where one has; NaN in gaps);
-    ``q_forward``, ``q_backward`` the two passes (in forward time); ``in_gap`` (N,) bool."""
+    ``q_forward``, ``q_backward`` the two passes (in forward time); ``in_gap`` (N,) bool;
+    ``magnet_removed`` (N,) bool: the samples whose mag the passes took without the carried magnet's field."""
 
     q: np.ndarray
     forward_weight: np.ndarray
     q_forward: np.ndarray
     q_backward: np.ndarray
     in_gap: np.ndarray
-
-
-def reverse_inputs(gyr, acc, mag, dt, usable):
-    """The recording backwards in time: sample i of the result is sample N−1−i, with gyro −ω[N−i] and step dt[N−i].
-
-    Returns (gyr, acc, mag, dt, usable) of the reversed recording; usable[i]
-    needs both original samples N−1−i and N−i.
-    """
-    n = len(gyr)
-    g = np.empty_like(gyr)
-    d = np.empty_like(dt)
-    g[1:] = -gyr[:0:-1]
-    g[0] = -gyr[-1]
-    d[1:] = dt[:0:-1]
-    d[0] = dt[-1]
-    u = usable[::-1].copy()
-    u[1:] &= usable[:0:-1]
-    return g, acc[::-1].copy(), mag[::-1].copy(), d, u
+    magnet_removed: np.ndarray
 
 
 def fill_gaps(q, gyr, dt, usable) -> np.ndarray:
@@ -139,6 +137,7 @@ def smooth(filt, gyr, acc, mag, dt, received=None, settings: OfflineSettings | N
     d = np.broadcast_to(np.asarray(dt, dtype=np.float64), (n,)).copy()
     rec = np.ones(n, dtype=bool) if received is None else as_bool_mask(received, "received", n)
     usable = rec & np.all(np.isfinite(g), axis=1) & np.isfinite(d) & (d > 0)
+    m, removed = without_carried_magnet(g, m, d, usable, s.iron_tau, s.iron_prior)
     q_f = seeded_pass(filt, g, a, m, d, usable, s.window, s.balance, s.rate_floor)
     gr, ar, mr, dr, ur = reverse_inputs(g, a, m, d, usable)
     q_b = seeded_pass(filt, gr, ar, mr, dr, ur, s.window, s.balance, s.rate_floor)[::-1]
@@ -151,4 +150,4 @@ def smooth(filt, gyr, acc, mag, dt, received=None, settings: OfflineSettings | N
     q = np.full((n, 4), np.nan)
     q[ok] = qt.slerp(qf[ok], qb[ok], 1.0 - w_f[ok])
     q = fill_gaps(q, g, d, ok)
-    return OfflineResult(q, np.where(ok, w_f, np.nan), q_f, q_b, ~ok)
+    return OfflineResult(q, np.where(ok, w_f, np.nan), q_f, q_b, ~ok, removed)
