@@ -229,6 +229,18 @@ def test_a_replaced_filter_is_not_bankable():
     assert not bank.bankable(0) and "replaced" in bank.why_not_bankable(0)
 
 
+def test_bankable_now_is_bankable_row_by_row():
+    """The many-row check the receiver's fast lane uses: not started, another kind, adopted by a newer bank, filter replaced."""
+    ests = [started(LossTolerantEstimator("madgwick", "slerp")) for _ in range(5)]
+    ests[1] = LossTolerantEstimator("madgwick", "slerp")  # not started
+    ests[2] = started(LossTolerantEstimator("madgwick", "slerp", single_frame="quest"))  # a kind the bank never runs
+    bank = EstimatorBank(ests)
+    ests[3].filter = started(LossTolerantEstimator("madgwick", "slerp")).filter
+    EstimatorBank([ests[4]])
+    rows = [4, 0, 3, 2, 1, 0]
+    assert bank.bankable_now(rows).tolist() == [bank.bankable(i) for i in rows] == [False, True, False, False, False, True]
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("rows", [0, 5], r"rows must be bank rows in \[0, 2\)"),
     ("rows", [0.0, 1.0], "rows must be a 1-D integer array"),

@@ -174,6 +174,16 @@ class EstimatorBank:
         self._check_range(r)
         return self._adopted[r] & self._started[r]
 
+    def bankable_now(self, rows) -> np.ndarray:
+        """:meth:`bankable` of many rows, as a (k,) bool array: :meth:`bankable_rows` and each filter still the one adopted."""
+        r = _int_vector(rows, "rows")
+        ok = self.bankable_rows(r)
+        ests, filters = self.estimators, self._filters
+        for k, i in enumerate(r.tolist()):
+            if ok[k] and ests[i].filter is not filters[i]:
+                ok[k] = False
+        return ok
+
     def _check_range(self, rows: np.ndarray) -> None:
         if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
             raise ValueError(f"rows must be bank rows in [0, {len(self)}), got {int(rows.min())}..{int(rows.max())}")

@@ -60,6 +60,9 @@ class BankRows:
     def bankable(self, c: int) -> bool:
         return self.bank.bankable(self.offset + c)
 
+    def bankable_now(self, rows) -> np.ndarray:
+        return self.bank.bankable_now(np.asarray(rows, dtype=np.int64) + self.offset)
+
     def push_packets(self, rows, *args, **kwargs):
         return self.bank.push_packets(np.asarray(rows, dtype=np.int64) + self.offset, *args, **kwargs)
 
@@ -85,15 +88,13 @@ class FastLane:
         self.P = body.samples_per_packet
         self.rate = body.rate
         self.index_of = {ch.node_id: ch.index for ch in self.channels}
+        # Channel c's take_in_order (sequencing a fast row), bound once: the batched path calls it for every datagram.
+        self.takers = [ch.take_in_order for ch in self.channels]
+        self._node_ids = np.array([ch.node_id for ch in self.channels], dtype=np.int64)
+        self._segments = [ch.segment for ch in self.channels]
         self.scale = np.array([ch.cfg.sensors.scale for ch in self.channels]).reshape(-1, 9)
         self.limit = np.array([ch.cfg.sensors.limit for ch in self.channels]).reshape(-1, 9)
         self.bank = make_bank([ch.estimator for ch in self.channels])
-
-    # -- sequencing ---------------------------------------------------------------------------
-
-    def take(self, ci: int, seq: int, counter: int, crc: int, arrival: float) -> int | None:
-        """Channel ``ci``'s unwrapped number for this packet if it is a fast row (state updated), else None."""
-        return self.channels[ci].take_in_order(seq, counter, crc, arrival)
 
     # -- release ------------------------------------------------------------------------------
 
@@ -106,14 +107,15 @@ class FastLane:
         idx, t = self._times(chans, us)
         k, P = len(chans), self.P
         n_sat = np.count_nonzero(sat, axis=1).tolist()
+        channels, segments = self.channels, self._segments
         for r, c in enumerate(chans):
-            st = self.channels[c].stats
-            st.saturated_samples += n_sat[r]
+            st = channels[c].stats
+            if n_sat[r]:
+                st.saturated_samples += n_sat[r]
             st.latencies.append(now - arrivals[r])
         return SegmentBatch(
-            node_id=np.array([self.channels[c].node_id for c in chans], dtype=np.int64),
-            segment=tuple(self.channels[c].segment for c in chans),
-            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([self.channels[c].session for c in chans], dtype=np.int64),
+            node_id=self._node_ids[ci], segment=tuple([segments[c] for c in chans]),
+            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([channels[c].session for c in chans], dtype=np.int64),
             lam=np.zeros(k, dtype=np.int64), arrival_time=np.array(arrivals, dtype=np.float64), published_time=now,
             start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=q.reshape(k * P, 4),
             in_gap=in_gap.reshape(-1), saturated=sat.reshape(-1))
@@ -125,7 +127,7 @@ class FastLane:
         gap = np.empty((k, P), dtype=bool)
         gyr, acc, mag = v[:, :, 0:3], v[:, :, 3:6], v[:, :, 6:9]
         for rows in _rounds(chans) if len(set(chans)) < k else [list(range(k))]:
-            banked = [r for r in rows if self.bank.bankable(chans[r])]
+            banked = [r for r, ok in zip(rows, self.bank.bankable_now(ci[rows]).tolist()) if ok]
             if banked:
                 self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap)
             if len(banked) < len(rows):

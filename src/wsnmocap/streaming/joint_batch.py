@@ -443,10 +443,15 @@ class JointSlice:
 
     def local(self, joints: JointBatch, group_owners: np.ndarray) -> JointBatch | None:
         """This member's groups of the shared bank's ``joints`` (owners of its groups: ``group_owners``), renamed."""
-        a, b = np.searchsorted(group_owners, [self.member, self.member + 1])  # groups come ordered by owner
+        a, b = np.searchsorted(group_owners, [self.member, self.member + 1]).tolist()  # groups come ordered by owner
+        return self.part(joints, a, b)
+
+    def part(self, joints: JointBatch, a: int, b: int) -> JointBatch | None:
+        """Groups ``a:b`` of the shared bank's ``joints`` (this member's), renamed; None when there are none."""
         if a == b:
             return None
-        r0, r1, j0 = int(joints.start[a]), int(joints.start[b]), self.joint0
+        start = joints.start
+        r0, r1, j0 = int(start[a]), int(start[b]), self.joint0
         return JointBatch(joint=joints.joint[a:b] - j0, start=joints.start[a:b + 1] - r0, t=joints.t[r0:r1],
                           angle_rad=joints.angle_rad[r0:r1], pitch_difference_rad=joints.pitch_difference_rad[r0:r1],
                           in_gap=joints.in_gap[r0:r1], isb_rad=joints.isb_rad[r0:r1], published_time=joints.published_time,

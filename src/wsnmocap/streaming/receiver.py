@@ -312,7 +312,7 @@ class Receiver:
         cols = v1_columns(datas, self.body.samples_per_packet)
         rows, nodes, seqs = cols.rows.tolist(), cols.node_id.tolist(), cols.seq.tolist()
         counters, crcs = cols.counter.tolist(), cols.crc.tolist()
-        index_of = lane.index_of
+        index_of, takers = lane.index_of, lane.takers
         blocked: set[int] = set()  # channels with a datagram on the per-datagram path: their later ones follow it
         slow, take_j, take_c, take_u, take_a = [], [], [], [], []
         j, m = 0, len(rows)
@@ -320,7 +320,7 @@ class Receiver:
             if j < m and rows[j] == i:
                 c = index_of.get(nodes[j])
                 if c is not None and c not in blocked:
-                    u = lane.take(c, seqs[j], counters[j], crcs[j], now)
+                    u = takers[c](seqs[j], counters[j], crcs[j], now)
                     if u is not None:
                         take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
                         j += 1

@@ -124,7 +124,9 @@ class ReceiverGroup:
                                        [a for _, t in fast for a in t.arrivals], now)
             joints = self._joints.update(np.array(chans, dtype=np.int64), batch.session, batch.start, batch.t, batch.q,
                                          batch.in_gap, now)
-            owners = None if joints is None else self._joints.owners[joints.joint]
+            # Groups come ordered by member: member i's are bounds[i]:bounds[i + 1].
+            bounds = None if joints is None else np.searchsorted(self._joints.owners[joints.joint],
+                                                                 np.arange(len(self.members) + 1)).tolist()
         except Exception:
             for i, t in fast:
                 self.receivers[i]._fast_rows_failed(len(t.chans))
@@ -134,7 +136,7 @@ class ReceiverGroup:
             rx, n = self.receivers[i], len(t.chans)
             rx._publish_segments(batch.packets(k, k + n))
             if joints is not None:
-                rx._publish_joints(self._slices[i].local(joints, owners))
+                rx._publish_joints(self._slices[i].part(joints, bounds[i], bounds[i + 1]))
             k += n
 
     def poll(self, now: float | None = None) -> int:
