@@ -35,3 +35,24 @@ def test_decoded_samples_are_the_counts_times_each_sensors_lsb():
     np.testing.assert_array_equal(d.samples, ns.counts[:n].astype(np.float64) * lsb)
     # Each packet's orientation is the node's at its last sample, to the wire's Q14 rounding.
     assert np.degrees(qt.angle_between(d.q_end, ns.q[P - 1:n:P])).max() < 0.02
+
+
+def test_decoded_history_is_the_nodes_rotation_over_each_span_within_its_step():
+    """Entry ``j`` of packet ``i``'s history is ``log(Q(E_{o_{j+1}})⁻¹ ⊗ Q(E_{o_j}))`` (node/history.py), with
+    ``E_c`` the end of packet ``i − 1 − c`` and ``o_j`` the sum of the first ``j`` spans; decoded, it is within
+    its quantisation step of that (NaN while the node has not sent that many packets). Mutation: the history
+    was decoded with the spans in reverse order (the differential entries scaled by the wrong span ratios)."""
+    ns = _stream(seconds=4.0, seed=3)
+    d = decode_stream(ns, P, DEFAULT_SPANS, DEFAULT_EXP_BITS)
+    o = np.concatenate([[0], np.cumsum(DEFAULT_SPANS)])
+    checked = 0
+    for i in range(d.history.shape[0]):
+        for j in range(len(DEFAULT_SPANS)):
+            far = i - o[j + 1]  # the packet whose end starts the span
+            if far < 1:
+                continue
+            q_from, q_to = ns.q[far * P - 1], ns.q[(i - o[j]) * P - 1]
+            truth = qt.as_rotvec(qt.multiply(qt.conjugate(q_from), q_to))
+            assert np.all(np.abs(d.history[i, j] - truth) <= d.step[i, j] + 1e-9), (i, j)
+            checked += 1
+    assert checked > 150

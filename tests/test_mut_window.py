@@ -68,3 +68,25 @@ def test_the_carried_field_is_taken_off_only_where_it_brings_mag_nearer_the_eart
     clean = mag / np.linalg.norm(mag, axis=1)[:, None]
     assert np.allclose(wc[W.W_SM:W.W_SM + 3], clean.sum(axis=0), rtol=0, atol=1e-12)
     assert np.allclose(wc[W.W_B:W.W_B + 3], b)
+
+
+def test_a_gap_before_any_usable_sample_leaves_the_learned_field_finite():
+    """Samples without a usable magnetometer reading add nothing to what :mod:`.hard_iron` learns, so a gap can
+    close a run that has no samples; its (empty) normal equations must add nothing, not 0/0. Mutation: the
+    empty-run test ``n <= 0`` became ``n < 0`` (NaN then stayed in the sums for the rest of the session, so a
+    magnet found later could never be taken off)."""
+    from test_hybrid_hard_iron import B, turning
+    from wsnmocap.hybrid import hard_iron as H
+
+    hc = np.zeros(H.I_SIZE)
+    _, gyr, field, _ = turning(n=400)
+    for k in range(5):
+        H.iron_add(hc, 0, *gyr[k], np.nan, np.nan, np.nan, DT, 10.0)  # mag missing: not learned from
+    H.iron_gap(hc, 0)
+    H.iron_gap(hc, 0)  # two gaps in a row: the second closes an empty run too
+    for k in range(5, 400):
+        H.iron_add(hc, 0, *gyr[k], *(field[k] + B), DT, 10.0)
+    a = H.iron_normal(hc, 0, 1e-3)
+    assert np.all(np.isfinite(hc)) and np.all(np.isfinite(a))
+    b = np.linalg.solve([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]], a[6:9])
+    np.testing.assert_allclose(b, B, atol=0.5)
