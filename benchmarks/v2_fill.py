@@ -18,6 +18,9 @@ RMSE over the same filter's lossless total, and the in-gap RMSE. Variants:
   spans' coverage alone gives;
 * ``exact-ends`` — Hermite through the node's *exact* orientation at every
   lost packet's end (a perfect history at packet resolution);
+* ``fill4-c2>X`` — the four-packet fill with the C2 spline's tangents in
+  gaps whose mean speed exceeds X rad/s (built: :data:`wsnmocap.hybrid.bridged.C2_SPEED`),
+  ``fill4-noc2`` never;
 * ``c2-3``, ``bessel-3`` — the three-packet fill's knots (packet ends) with
   other tangents than the built Hermite's (mean of the neighbouring chord
   rates): a C2 cubic spline through all recovered knots (block-tridiagonal
@@ -50,7 +53,7 @@ from wsnmocap.evaluation.packet_v2 import v2_trial
 from wsnmocap.evaluation.runner import loss_seed
 from wsnmocap.evaluation.trials import load, resolve_trials
 from wsnmocap.hybrid import run_bridged
-from wsnmocap.hybrid.bridge import _hermite_segment, fill_gap, packet_increment
+from wsnmocap.hybrid.bridge import _hermite_segment, c2_knot_rates, fill_gap, packet_increment
 from wsnmocap.hybrid.bridged import BridgeCounts, gap_ends, gap_fill
 from wsnmocap.loss import inject
 from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, HISTORY_BITS, node_stream
@@ -110,11 +113,11 @@ def _node_last(ctx, g):
     return qt.multiply(pk.q_end[g.post], qt.conjugate(packet_increment(gyr[g.post * P:(g.post + 1) * P], dt)))
 
 
-def fill_library(ctx, g, fill_packets=1, packets=None):
-    """What ``bridge+fill`` writes (:func:`wsnmocap.hybrid.bridged.gap_fill`), estimate level."""
+def fill_library(ctx, g, fill_packets=1, packets=None, **kw):
+    """What ``bridge+fill`` writes (:func:`wsnmocap.hybrid.bridged.gap_fill`; ``kw``: its ``c2_speed``), estimate level."""
     pk = ctx["packets"] if packets is None else packets
     return gap_fill(pk, ctx["gyr"], ctx["dt"], P, g.pre, g.post, g.q_pre, _node_last(ctx, g), BridgeCounts(),
-                     np.zeros(3), fill_packets)
+                     np.zeros(3), fill_packets, **kw)
 
 
 def _exact_packets(ctx):
@@ -157,31 +160,6 @@ def _knots(ctx, g, fill_packets=3):
     return gap_ends(ctx["packets"], g.pre, g.post, _node_last(ctx, g), BridgeCounts(), fill_packets)
 
 
-def c2_knot_rates(knots, t, rate_first, rate_last):
-    """Body rates (rad/s) at ``knots`` ``(n+1, 4)`` at times ``t`` for a C2 cubic spline, ends clamped."""
-    n = len(knots) - 1
-    if n < 2:
-        return [rate_first, rate_last]
-    h = np.diff(t)
-    d = [qt.as_rotvec(qt.multiply(qt.conjugate(knots[i]), knots[i + 1])) / h[i] for i in range(n)]
-    rot = qt.to_matrix(knots)
-    a, b = np.zeros((3 * (n - 1), 3 * (n - 1))), np.zeros(3 * (n - 1))
-    for k in range(n - 1):
-        i, r = k + 1, slice(3 * k, 3 * k + 3)
-        left, right = rot[i].T @ rot[i - 1], rot[i].T @ rot[i + 1]  # neighbour's body frame → knot i's
-        a[r, r] = 2 * (1 / h[i - 1] + 1 / h[i]) * np.eye(3)
-        b[r] = 3 * (d[i - 1] / h[i - 1] + d[i] / h[i])
-        if i == 1:
-            b[r] -= left @ rate_first / h[0]
-        else:
-            a[r, 3 * k - 3:3 * k] = left / h[i - 1]
-        if i == n - 1:
-            b[r] -= right @ rate_last / h[i]
-        else:
-            a[r, 3 * k + 3:3 * k + 6] = right / h[i]
-    return [rate_first, *np.linalg.solve(a, b).reshape(-1, 3), rate_last]
-
-
 def fill_tangents(ctx, g, kind):
     """Node orientation in the gap through the three-packet knots with ``kind`` tangents (``c2``, ``bessel``)."""
     ends, dt = _knots(ctx, g), ctx["dt"]
@@ -216,6 +194,8 @@ VARIANTS = {
     "exact3": lambda c, g: fill_library(c, g, 3, _exact_packets(c)),
     "exact-ends": _node_fill(fill_exact_ends),
     "c2-3": _node_fill(lambda c, g: fill_tangents(c, g, "c2")),
+    "fill4-noc2": lambda c, g: fill_library(c, g, 4, c2_speed=None),
+    **{f"fill4-c2>{v:g}": (lambda v: lambda c, g: fill_library(c, g, 4, c2_speed=v))(v) for v in (0.0, 1.0, 2.0, 4.0, 8.0)},
     "bessel-3": _node_fill(lambda c, g: fill_tangents(c, g, "bessel")),
     "true-node": _node_fill(lambda c, g: c["node_q"][(g.pre + 1) * P:g.post * P]),
 }

@@ -5,10 +5,12 @@
             --variants fill3,exact-ends > fill_$s.txt
     done
     .venv/bin/python benchmarks/v2_layout_cv.py fill_*.txt
+    .venv/bin/python benchmarks/v2_layout_cv.py --variants 'fill4,fill4-c2>.*' fill_c2.txt
 
 Each input is one layout's ``v2_fill.py`` output (its per-trial lines: total
-RMSE of the ``fill3`` variant, i.e. ``bridge+fill`` as built, and the lossless
-total). A layout's score on a set of trials is the mean over those trials of
+RMSE of each variant and the lossless total); a candidate is one variant of
+one file (``--variants``, a regular expression on the variant names, default
+``fill3``, the fill as built when the layouts were chosen). A layout's score on a set of trials is the mean over those trials of
 ``bridge+fill`` total / lossless total. Folds are the BROAD leaf groups that
 partition the eleven trials (as ``benchmarks/broad_cv.py``): for each, the
 layout is chosen on the other groups' trials and scored on the left-out one
@@ -27,21 +29,24 @@ import numpy as np
 from wsnmocap.evaluation.trials import resolve_trials
 
 FOLDS = ("rotation", "translation", "tapping", "vibration", "stationary_magnet", "attached_magnet")
-_TRIAL = re.compile(r"^(\S+)\s+ll\s+([\d.]+) \|.* fill3\s+([\d.]+)/")
+_TRIAL = re.compile(r"^(\S+)\s+ll\s+([\d.]+) \| (.*)$")
+_CELL = re.compile(r"(\S+)\s+([\d.]+)/\s*([\d.]+|nan)")
 _LAYOUT = re.compile(r"spans ([\d,]+), exp bits (\d+)(?:, (\d+)-bit history)?")
 
 
-def read_run(path: str) -> tuple[str, dict]:
-    """``(layout label, {trial: (fill3 total, lossless total)})`` from one ``v2_fill.py`` output."""
+def read_run(path: str, variants: str = "fill3") -> dict:
+    """``{candidate label: {trial: (total, lossless total)}}`` for the variants of one ``v2_fill.py`` output."""
     rows, label = {}, path
     for line in open(path, encoding="utf-8"):
         m = _TRIAL.match(line)
         if m:
-            rows[m.group(1)] = (float(m.group(3)), float(m.group(2)))
+            for name, tot, _ in _CELL.findall(m.group(3)):
+                if re.fullmatch(variants, name):
+                    rows.setdefault(name, {})[m.group(1)] = (float(tot), float(m.group(2)))
         lm = _LAYOUT.search(line)
         if lm:
             label = f"spans {lm.group(1)}, exp {lm.group(2)}, {lm.group(3) or '64'} bits"
-    return label, rows
+    return {(label if len(rows) == 1 else f"{label}, {name}"): r for name, r in rows.items()}
 
 
 def score(rows: dict, trials) -> float:
@@ -54,8 +59,11 @@ def goal_ratio(rows: dict, trials) -> float:
     return float(np.mean([rows[t][0] for t in trials]) / np.mean([rows[t][1] for t in trials]))
 
 
-def main(paths) -> None:
-    runs = dict(read_run(p) for p in paths)
+def main(argv) -> None:
+    variants = "fill3"
+    if argv and argv[0] == "--variants":
+        variants, argv = argv[1].replace(",", "|"), argv[2:]
+    runs = {k: v for p in argv for k, v in read_run(p, variants).items()}
     groups = {s.name: s.groups for s in resolve_trials("all")}
     common = sorted(set.intersection(*(set(r) for r in runs.values())))
     members = {g: [t for t in common if g in groups[t]] for g in FOLDS}

@@ -272,3 +272,40 @@ def test_a_corrupt_history_after_the_gap_is_counted_and_left_out():
     got, c = fill(3)
     assert c.history_inconsistent == 1
     assert np.degrees(qt.angle_between(got, true)).max() < 1e-6
+
+
+def _cubic_axis_motion(t):
+    """Rotation about a fixed axis by a cubic angle: a C2 spline through its knots is exact."""
+    axis = np.array([0.36, -0.48, 0.8])
+    theta = 2.0 * t**3 - 3.0 * t**2 + 4.0 * t
+    rate = 6.0 * t**2 - 6.0 * t + 4.0
+    return qt.from_rotvec(theta[:, None] * axis), rate[:, None] * axis
+
+
+def test_c2_knot_rates_reproduce_a_cubic_rotation_exactly():
+    from wsnmocap.hybrid.bridge import c2_knot_rates
+
+    t = np.array([0.0, 0.12, 0.24, 0.6, 0.72, 1.2])  # uneven: skipped packet ends
+    knots, rate = _cubic_axis_motion(t)
+    got = np.array(c2_knot_rates(knots, t, rate[0], rate[-1]))
+    assert np.max(np.abs(got - rate)) < 1e-9
+    # The mean of the neighbouring chord rates (the default tangents) is not exact here.
+    chord = [qt.as_rotvec(qt.multiply(qt.conjugate(knots[i]), knots[i + 1])) / (t[i + 1] - t[i]) for i in range(5)]
+    mean = 0.5 * (np.array(chord[:-1]) + np.array(chord[1:]))
+    assert np.max(np.abs(mean - rate[1:-1])) > 0.05
+
+
+def test_fill_switches_to_the_c2_spline_above_its_speed():
+    lost = 10
+    t = np.arange(lost * P + 1) * DT
+    q, rate = _cubic_axis_motion(t)
+    ends = q[::P].copy()
+    ends[[3, 5, 6, 7]] = np.nan  # ends the history did not give
+    true = q[1:]
+    c2 = fill_gap(ends, rate[0], rate[-1], P, DT, c2_speed=0.0)
+    herm = fill_gap(ends, rate[0], rate[-1], P, DT)
+    assert np.max(np.degrees(qt.angle_between(c2, true))) < 1e-6  # exact: cubic angle, fixed axis
+    assert np.max(np.degrees(qt.angle_between(herm, true))) > 0.1
+    # The gap's mean speed here is 4 rad/s: a threshold above it keeps the default tangents.
+    assert np.array_equal(fill_gap(ends, rate[0], rate[-1], P, DT, c2_speed=5.0), herm)
+    assert np.array_equal(fill_gap(ends, rate[0], rate[-1], P, DT, c2_speed=3.0), c2)

@@ -24,7 +24,7 @@ import numpy as np
 from .. import quaternion as qt
 
 __all__ = ["bridge_orientation", "packet_increment", "EndRecovery", "recover_ends", "fill_gap", "closure_tolerance",
-           "solve_ends"]
+           "solve_ends", "c2_knot_rates"]
 
 
 def bridge_orientation(q_before, node_before, node_after, bias=None, duration: float = 0.0) -> np.ndarray:
@@ -157,31 +157,71 @@ def _hermite_segment(qa, qb, wa, wb, period: float, frac: np.ndarray) -> np.ndar
     return qt.normalize(qt.multiply(np.broadcast_to(qa, (frac.size, 4)), qt.from_rotvec(phi)))
 
 
-def fill_gap(ends, rate_before, rate_after, samples_per_packet: int, dt: float) -> np.ndarray:
+def fill_gap(ends, rate_before, rate_after, samples_per_packet: int, dt: float,
+             c2_speed: float | None = None) -> np.ndarray:
     """Node orientation at each lost sample of a gap, ``(L·P, 4)`` (sample 0 follows ``ends[0]``).
 
     ``ends`` from :func:`recover_ends` (rows at packet ends, NaN unknown);
     ``rate_before`` the body rate (rad/s) at the last received sample,
     ``rate_after`` at the first received one. Between known ends: SO(3) cubic
-    Hermite with the rates at both ends (inside the gap the rate at a known
-    end is the mean of its neighbouring increments); over unknown ends it
-    spans from one known end to the next.
+    Hermite with the rates at both ends; inside the gap the rate at a known
+    end is the mean of its neighbouring increments, or, when the gap's mean
+    angular speed over its known ends exceeds ``c2_speed`` (rad/s; None:
+    never), the rates of a C2 cubic spline through all of them
+    (:func:`c2_knot_rates`). Over unknown ends a segment spans from one known
+    end to the next.
     """
     p = int(samples_per_packet)
     lost = ends.shape[0] - 1
     known = np.flatnonzero(np.all(np.isfinite(ends), axis=1))
     t_pk = p * dt
-    rates = {0: np.asarray(rate_before, dtype=np.float64), lost: np.asarray(rate_after, dtype=np.float64)}
-    for a, i, b in zip(known[:-2], known[1:-1], known[2:]):
-        back = qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[i])) / ((i - a) * t_pk)
-        fwd = qt.as_rotvec(qt.multiply(qt.conjugate(ends[i]), ends[b])) / ((b - i) * t_pk)
-        rates[int(i)] = 0.5 * (back + fwd)
+    w0, w1 = np.asarray(rate_before, dtype=np.float64), np.asarray(rate_after, dtype=np.float64)
+    chords = [qt.as_rotvec(qt.multiply(qt.conjugate(ends[a]), ends[b])) for a, b in zip(known[:-1], known[1:])]
+    speed = sum(float(np.linalg.norm(c)) for c in chords) / (lost * t_pk)
+    if c2_speed is not None and known.size > 2 and speed > c2_speed:
+        rates = dict(zip(known.tolist(), c2_knot_rates(ends[known], known * t_pk, w0, w1)))
+    else:
+        rates = {0: w0, lost: w1}
+        for j, i in enumerate(known[1:-1]):
+            rates[int(i)] = 0.5 * (chords[j] / ((i - known[j]) * t_pk) + chords[j + 1] / ((known[j + 2] - i) * t_pk))
     out = np.empty((lost * p, 4))
     for a, b in zip(known[:-1], known[1:]):
         n = (b - a) * p
         frac = np.arange(1, n + 1) / n
         out[a * p:b * p] = _hermite_segment(ends[a], ends[b], rates[int(a)], rates[int(b)], n * dt, frac)
     return out
+
+
+def c2_knot_rates(knots, t, rate_first, rate_last) -> list:
+    """Body rates (rad/s) at ``knots`` ``(n + 1, 4)`` (scalar first) at times ``t`` (s) of a C2 cubic spline.
+
+    The Euclidean spline's continuity of the second derivative at each inner
+    knot, ``m_{i−1}/h_{i−1} + 2(1/h_{i−1} + 1/h_i)·m_i + m_{i+1}/h_i =
+    3(d_{i−1}/h_{i−1} + d_i/h_i)`` with chord rates ``d_i = log(E_i⁻¹E_{i+1})/h_i``,
+    each neighbour's rate carried into the knot's body frame; the end rates
+    are clamped to ``rate_first`` and ``rate_last``.
+    """
+    n = len(knots) - 1
+    if n < 2:
+        return [rate_first, rate_last]
+    h = np.diff(np.asarray(t, dtype=np.float64))
+    d = [qt.as_rotvec(qt.multiply(qt.conjugate(knots[i]), knots[i + 1])) / h[i] for i in range(n)]
+    rot = qt.to_matrix(np.asarray(knots, dtype=np.float64))
+    a, b = np.zeros((3 * (n - 1), 3 * (n - 1))), np.zeros(3 * (n - 1))
+    for k in range(n - 1):
+        i, r = k + 1, slice(3 * k, 3 * k + 3)
+        left, right = rot[i].T @ rot[i - 1], rot[i].T @ rot[i + 1]  # neighbour's body frame → knot i's
+        a[r, r] = 2 * (1 / h[i - 1] + 1 / h[i]) * np.eye(3)
+        b[r] = 3 * (d[i - 1] / h[i - 1] + d[i] / h[i])
+        if i == 1:
+            b[r] -= left @ rate_first / h[0]
+        else:
+            a[r, 3 * k - 3:3 * k] = left / h[i - 1]
+        if i == n - 1:
+            b[r] -= right @ rate_last / h[i]
+        else:
+            a[r, 3 * k + 3:3 * k + 6] = right / h[i]
+    return [rate_first, *np.linalg.solve(a, b).reshape(-1, 3), rate_last]
 
 
 def _link_residuals(ends, links):

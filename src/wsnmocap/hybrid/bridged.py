@@ -24,7 +24,8 @@ from .bridge import bridge_orientation, closure_tolerance, fill_gap, packet_incr
 from .estimator import LossTolerantEstimator, RecoveryResult
 from .. import quaternion as qt
 
-__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "check_history", "gap_fill", "gap_ends"]
+__all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "C2_SPEED", "check_history", "gap_fill",
+           "gap_ends"]
 
 #: Received packets whose histories a gap's fill combines (the first after the gap and the next three):
 #: each re-measures the lost packet ends over shifted spans. Measured on BROAD with the 76-bit history
@@ -32,6 +33,13 @@ __all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "check_
 #: lossless 1.083 / 1.076 / 1.074 (Madgwick), 1.249 / 1.228 / 1.217 (VQF) for 3 / 4 / 6 packets. The cost is
 #: latency: the late correction comes three packets (0.36 s at 50 Hz, 6 samples) after the gap's end.
 FILL_PACKETS = 4
+
+#: Mean angular speed of a gap (rad/s, over its recovered packet ends) above which the fill's tangents at
+#: those ends are a C2 spline's (:func:`~wsnmocap.hybrid.bridge.c2_knot_rates`) instead of the mean of the
+#: neighbouring chord rates: fast motion between sparse knots wants the smoother curve, slow motion with
+#: rounded knots the local one. 4 rad/s chosen by leave-one-group-out CV (every fold; benchmarks/v2_fill.py
+#: variants fill4-c2>X, benchmarks/v2_layout_cv.py; docs/evaluation.md "Wire format v2").
+C2_SPEED = 4.0
 
 
 @dataclass(frozen=True)
@@ -166,21 +174,22 @@ def _bias(est) -> np.ndarray:
 
 
 def gap_fill(packets: NodePackets, gyr, dt, p, pre_pk, post_pk, q_pre, node_last, counts: BridgeCounts,
-             bias, fill_packets: int = 1) -> np.ndarray:
+             bias, fill_packets: int = 1, c2_speed: float | None = C2_SPEED) -> np.ndarray:
     """The estimate at every lost sample of the gap between packets ``pre_pk`` and ``post_pk`` (scalar first).
 
     ``fill_packets`` > 1: the histories of up to that many received packets
     from ``post_pk`` on (consecutive, as far as ``packets`` reaches) are
     combined by least squares (:func:`_refine_ends`). Public for the live
     receiver (:mod:`wsnmocap.streaming.v2_channel`), which calls it on a
-    window of packets once those have arrived.
+    window of packets once those have arrived. ``c2_speed``: see
+    :data:`C2_SPEED` and :func:`~wsnmocap.hybrid.bridge.fill_gap`.
     """
     lost = post_pk - pre_pk - 1
     ends = gap_ends(packets, pre_pk, post_pk, node_last, counts, fill_packets)
     got = int(np.count_nonzero(np.all(np.isfinite(ends[1:-1]), axis=1))) + 1
     counts.ends_recovered += got
     counts.ends_lost += lost - got
-    node = fill_gap(ends, gyr[(pre_pk + 1) * p - 1], gyr[post_pk * p], p, dt)
+    node = fill_gap(ends, gyr[(pre_pk + 1) * p - 1], gyr[post_pk * p], p, dt, c2_speed)
     base = qt.multiply(q_pre, qt.conjugate(qt.normalize(packets.q_end[pre_pk])))
     q = qt.multiply(np.broadcast_to(base, node.shape), node)
     if np.any(bias):
