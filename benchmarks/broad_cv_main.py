@@ -31,7 +31,9 @@ GRID = {
     "window_mag": [1.25, 2.5, 5.0, 10.0],
     "window_tmax": [3.0, 6.0, 20.0],
     "window_iron_tau": [5.0, 10.0, 20.0, 40.0],
-    "window_iron_prior": [0.03, 0.1, 0.3, 1.0],
+    # window_iron_prior is not in the grid (issue 12, session 5): its effect shows only on the attached-magnet trials
+    # (0.003-0.1 s: 15.6-16.0° there, 13.53-13.66° on the others), so leaving them out always picked a prior that
+    # switches the magnet model off (1 s: +26 % on that fold). It is a small ridge, fixed at 0.1 s.
     "gate_rate": [0.05, 0.1, 0.2, 0.4],
     "gate_learn": [5.0, 10.0, 20.0],
 }

@@ -176,7 +176,7 @@ def test_trust_grows_smoothly_and_the_window_hands_over_after_tmax():
 
 
 def test_the_low_pass_smooths_later_changes_but_not_the_first_correction():
-    """window_smooth applies δ through a first-order low-pass after the gap's first sample (where the output
+    """window_smooth applies δ through a two-stage low-pass after the gap's first sample (where the output
     jumps from the held orientation anyway): the same answer, later, in smaller steps.
 
     The first sample's acc is tilted 30° (a tap), so the first estimate is wrong and the clean samples after it
@@ -191,6 +191,10 @@ def test_the_low_pass_smooths_later_changes_but_not_the_first_correction():
     assert smooth[0] == raw[0] and np.degrees(raw[0]) > 40.0
     assert np.degrees(raw[0] - raw[1]) > 35.0
     assert np.abs(np.diff(smooth)).max() < 0.15 * np.abs(np.diff(raw)).max()
+    # Two stages of smooth/2: the applied correction speeds up into the move instead of jumping to its fastest
+    # rate at once (one first-order stage would move most in its first step), so its rate changes smoothly too.
+    steps = np.abs(np.diff(smooth[:6]))
+    assert steps[0] < 0.7 * steps[1]
     # After one time constant (10 samples) about 1/e of the move is left (a little more: the raw estimate
     # itself still moves); at the end both agree.
     assert 0.3 < (smooth[10] - raw[-1]) / (smooth[0] - raw[-1]) < 0.5

@@ -220,8 +220,9 @@ _TUNE_RECOVERY = ("benchmarks/tune_recovery.py (docs/recovery-defaults.md): simu
 _BROAD_GATED = ("wsnmocap eval / sweep on BROAD at 50 Hz with 10 % loss (docs/evaluation.md): noise model fitted to "
                 "TRIAD's inclination error, then swept; in-sample. Sensitivity (halved/doubled): "
                 "benchmarks/tune_recovery.py --broad, docs/recovery-defaults.md")
-_WINDOW_SMOOTH = ("held fixed in the BROAD cross-validation (a smoothness trade-off): 0.1 s gives 13.50° post-gap and 1.40× the lossless hand-over jerk "
-                  "(worst trial 4.4×), 0.2 s 13.92° and 1.09× (worst 2.4×) (docs/evaluation.md, raw-node causal recovery)")
+_WINDOW_SMOOTH = ("held fixed in the BROAD cross-validation (a smoothness trade-off, two-stage low-pass): 0.1 s gives 13.59° post-gap and "
+                  "1.08× the lossless hand-over jerk (worst trial 2.28×), 0.15 s 13.86° and 0.96× (worst 1.40×), 0.2 s 14.11° and 0.93× "
+                  "(worst 1.14×) (docs/evaluation.md, raw-sample nodes, session 5)")
 _BROAD_WINDOW = ("leave-one-group-out cross-validation on BROAD, 11 trials, 50 Hz, ge:p=0.028,r=0.25, 5 seeds "
                  "(benchmarks/tune_recovery.py --broad; in- and out-of-sample in docs/evaluation.md)")
 
@@ -287,11 +288,13 @@ class RecoverySettings:
                                 meaning="``window``: weight of the mean ``|mag|`` deviation plus the dip deviation of the means.")
     window_tmax: float = setting(20.0, "s", chosen_by=_BROAD_WINDOW,
                                  meaning="``window``: the filter carries on alone this long after the gap.")
-    window_smooth: float = setting(0.2, "s", chosen_by=_WINDOW_SMOOTH,
-                                   meaning="``window``: time constant of the low-pass through which the correction is applied (0: none).")
+    window_smooth: float = setting(0.15, "s", chosen_by=_WINDOW_SMOOTH,
+                                   meaning="``window``: time constant of the two-stage low-pass through which the correction is applied (0: none).")
     window_iron_tau: float = setting(5.0, "s", chosen_by=_BROAD_WINDOW,
                                      meaning="``window``: memory of the carried magnet's field learned from gyro and mag (:mod:`wsnmocap.hybrid.hard_iron`).")
-    window_iron_prior: float = setting(0.1, "s", chosen_by=_BROAD_WINDOW,
+    window_iron_prior: float = setting(0.1, "s", chosen_by="a small ridge, not tuned (issue 12, session 5): 0.003-0.1 s gives BROAD post-gap "
+                                       "13.92-14.09°; its effect shows only on the attached-magnet trials, so leaving them out of the "
+                                       "cross-validation picked a prior that turns the magnet model off (docs/evaluation.md)",
                                        meaning="``window``: weight of 'no magnet' in that estimate, in seconds of turning evidence.")
 
     def __post_init__(self):

@@ -32,7 +32,10 @@ arrive, and a window takes each mag sample without it when that brings
 The correction is re-computed from the same sums at every sample (not
 applied incrementally, which would count the same evidence again and
 again) and applied through a low-pass (``smooth``) after the first sample
-(where the output jumps from the held orientation anyway). After ``tmax``
+(where the output jumps from the held orientation anyway): two first-order
+stages of ``smooth``/2 each, so the applied correction's rate changes
+smoothly too (one stage of ``smooth`` has the same delay but turns its
+rate at once when the estimate moves, which is what the jerk sees). After ``tmax``
 seconds, or at the next gap, the filter continues alone from the window's
 last estimate (no jump) and the window's remaining uncertainty is carried
 into the next gap's prior.
@@ -70,7 +73,8 @@ W_DEVA = 24  # sum of the per-sample | |acc|/g_ref - 1 |
 W_DS = 25  # 25:28 the correction applied: δ low-passed with time constant window_smooth
 W_SAA = 28  # sum of |acc|², (m/s²)²
 W_B = 29  # 29:32 the carried magnet's field subtracted from mag in this window (µT, sensor frame; :mod:`.hard_iron`)
-W_IRON = 32  # 32:32 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
+W_DS1 = 32  # 32:35 the first stage of the two-stage low-pass that gives W_DS
+W_IRON = 35  # 35:35 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
 W_SIZE = W_IRON + I_SIZE
 
 # Order of the window parameters (RecoverySettings.window_params()).
@@ -98,6 +102,7 @@ def window_start(wc, q, p_tilt, p_head):
     for c in range(3):
         wc[W_D + c] = 0.0
         wc[W_DS + c] = 0.0
+        wc[W_DS1 + c] = 0.0
         wc[W_B + c] = 0.0
     wc[W_T] = 0.0
     wc[W_N] = 0.0
@@ -359,15 +364,21 @@ def _estimate(wc, wp, dip_ref, dt):
         _restart_from_triad(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
         for _ in range(2):
             _gauss_newton(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
-    # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a first-order low-pass
-    # keeps the output (and the filter re-seeded with it) smooth. Not at the gap's first sample: the output
+    # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a low-pass keeps the
+    # output (and the filter re-seeded with it) smooth. Two first-order stages of smooth/2: the same delay as one
+    # of smooth, but the applied rate does not jump (BROAD worst-trial hand-over jerk 2.37x -> 1.40x lossless). Not at the gap's first sample: the output
     # jumps there from the held orientation anyway, and a correction spread over the next samples would
     # leave most of the first 0.2 s uncorrected for no smoothness gained.
     a = 1.0
     if wc[W_T] > 0.0 and wp[WP_SMOOTH] > 0.0 and np.isfinite(dt) and dt > 0.0:
-        a = 1.0 - np.exp(-dt / wp[WP_SMOOTH])
+        a = 1.0 - np.exp(-2.0 * dt / wp[WP_SMOOTH])
     for c in range(3):
-        wc[W_DS + c] = wc[W_D + c] if a >= 1.0 else wc[W_DS + c] + a * (wc[W_D + c] - wc[W_DS + c])
+        if a >= 1.0:
+            wc[W_DS1 + c] = wc[W_D + c]
+            wc[W_DS + c] = wc[W_D + c]
+        else:
+            wc[W_DS1 + c] += a * (wc[W_D + c] - wc[W_DS1 + c])
+            wc[W_DS + c] += a * (wc[W_DS1 + c] - wc[W_DS + c])
     dw, dx, dy, dz = from_rotvec_s(wc[W_DS], wc[W_DS + 1], wc[W_DS + 2])
     ow, ox, oy, oz = mul_s(dw, dx, dy, dz, wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
     nn = np.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
