@@ -17,8 +17,12 @@ Bounded (``--seconds``) and loopback only: three processes on 127.0.0.1,
 Measured after ``--warmup`` s: good packets lost anywhere (sent − released
 to the estimators), the receiver's RSS (sampled every second: spread after
 warm-up: largest deviation from the first sample), arrival → published latency per packet (p50/p99/max), event-loop
-stalls (a task asking to wake every 5 ms: how late it wakes, p99/max), and
-the recorder's counters (written, dropped, shed datagrams, write seconds).
+stalls (a task asking to wake every 5 ms: how late it wakes, p99/max), what
+the stalls over 20 ms (and over 10 ms) were (``stall_trace``: a watchdog thread
+samples the loop thread's stack during each and reads the kernel's on-CPU and
+run-queue time of it, :mod:`stall_trace`; top causes, by loop callback, the
+five longest with their stacks), and the recorder's counters (written,
+dropped, shed datagrams, write seconds).
 Writes ``benchmarks/results/soak.json``.
 
 Quaternions are Hamilton, scalar first, sensor→ENU.

@@ -22,6 +22,12 @@ thread was not runnable while another thread of the process ran: the GIL),
 ``blocked <frame>`` (a system call or a lock). :func:`summarize` gives the
 top causes (count, max and total milliseconds, one example stack).
 
+The samples are only trustworthy inside a stall: the watchdog needs the GIL to
+look, and outside a stall the loop thread gives it up mostly by entering
+``select``, so samples taken then would mostly show ``select``. In a stall the
+loop thread holds the GIL for longer than the switch interval (5 ms) and has
+to hand it over, so the samples land inside the code that runs.
+
 Linux only for the scheduler figures (elsewhere they are NaN and the classes
 fall back to the stacks).
 """
@@ -163,11 +169,16 @@ def _innermost(samples: list[tuple[str, ...]]) -> tuple[str, tuple[str, ...]]:
 
 
 def callback_of(stack: tuple[str, ...]) -> str:
-    """The event-loop callback a stack is in (the frame the loop's ``Handle._run`` called), or its outermost frame."""
+    """The event-loop callback a stack is in (the frame the loop's ``Handle._run`` called).
+
+    Outside any callback: ``loop (select, timers)``, else the outermost frame.
+    """
     for k, f in enumerate(stack):
         if f.startswith("asyncio/events.py") and f.endswith(" _run") and k > 0:
             file_line, func = stack[k - 1].split(" ", 1)
             return f"{file_line.rsplit(':', 1)[0]} {func}"
+    if any(f.endswith(" _run_once") for f in stack):
+        return "loop (select, timers)"
     return stack[-1] if stack else "no sample"
 
 

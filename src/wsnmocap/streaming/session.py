@@ -12,7 +12,8 @@
   :class:`~wsnmocap.outputs.FanOut` of the chosen outputs (LSL, OSC,
   WebSocket), a :class:`~.recorder.Recorder`, the
   :class:`~.status.StatusBoard`, and any extra listener given;
-* a ticker (every ``status_interval``, 0.25 s) that refreshes the status,
+* a ticker (every ``status_interval``, 0.25 s) that renews the status table
+  (drawn on the terminal by the live display's own thread, off the loop),
   flushes the recorder once a second (quiet periods included) and ends the
   session after ``duration``.
 
@@ -150,6 +151,7 @@ class Session:
         self._udp: list = []
         self._serial: list[SerialReader] = []
         self._t_start = 0.0
+        self._status_view = None  # the latest status table, drawn by the live display's thread
 
     # -- control -------------------------------------------------------------
     def request_stop(self) -> None:
@@ -312,7 +314,11 @@ class Session:
                 from rich.live import Live
 
                 console = self.console or Console(stderr=True)
-                live = Live(self.board.render(), console=console, auto_refresh=False, transient=False)
+                # The loop only builds the table (a few ms); drawing it (≈ 40 ms of rich at 24 rows) is done by
+                # Live's own refresh thread, which reads the latest one without a lock the loop could wait on.
+                self._status_view = self.board.render()
+                live = Live(console=console, get_renderable=lambda: self._status_view, auto_refresh=True,
+                            refresh_per_second=1.0 / c.status_interval, transient=False)
                 live.start()
             self._t_start = time.monotonic()
             self.started = True
@@ -361,7 +367,7 @@ class Session:
                     r._reported = True
             if live is not None:
                 try:
-                    live.update(self.board.render(), refresh=True)
+                    self._status_view = self.board.render()
                 except Exception:
                     log.exception("status refresh failed")
             if c.progress and now - last_progress >= 1.0:
@@ -411,8 +417,8 @@ class Session:
                 errors.append(f"final flush: {exc!r}")
         if live is not None:
             try:
-                live.update(self.board.render(), refresh=True)
-                live.stop()
+                self._status_view = self.board.render()
+                live.stop()  # draws the final table once more
             except Exception as exc:
                 errors.append(f"status: {exc!r}")
         if self.recorder is not None:
