@@ -72,18 +72,29 @@ class _Rows:
             self.a[self.n] = row
             self.n += 1
 
+    def add_columns(self, *cols) -> None:
+        k = min(len(cols[0]), len(self.a) - self.n)
+        for j, c in enumerate(cols):
+            self.a[self.n:self.n + k, j] = c[:k]
+        self.n += k
+
     def rows(self) -> np.ndarray:
         return self.a[: self.n].copy()
 
 
 class _Tap:
-    """Listener keeping (arrival, arrival → published) of every segment update."""
+    """Listener keeping (arrival, arrival → published) of every released packet (per packet or per batch)."""
 
     def __init__(self, n: int):
         self.rows = _Rows(n, 2)
 
     def on_segment(self, u) -> None:
         self.rows.add(u.arrival_time, u.published_time - u.arrival_time)
+
+    def on_segment_batch(self, b) -> None:
+        # The batch's columns as they are: no per-packet update object is built for the tap (the session's own
+        # listeners take batches too; a per-packet tap would add its own cost to the loop it measures).
+        self.rows.add_columns(b.arrival_time, b.published_time - b.arrival_time)
 
 
 class _GcTimer:
@@ -269,6 +280,7 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
         "rss_dev_mb": float(np.abs(rs - rs[0]).max()) if len(rs) else math.nan,
         "lat_p50_ms": 1e3 * pct(lat, 50), "lat_p99_ms": 1e3 * pct(lat, 99), "lat_max_ms": 1e3 * float(lat.max()) if len(lat) else math.nan,
         "stall_p99_ms": 1e3 * pct(st, 99), "stall_max_ms": 1e3 * float(st.max()) if len(st) else math.nan,
+        "stall_p999_ms": 1e3 * pct(st, 99.9), "stalls_over_ms": {str(ms): int((st > ms / 1e3).sum()) for ms in (10, 20, 50, 100)},
         "recorder": r["recorder"], "recording_bytes": size, "errors": r["errors"],
         # Why the loop stalls (issue 9): collections after warm-up, per generation; CPU of the measured window.
         "gc_after_warmup": {f"gen{g}": {"count": int((gcs[:, 1] == g).sum()),
