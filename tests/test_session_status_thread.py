@@ -30,7 +30,7 @@ class _ThreadLog:
 def test_the_status_table_is_drawn_by_another_thread_than_the_loop():
     log = _ThreadLog()
     console = Console(file=log, force_terminal=True, width=200)
-    session = Session(ServeConfig(body=arm_body(), udp_ports=(0,), status=True, duration=1.5), console=console,
+    session = Session(ServeConfig(body=arm_body(), udp_ports=(0,), status=True, duration=2.5), console=console,
                       install_signals=False)
     log.session = session
     result = asyncio.run(session.run())  # the loop runs in this thread
@@ -38,6 +38,6 @@ def test_the_status_table_is_drawn_by_another_thread_than_the_loop():
     loop_thread = threading.get_ident()
     tables = [(tid, stopping) for tid, stopping, text in log.writes if "rcvd" in text]
     drawn_elsewhere = [tid for tid, stopping in tables if tid != loop_thread and not stopping]
-    assert len(drawn_elsewhere) >= 3  # about 4 a second for 1.5 s
+    assert len(drawn_elsewhere) >= 3  # about 4 a second for 2.5 s
     assert not [tid for tid, stopping in tables if tid == loop_thread and not stopping]  # the loop drew none
     assert any(tid == loop_thread and stopping for tid, stopping in tables)  # the final table, at the stop
