@@ -72,7 +72,7 @@ rx.flush()
 rx.statistics()
 after = signatures()
 new = {k: [before.get(k, 0), v] for k, v in after.items() if v > before.get(k, 0)}
-print(json.dumps({"new": new, "warmed": sum(v > 0 for v in before.values()), "packets": rx.stats.segment_updates}))
+print(json.dumps({"new": new, "warmed": sum(v > 0 for v in before.values()), "warmed_names": sorted(k for k, v in before.items() if v), "packets": rx.stats.segment_updates}))
 """
 
 
@@ -88,7 +88,8 @@ def _run(warm: bool) -> dict:
 def test_after_warm_up_impaired_traffic_compiles_no_new_signature():
     got = _run(warm=True)
     assert got["packets"] > 300  # the traffic went through the estimators
-    assert got["warmed"] >= 10
+    # Counts depend on numba's cache (a cached kernel loads without registering its callees), names do not.
+    assert {"wsnmocap.hybrid.bank._bank_loop", "wsnmocap.streaming.joint_batch._update"} <= set(got["warmed_names"])
     assert got["new"] == {}, f"compiled after the warm-up: {got['new']}"
 
 
