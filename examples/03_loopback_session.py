@@ -22,7 +22,8 @@ session = Session(ServeConfig(body=body, udp_ports=(0,), status=False), install_
 result = {}
 receiving = threading.Thread(target=lambda: result.setdefault("session", asyncio.run(session.run())), daemon=True)
 receiving.start()
-if not session.ready.wait(30) or not session.started:
+# The first start compiles the receive path before it listens: a minute or more with an empty numba cache.
+if not session.ready.wait(180) or not session.started:
     raise SystemExit("the session did not start")
 host, port = session.udp_addresses[0][:2]
 print(f"receiver listening on udp://{host}:{port}")

@@ -36,6 +36,7 @@ from wsnmocap.streaming.session import ServeConfig, Session
 P = 6
 RATE = 50.0
 WAIT = 20.0  # s, the bound of every wait
+START = 120.0  # s, a session's start-up bound: the warm-up compiles first: slow with an empty numba cache
 FAST_BODY_TOML = """
 name = "arm"
 rate = 50.0
@@ -70,7 +71,7 @@ def start_session(config, listeners=()):
 
     th = threading.Thread(target=target, name="serve", daemon=True)
     th.start()
-    assert session.ready.wait(WAIT), "session did not start"
+    assert session.ready.wait(START), "session did not start"
     assert not session.finished.is_set(), "session ended at once"
     return session, th, out
 
@@ -506,7 +507,7 @@ def test_live_status_shows_every_node():
     out = {}
     th = threading.Thread(target=lambda: out.update(result=asyncio.run(session.run())), daemon=True)
     th.start()
-    assert session.ready.wait(WAIT)
+    assert session.ready.wait(START)
     _, _, res = emulate(body, session.udp_addresses[0][1], duration=4.0, speed=8.0, loss="ge:p=0.1,r=0.3")
     wait_for(lambda: session.receiver.stats.datagrams >= res.sent, what="all datagrams")
     wait_for(lambda: session.board.renders >= 3, what="status refreshes")

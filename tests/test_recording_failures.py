@@ -41,6 +41,7 @@ from wsnmocap.streaming.session import Session
 from wsnmocap.streaming.transports import Datagram
 
 WAIT = 30.0
+START = 120.0  # the warm-up compiles first: slow with an empty numba cache
 BODY_TOML = """
 rate = 50.0
 [receiver]
@@ -115,7 +116,7 @@ def start_session(config, listeners=()):
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("result", asyncio.run(session.run())), daemon=True)
     th.start()
-    assert session.ready.wait(WAIT) and session.started, "session did not start"
+    assert session.ready.wait(START) and session.started, "session did not start"
     return session, th, out
 
 

@@ -165,7 +165,7 @@ _LSL_PROBE = textwrap.dedent("""
     s = Session(config, install_signals=False)
     th = threading.Thread(target=lambda: print("RESULT", asyncio.run(s.run()).errors, flush=True), daemon=True)
     th.start()
-    assert s.ready.wait(30) and s.started
+    assert s.ready.wait(120) and s.started  # the warm-up compiles first: slow with an empty numba cache
     time.sleep(0.5)
     out = subprocess.run(["ss", "-H", "-lnupta"], capture_output=True, text=True).stdout
     mine = [l for l in out.splitlines() if "pid=%d," % os.getpid() in l]

@@ -143,7 +143,7 @@ def test_a_session_pins_udp_sources(streams):
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("r", asyncio.run(session.run())), daemon=True)
     th.start()
-    assert session.ready.wait(20) and session.started
+    assert session.ready.wait(120) and session.started  # the warm-up compiles first: slow with an empty numba cache
     addr = session.udp_addresses[0]
     a, b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
