@@ -18,6 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from wsnmocap.cli import main
+from wsnmocap.hybrid.bridged import FILL_PACKETS
 from wsnmocap.io import RecordingWriter, read_recording
 from wsnmocap.streaming import arm_body
 from wsnmocap.view import LiveFeed, Replay, ViewServer, body_layout
@@ -268,20 +269,21 @@ def test_replay_sends_a_late_correction_when_the_post_gap_packet_arrived(tmp_pat
             "t": t, "q": q}
     rep = Replay(rec, corrections={2: cols, 9: cols})  # node 9 is not in the recording: ignored
     assert len(rep.corrections) == 1
-    # The fill reads the post-gap packet (k = 7) and two more: k = 9 arrived at 11.20, the correction goes out
-    # then, after that slice's rows.
-    assert not [m for m in rep.rows_between(10.5, 11.19) if m["type"] == "correction"]
-    msgs = rep.rows_between(11.19, 11.21)
+    # The fill reads the post-gap packet (k = 7) and FILL_PACKETS - 1 more: the last of them, k = 6 + FILL_PACKETS,
+    # arrives at 10.0 + 0.12 (7 + FILL_PACKETS); the correction goes out then, after that slice's rows.
+    out = 10.0 + 0.12 * (7 + FILL_PACKETS)
+    assert not [m for m in rep.rows_between(10.5, out - 0.01) if m["type"] == "correction"]
+    msgs = rep.rows_between(out - 0.01, out + 0.01)
     assert msgs[-1]["type"] == "correction" and all(m["type"] != "correction" for m in msgs[:-1])
     c = msgs[-1]
     assert c["segment"] == "forearm" and c["seq"] == 7 and c["index"] == list(range(30, 42))  # the replay's numbering
     assert np.allclose(c["q"], q) and np.allclose(c["t"], t)
     (elbow,) = c["joints"]  # humerus at 0.01 i, forearm rebuilt at 0.01 i + 0.5: the elbow is at 0.5 rad there
     assert elbow["name"] == "elbow" and np.allclose(elbow["t"], t) and np.allclose(elbow["angle"], 0.5)
-    # A seek's refill has it once the replay is past the post-gap packet, not before.
-    rep.seek(1.2)  # position 10.02 + 1.2 = 11.22
+    # A seek's refill has it once the replay is past the post-gap packet, not before (positions are 10.02 + s).
+    rep.seek(out + 0.02 - 10.02)
     assert [m["type"] for m in rep.rows_between(rep.position - rep.window, rep.position)].count("correction") == 1
-    rep.seek(1.15)
+    rep.seek(out - 0.05 - 10.02)
     assert [m["type"] for m in rep.rows_between(rep.position - rep.window, rep.position)].count("correction") == 0
     assert Replay(rec).corrections == []
 
