@@ -3,45 +3,13 @@
 import numpy as np
 import pytest
 
-from wsnmocap import frames
 from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import LossTolerantEstimator, RecoverySettings
 from wsnmocap.hybrid import hard_iron as H
 from wsnmocap.hybrid import window as W
 from wsnmocap.metrics import orientation_error
 
-DT = 0.02
-NORTH = frames.magnetic_reference(np.radians(65.0), magnitude=48.0)
-UP = frames.gravity_reference(g=9.81)
-B = np.array([-6.0, 2.0, 40.0])  # µT in the sensor frame: a magnet about 1 cm away
-
-
-def turning(n=1500, speed=3.0):
-    """Orientation turning about all three axes (rates up to ~1.5·speed rad/s); exact gyro (rad/s), earth field, gravity."""
-    t = np.arange(n + 1) * DT * speed
-    rv = np.stack([0.9 * np.sin(0.6 * t), 0.7 * np.sin(0.9 * t + 1.0), 1.5 * np.sin(0.25 * t + 2.0)], axis=1)
-    q = qt.from_rotvec(rv)
-    gyr = qt.as_rotvec(qt.multiply(qt.conjugate(q[:-1]), q[1:])) / DT
-    q = q[1:]
-    return q, gyr, qt.rotate(qt.conjugate(q), np.tile(NORTH, (n, 1))), qt.rotate(qt.conjugate(q), np.tile(UP, (n, 1)))
-
-
-def learn(gyr, mag, received, tau=10.0, prior=0.1):
-    """Feed the received samples to a fresh hard-iron state; the offset it gives after each sample."""
-    hc = np.zeros(H.I_SIZE)
-    out = np.full((len(gyr), 3), np.nan)
-    gap = False
-    for k in range(len(gyr)):
-        if not received[k]:
-            gap = True
-            continue
-        if gap:
-            H.iron_gap(hc, 0)
-            gap = False
-        H.iron_add(hc, 0, *gyr[k], *mag[k], DT, tau)
-        a = H.iron_normal(hc, 0, prior)
-        out[k] = np.linalg.solve([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]], a[6:9])
-    return out
+from hard_iron_scene import B, DT, NORTH, learn, turning  # tests/hard_iron_scene.py, shared with test_offline_magnet
 
 
 def test_the_carried_field_is_found_from_turning_across_gaps():

@@ -3,59 +3,25 @@
 import numpy as np
 import pytest
 
-from wsnmocap import frames
-from wsnmocap import quaternion as qt
 from wsnmocap.filters import make_filter
-from wsnmocap.hybrid import hard_iron as H
 from wsnmocap.metrics import orientation_error
 from wsnmocap.offline import OfflineSettings, carried_field, reverse_inputs, smooth, without_carried_magnet
 
-DT = 0.02
-NORTH = frames.magnetic_reference(np.radians(65.0), magnitude=48.0)
-UP = frames.gravity_reference(g=9.81)
-B = np.array([-6.0, 2.0, 40.0])  # µT, sensor frame: a magnet about 1 cm away
-
-
-def turning(n=1000, speed=3.0):
-    """Turning about all three axes; exact gyro (rad/s), the earth field (µT) and gravity in the sensor frame."""
-    t = np.arange(n + 1) * DT * speed
-    rv = np.stack([0.9 * np.sin(0.6 * t), 0.7 * np.sin(0.9 * t + 1.0), 1.5 * np.sin(0.25 * t + 2.0)], axis=1)
-    q = qt.from_rotvec(rv)
-    gyr = qt.as_rotvec(qt.multiply(qt.conjugate(q[:-1]), q[1:])) / DT
-    q = q[1:]
-    return q, gyr, qt.rotate(qt.conjugate(q), np.tile(NORTH, (n, 1))), qt.rotate(qt.conjugate(q), np.tile(UP, (n, 1)))
-
-
-def causal(gyr, mag, usable, tau, prior):
-    """The field the causal learner gives after each usable sample, fed one sample at a time (as the window does)."""
-    hc = np.zeros(H.I_SIZE)
-    out = np.full((len(gyr), 3), np.nan)
-    gap = False
-    for k in range(len(gyr)):
-        if not usable[k]:
-            gap = True
-            continue
-        if gap:
-            H.iron_gap(hc, 0)
-            gap = False
-        H.iron_add(hc, 0, *gyr[k], *mag[k], DT, tau)
-        a = H.iron_normal(hc, 0, prior)
-        out[k] = np.linalg.solve([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]], a[6:9])
-    return out
+from hard_iron_scene import B, DT, learn, turning  # tests/hard_iron_scene.py, shared with test_hybrid_hard_iron
 
 
 def test_the_field_is_learned_before_and_after_each_sample():
     """Forward: the causal learner's estimate, sample by sample; backward: the same on the reversed recording, so it
     knows the magnet at the start, where the forward estimate has not learned it yet."""
-    _, gyr, field, _ = turning()
+    _, gyr, field, _ = turning(1000)
     usable = np.ones(len(gyr), bool)
     usable[300:324] = False
     usable[600:612] = False
     dt = np.full(len(gyr), DT)
     fwd, bwd = carried_field(gyr, field + B, dt, usable, 5.0, 0.1)
-    np.testing.assert_allclose(fwd, causal(gyr, field + B, usable, 5.0, 0.1), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fwd, learn(gyr, field + B, usable, 5.0, 0.1), rtol=1e-9, atol=1e-9)
     g_r, _, m_r, _, u_r = reverse_inputs(gyr, gyr, field + B, dt, usable)
-    np.testing.assert_allclose(bwd[::-1], causal(g_r, m_r, u_r, 5.0, 0.1), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(bwd[::-1], learn(g_r, m_r, u_r, 5.0, 0.1), rtol=1e-9, atol=1e-9)
     # Reversed, sample 299 steps across the lost sample 300.
     assert np.isnan(fwd[300:324]).all() and np.isnan(bwd[299:324]).all() and np.isfinite(bwd[324]).all()
     assert np.linalg.norm(fwd[5] - B) > 30.0 and np.linalg.norm(bwd[5] - B) < 2.0
@@ -66,7 +32,7 @@ def test_a_magnet_put_on_midway_is_taken_off_on_both_sides_of_the_step():
     """The magnet (40 µT) goes on at sample 400: before it the samples stay as they are; from it on the backward
     estimate has learned the magnet from the samples that follow, so the field is found at once. What is left is the
     ridge's shrink (prior 0.1 s: about 2 µT), and the few samples whose |mag| the magnet leaves near the earth's."""
-    _, gyr, field, _ = turning()
+    _, gyr, field, _ = turning(1000)
     mag = field.copy()
     mag[400:] += B
     usable = np.ones(len(gyr), bool)
@@ -84,7 +50,7 @@ def test_a_magnet_put_on_midway_is_taken_off_on_both_sides_of_the_step():
 def test_without_a_magnet_the_noisy_samples_are_left_alone():
     """No magnet, 0.5 µT noise: the learned field is noise, and a sample only changes when that brings |mag| nearer
     the earth's field by more than the recording's own |mag| noise, which a few tenths of a µT seldom do."""
-    _, gyr, field, _ = turning()
+    _, gyr, field, _ = turning(1000)
     mag = field + np.random.default_rng(1).normal(0.0, 0.5, field.shape)
     usable = np.ones(len(gyr), bool)
     out, changed = without_carried_magnet(gyr, mag, np.full(len(gyr), DT), usable, 5.0, 0.1)
@@ -97,7 +63,7 @@ def test_the_smoother_takes_its_heading_from_the_field_without_the_magnet():
     """A magnet on the sensor from 5 s on, two gaps: with the field learned and taken off (the defaults) the
     smoother's heading is within a few degrees of the recording's without the magnet; with a prior that keeps the
     field at 0 it is not."""
-    q, gyr, field, acc = turning()
+    q, gyr, field, acc = turning(1000)
     mag = field.copy()
     mag[250:] += B
     rec = np.ones(len(gyr), bool)
