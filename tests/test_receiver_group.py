@@ -216,7 +216,7 @@ def test_sessions_sharing_a_receive_loop_serve_each_body_as_alone():
     for s in sessions:
         s.request_stop()
     th.join(60)
-    assert not th.is_alive() and all(not r.errors for r in results["all"])
+    assert not th.is_alive() and all(not r.errors for r in results["all"]), [r.errors for r in results["all"]]
     for body, col, data in zip(bodies, cols, sent):
         ref = UpdateCollector()
         alone = Receiver(body, listeners=[ref])
