@@ -250,6 +250,12 @@ def test_bankable_now_is_bankable_row_by_row():
     ("lost_before", [0], r"lost_before must have shape \(2,\)"),
     ("dt", [0.02, 0.0], "dt must be finite and > 0"),
     ("dt", [0.02, np.nan], "dt must be finite and > 0"),
+    # The compiled loop reads dt[j] and lost_before[j] for every packet without bounds checks: the shape checks
+    # must hold for arrays too (an int64 lost_before takes _int_vector's fast path, which a list never does).
+    ("dt", np.full(1, DT), r"dt must have shape \(2,\) like rows, got \(1,\)"),
+    ("dt", np.full((2, 1), DT), r"dt must have shape \(2,\) like rows, got \(2, 1\)"),
+    ("lost_before", np.zeros(1, dtype=np.int64), r"lost_before must have shape \(2,\) like rows, got \(1,\)"),
+    ("lost_before", np.zeros(3, dtype=np.int64), r"lost_before must have shape \(2,\) like rows, got \(3,\)"),
 ])
 def test_bad_arguments_are_refused_naming_the_parameter(field, value, message):
     ests = [started(LossTolerantEstimator("madgwick", "slerp")) for _ in range(2)]

@@ -109,26 +109,3 @@ def test_an_older_bank_refuses_a_row_a_newer_bank_took_in_its_batch_checks_too()
         old.push_packets(*one_packet_batch([0, 1]))
     for e, f in zip(ests, before):
         assert_same_estimator(e, f)
-
-
-@pytest.mark.parametrize("field, value, message", [
-    ("dt", np.full(1, DT), r"dt must have shape \(2,\) like rows, got \(1,\)"),
-    ("dt", np.full((2, 1), DT), r"dt must have shape \(2,\) like rows, got \(2, 1\)"),
-    ("lost_before", np.zeros(1, dtype=np.int64), r"lost_before must have shape \(2,\) like rows, got \(1,\)"),
-    ("lost_before", np.zeros(3, dtype=np.int64), r"lost_before must have shape \(2,\) like rows, got \(3,\)"),
-])
-def test_per_packet_vectors_of_the_wrong_length_are_refused(field, value, message):
-    """The compiled loop reads ``dt[j]`` and ``lost_before[j]`` for every packet without bounds checks.
-
-    Mutations: the ``dt`` shape check dropped; the length check skipped for an int64 ``lost_before``
-    array (the fast path of ``_int_vector``; the existing test passes a list, which never takes it).
-    """
-    ests = [started(LossTolerantEstimator("madgwick", "slerp")) for _ in range(2)]
-    bank = EstimatorBank(ests)
-    before = copy.deepcopy(ests)
-    args = dict(zip(("rows", "gyr", "acc", "mag", "lost_before", "dt"), one_packet_batch([0, 1])))
-    args[field] = value
-    with pytest.raises(ValueError, match=message):
-        bank.push_packets(**args)
-    for e, f in zip(ests, before):
-        assert_same_estimator(e, f)
