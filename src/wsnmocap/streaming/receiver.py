@@ -434,22 +434,22 @@ class Receiver:
 
     def _publish_segments(self, batch: SegmentBatch) -> None:
         self.stats.segment_updates += len(batch)
-        if self._on_segment_batch:
-            self._call(self._on_segment_batch, batch)
-        if self._on_segment_each:
-            for update in batch.updates():
-                self._call(self._on_segment_each, update)
+        self._deliver(batch, self._on_segment_batch, self._on_segment_each)
 
     def _publish_joints(self, joints) -> None:
         """A :class:`~.joint_batch.JointBatch` (or None: no new rows) to the joint listeners."""
         if joints is None:
             return
         self.stats.joint_updates += len(joints)
-        if self._on_joint_batch:
-            self._call(self._on_joint_batch, joints)
-        if self._on_joint_each:
-            for update in joints.updates():
-                self._call(self._on_joint_each, update)
+        self._deliver(joints, self._on_joint_batch, self._on_joint_each)
+
+    def _deliver(self, batch, on_batch, on_each) -> None:
+        """``batch`` whole to the listeners that take batches, one update at a time to the others."""
+        if on_batch:
+            self._call(on_batch, batch)
+        if on_each:
+            for update in batch.updates():
+                self._call(on_each, update)
 
     def _share(self, bank_rows, joint_slice) -> None:
         """Take the estimator rows and joint tracks a :class:`~.receiver_group.ReceiverGroup` holds for this receiver."""
