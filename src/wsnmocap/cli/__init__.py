@@ -13,7 +13,7 @@ from .biomech import calibrate_command, export_command
 from .data import data
 from .demo import demo, profile
 from .evaluate import eval_command, sweep_command
-from .realtime import emulate_command, serve_command
+from .realtime import emulate_command, serve_command, warmup_command
 from .view import view_command
 
 __all__ = ["main"]
@@ -38,6 +38,7 @@ main.add_command(eval_command)
 main.add_command(sweep_command)
 main.add_command(emulate_command)
 main.add_command(serve_command)
+main.add_command(warmup_command)
 main.add_command(view_command)
 main.add_command(calibrate_command)
 main.add_command(export_command)

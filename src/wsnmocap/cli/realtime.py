@@ -18,7 +18,7 @@ import click
 from ..arrays import json_default_or_str
 from ._common import CONTEXT as _CONTEXT
 
-__all__ = ["emulate_command", "serve_command", "EXIT_RECORDING_FAILED"]
+__all__ = ["emulate_command", "serve_command", "warmup_command", "EXIT_RECORDING_FAILED"]
 
 #: Exit code of ``serve`` when the only thing that went wrong is the recording (it stopped, e.g. disk full).
 EXIT_RECORDING_FAILED = 3
@@ -353,6 +353,24 @@ def _print_result(result, as_json: bool) -> None:
         console.print("  │  ".join(extra))
 
 
+# ------------------------------------------------------------------ warmup
+@click.command("warmup", context_settings=_CONTEXT)
+@click.option("--body", "body_file", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
+              help="Body or serve TOML file whose receive path to compile [default: the built-in arm].")
+def warmup_command(body_file):
+    """Compile every kernel a `serve` of this body calls into numba's cache, then exit.
+
+    `serve` does the same before it listens, so nothing is lost either way; run this once
+    after installing (or after an upgrade) and the first `serve` starts listening in seconds
+    instead of waiting for the compiler. Nothing listens and nothing is sent.
+    """
+    from ..streaming.warmup import warm_up
+
+    body, _ = _body(body_file)
+    seconds = warm_up(body)
+    click.echo(f"receive path of {len(body.nodes)} node(s) compiled or loaded from numba's cache in {seconds:.1f} s")
+
+
 @click.group(context_settings=_CONTEXT)
 def _main():
     """The real-time commands (``python -m wsnmocap.cli.realtime``)."""
@@ -360,6 +378,7 @@ def _main():
 
 _main.add_command(emulate_command)
 _main.add_command(serve_command)
+_main.add_command(warmup_command)
 
 if __name__ == "__main__":
     _main()
