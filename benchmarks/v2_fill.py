@@ -189,6 +189,7 @@ VARIANTS = {
     "fill2": lambda c, g: fill_library(c, g, 2),
     "fill3": lambda c, g: fill_library(c, g, 3),
     "fill4": lambda c, g: fill_library(c, g, 4),
+    "fill5": lambda c, g: fill_library(c, g, 5),
     "fill6": lambda c, g: fill_library(c, g, 6),
     "exact1": lambda c, g: fill_library(c, g, 1, _exact_packets(c)),
     "exact3": lambda c, g: fill_library(c, g, 3, _exact_packets(c)),
@@ -208,17 +209,39 @@ def _apply(ctx, q_bridge, gaps, fn):
     return q
 
 
-def one_trial(src, method, seeds, spans=DEFAULT_SPANS, exp_bits=DEFAULT_EXP_BITS):
-    v2 = v2_trial(src, 50.0, P, spans, exp_bits)
-    tr = v2.trial
+#: Variants whose fill reads no history: measured once per trial and seed, whatever the layouts.
+LAYOUT_FREE = ("ends-only", "exact-ends", "true-node")
+
+
+def parse_layouts(text: str) -> list:
+    """``"1,1,3,4,4;1,1,3,4,4/2,4,6,8,8"`` → layouts, each a cycle of span tuples (``/``: by sequence number)."""
+    return [tuple(tuple(int(x) for x in part.split(",")) for part in lay.split("/")) for lay in text.split(";")]
+
+
+def layout_label(cycle) -> str:
+    return "/".join(",".join(map(str, sp)) for sp in cycle)
+
+
+def node_truth(src):
+    """The node's own stream of trial ``src`` at 50 Hz (its cumulative orientation ``q`` is what a fill should give)."""
     native = src.read()
     full = load(src, 50.0)
-    ns = node_stream(native.gyr, float(native.rate), float(full.rate), full.acc, full.mag, EVAL_FULL_SCALE)
+    return node_stream(native.gyr, float(native.rate), float(full.rate), full.acc, full.mag, EVAL_FULL_SCALE)
+
+
+def one_trial(src, method, seeds, layouts=(DEFAULT_SPANS,), exp_bits=DEFAULT_EXP_BITS):
+    """Per variant (suffixed ``@layout`` when several layouts are measured) the mean over seeds of (total, in-gap) RMSE."""
+    layouts = [tuple(x) if isinstance(x[0], tuple) else (tuple(x),) for x in layouts]
+    per_layout = {layout_label(c): v2_trial(src, 50.0, P, c, exp_bits) for c in layouts}
+    v2 = next(iter(per_layout.values()))
+    tr = v2.trial
+    ns = node_truth(src)
     n = len(tr.gyr)
     dt = 1.0 / float(tr.rate)
     mask = np.asarray(tr.movement, dtype=bool)
     q_ll = method.replace(strategy="hold").build().run(tr.gyr, tr.acc, tr.mag, dt=dt).q
     e_ll = metrics.orientation_error(q_ll, tr.quat_ref).total
+    many = len(per_layout) > 1
     rows = []
     for seed in seeds:
         loss = inject(n, PROFILE, seed=loss_seed(seed, src.name, PROFILE), samples_per_packet=P)
@@ -227,16 +250,21 @@ def one_trial(src, method, seeds, spans=DEFAULT_SPANS, exp_bits=DEFAULT_EXP_BITS
         pk = dataclasses.replace(v2.packets, received=rec_pk)
         res, _ = run_bridged(method.replace(strategy="hold").build(), tr.gyr, tr.acc, tr.mag, dt, pk, P, fill=False)
         gaps = _gaps(rec_pk, res.q)
-        ctx = {"packets": pk, "gyr": tr.gyr, "dt": dt, "rec_pk": rec_pk, "node_q": ns.q[:n]}
         gap = ~rec
         r = {"lossless": (metrics.rmse_deg(e_ll, mask), metrics.rmse_deg(e_ll, mask & gap)),
              "ll_total": metrics.rmse_deg(e_ll, mask)}
-        for name, fn in VARIANTS.items():
-            q = _apply(ctx, res.q, gaps, fn)
-            e = metrics.orientation_error(q, tr.quat_ref).total
-            r[name] = (metrics.rmse_deg(e, mask), metrics.rmse_deg(e, mask & gap))
+        for lab, lv2 in per_layout.items():
+            ctx = {"packets": dataclasses.replace(lv2.packets, received=rec_pk), "gyr": tr.gyr, "dt": dt,
+                   "rec_pk": rec_pk, "node_q": ns.q[:n]}
+            for name, fn in VARIANTS.items():
+                if name in LAYOUT_FREE and lab != next(iter(per_layout)):
+                    continue
+                q = _apply(ctx, res.q, gaps, fn)
+                e = metrics.orientation_error(q, tr.quat_ref).total
+                key = name if not many or name in LAYOUT_FREE else f"{name}@{lab}"
+                r[key] = (metrics.rmse_deg(e, mask), metrics.rmse_deg(e, mask & gap))
         rows.append(r)
-    keys = ["lossless", *VARIANTS]
+    keys = [k for k in rows[0] if k != "ll_total"]
     return {k: np.nanmean([x[k] for x in rows], axis=0) for k in keys}, float(np.mean([x["ll_total"] for x in rows]))
 
 
@@ -246,7 +274,9 @@ def main():
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--filter", default="madgwick")
     ap.add_argument("--beta", type=float, default=None)
-    ap.add_argument("--spans", default=",".join(map(str, DEFAULT_SPANS)), help="history layout: packets per entry")
+    ap.add_argument("--spans", default=layout_label(DEFAULT_SPANS if isinstance(DEFAULT_SPANS[0], tuple) else (DEFAULT_SPANS,)),
+                    help="history layouts, ';'-separated: packets per entry joined by ',', a cycle by sequence number "
+                         "joined by '/' (e.g. 1,1,3,4,4/2,4,6,8,8)")
     ap.add_argument("--exp-bits", type=int, default=DEFAULT_EXP_BITS)
     ap.add_argument("--history-bits", type=int, default=HISTORY_BITS,
                     help="history word width; other than the wire's: a counterfactual that bypasses the bytes")
@@ -262,7 +292,7 @@ def main():
     per = {}
     t0 = time.time()
     for src in resolve_trials(a.trials):
-        r, ll = one_trial(src, method, range(a.seeds), tuple(int(x) for x in a.spans.split(",")), a.exp_bits)
+        r, ll = one_trial(src, method, range(a.seeds), parse_layouts(a.spans), a.exp_bits)
         per[src.name] = (src.groups, r, ll)
         print(f"{src.name:38s} ll {ll:5.2f} | " + " ".join(f"{k} {v[0]:5.2f}/{v[1]:5.2f}" for k, v in r.items()),
               flush=True)

@@ -44,10 +44,10 @@ def test_decoded_history_is_the_nodes_rotation_over_each_span_within_its_step():
     was decoded with the spans in reverse order (the differential entries scaled by the wrong span ratios)."""
     ns = _stream(seconds=4.0, seed=3)
     d = decode_stream(ns, P, DEFAULT_SPANS, DEFAULT_EXP_BITS)
-    o = np.concatenate([[0], np.cumsum(DEFAULT_SPANS)])
     checked = 0
     for i in range(d.history.shape[0]):
-        for j in range(len(DEFAULT_SPANS)):
+        o = np.concatenate([[0], np.cumsum(d.spans[i])])  # the packet's own layout (a cycle alternates them)
+        for j in range(d.spans.shape[1]):
             far = i - o[j + 1]  # the packet whose end starts the span
             if far < 1:
                 continue

@@ -9,7 +9,7 @@ import pytest
 
 from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import NodePackets, run_bridged
-from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history
+from wsnmocap.node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history, history_entries, packet_spans
 from wsnmocap.streaming import Receiver, ReceiverSettings, UpdateCollector, VirtualClock, arm_body
 from wsnmocap.outputs.websocket import correction_to_json
 from wsnmocap.streaming.emulator import Emulator, load_source
@@ -51,12 +51,13 @@ def batch(body, plan, fill):
     dec = [decode_packet(b) for b in plan.packets]
     cfg = body.node(plan.node_id)
     gyr, acc, mag = cfg.sensors.to_si(np.vstack([d.raw for d in dec]))
-    k = len(DEFAULT_SPANS)
+    k = history_entries(DEFAULT_SPANS)
     hist = np.empty((len(dec), k, 3))
     step = np.empty((len(dec), k))
+    spans = np.array([packet_spans(DEFAULT_SPANS, d.seq) for d in dec])  # each packet's layout, by its sequence number
     for i, d in enumerate(dec):
-        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS, DEFAULT_SPANS)
-    pk = NodePackets(~plan.dropped, np.array([d.quaternion for d in dec]), hist, step, np.array(DEFAULT_SPANS))
+        hist[i], _, step[i] = decode_history(d.history, k, DEFAULT_EXP_BITS, spans[i])
+    pk = NodePackets(~plan.dropped, np.array([d.quaternion for d in dec]), hist, step, spans)
     est = dataclasses.replace(cfg.estimator, strategy="hold").build()
     return run_bridged(est, gyr, acc, mag, 1.0 / body.rate, pk, P, fill=fill)
 

@@ -35,7 +35,7 @@ from ..filters.vqf import BasicVQFSettings, VQFSettings
 from ..hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy, strategy_name
 from ..hybrid.strategy import ADAPTIVE_GAIN, COV_INFLATE
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, mantissa_bits
-from ..node.history import check_spans, predict_bit_free
+from ..node.history import check_spans, history_entries, layout_cycle, predict_bit_free
 from .bounds import BOUNDS, is_bound
 
 __all__ = [
@@ -111,15 +111,18 @@ def parse_spans(text) -> tuple[int, ...]:
 
 def _check_layout(spans: tuple, exp_bits) -> None:
     """ValueError naming the history parameter a v2 history word cannot hold."""
-    k = len(spans) if spans else len(DEFAULT_SPANS)
+    k = len(spans) if spans else history_entries(DEFAULT_SPANS)
     e = DEFAULT_EXP_BITS if exp_bits is None else exp_bits
     try:
-        check_spans(spans or DEFAULT_SPANS, k)
+        if spans:
+            check_spans(spans, k)
+        else:
+            layout_cycle(DEFAULT_SPANS)
         mantissa_bits(k, e)
         if not predict_bit_free(k, e):  # never, as the word reserves its last bit; kept as the invariant
             raise ValueError("the history word has no bit left for the node's prediction flag")
     except ValueError as exc:
-        raise ValueError(f"history_spans={'/'.join(map(str, spans or DEFAULT_SPANS))} history_exp_bits={e}: {exc}") from None
+        raise ValueError(f"history_spans={'/'.join(map(str, spans)) if spans else 'default'} history_exp_bits={e}: {exc}") from None
 
 
 def settings_to_dict(settings: RecoverySettings) -> dict:
@@ -241,7 +244,7 @@ class Method:
 
     def history_layout(self) -> tuple[tuple[int, ...], int]:
         """``(spans, exp_bits)`` of the v2 history this method's cells use (the defaults unless swept)."""
-        spans = self.history_spans or tuple(DEFAULT_SPANS)
+        spans = self.history_spans or DEFAULT_SPANS
         return spans, DEFAULT_EXP_BITS if self.history_exp_bits is None else self.history_exp_bits
 
     def to_dict(self) -> dict:

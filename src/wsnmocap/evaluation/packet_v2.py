@@ -19,6 +19,7 @@ import numpy as np
 from ..hybrid import NodePackets, run_bridged
 from ..hybrid.strategy import BRIDGE, FILL, parse_strategy
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_stream, node_stream
+from ..node.history import layout_cycle
 from ..node.ranges import EVAL_FULL_SCALE, FullScale
 from .trials import load, rate_key
 
@@ -60,12 +61,13 @@ def decode_v2_samples(gyr_native, native_rate: float, rate: float, acc, mag, sam
 
     ``gyr_native`` (rad/s) at ``native_rate`` Hz is integrated on the node;
     ``acc`` (m/s²) and ``mag`` (µT) are at the output ``rate`` Hz; ``spans``
-    and ``exp_bits`` the history layout (:mod:`wsnmocap.node.history`).
+    and ``exp_bits`` the history layout (:mod:`wsnmocap.node.history`; ``spans`` one layout or a cycle
+    of layouts by sequence number, :func:`~wsnmocap.node.history.layout_cycle`).
     """
-    spans = tuple(int(x) for x in spans)
+    spans = layout_cycle(spans)
     ns = node_stream(gyr_native, float(native_rate), float(rate), acc, mag, full_scale)
     d = decode_stream(ns, samples_per_packet, spans, exp_bits)
-    pk = NodePackets(np.ones(len(d.q_end), dtype=bool), d.q_end, d.history, d.step, np.array(spans))
+    pk = NodePackets(np.ones(len(d.q_end), dtype=bool), d.q_end, d.history, d.step, d.spans)
     return V2Samples(d.samples, pk, ns.saturated, ns.native_saturated, d.n_bytes)
 
 
@@ -79,8 +81,7 @@ def v2_trial(source, rate, samples_per_packet: int, spans=DEFAULT_SPANS, exp_bit
 
     ``spans`` and ``exp_bits``: the history layout (:mod:`wsnmocap.node.history`).
     """
-    spans = tuple(int(x) for x in spans)
-    history = len(spans)
+    spans = layout_cycle(spans)
     key = (source.identity, rate_key(rate), int(samples_per_packet), spans, int(exp_bits), full_scale)
     hit = _CACHE.get(key)
     if hit is not None:

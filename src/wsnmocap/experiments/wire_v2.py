@@ -18,7 +18,7 @@ import numpy as np
 
 from ..hybrid import LossTolerantEstimator, NodePackets, run_bridged
 from ..hybrid.strategy import FILL, parse_strategy
-from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_stream, node_stream
+from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_stream, format_layout, node_stream
 from ..node.ranges import FullScale
 
 __all__ = ["DEMO_FULL_SCALE", "V2_LABEL", "run_v2_node"]
@@ -28,7 +28,7 @@ DEMO_FULL_SCALE = FullScale(gyro=250, acc=2, mag=1.3)
 
 #: What the v2 rows' labels say about the wire path.
 V2_LABEL = (f"wire v2: node integrates at the sample rate in fixed point, Q14 orientation, history spans "
-            f"{','.join(map(str, DEFAULT_SPANS))} packets, {DEFAULT_EXP_BITS} exponent bits; 12-bit acc/mag, "
+            f"{format_layout(DEFAULT_SPANS)} packets, {DEFAULT_EXP_BITS} exponent bits; 12-bit acc/mag, "
             f"±{DEMO_FULL_SCALE.gyro:g} dps, ±{DEMO_FULL_SCALE.acc:g} g")
 
 
@@ -36,7 +36,7 @@ def _decoded(gyr, acc, mag, rate: float, p: int):
     """Samples ``(M·P, 9)`` (gyr rad/s | acc m/s² | mag µT) and :class:`NodePackets` of a node's v2 bytes, and the saturated count."""
     ns = node_stream(gyr, rate, rate, acc, mag, DEMO_FULL_SCALE)
     d = decode_stream(ns, p, DEFAULT_SPANS, DEFAULT_EXP_BITS)
-    pk = NodePackets(np.ones(len(d.q_end), dtype=bool), d.q_end, d.history, d.step, np.array(DEFAULT_SPANS))
+    pk = NodePackets(np.ones(len(d.q_end), dtype=bool), d.q_end, d.history, d.step, d.spans)
     return d.samples, pk, int(np.count_nonzero(ns.saturated))
 
 

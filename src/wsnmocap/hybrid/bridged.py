@@ -54,8 +54,10 @@ class NodePackets:
         The history increments (rad; NaN unknown or lost).
     step : (M, K)
         The quantisation step of each history entry (rad).
-    spans : (K,) int or None
-        Packets covered by each history entry (``None``: one each).
+    spans : (K,) or (M, K) int, or None
+        Packets covered by each history entry (``None``: one each); ``(M, K)``:
+        each packet's own (a cycle of layouts by sequence number,
+        :func:`wsnmocap.node.history.layout_cycle`).
     """
 
     received: np.ndarray
@@ -64,11 +66,22 @@ class NodePackets:
     step: np.ndarray
     spans: np.ndarray | None = None
 
-    def span_offsets(self) -> np.ndarray:
-        """``(K + 1,)`` offsets back from the previous packet's end at which the entries start and end."""
+    def packet_spans(self, i: int) -> np.ndarray:
+        """``(K,)`` the spans of packet ``i``'s history entries."""
         k = self.history.shape[1]
-        sp = np.ones(k, dtype=np.int64) if self.spans is None else np.asarray(self.spans, dtype=np.int64)
-        return np.concatenate([[0], np.cumsum(sp)])
+        if self.spans is None:
+            return np.ones(k, dtype=np.int64)
+        sp = np.asarray(self.spans, dtype=np.int64)
+        return sp[int(i)] if sp.ndim == 2 else sp
+
+    def span_offsets(self, i: int = 0) -> np.ndarray:
+        """``(K + 1,)`` offsets back from packet ``i``'s predecessor's end at which its entries start and end."""
+        return np.concatenate([[0], np.cumsum(self.packet_spans(i))])
+
+    def first_spans(self) -> np.ndarray:
+        """``(M,)`` the span of every packet's first history entry."""
+        sp = np.ones((self.received.size, 1), dtype=np.int64) if self.spans is None else np.asarray(self.spans, dtype=np.int64)
+        return np.broadcast_to(sp[..., 0], (self.received.size,)) if sp.ndim == 2 else np.full(self.received.size, sp[0])
 
 
 @dataclass
@@ -96,9 +109,10 @@ def check_history(pk: NodePackets, counts: BridgeCounts) -> None:
     Public for the live receiver (:mod:`wsnmocap.streaming.v2_channel`), which calls it on a window of packets.
     """
     r = np.asarray(pk.received, dtype=bool)
-    s1 = int(pk.span_offsets()[1])
-    k = np.arange(s1 + 1, r.size)
-    a = k - 1 - s1
+    s1 = pk.first_spans()
+    k = np.arange(1, r.size)
+    a = k - 1 - s1[k]
+    k, a = k[a >= 0], a[a >= 0]
     ok = r[k] & r[k - 1] & r[a] & np.all(np.isfinite(pk.history[k, 0]), axis=1) if k.size else np.zeros(0, bool)
     k, a = k[ok], a[ok]
     if not k.size:
@@ -209,14 +223,14 @@ def gap_ends(packets: NodePackets, pre_pk, post_pk, node_last, counts: BridgeCou
     lost = post_pk - pre_pk - 1
     hist = packets.history[post_pk]
     known = np.all(np.isfinite(hist), axis=1)
-    offs = packets.span_offsets()
+    offs = packets.span_offsets(post_pk)
     older = np.full((int(offs[-1]) + 1, 4), np.nan)
     for c in range(lost, older.shape[0]):
         i = post_pk - 1 - c
         if i >= 0 and packets.received[i]:
             older[c] = packets.q_end[i]
     er = recover_ends(packets.q_end[pre_pk], node_last, hist, known, packets.step[post_pk], lost,
-                      packets.spans, older)
+                      packets.packet_spans(post_pk), older)
     first_ok = not er.inconsistent
     if er.inconsistent:
         counts.history_inconsistent += 1
@@ -238,7 +252,7 @@ def _following(received, post_pk: int, count: int) -> list[int]:
 
 def _links(packets: NodePackets, i: int, lo: int, usable) -> list:
     """Packet ``i``'s history entries as links ``(a, b, h, step)`` between end indices (packet − ``lo``)."""
-    offs = packets.span_offsets()
+    offs = packets.span_offsets(i)
     out = []
     for j in range(offs.size - 1):
         a, b = i - 1 - int(offs[j + 1]) - lo, i - 1 - int(offs[j]) - lo
@@ -264,7 +278,7 @@ def _refine_ends(packets: NodePackets, pre_pk: int, post_pk: int, ends, fill_pac
     if len(posts) == 1:
         return ends
     lost = post_pk - pre_pk - 1
-    lo = max(0, min(pre_pk, posts[-1] - 1 - int(packets.span_offsets()[-1])))
+    lo = max(0, min(pre_pk, min(i - 1 - int(packets.span_offsets(i)[-1]) for i in posts)))
     est = np.full((posts[-1] - lo + 1, 4), np.nan)
     fixed = np.zeros(est.shape[0], dtype=bool)
     for i in range(lo, posts[-1] + 1):

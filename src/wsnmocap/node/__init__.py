@@ -12,6 +12,10 @@ from .history import (
     Q14,
     decode_history,
     encode_history,
+    format_layout,
+    history_entries,
+    layout_cycle,
+    packet_spans,
     history_step,
     mantissa_bits,
     q14_to_quat,
@@ -22,7 +26,7 @@ from .stream import NodeStream, node_stream
 from .roundtrip import DecodedStream, decode_stream
 
 __all__ = [
-    "DEFAULT_EXP_BITS", "DEFAULT_SPANS", "HISTORY_BITS", "Q14", "Q30", "decode_history", "encode_history", "history_step", "mantissa_bits",
+    "DEFAULT_EXP_BITS", "DEFAULT_SPANS", "HISTORY_BITS", "Q14", "Q30", "decode_history", "encode_history", "format_layout", "history_entries", "layout_cycle", "packet_spans", "history_step", "mantissa_bits",
     "q14_to_quat", "quat_to_q14", "half_angle_constants", "integrate_counts", "q30_to_float",
     "NodeStream", "node_stream", "DecodedStream", "decode_stream",
 ]

@@ -53,6 +53,10 @@ __all__ = [
     "decode_history",
     "history_step",
     "check_spans",
+    "layout_cycle",
+    "packet_spans",
+    "history_entries",
+    "format_layout",
     "DEFAULT_SPANS",
     "DEFAULT_EXP_BITS",
 ]
@@ -97,6 +101,45 @@ def check_spans(spans, k: int) -> np.ndarray:
     if sp.shape != (int(k),) or not np.issubdtype(sp.dtype, np.integer) or np.any(sp < 1):
         raise ValueError(f"history spans must be {k} positive integers (packets per entry), got {spans!r}")
     return sp.astype(np.int64)
+
+
+def layout_cycle(spans) -> tuple[tuple[int, ...], ...]:
+    """The history layout as a cycle: one tuple of packet spans per sequence number modulo the cycle's length.
+
+    ``spans`` a flat sequence of positive ints is one layout every packet
+    carries; a sequence of such sequences alternates by sequence number
+    (packet ``seq`` carries layout ``seq mod n``). Every layout of a cycle has
+    the same number of entries, and ``n`` divides 2**16 (1, 2, 4, ...), so the
+    cycle survives the 16-bit sequence number's wrap. ValueError otherwise.
+    """
+    items = tuple(spans)
+    nested = bool(items) and all(isinstance(x, (tuple, list, np.ndarray)) for x in items)
+    cycle = tuple(tuple(int(v) for v in x) for x in items) if nested else (tuple(int(v) for v in items),)
+    n = len(cycle)
+    if not cycle or not cycle[0] or any(len(c) != len(cycle[0]) for c in cycle) or n & (n - 1):
+        raise ValueError(f"history spans must be one layout or a cycle of 1, 2, 4, ... layouts with the same "
+                         f"number of entries, got {spans!r}")
+    for c in cycle:
+        check_spans(c, len(c))
+    return cycle
+
+
+def history_entries(spans) -> int:
+    """Entries ``K`` per history of a layout or cycle of layouts (:func:`layout_cycle`)."""
+    return len(layout_cycle(spans)[0])
+
+
+def format_layout(spans) -> str:
+    """``1,1,3,4,4`` for one layout, ``1,1,2,4,4 | 1,2,3,6,8 (by sequence number)`` for a cycle."""
+    cycle = layout_cycle(spans)
+    text = " | ".join(",".join(map(str, sp)) for sp in cycle)
+    return text if len(cycle) == 1 else f"{text} (by sequence number)"
+
+
+def packet_spans(spans, seq: int) -> np.ndarray:
+    """``(K,)`` int64 spans the packet with sequence number ``seq`` carries under layout (cycle) ``spans``."""
+    cycle = layout_cycle(spans)
+    return np.array(cycle[int(seq) % len(cycle)], dtype=np.int64)
 
 
 def quat_to_q14(q) -> np.ndarray:

@@ -35,7 +35,7 @@ import numpy as np
 
 from .. import quaternion as qt
 from ..arrays import check_int
-from .history import HISTORY_BITS, Q14, Q14_MAX, check_spans, encode_history, q14_to_quat, quat_to_q14
+from .history import HISTORY_BITS, Q14, Q14_MAX, check_spans, encode_history, layout_cycle, q14_to_quat, quat_to_q14
 
 __all__ = [
     "WIRE_V2",
@@ -253,7 +253,9 @@ def node_packets(node_id: int, counts, q, samples_per_packet: int, k: int, *, sp
     Each packet carries ``q`` at its last sample (Q14) and a history of ``k``
     entries, entry ``j`` the rotation over the ``spans[j]`` packets before
     entry ``j − 1`` (default: one packet each, i.e. the ``k`` packets before
-    this one), computed from the same Q14 values the packets send, so a
+    this one; a cycle of layouts, :func:`~wsnmocap.node.history.layout_cycle`:
+    the packet with sequence number ``seq`` carries layout ``seq mod n``),
+    computed from the same Q14 values the packets send, so a
     receiver's chain closes to rounding; ``exp_bits`` per-entry exponent
     bits (:func:`~wsnmocap.node.history.encode_history`). A trailing partial
     packet is dropped. Quaternions scalar first ``[w, x, y, z]``.
@@ -265,11 +267,17 @@ def node_packets(node_id: int, counts, q, samples_per_packet: int, k: int, *, sp
     m = c.shape[0] // p
     ends14 = quat_to_q14(qq[p - 1: m * p: p])
     ends = q14_to_quat(ends14)
-    sp = check_spans(spans, k)
-    hist = history_increments(ends, sp)
-    return [PacketV2(node_id, (seq0 + i) % 0x10000, (counter0 + i * p) % COUNTER_V2_MODULUS,
-                     c[i * p:(i + 1) * p], ends14[i], encode_history(hist[i], k, exp_bits, sp, predict))
-            for i in range(m)]
+    cycle = (tuple(check_spans(spans, k)),) if spans is None else layout_cycle(spans)
+    if len(cycle[0]) != k:
+        raise ValueError(f"history spans must be {k} positive integers (packets per entry), got {spans!r}")
+    hist = [history_increments(ends, np.array(sp)) for sp in cycle]
+    out = []
+    for i in range(m):
+        seq = (seq0 + i) % 0x10000
+        lay = seq % len(cycle)
+        out.append(PacketV2(node_id, seq, (counter0 + i * p) % COUNTER_V2_MODULUS, c[i * p:(i + 1) * p], ends14[i],
+                            encode_history(hist[lay][i], k, exp_bits, np.array(cycle[lay]), predict)))
+    return out
 
 
 def history_increments(ends, spans) -> np.ndarray:

@@ -32,7 +32,7 @@ import numpy as np
 from ..loss import LossModel, NoLoss, parse_profile
 from ..arrays import check_int, check_real
 from .body import BodyConfig
-from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, half_angle_constants, integrate_counts, q30_to_float
+from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, history_entries, half_angle_constants, integrate_counts, q30_to_float
 from ..node.wire_v2 import V2_HEADER_SIZE, node_packets, v2_packet_size
 from .sources import SOURCE_KINDS, NativeSignal, NodeSignal, load_source, native_stream
 from .wire import encode_packet, packets_from_counts
@@ -280,7 +280,7 @@ class Emulator:
         else:
             q = q30_to_float(integrate_counts(counts[:, :3], half_angle_constants(sensors.gyr_lsb, 1.0 / self.body.rate),
                                               np.arange(1, len(counts) + 1, dtype=float)))
-        pks = node_packets(sig.node_id, counts, q, P, len(DEFAULT_SPANS), spans=DEFAULT_SPANS,
+        pks = node_packets(sig.node_id, counts, q, P, history_entries(DEFAULT_SPANS), spans=DEFAULT_SPANS,
                            exp_bits=DEFAULT_EXP_BITS, seq0=self.seq0)
         return pks, v2_packet_size(P), V2_HEADER_SIZE, clipped
 

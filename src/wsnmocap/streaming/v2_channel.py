@@ -41,7 +41,7 @@ from ..hybrid.bridged import FILL_PACKETS, BridgeCounts, NodePackets, check_hist
 from ..hybrid.estimator import LossTolerantEstimator, RecoveryResult
 from ..hybrid.strategy import BRIDGE, FILL, parse_strategy
 from ..node import DEFAULT_EXP_BITS, DEFAULT_SPANS, decode_history
-from ..node.history import check_spans
+from ..node.history import history_entries, layout_cycle
 from .corrections import CorrectionUpdate
 
 __all__ = ["LiveBridge", "live_bridge_for", "correction_for", "publish_fills"]
@@ -98,17 +98,22 @@ class LiveBridge:
         self.fill = bool(flags & FILL)
         self.P = int(samples_per_packet)
         self.dt = float(dt)
-        self.spans = check_spans(tuple(spans), len(tuple(spans)))
-        self.k = int(self.spans.size)
+        self.spans = layout_cycle(spans)
+        self.k = history_entries(self.spans)
         self.exp_bits = int(exp_bits)
         self.fill_packets = int(fill_packets)
-        self._reach = int(self.spans.sum())
+        self._reach = max(sum(sp) for sp in self.spans)
+        self._span_rows = [np.array(sp, dtype=np.int64) for sp in self.spans]
         self.counts = BridgeCounts()
         self.v1_packets = 0
         self.fill_errors = 0
         self.corrections = 0
         self._checks: list[tuple] = []
         self.reset()
+
+    def _spans_of(self, u: int) -> np.ndarray:
+        """The spans of packet ``u``'s history (its layout in the cycle; :func:`~wsnmocap.node.history.packet_spans`)."""
+        return self._span_rows[u % len(self._span_rows)]
 
     def reset(self) -> None:
         """Forget the packets kept, the pre-gap estimate and the waiting fills (a restart: the estimator was reset)."""
@@ -138,7 +143,8 @@ class LiveBridge:
         if node is None:
             done = self.finish()  # the waiting fills are complete with the v2 packets they have
             return self._push_v1(est, packet, gyr, acc, mag, lam), done
-        hist, _, step = decode_history(node.history, self.k, self.exp_bits, self.spans)
+        # The layout is the packet's sequence number's (u ≡ seq mod 2**16, and the cycle's length divides 2**16).
+        hist, _, step = decode_history(node.history, self.k, self.exp_bits, self._spans_of(u))
         kept = _Kept(node.quaternion, hist, step, np.array(gyr, dtype=np.float64))
         self._count_history(u, kept)
         # A fill combines consecutive packets only: a slot missing before this one completes the waiting ones.
@@ -211,7 +217,8 @@ class LiveBridge:
             if got is not None:
                 rec[i], q_end[i], hist[i], step[i] = True, got.q_end, got.history, got.step
                 gyr[i * self.P:(i + 1) * self.P] = got.gyr
-        return NodePackets(rec, q_end, hist, step, self.spans), gyr
+        spans = np.array([self._spans_of(lo + i) for i in range(m)], dtype=np.int64).reshape(m, self.k)
+        return NodePackets(rec, q_end, hist, step, spans), gyr
 
     def _complete(self, g: _Pending):
         """The batch driver's fill of gap ``g`` on the window of packets it reads: ``(post, q)``, or None if it failed."""
@@ -230,35 +237,38 @@ class LiveBridge:
 
     def _count_history(self, u: int, kept: _Kept) -> None:
         """Queue the batch driver's check of the packet's first history entry against the cumulative values it spans."""
-        a, b = self._kept.get(u - 1 - int(self.spans[0])), self._kept.get(u - 1)
+        sp = self._spans_of(u)
+        a, b = self._kept.get(u - 1 - int(sp[0])), self._kept.get(u - 1)
         if a is not None and b is not None:
-            self._checks.append((a, b, kept))
+            self._checks.append((a, b, kept, sp))
             if len(self._checks) >= _CHECK_BATCH:
                 self._run_checks()
 
     def _run_checks(self) -> None:
         """The queued checks in one call of the batch driver's check (counted in ``history_inconsistent``).
 
-        Each check is a block of ``spans[0] + 2`` packets: the end its first
-        entry starts from, the previous packet's end, the packet; only the
-        packet carries a history, so the blocks do not check each other.
+        Each check is a block of ``s + 2`` packets (``s`` the largest first
+        span of the layouts): the end the packet's first entry starts from,
+        the previous packet's end, the packet; only the packet carries a
+        history, so the blocks do not check each other.
         """
         if not self._checks:
             return
-        s1 = int(self.spans[0])
-        m = s1 + 2
+        m = max(sp[0] for sp in self.spans) + 2
         n = len(self._checks) * m
         rec = np.zeros(n, dtype=bool)
         q_end = np.full((n, 4), np.nan)
         hist = np.full((n, self.k, 3), np.nan)
         step = np.ones((n, self.k))
-        for i, (a, b, kept) in enumerate(self._checks):
+        spans = np.ones((n, self.k), dtype=np.int64)
+        for i, (a, b, kept, sp) in enumerate(self._checks):
             o = i * m
-            rec[[o, o + m - 2, o + m - 1]] = True
-            q_end[o], q_end[o + m - 2], q_end[o + m - 1] = a.q_end, b.q_end, kept.q_end
-            hist[o + m - 1], step[o + m - 1] = kept.history, kept.step
+            start = o + m - 2 - int(sp[0])
+            rec[[start, o + m - 2, o + m - 1]] = True
+            q_end[start], q_end[o + m - 2], q_end[o + m - 1] = a.q_end, b.q_end, kept.q_end
+            hist[o + m - 1], step[o + m - 1], spans[o + m - 1] = kept.history, kept.step, sp
         self._checks = []
-        check_history(NodePackets(rec, q_end, hist, step, self.spans), self.counts)
+        check_history(NodePackets(rec, q_end, hist, step, spans), self.counts)
 
     def _forget(self, u: int) -> None:
         """Keep the packets a later gap or a waiting fill may need."""

@@ -20,6 +20,7 @@ from ...calibration import bodyfile
 from ...hybrid import RecoverySettings
 from ...joints import Joint
 from ...node import DEFAULT_SPANS
+from ...node.history import format_layout, history_entries
 from ...node.ranges import FullScale
 from ..wire import SensorConfig
 from .config import BodyConfig, BodyConfigError, EstimatorConfig, NodeConfig, ReceiverSettings, _is_number
@@ -248,11 +249,11 @@ def _wire_format(d: dict, source: str) -> str:
     if fmt not in ("v1", "v2"):
         raise _err(f"{where}.format", f"must be 'v1' or 'v2', got {fmt!r}")
     if "history" in wd:
-        h, k = wd["history"], len(DEFAULT_SPANS)
+        h, k = wd["history"], history_entries(DEFAULT_SPANS)
         if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= 10:
             raise _err(f"{where}.history", f"must be an integer in [1, 10] (history entries of a v2 packet), got {h!r}")
         if h != k:
-            raise _err(f"{where}.history", f"this version's v2 layout carries {k} history entries (spans {list(DEFAULT_SPANS)}), got {h}")
+            raise _err(f"{where}.history", f"this version's v2 layout carries {k} history entries (spans {format_layout(DEFAULT_SPANS)}), got {h}")
     return fmt
 
 
