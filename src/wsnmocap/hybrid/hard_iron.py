@@ -106,21 +106,30 @@ def iron_gap(hc, o):
 @njit(cache=True, _nrt=False)
 def iron_add(hc, o, gx, gy, gz, mx, my, mz, dt, tau):
     """Add a received sample (gyro rad/s, mag µT, sensor frame; step ``dt`` s); the sums fade with ``tau`` s."""
-    if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
-        return
     if not (np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
+        return
+    dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
+    iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, np.exp(-dt / tau))
+
+
+@njit(cache=True, _nrt=False)
+def iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, fade):
+    """:func:`iron_add` given the gyro's step as the quaternion ``d`` = exp(gyro·dt) and the fade ``exp(-dt/tau)``.
+
+    The window's loop integrates the same gyro step for its own orientation and keeps the fade of its
+    constant ``dt``: computed once there, bit for bit what :func:`iron_add` computes.
+    """
+    if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
         return
     if hc[o + I_ON] == 0.0:
         hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = 1.0, 0.0, 0.0, 0.0
         hc[o + I_ON] = 1.0
     else:
-        dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
         w, x, y, z = mul_s(hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3], dw, dx, dy, dz)
         nn = np.sqrt(w * w + x * x + y * y + z * z)
         hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = w / nn, x / nn, y / nn, z / nn
-    lam = np.exp(-dt / tau)
     for c in range(I_N, I_V + 3):
-        hc[o + c] *= lam
+        hc[o + c] *= fade
     w, x, y, z = hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3]
     g = _matrix(w, x, y, z)
     e0, e1, e2 = rotate_s(w, x, y, z, mx, my, mz)

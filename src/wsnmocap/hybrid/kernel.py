@@ -43,7 +43,7 @@ from .strategy import (
     ADAPTIVE_GAIN, COV_INFLATE, DT_STRETCH, GATED, INTERP, S_GAIN_BOOST, S_GAIN_DECAY, S_GAP_RATE, S_GATE_LEARN,
     S_GATE_RATE, S_INTERP_ACCMAG, S_PREDICT, S_RHO, S_TAU, SLERP_OUTPUT, SLERP_STATE, WINDOW, mu_weight,
 )
-from .window import W_SIZE, window_stop
+from .window import W_SIZE, window_active, window_stop
 from .window_recovery import window_after_sample
 
 __all__ = ["CARRY_SIZE", "run_recovery", "run_window_recovery"]
@@ -206,6 +206,7 @@ def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, a
     q_row = np.empty((1, 4))
     predict = s[S_PREDICT] != 0.0
     blends = (flags & (SLERP_STATE | SLERP_OUTPUT)) != 0
+    skip_step = (flags & WINDOW) != 0 and kind == layout.MADGWICK
     for k in range(gyr.shape[0]):
         if not row_usable(gyr, dt, received, k):
             _lost_sample(state, carry, dt[k], predict, out_q, k)
@@ -225,8 +226,11 @@ def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, a
         # The filter's own step, called from here: an inlined step that takes arrays and calls a
         # compiled function keeps numba's reference counting of those arrays, every sample.
         boost = _set_gain(flags, params, boosted, carry, dt[k])
-        step_scalars(kind, state, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
-                     mag[k, 0], mag[k, 1], mag[k, 2], dt[k], boosted)
+        # Inside an open window (not at a gap's end) the window's estimate replaces Madgwick's whole state
+        # after this sample, so its step would be thrown away (Mahony's bias and the EKF's P are not).
+        if not (skip_step and lam == 0.0 and window_active(wcarry)):
+            step_scalars(kind, state, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
+                         mag[k, 0], mag[k, 1], mag[k, 2], dt[k], boosted)
         if boost:
             carry[C_BOOST] *= np.exp(-dt[k] / s[S_GAIN_DECAY])
         for c in range(4):

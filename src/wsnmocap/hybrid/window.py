@@ -74,7 +74,14 @@ W_DS = 25  # 25:28 the correction applied: δ low-passed with time constant wind
 W_SAA = 28  # sum of |acc|², (m/s²)²
 W_B = 29  # 29:32 the carried magnet's field subtracted from mag in this window (µT, sensor frame; :mod:`.hard_iron`)
 W_DS1 = 32  # 32:35 the first stage of the two-stage low-pass that gives W_DS
-W_IRON = 35  # 35:35 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
+# The per-sample fades exp(-dt/iron_tau) and exp(-2 dt/smooth) of the last (dt, iron_tau, smooth), kept
+# because dt is constant within a recording: recomputed only when one of the three changes (bit for bit).
+W_FDT = 35  # dt (s) the fades below are for (0: none yet)
+W_FTAU = 36  # iron_tau (s) they are for
+W_FSM = 37  # smooth (s) they are for
+W_FIRON = 38  # exp(-dt/iron_tau)
+W_FSMOOTH = 39  # 1 - exp(-2 dt/smooth) (the low-pass step), 1.0 when smooth <= 0
+W_IRON = 40  # 40:40 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
 W_SIZE = W_IRON + I_SIZE
 
 # Order of the window parameters (RecoverySettings.window_params()).
@@ -181,10 +188,34 @@ def _rel_var(sx, sy, sz, s2, n):
 
 
 @njit(cache=True, _nrt=False)
+def window_fades(wc, dt, wp):
+    """Keep exp(-dt/iron_tau) and the low-pass step 1 - exp(-2 dt/smooth) of this ``dt`` (s) in ``wc``.
+
+    Recomputed only when dt or the two constants changed since the last call; the values are
+    bit for bit those computed afresh.
+    """
+    tau = wp[WP_IRON_TAU]
+    smooth = wp[WP_SMOOTH]
+    if dt != wc[W_FDT] or tau != wc[W_FTAU] or smooth != wc[W_FSM]:
+        wc[W_FDT], wc[W_FTAU], wc[W_FSM] = dt, tau, smooth
+        wc[W_FIRON] = np.exp(-dt / tau)
+        wc[W_FSMOOTH] = 1.0 - np.exp(-2.0 * dt / smooth) if smooth > 0.0 else 1.0
+
+
+@njit(cache=True, _nrt=False)
 def window_update_s(wc, gx, gy, gz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
     """:func:`window_update` on a sample given as nine scalars; returns the window's orientation as a 4-tuple."""
+    dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
+    if np.isfinite(dt) and dt > 0.0:
+        window_fades(wc, dt, wp)
+    return window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first)
+
+
+@njit(cache=True, _nrt=False)
+def window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
+    """:func:`window_update_s` given the gyro's step as the quaternion ``d`` = exp(gyro·dt), after
+    :func:`window_fades` of this ``dt`` (the loop integrates the same step for :mod:`.hard_iron`)."""
     if not first and np.isfinite(dt) and dt > 0.0:
-        dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
         nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
         nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
         wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw / nn, nx / nn, ny / nn, nz / nn
@@ -251,25 +282,34 @@ def _noises(wc, wp, dip_ref):
     return r_a, r_m, use_a, use_m
 
 
+@njit(cache=True, inline="always")
+def _rotated(d0, d1, d2, ua, use_m, um):
+    """The mean directions ``ua`` and (if ``use_m``) ``um`` rotated by exp(δ), as two 3-tuples."""
+    dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
+    ra = rotate_s(dw, dx, dy, dz, ua[0], ua[1], ua[2])
+    rm = rotate_s(dw, dx, dy, dz, um[0], um[1], um[2]) if use_m else (0.0, 0.0, 0.0)
+    return ra, rm
+
+
 @njit(cache=True, _nrt=False)
-def _gauss_newton(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
+def _gauss_newton(wc, p_t, p_h, ra, wa, use_m, rm, north, wm):
     """One Gauss–Newton step of δ (``wc[W_D:+3]``, rad) and the posterior variances it leaves (rad²).
 
-    ``ua``, ``um``: the mean unit up and north directions (q_base frame) with weights ``wa`` = 1/R_a,
-    ``wm`` = 1/R_m; ``north`` the reference (0, cos δ_ref, −sin δ_ref); prior P: tilt ``p_t``, heading ``p_h``.
+    ``ra``, ``rm``: the mean unit up and north directions (q_base frame) rotated by the current exp(δ)
+    (:func:`_rotated`), with weights ``wa`` = 1/R_a, ``wm`` = 1/R_m; ``north`` the reference
+    (0, cos δ_ref, −sin δ_ref); prior P: tilt ``p_t``, heading ``p_h``.
     """
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
-    dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
     # Normal equations: the prior P⁻¹ (tilt on x and y, heading on z), then each direction.
     a00, a11, a22 = 1.0 / p_t, 1.0 / p_t, 1.0 / p_h
     a01 = a02 = a12 = 0.0
     b0, b1, b2 = -d0 / p_t, -d1 / p_t, -d2 / p_h
-    u0, u1, u2 = rotate_s(dw, dx, dy, dz, ua[0], ua[1], ua[2])
+    u0, u1, u2 = ra
     e = _direction_terms(u0, u1, u2, 0.0, 0.0, 1.0, wa)  # toward up
     b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
     a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
     if use_m:
-        u0, u1, u2 = rotate_s(dw, dx, dy, dz, um[0], um[1], um[2])
+        u0, u1, u2 = rm
         e = _direction_terms(u0, u1, u2, north[0], north[1], north[2], wm)  # toward north
         b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
         a01, a02, a12 = a01 + e[6], a02 + e[7], a12 + e[8]
@@ -319,14 +359,13 @@ def _triad_s(ua, use_m, um):
 
 
 @njit(cache=True, inline="always")
-def _cost(d0, d1, d2, p_t, p_h, ua, wa, use_m, um, north, wm):
-    """The MAP cost of δ (see :func:`_estimate`)."""
-    dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
+def _cost(d0, d1, d2, p_t, p_h, ra, wa, use_m, rm, north, wm):
+    """The MAP cost of δ (see :func:`_estimate`), ``ra``, ``rm`` the mean directions rotated by exp(δ)."""
     j = (d0 * d0 + d1 * d1) / p_t + d2 * d2 / p_h
-    u0, u1, u2 = rotate_s(dw, dx, dy, dz, ua[0], ua[1], ua[2])
+    u0, u1, u2 = ra
     j += wa * (u0 * u0 + u1 * u1 + (u2 - 1.0) ** 2)
     if use_m:
-        u0, u1, u2 = rotate_s(dw, dx, dy, dz, um[0], um[1], um[2])
+        u0, u1, u2 = rm
         j += wm * ((u0 - north[0]) ** 2 + (u1 - north[1]) ** 2 + (u2 - north[2]) ** 2)
     return j
 
@@ -337,13 +376,18 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
 
     Gauss–Newton from the previous sample's δ cannot leave a wrong basin of the cost: after a gap that
     turned the sensor far (a weak prior) it can settle upside down. TRIAD is the cost's minimum without the
-    prior, so starting from the better of the two finds the global one.
+    prior, so starting from the better of the two finds the global one. Returns the mean directions
+    rotated by the chosen exp(δ), which the first Gauss–Newton step starts from.
     """
     tw, tx, ty, tz = _triad_s(ua, use_m, um)
     t0, t1, t2 = _log_s(tw, tx, ty, tz)
-    if _cost(t0, t1, t2, p_t, p_h, ua, wa, use_m, um, north, wm) < _cost(
-            wc[W_D], wc[W_D + 1], wc[W_D + 2], p_t, p_h, ua, wa, use_m, um, north, wm):
+    ta, tm = _rotated(t0, t1, t2, ua, use_m, um)
+    d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
+    da, dm = _rotated(d0, d1, d2, ua, use_m, um)
+    if _cost(t0, t1, t2, p_t, p_h, ta, wa, use_m, tm, north, wm) < _cost(d0, d1, d2, p_t, p_h, da, wa, use_m, dm, north, wm):
         wc[W_D], wc[W_D + 1], wc[W_D + 2] = t0, t1, t2
+        return ta, tm
+    return da, dm
 
 
 @njit(cache=True, _nrt=False)
@@ -361,9 +405,10 @@ def _estimate(wc, wp, dip_ref, dt):
         ua = _unit3(wc[W_SA], wc[W_SA + 1], wc[W_SA + 2])
         um = _unit3(wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]) if use_m else (0.0, 0.0, 0.0)  # use_m: |sum| > 0
         north = (0.0, np.cos(dip_ref), -np.sin(dip_ref))
-        _restart_from_triad(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
-        for _ in range(2):
-            _gauss_newton(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
+        ra, rm = _restart_from_triad(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
+        _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
+        ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
+        _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
     # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a low-pass keeps the
     # output (and the filter re-seeded with it) smooth. Two first-order stages of smooth/2: the same delay as one
     # of smooth, but the applied rate does not jump (BROAD worst-trial hand-over jerk 2.37x -> 1.40x lossless). Not at the gap's first sample: the output
@@ -371,7 +416,7 @@ def _estimate(wc, wp, dip_ref, dt):
     # leave most of the first 0.2 s uncorrected for no smoothness gained.
     a = 1.0
     if wc[W_T] > 0.0 and wp[WP_SMOOTH] > 0.0 and np.isfinite(dt) and dt > 0.0:
-        a = 1.0 - np.exp(-2.0 * dt / wp[WP_SMOOTH])
+        a = wc[W_FSMOOTH]  # 1 - exp(-2 dt/smooth), window_fades
     for c in range(3):
         if a >= 1.0:
             wc[W_DS1 + c] = wc[W_D + c]

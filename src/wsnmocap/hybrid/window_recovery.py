@@ -15,17 +15,21 @@ import numpy as np
 from numba import njit
 
 from . import window as W
-from .hard_iron import iron_add, iron_gap, iron_normal, solve_symmetric3
+from ..quaternion import from_rotvec_s
+from .hard_iron import iron_add_step, iron_gap, iron_normal, solve_symmetric3
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
 
 @njit(cache=True, _nrt=False)
 def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap_closed, out_q):
     """After the loop handled received row ``k`` (``gap_closed``: it ended a gap): open, feed and apply the window."""
+    # The gyro step and the fades of dt, shared by the magnet's and the window's gyro-only orientations
+    # (a received row has a finite gyro and 0 < dt <= MAX_DT).
+    dw, dx, dy, dz = from_rotvec_s(gyr[k, 0] * dt, gyr[k, 1] * dt, gyr[k, 2] * dt)
+    W.window_fades(wcarry, dt, wparams)
     if gap_closed:
         iron_gap(wcarry, W.W_IRON)
-    iron_add(wcarry, W.W_IRON, gyr[k, 0], gyr[k, 1], gyr[k, 2], mag[k, 0], mag[k, 1], mag[k, 2], dt,
-             wparams[W.WP_IRON_TAU])
+    iron_add_step(wcarry, W.W_IRON, dw, dx, dy, dz, mag[k, 0], mag[k, 1], mag[k, 2], dt, wcarry[W.W_FIRON])
     if gap_closed:
         W.window_start(wcarry, state, carry[C_PT], carry[C_PH])
         a = iron_normal(wcarry, W.W_IRON, wparams[W.WP_IRON_PRIOR])
@@ -35,8 +39,8 @@ def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap
         carry[C_PH] = 0.0
     if W.window_active(wcarry):
         ok = carry[C_REFOK] != 0.0
-        qw, qx, qy, qz = W.window_update_s(
-            wcarry, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2], mag[k, 0], mag[k, 1], mag[k, 2],
+        qw, qx, qy, qz = W.window_step(
+            wcarry, dw, dx, dy, dz, acc[k, 0], acc[k, 1], acc[k, 2], mag[k, 0], mag[k, 1], mag[k, 2],
             dt, wparams, carry[C_GREF] if ok else np.nan, carry[C_MREF] if ok else np.nan,
             carry[C_DREF] if ok else np.nan, gap_closed)
         state[0], state[1], state[2], state[3] = qw, qx, qy, qz
