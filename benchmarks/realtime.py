@@ -462,7 +462,8 @@ def profile_batches(seconds: float = 8.0, sizes=(1, 16, 64)) -> dict:
     return out
 
 
-def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, record: bool = True, grouped: bool = True) -> dict:
+def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, record: bool = True, grouped: bool = True,
+                  profiler: "cProfile.Profile | None" = None) -> dict:
     """The in-process figure at ``n_nodes``: CPU µs of this process per packet, as one serve process runs them.
 
     One receiver per body of at most 250 nodes (as the loopback rows), each
@@ -476,6 +477,7 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
     :class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`) each run is
     one :meth:`~wsnmocap.streaming.receiver_group.ReceiverGroup.feed` of all
     bodies' datagrams instead. No network; bounded by ``seconds`` of traffic.
+    A ``profiler`` (``cProfile.Profile``) is enabled around the measured part only.
     """
     import shutil
     import tempfile
@@ -526,9 +528,13 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
                     r.maybe_flush()
 
         feed(merged[:n_warm])
+        if profiler is not None:
+            profiler.enable()
         c0, t0 = time.process_time(), time.perf_counter()
         feed(merged[n_warm:])
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        if profiler is not None:
+            profiler.disable()
         for r in recs:
             r.close()
         written = sum(r.packets_logged for r in recs)

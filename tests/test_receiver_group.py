@@ -227,3 +227,41 @@ def test_sessions_sharing_a_receive_loop_serve_each_body_as_alone():
             a = np.vstack([u.q for u in ref.segments if u.node_id == node])
             b = np.vstack([u.q for u in col.segments if u.node_id == node])
             assert a.shape == b.shape == (n * 6, 4) and np.array_equal(a.view(np.uint8), b.view(np.uint8)), node
+
+
+def test_a_session_attaching_while_the_shared_task_waits_is_fed_with_the_others():
+    """The shared task waits with the members it had; one attaching meanwhile must be in the very next feed.
+
+    (The race behind a session error seen once in a full run: the task built its feed from the member
+    list of before its wait, one entry short of the rebuilt group, and ended with a ValueError.)
+    """
+    from wsnmocap.streaming.receiver_group import SharedReceiveLoop
+
+    bodies, items = bodies_and_items([{}, {}], seconds=2.0)
+
+    async def serve():
+        loop = asyncio.get_running_loop()
+        clock = VirtualClock()
+        clock.advance_to(items[-1][0] + 10.0)
+        cols = [UpdateCollector() for _ in bodies]
+        pins = [SourcePinning(Receiver(b, clock=clock, listeners=[c])) for b, c in zip(bodies, cols)]
+        queues = [DatagramQueue(100000, loop=loop) for _ in bodies]
+        shared = SharedReceiveLoop(poll_interval=0.05)
+        stop = asyncio.Event()
+        first = asyncio.ensure_future(shared.serve(queues[0], pins[0], stop=stop))
+        await asyncio.sleep(0.01)  # the shared task is now waiting for datagrams with one member
+        second = asyncio.ensure_future(shared.serve(queues[1], pins[1], stop=stop))
+        await asyncio.sleep(0)  # the second member attaches while the task still waits
+        for _, b, d in items:
+            queues[b].put(d)
+        deadline = loop.time() + 30.0
+        while any(q.qsize() for q in queues) and not first.done() and loop.time() < deadline:
+            await asyncio.sleep(0.005)
+        fed = [p.receiver.stats.datagrams for p in pins]  # before the stop: what the shared task fed
+        stop.set()
+        await asyncio.gather(first, second)
+        return fed, cols
+
+    fed, cols = asyncio.run(serve())
+    assert fed == [sum(1 for _, b, _d in items if b == m) for m in range(len(bodies))]
+    assert all(len(c.segments) > 0 for c in cols)

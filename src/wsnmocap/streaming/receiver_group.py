@@ -232,8 +232,9 @@ class SharedReceiveLoop:
 
     async def _run(self) -> None:
         while any(self._active):
-            queues = [q for q, _ in self._members]
-            if await _wake_up(queues, self._ready, self.poll_interval):
-                # A member that left gets nothing: its session drains its own queue.
-                self._group.feed([q.take_all() if on else [] for q, on in zip(queues, self._active)])
+            woken = await _wake_up([q for q, _ in self._members], self._ready, self.poll_interval)
+            # The members as they are now: a session may have attached during the wait (the group was rebuilt).
+            # A member that left gets nothing: its session drains its own queue.
+            if woken:
+                self._group.feed([q.take_all() if on else [] for (q, _), on in zip(self._members, self._active)])
             self._group.poll()
