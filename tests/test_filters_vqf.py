@@ -186,7 +186,7 @@ def test_missing_package_says_how_to_install(monkeypatch):
 @pytest.mark.parametrize("lost,after", [(1, 0), (1, 1), (24, 25), (7, 0), (300, 3), (5, 200)])
 def test_lowpass_pulse_response_is_vqfs_own_filter_fed_the_pulse(lost, after):
     """The closed form against VQF's C++ filterStep, run step by step from a zero state."""
-    from wsnmocap.filters.vqf import lowpass_pulse_response
+    from wsnmocap.filters.vqf_lowpass import lowpass_pulse_response
 
     co = vqf.VQF(DT).coeffs
     b, a = np.asarray(co["accLpB"]), np.asarray(co["accLpA"])
@@ -222,6 +222,55 @@ def test_give_missed_velocity_adds_the_pulse_to_the_acc_lowpass_and_nothing_else
         np.testing.assert_allclose(np.asarray(after["accLpState"])[2 * i:2 * i + 2] - np.asarray(before["accLpState"])[2 * i:2 * i + 2],
                                    st, rtol=1e-9, atol=1e-12)
         assert after["lastAccLp"][i] - before["lastAccLp"][i] == pytest.approx(y, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 17, 300])
+def test_lowpass_steps_is_vqfs_own_filter_step_from_any_state(steps):
+    """The closed form against VQF's C++ filterStep from a non-zero state, three axes at once."""
+    from wsnmocap.filters.vqf_lowpass import lowpass_steps
+
+    co = vqf.VQF(DT).coeffs
+    b, a = np.asarray(co["accLpB"]), np.asarray(co["accLpA"])
+    rng = np.random.default_rng(steps)
+    state, x = rng.normal(0, 3, 6), rng.normal(0, 5, 3)
+    s, y = lowpass_steps(b, a, state, x, steps)
+    for i in range(3):
+        ref = state[2 * i:2 * i + 2].copy()
+        for _ in range(steps):
+            out = vqf.VQF.filterStep(x[i], b, a, ref)
+        np.testing.assert_allclose(s[2 * i:2 * i + 2], ref, rtol=1e-9, atol=1e-11)
+        assert y[i] == pytest.approx(out, rel=1e-9, abs=1e-11)
+
+
+@pytest.mark.parametrize("use_mag,frame", [(True, "ENU"), (True, "NED"), (False, "ENU"), (False, "NWU")])
+def test_give_missed_specific_force_is_what_vqfs_accelerometer_updates_do_to_the_lowpass(use_mag, frame):
+    """Against VQF itself: ``lost`` calls of updateAcc with the sensor-frame specific force whose earth-frame
+    integral is ``dv`` (no gyro step: the orientation stays), on a copy of the state."""
+    _, g, a, m = moving_sensor(n=400, seed=5)
+    f = VQFFilter(ts=DT, use_mag=use_mag, frame=frame)
+    assert not f.give_missed_specific_force([0.0, 0.0, 1.0], 10)  # no VQF state yet
+    f.run(g[:100], a[:100], m[:100], dt=DT)  # VQF still averages its first tau_acc = 3 s
+    assert not f.give_missed_specific_force([0.0, 0.0, 1.0], 10)
+    f.run(g[100:], a[100:], m[100:], dt=DT)
+    lost = 14
+    dv_enu = np.array([0.4, -0.3, 9.81 * lost * DT + 0.2])
+    f_sensor = qt.rotate(qt.conjugate(frames.convert(f.q, frame, "ENU")), dv_enu) / (lost * DT)
+    ref = vqf.VQF(DT)
+    ref.state = f.vqf_state
+    for _ in range(lost):
+        ref.updateAcc(f_sensor)
+    before = f.vqf_state
+    f.orientation_given = True
+    dv = qt.rotate(frames.frame_rotation("ENU", frame), dv_enu)
+    assert f.give_missed_specific_force(dv, lost)
+    after = f.vqf_state
+    changed = {k for k in before if not np.array_equal(np.asarray(before[k]), np.asarray(after[k]), equal_nan=True)}
+    assert changed == {"accLpState", "lastAccLp"}
+    np.testing.assert_allclose(after["accLpState"], ref.state["accLpState"], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(after["lastAccLp"], ref.state["lastAccLp"], rtol=1e-9, atol=1e-9)
+    assert not f.orientation_given  # the gap's velocity is known: no estimate of it
+    with pytest.raises(ValueError, match="dv"):
+        f.give_missed_specific_force([0.0, np.nan, 1.0], lost)
 
 
 def test_gap_velocity_window_is_wsnmocaps_and_checked():

@@ -55,6 +55,7 @@ from ..arrays import as_bool_mask, as_rows, check_real
 from ..setting import documented, setting
 from . import layout
 from .base import FilterResult, FilterState, FusionFilter, time_steps
+from .vqf_lowpass import lowpass_pulse_response, lowpass_steps
 
 #: Relative tolerance between a sample's dt and VQF's fixed sample time.
 TS_RTOL = 1e-6
@@ -372,6 +373,43 @@ class VQFFilter(FusionFilter):
         self._vqf.state = st
         return True
 
+    def give_missed_specific_force(self, dv, lost: int) -> bool:
+        """Step VQF's accelerometer low-pass through ``lost`` samples it never fused, given their specific force.
+
+        ``dv`` (3,) m/s: the specific force integrated over the lost samples,
+        gravity included, in this filter's earth frame (``frame``) as the
+        current orientation places it — what a node that integrates its
+        accelerometer in its own frame knows, turned into the earth frame
+        with the bridged orientation. Call it at the gap's end, after the
+        orientation was set and before the next sample is fused. The
+        low-pass (VQF's 2nd-order filter of the acc in the gyro frame I) takes
+        ``lost`` steps with the constant input ``dv / (lost·ts)`` in I: what
+        ``lost`` accelerometer updates with that mean would have done to it.
+        Nothing else of the state changes; the inclination follows at the
+        next accelerometer step. The gap's velocity change is then known, so
+        the loop's estimate of it (:meth:`give_missed_velocity`) is not made
+        (``orientation_given`` is cleared). False (nothing done) before VQF
+        runs or while it averages its first ``tau_acc`` seconds.
+        """
+        v = np.asarray(dv, dtype=np.float64)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"dv must be 3 finite values (m/s), got {dv!r}")
+        if self._vqf is None or lost < 1:
+            return False
+        st = self._vqf.state
+        if not np.all(np.isfinite(st["accLpState"])):
+            return False
+        # Earth frame → I: undo the heading offset and the inclination correction (q = R_z(δ) ⊗ accQuat ⊗ gyrQuat).
+        to_earth = np.asarray(st["accQuat"])
+        if self._use_mag:
+            to_earth = qt.multiply(qt.from_rotvec(np.array([0.0, 0.0, float(st["delta"])])), to_earth)
+        v_i = qt.rotate(qt.conjugate(to_earth), qt.rotate(frames.frame_rotation(self._frame, "ENU"), v))
+        st["accLpState"], st["lastAccLp"] = lowpass_steps(*self._lowpass, st["accLpState"], v_i / (lost * self._ts),
+                                                          int(lost))
+        self._vqf.state = st
+        self.orientation_given = False
+        return True
+
     def _bias(self) -> np.ndarray:
         if self._vqf is None:
             return np.zeros(3) if self._pending is None else self._pending.bias.copy()
@@ -528,22 +566,6 @@ class BasicVQFFilter(VQFFilter):
 
     def _set_bias(self, b: np.ndarray) -> None:
         return None
-
-
-def lowpass_pulse_response(b, a, lost: int, after: int) -> tuple[np.ndarray, float]:
-    """VQF's 2nd-order low-pass (``filterStep``: ``y = b0·x + s0``, direct form II transposed, ``a`` = [a1, a2])
-    from a zero state, fed 1 for ``lost`` steps and then 0 for ``after`` steps: its state ``(2,)`` and last output."""
-    b0, b1, b2 = (float(v) for v in b)
-    a1, a2 = (float(v) for v in a)
-    f = np.array([[-a1, 1.0], [-a2, 0.0]])
-    g = np.array([b1 - a1 * b0, b2 - a2 * b0])
-    # Constant input: the state after L steps is (I − F)⁻¹ (I − F^L) g; then F per zero step.
-    s_lost = np.linalg.solve(np.eye(2) - f, (np.eye(2) - np.linalg.matrix_power(f, lost)) @ g)
-    if after == 0:
-        prev = np.linalg.solve(np.eye(2) - f, (np.eye(2) - np.linalg.matrix_power(f, lost - 1)) @ g)
-        return s_lost, b0 + float(prev[0])
-    before_last = np.linalg.matrix_power(f, after - 1) @ s_lost
-    return f @ before_last, float(before_last[0])
 
 
 def usable_runs(usable: np.ndarray) -> list[tuple[int, int]]:
