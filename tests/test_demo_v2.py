@@ -19,7 +19,7 @@ def result():
 def test_the_v2_rows_are_in_the_default_demo_and_say_their_parameters(result):
     assert {"bridge", "bridge+fill"} <= set(DEFAULT_STRATEGIES)
     label = result.row("bridge+fill")["label"]
-    assert "wire v2" in label and "1,1,3,4,4" in label and "±250 dps" in label
+    assert "wire v2" in label and "1,1,2,4,4 | 2,2,4,6,8 (by sequence number)" in label and "±250 dps" in label
 
 
 def test_bridge_recovers_at_the_first_packet_and_fill_rebuilds_the_gap(result):

@@ -106,3 +106,24 @@ def test_a_contradicting_history_is_counted_in_either_layout_of_the_cycle():
     c = BridgeCounts()
     check_history(pk, c)
     assert c.history_inconsistent == 0
+
+
+def test_a_span_measured_past_pi_names_the_same_rotation_and_is_neither_dropped_nor_misread():
+    """The wire rounds a span's rotation vector, so a turn of nearly π can arrive as 190° about ``−a`` for 170° about
+    ``a``: the same rotation. The least squares and its consistency check compare rotations, not vectors (a vector
+    difference calls them 360° apart, and the check dropped such packets as inconsistent; mutation killed: _excess on
+    the vectors' difference)."""
+    from wsnmocap.hybrid.bridge import solve_ends
+    from wsnmocap.hybrid.bridged import _excess
+    axis = np.array([0.48, -0.6, 0.64])
+    true = np.array([[1.0, 0, 0, 0], qt.from_rotvec(np.radians(170) * axis), qt.from_rotvec(np.radians(200) * axis)])
+    true[2] = qt.normalize(true[2])
+    far = -(2 * np.pi - np.radians(170)) * axis  # |far| = 190°, exp(far) = exp(170°·a)
+    assert np.degrees(qt.angle_between(qt.from_rotvec(far), true[1])) < 1e-9
+    links = [(0, 1, far, 0.25), (1, 2, np.radians(30) * axis, 0.25)]
+    fixed = np.array([True, False, True])
+    guess = true.copy()
+    guess[1] = qt.slerp(true[0], true[2], 0.5)
+    out = solve_ends(guess, fixed, links, iterations=8)
+    assert np.degrees(qt.angle_between(out[1], true[1])) < 1e-6
+    assert _excess(true, links) < 1e-6

@@ -225,15 +225,22 @@ def c2_knot_rates(knots, t, rate_first, rate_last) -> list:
 
 
 def _link_residuals(ends, links):
-    """Residuals ``log(E_a⁻¹E_b) − h`` (rad) and their Jacobian blocks for links ``(a, b, h, step)``."""
+    """Residuals ``log(exp(h)⁻¹ ⊗ E_a⁻¹E_b)`` (rad) and their Jacobian blocks for links ``(a, b, h, step)``.
+
+    The residual is the rotation between what the link measures and what the
+    ends give, not the difference of rotation vectors: a span that turns by
+    about π has two rotation vectors for nearly the same rotation (the wire's
+    rounding can put ``h`` past π), and their difference would call two
+    agreeing values 2π apart.
+    """
     a = np.array([l[0] for l in links])
     b = np.array([l[1] for l in links])
     h = np.array([l[2] for l in links])
     rel = qt.multiply(qt.conjugate(ends[a]), ends[b])
-    r = qt.as_rotvec(rel)
-    jb = np.array([_inv_right_jacobian(x) for x in r])
-    ja = -np.einsum("nij,nkj->nik", jb, qt.to_matrix(rel))  # −J_r⁻¹(r)·Rᵀ
-    return r - h, ja, jb
+    e = qt.as_rotvec(qt.multiply(qt.conjugate(qt.from_rotvec(h)), rel))
+    jb = np.array([_inv_right_jacobian(x) for x in e])
+    ja = -np.einsum("nij,nkj->nik", jb, qt.to_matrix(rel))  # −J_r⁻¹(e)·R(E_a⁻¹E_b)ᵀ
+    return e, ja, jb
 
 
 def solve_ends(ends, fixed, links, iterations: int = 3) -> np.ndarray:

@@ -27,12 +27,17 @@ from .. import quaternion as qt
 __all__ = ["NodePackets", "BridgeCounts", "run_bridged", "FILL_PACKETS", "C2_SPEED", "check_history", "gap_fill",
            "gap_ends"]
 
-#: Received packets whose histories a gap's fill combines (the first after the gap and the next three):
-#: each re-measures the lost packet ends over shifted spans. Measured on BROAD with the 76-bit history
-#: (benchmarks/v2_fill.py --variants fill3,fill4,fill6; docs/evaluation.md "Wire format v2"): total over
-#: lossless 1.083 / 1.076 / 1.074 (Madgwick), 1.249 / 1.228 / 1.217 (VQF) for 3 / 4 / 6 packets. The cost is
-#: latency: the late correction comes three packets (0.36 s at 50 Hz, 6 samples) after the gap's end.
-FILL_PACKETS = 4
+#: Received packets whose histories a gap's fill combines (the first after the gap and the next five):
+#: each re-measures the lost packet ends over its own spans, shifted by one packet more (and, with the
+#: default layouts alternating by sequence number, other spans). The rule, from the layout alone: the
+#: smallest count after which one more packet ties no longer burst's every end to a received end (a
+#: union-find over the spans, tests/test_mut_bridge_fill.py): with the default cycle six packets tie every
+#: end of a burst up to 14 packets (13 when the first packet after it is odd), seven or more no longer
+#: one; with session 5's single layout 1, 1, 3, 4, 4 the rule gives its 4. Leave-one-group-out CV over
+#: 2–6 packets on BROAD picks 6 in every fold (benchmarks/v2_fill.py, v2_layout_cv.py; docs/evaluation.md
+#: "Wire format v2"). The cost is latency: the late correction comes five packet periods (0.60 s at
+#: 50 Hz, 6 samples) after the gap's end; the live output is not delayed.
+FILL_PACKETS = 6
 
 #: Mean angular speed of a gap (rad/s, over its recovered packet ends) above which the fill's tangents at
 #: those ends are a C2 spline's (:func:`~wsnmocap.hybrid.bridge.c2_knot_rates`) instead of the mean of the
@@ -321,5 +326,7 @@ def _excess(sol, links) -> float:
     """Largest link residual over what the packet's rounding allows (> 1: a corrupt or reset history)."""
     a = [l[0] for l in links]
     b = [l[1] for l in links]
-    r = qt.as_rotvec(qt.multiply(qt.conjugate(sol[a]), sol[b])) - np.array([l[2] for l in links])
+    rel = qt.multiply(qt.conjugate(sol[a]), sol[b])
+    # The rotation between measured and solved (not the vectors' difference: spans near π wrap; see _link_residuals).
+    r = qt.as_rotvec(qt.multiply(qt.conjugate(qt.from_rotvec(np.array([l[2] for l in links]))), rel))
     return float(np.max(np.linalg.norm(r, axis=1)) / closure_tolerance([l[3] for l in links]))

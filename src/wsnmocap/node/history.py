@@ -30,9 +30,15 @@ History
     chain ends ``Σ_{i≤j} h_i`` read back closer. The packet's own
     rotation is not in the history: the receiver gets it from the packet's
     gyro samples, which the node makes the mean rate of its integrated
-    increment (``log(ΔQ) / T``). Default layout :data:`DEFAULT_SPANS`,
-    :data:`DEFAULT_EXP_BITS`: a burst of up to 14 lost packets is rebuilt at
-    the ends of the spans (packet resolution for the first two).
+    increment (``log(ΔQ) / T``).
+Layouts by sequence number
+    The spans may alternate by sequence number (:func:`layout_cycle`): the
+    packet with sequence number ``seq`` carries layout ``seq mod n``. The
+    receiver reads several packets after a gap, so consecutive packets with
+    different spans measure different lost ends and, together, reach further
+    back than one layout in the same 76 bits. Default :data:`DEFAULT_SPANS`,
+    :data:`DEFAULT_EXP_BITS`: even packets 1, 1, 2, 4, 4 (the 12 packets
+    before this one's predecessor), odd packets 2, 2, 4, 6, 8 (22).
 """
 
 from __future__ import annotations
@@ -61,11 +67,13 @@ __all__ = [
     "DEFAULT_EXP_BITS",
 ]
 
-#: The v2 history layout (chosen by leave-one-group-out CV among nine layouts, benchmarks/v2_layout_cv.py;
-#: docs/evaluation.md "Wire format v2"): five entries spanning 1, 1, 3, 4 and 4 packets (the last 13
-#: packets before this one), each with a 2-bit exponent offset and three 4-bit mantissas:
-#: 4 + 5·(2 + 12) = 74 of the 76 bits.
-DEFAULT_SPANS = (1, 1, 3, 4, 4)
+#: The v2 history layout, a cycle by sequence number (:func:`layout_cycle`): packets with an even
+#: sequence number carry five entries spanning 1, 1, 2, 4 and 4 packets (the 12 packets before the
+#: previous one's end), odd ones 2, 2, 4, 6 and 8 (22 packets); each entry a 2-bit exponent offset and three
+#: 4-bit mantissas: 4 + 5·(2 + 12) = 74 of the 76 bits. Chosen by leave-one-group-out CV among 22 layouts
+#: (one layout for every packet until session 5: 1, 1, 3, 4, 4; benchmarks/v2_fill.py, v2_layout_cv.py;
+#: docs/evaluation.md "Wire format v2").
+DEFAULT_SPANS = ((1, 1, 2, 4, 4), (2, 2, 4, 6, 8))
 DEFAULT_EXP_BITS = 2
 
 Q14 = 1 << 14

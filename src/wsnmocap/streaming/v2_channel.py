@@ -14,16 +14,17 @@ and the ones right after it (:data:`~wsnmocap.hybrid.bridged.FILL_PACKETS`
 received packets in a row, fewer when the next gap or the end of the stream
 comes first), on a window of the packets kept here, as soon as the last of
 them arrives, and handed back as a correction of the held rows
-(:class:`~.corrections.CorrectionUpdate`): with four packets, three packet
-periods (0.36 s at 50 Hz, 6 samples) after the gap's end.
+(:class:`~.corrections.CorrectionUpdate`): with six packets, five packet
+periods (0.60 s at 50 Hz, 6 samples) after the gap's end.
 
 A history that contradicts the node's cumulative orientation is counted
 (``history_inconsistent``) and ignored, as in batch. A v1 packet at a node
 whose strategy is ``bridge`` carries no orientation: it is counted
 (``v1_packets``), a warning names the node once, and the packet is run as
-``hold``. The receiver decodes the history with the default layout
-(:data:`~wsnmocap.node.DEFAULT_SPANS`, :data:`~wsnmocap.node.DEFAULT_EXP_BITS`),
-the one ``emulate --format v2`` sends.
+``hold``. The receiver decodes each packet's history in the default layout
+of its sequence number (:data:`~wsnmocap.node.DEFAULT_SPANS`, a cycle of two
+layouts, and :data:`~wsnmocap.node.DEFAULT_EXP_BITS`), the one
+``emulate --format v2`` sends.
 
 Quaternions are Hamilton, scalar first ``[w, x, y, z]``; estimates sensor→ENU.
 """
