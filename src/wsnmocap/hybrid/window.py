@@ -379,12 +379,24 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
     prior, so starting from the better of the two finds the global one. Returns the mean directions
     rotated by the chosen exp(δ), which the first Gauss–Newton step starts from.
     """
-    tw, tx, ty, tz = _triad_s(ua, use_m, um)
-    t0, t1, t2 = _log_s(tw, tx, ty, tz)
-    ta, tm = _rotated(t0, t1, t2, ua, use_m, um)
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
     da, dm = _rotated(d0, d1, d2, ua, use_m, um)
-    if _cost(t0, t1, t2, p_t, p_h, ta, wa, use_m, tm, north, wm) < _cost(d0, d1, d2, p_t, p_h, da, wa, use_m, dm, north, wm):
+    j_d = _cost(d0, d1, d2, p_t, p_h, da, wa, use_m, dm, north, wm)
+    # TRIAD takes ua onto up, so it turns by at least the angle α between them, and α >= sin α = |ua_xy|:
+    # its prior term is at least |ua_xy|²/max(P). Half of that bound leaves room for rounding many times
+    # over (α > 1e-10 rad here, rounding moves TRIAD by ~1e-16 rad); δ below it needs no TRIAD at all.
+    s2 = ua[0] * ua[0] + ua[1] * ua[1]
+    if s2 > 1e-20 and j_d < 0.5 * s2 / max(p_t, p_h):
+        return da, dm
+    tw, tx, ty, tz = _triad_s(ua, use_m, um)
+    t0, t1, t2 = _log_s(tw, tx, ty, tz)
+    # TRIAD's cost is its prior term (computed as here) plus non-negative data terms, and a rounded sum
+    # never falls below a term it adds a non-negative one to: when δ costs no more than that prior term,
+    # TRIAD cannot win, and rotating by it is not needed (the same choice, bit for bit).
+    if not ((t0 * t0 + t1 * t1) / p_t + t2 * t2 / p_h < j_d):
+        return da, dm
+    ta, tm = _rotated(t0, t1, t2, ua, use_m, um)
+    if _cost(t0, t1, t2, p_t, p_h, ta, wa, use_m, tm, north, wm) < j_d:
         wc[W_D], wc[W_D + 1], wc[W_D + 2] = t0, t1, t2
         return ta, tm
     return da, dm
