@@ -52,13 +52,11 @@ def test_an_entry_after_an_unknown_one_is_read_without_prediction(predict):
     assert np.all(np.abs(out[known] - h[known]) <= steps[known, None] / 2 + 1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="defect reported to v2hist (REQUESTS.md, review 1): with the prediction bit, "
-                   "the exponent of an entry after an unknown one is chosen from a NaN open-loop residual (need 0), "
-                   "so the entry, sent as its own value, is clipped at base + 3")
 def test_a_forced_prediction_does_not_clip_an_entry_after_an_unknown_one():
     """encode_history promises each exponent is the smallest that represents its entry (clipping only past 8 rad).
-    Entry 2 (0.15 rad) follows the unknown entry 1, so it is sent as its own value (prediction 0), but its exponent
-    range comes from the others' residuals: it reads back 0.1 rad (12 steps) off with ``predict=True``."""
+    Entry 2 (0.15 rad) follows the unknown entry 1, so it is sent as its own value (prediction 0), and its exponent
+    range must come from its own value, not from a NaN residual (review 1's defect, fixed in session 6: it read back
+    0.1 rad, 12 steps, off with ``predict=True``)."""
     spans = (1, 1, 3, 4, 4)
     h = np.array([[0.05, -0.02, 0.01], [np.nan] * 3, [0.12, 0.09, -0.15], [0.16, 0.12, -0.2], [0.18, 0.1, -0.22]])
     out, known, steps = decode_history(encode_history(h, K, EXP_BITS, spans, predict=True), K, EXP_BITS, spans)

@@ -202,7 +202,9 @@ def _encode_entries(h: np.ndarray, k: int, exp_bits: int, spans, predict: bool) 
     # Exponents from open-loop residuals (the decoded values are not known before the exponents are).
     res = h.copy()
     if predict:
-        res[1:] = h[1:] - np.array([_prediction(h[j - 1], spans, j) for j in range(1, k)]).reshape(-1, 3)
+        # An entry after an unknown one is sent as its own value (its prediction is 0): its residual is itself.
+        res[1:] = h[1:] - np.array([_prediction(h[j - 1], spans, j) if known[j - 1] else np.zeros(3)
+                                    for j in range(1, k)]).reshape(-1, 3)
     need = np.array([_needed_exponent(float(np.max(np.abs(r))) if ok and np.all(np.isfinite(r)) else 0.0, top)
                      for r, ok in zip(res, known)])
     span = (1 << exp_bits) - 1
