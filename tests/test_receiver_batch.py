@@ -22,6 +22,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from wsnmocap import skeleton as sk
 from wsnmocap.calibration import Calibration, SegmentCalibration
@@ -322,6 +324,33 @@ def test_v1_columns_are_what_decode_packet_reads():
         assert (cols.node_id[j], cols.seq[j], cols.counter[j]) == (p.node_id, p.seq, p.counter)
         assert cols.raw[j].dtype == np.int16 and np.array_equal(cols.raw[j], p.raw)
         assert cols.crc[j] == int.from_bytes(datas[i][-2:], "little")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 120), st.lists(st.tuples(st.binary(min_size=120, max_size=120), st.booleans()), min_size=0, max_size=12))
+def test_crc_matches_is_binascii_crc_hqx_row_by_row(n, rows):
+    """The compiled CRC of the receive path against ``binascii.crc_hqx`` (CRC-16/CCITT-FALSE), on rows whose CRC is
+    right (made with crc_hqx) and rows of random bytes."""
+    import binascii
+
+    from wsnmocap.streaming.batch_decode import crc_matches
+
+    datas = []
+    for b, right in rows:
+        body = b[: n - 2]
+        datas.append(body + binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "little") if right else b[:n])
+    buf = np.frombuffer(b"".join(datas), np.uint8).reshape(len(datas), n)
+    expect = [binascii.crc_hqx(d[:-2], 0xFFFF) == int.from_bytes(d[-2:], "little") for d in datas]
+    assert crc_matches(buf).tolist() == expect
+    assert all(expect[i] for i, (_, right) in enumerate(rows) if right)
+
+
+def test_crc_matches_refuses_what_is_not_rows_of_bytes():
+    from wsnmocap.streaming.batch_decode import crc_matches
+
+    for bad in (np.zeros(8, np.uint8), np.zeros((2, 8), np.int16), np.zeros((2, 1), np.uint8)):
+        with pytest.raises(ValueError, match="buf must be"):
+            crc_matches(bad)
 
 
 def test_counts_to_si_rows_is_to_si_saturated_bit_for_bit():

@@ -109,3 +109,45 @@ def test_a_counter_jump_with_the_next_sequence_number_is_a_restart_as_one_by_one
     items.sort(key=lambda x: x[0])
     stats = assert_equal_runs(body, items, sizes=(1, 8, 64))
     assert stats["nodes"][1]["restarts"] >= 1 and stats["nodes"][2]["restarts"] == 0
+
+
+def _seq_case():
+    from hypothesis import strategies as st
+
+    # the offset of seq from the expected number's low 16 bits: mostly none or one, else anything
+    return st.integers(0, 300000), st.integers(-3, 40000), st.one_of(st.integers(-1, 1), st.integers(0, 65535))
+
+
+def test_take_in_order_takes_exactly_the_number_the_sequencer_unwraps_to_when_it_is_the_next():
+    """Around the 16-bit wrap and far from it: ``take_in_order`` takes a packet exactly when ``accept`` would unwrap
+    its number to the one expected next (``highest + signed16(seq − highest)``, above ``highest``), with the
+    counter that number implies; it returns that number and leaves ``next`` one past it."""
+    from hypothesis import given, settings
+
+    import dataclasses
+
+    from hypothesis import strategies as st
+
+    from wsnmocap.streaming import ReceiverSettings
+    from wsnmocap.streaming.channel import _NodeChannel, _signed16
+
+    # the default settings, and the longest resync_after (3,600 s: jumps of up to 30,000 packets taken)
+    bodies = [arms_body(1), dataclasses.replace(arms_body(1), receiver=ReceiverSettings(resync_after=3600.0, jump_tolerance=None))]
+
+    @settings(max_examples=400, deadline=None)
+    @given(*_seq_case(), st.sampled_from(bodies))
+    def check(h, d, e, body):
+        s = body.receiver
+        seq = (h + d + e) % 65536
+        ch = _NodeChannel(body.nodes[0], body, lambda *a: None, lambda: 0.0)
+        ch.started, ch.highest, ch.next, ch.anchor_u, ch.anchor_counter = True, h, h + d, 0, 0
+        u = h + _signed16(seq - h)
+        jump = (u - h) * P / body.rate
+        arrival = 10.0 + max(jump, 0.0)
+        ch.highest_arrival = ch.last_arrival = 10.0
+        expect = u if (u == h + d and u > h and jump <= s.resync_after and arrival - 10.0 <= s.resync_after) else None
+        got = ch.take_in_order(seq, (P * u) & 0xFFFF, 7, arrival)
+        assert got == expect
+        assert ch.next == (u + 1 if expect is not None else h + d)
+
+    check()

@@ -229,14 +229,23 @@ def test_sessions_sharing_a_receive_loop_serve_each_body_as_alone():
             assert a.shape == b.shape == (n * 6, 4) and np.array_equal(a.view(np.uint8), b.view(np.uint8)), node
 
 
-def test_a_session_attaching_while_the_shared_task_waits_is_fed_with_the_others():
+def test_a_session_attaching_while_the_shared_task_waits_is_fed_with_the_others(monkeypatch):
     """The shared task waits with the members it had; one attaching meanwhile must be in the very next feed.
 
     (The race behind a session error seen once in a full run: the task built its feed from the member
     list of before its wait, one entry short of the rebuilt group, and ended with a ValueError.)
     """
+    from wsnmocap.streaming import receiver_group
     from wsnmocap.streaming.receiver_group import SharedReceiveLoop
 
+    builds = []
+
+    class Counted(ReceiverGroup):
+        def __init__(self, members):
+            builds.append(len(members))
+            super().__init__(members)
+
+    monkeypatch.setattr(receiver_group, "ReceiverGroup", Counted)
     bodies, items = bodies_and_items([{}, {}], seconds=2.0)
 
     async def serve():
@@ -265,3 +274,35 @@ def test_a_session_attaching_while_the_shared_task_waits_is_fed_with_the_others(
     fed, cols = asyncio.run(serve())
     assert fed == [sum(1 for _, b, _d in items if b == m) for m in range(len(bodies))]
     assert all(len(c.segments) > 0 for c in cols)
+    assert builds == [2]  # both members' banks built once, by the task, not once per attach
+
+
+def test_a_member_that_cannot_join_the_shared_loop_fails_alone():
+    from wsnmocap.streaming.receiver_group import SharedReceiveLoop
+
+    bodies, items = bodies_and_items([{}], seconds=2.0)
+
+    async def serve():
+        loop = asyncio.get_running_loop()
+        clock = VirtualClock()
+        clock.advance_to(items[-1][0] + 10.0)
+        pins = SourcePinning(Receiver(bodies[0], clock=clock))
+        other = SourcePinning(Receiver(dataclasses.replace(bodies[0], rate=100.0), clock=clock))
+        queues = [DatagramQueue(100000, loop=loop) for _ in range(2)]
+        shared = SharedReceiveLoop(poll_interval=0.05)
+        stop = asyncio.Event()
+        first = asyncio.ensure_future(shared.serve(queues[0], pins, stop=stop))
+        await asyncio.sleep(0.01)
+        with pytest.raises(ValueError, match="samples_per_packet and rate"):
+            await shared.serve(queues[1], other, stop=stop)
+        for _, _b, d in items:
+            queues[0].put(d)
+        deadline = loop.time() + 30.0
+        while queues[0].qsize() and not first.done() and loop.time() < deadline:
+            await asyncio.sleep(0.005)
+        stop.set()
+        await first
+        return pins
+
+    pins = asyncio.run(serve())
+    assert pins.receiver.stats.datagrams == len(items) and pins.receiver.stats.segment_updates > 0

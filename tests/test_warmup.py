@@ -55,6 +55,10 @@ items = stream(body, 5, seconds=8.0, loss=0.1, jitter=0.05, dup=0.05, corrupt=0.
                v2=0.1, zeros=True, wild=True)
 clock = VirtualClock()
 rx = Receiver(body, clock=clock)
+if GROUP:  # the shared receive loop's path: the receiver fed as one member of a group of two
+    from wsnmocap.streaming.receiver_group import ReceiverGroup
+    group = ReceiverGroup([rx, Receiver(body, clock=clock)])
+    rx.feed_batch = lambda chunk: group.feed([chunk, chunk])
 rng = np.random.default_rng(1)
 k = 0
 while k < len(items):
@@ -76,8 +80,8 @@ print(json.dumps({"new": new, "warmed": sum(v > 0 for v in before.values()), "wa
 """
 
 
-def _run(warm: bool) -> dict:
-    code = f"TESTS = {str(TESTS)!r}\nWARM = {warm}\n" + _CHILD
+def _run(warm: bool, group: bool = False) -> dict:
+    code = f"TESTS = {str(TESTS)!r}\nWARM = {warm}\nGROUP = {group}\n" + _CHILD
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(TESTS.parent / "src"), env.get("PYTHONPATH", "")])
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900)
@@ -90,6 +94,14 @@ def test_after_warm_up_impaired_traffic_compiles_no_new_signature():
     assert got["packets"] > 300  # the traffic went through the estimators
     # Counts depend on numba's cache (a cached kernel loads without registering its callees), names do not.
     assert {"wsnmocap.hybrid.bank._bank_loop", "wsnmocap.streaming.joint_batch._update"} <= set(got["warmed_names"])
+    assert got["new"] == {}, f"compiled after the warm-up: {got['new']}"
+
+
+def test_after_warm_up_the_shared_receive_loops_path_compiles_no_new_signature():
+    # A SharedReceiveLoop feeds the receiver as a ReceiverGroup member (one decode, bank and joint call for all):
+    # the same kernels on the same types, so the body's warm-up covers it (a new kernel there would show here).
+    got = _run(warm=True, group=True)
+    assert got["packets"] > 300
     assert got["new"] == {}, f"compiled after the warm-up: {got['new']}"
 
 

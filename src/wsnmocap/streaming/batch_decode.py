@@ -5,7 +5,8 @@
 it would raise), in the same order. Datagrams of one version and length are
 decoded together: their bytes are joined once and read through a structured
 dtype (header fields, ``(P, 9)`` int16 readings, CRC), and only the CRC
-(``binascii.crc_hqx``, in C) is computed per datagram. Anything else (another
+(``binascii.crc_hqx``, in C) is computed per datagram (:func:`v1_columns`, the
+receive path's, checks all CRCs in one compiled call, :func:`crc_matches`). Anything else (another
 length, a failed CRC, a version without a batch decoder) goes through
 ``decode_packet`` one by one, so error reasons and counts do not change.
 
@@ -28,10 +29,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .wire import BYTES_PER_SAMPLE, packet_size, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, decode_packet
 
-__all__ = ["BATCH_DECODERS", "V1Columns", "decode_many", "packet_of_columns", "v1_columns", "v1_dtype"]
+__all__ = ["BATCH_DECODERS", "V1Columns", "crc_matches", "decode_many", "packet_of_columns", "v1_columns", "v1_dtype"]
 
 # Below this many datagrams of one kind the joined view costs more than it saves.
 _MIN_GROUP = 4
@@ -101,6 +103,40 @@ def decode_many(datas: Sequence[bytes]) -> list:
     return out
 
 
+def _crc_table() -> np.ndarray:
+    """The byte table of CRC-16/CCITT-FALSE (poly 0x1021, MSB first): :func:`~.wire.crc16_ccitt_false`'s CRC."""
+    table = np.empty(256, np.int64)
+    for b in range(256):
+        c = b << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else c << 1
+        table[b] = c & 0xFFFF
+    return table
+
+
+_CRC_TABLE = _crc_table()
+
+
+@njit(cache=True)
+def _crc_rows(buf, table):
+    k, n = buf.shape
+    out = np.empty(k, np.bool_)
+    for r in range(k):
+        crc = 0xFFFF
+        for i in range(n - CRC_SIZE):
+            crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ buf[r, i]) & 0xFF]
+        out[r] = crc == (np.int64(buf[r, n - 2]) | (np.int64(buf[r, n - 1]) << 8))
+    return out
+
+
+def crc_matches(buf: np.ndarray) -> np.ndarray:
+    """``(k,)`` bool: whether row ``r`` of ``buf`` (``(k, n)`` uint8, one datagram a row) ends in the little-endian
+    CRC-16/CCITT-FALSE of its other bytes (what :func:`~.wire.decode_packet` checks)."""
+    if buf.ndim != 2 or buf.dtype != np.uint8 or buf.shape[1] < CRC_SIZE:
+        raise ValueError(f"buf must be (k, n >= {CRC_SIZE}) uint8, got {buf.shape} {buf.dtype}")
+    return _crc_rows(buf, _CRC_TABLE)
+
+
 @dataclass(frozen=True, eq=False)
 class V1Columns:
     """The valid version-1 datagrams of one length in a batch, as columns (row ``r`` is datagram ``rows[r]``).
@@ -134,13 +170,16 @@ def v1_columns(datas: Sequence, samples_per_packet: int) -> V1Columns:
     the per-datagram path to decode and count.
     """
     length = packet_size(samples_per_packet)
-    crc_hqx = binascii.crc_hqx
-    rows = []
-    for i, d in enumerate(datas):
-        if type(d) is bytes and len(d) == length and d[0] == WIRE_VERSION and crc_hqx(d[:-CRC_SIZE], 0xFFFF) == d[-2] | d[-1] << 8:
-            rows.append(i)
-    rec = np.frombuffer(b"".join([datas[i] for i in rows]), dtype=v1_dtype(samples_per_packet), count=len(rows))
-    return V1Columns(rows=np.array(rows, dtype=np.int64), node_id=rec["node_id"].astype(np.int64), seq=rec["seq"].astype(np.int64),
+    candidates = [i for i, d in enumerate(datas) if type(d) is bytes and len(d) == length and d[0] == WIRE_VERSION]
+    joined = b"".join([datas[i] for i in candidates])
+    # Every candidate's CRC in one compiled call over the joined bytes (binascii.crc_hqx per datagram cost more in Python).
+    ok = crc_matches(np.frombuffer(joined, np.uint8).reshape(len(candidates), length))
+    rows = np.array(candidates, dtype=np.int64)
+    if not ok.all():
+        rows = rows[ok]
+        joined = b"".join([datas[i] for i in rows.tolist()])
+    rec = np.frombuffer(joined, dtype=v1_dtype(samples_per_packet), count=len(rows))
+    return V1Columns(rows=rows, node_id=rec["node_id"].astype(np.int64), seq=rec["seq"].astype(np.int64),
                      counter=rec["counter"].astype(np.int64), crc=rec["crc"].astype(np.int64), raw=rec["raw"].astype(np.int16))
 
 

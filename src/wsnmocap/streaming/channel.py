@@ -310,21 +310,24 @@ class _NodeChannel:
         caller does the rest of the release). None otherwise, with nothing
         changed: the packet must go through :meth:`accept`.
         """
-        if (not self.started or self.buffer or self.candidate is not None or self.next is None or self.pending_lost
-                or self.v2 is not None or arrival - self.last_arrival > self.s.resync_after):
+        s = self.s
+        u = self.next
+        if (not self.started or self.buffer or self.candidate is not None or u is None or self.pending_lost
+                or self.v2 is not None or arrival - self.last_arrival > s.resync_after):
             return None
         h = self.highest
-        u = h + _signed16(seq - h)
-        if u != self.next or u <= h or counter != (self.anchor_counter + self.P * (u - self.anchor_u)) & 0xFFFF:
+        # accept's u = h + _signed16(seq - h) is the expected u > h exactly when seq is u's low 16 bits and
+        # u - h < 2**15 (which resync_after <= 3600 s already implies; kept so the two read the same).
+        if (seq - u) & 0xFFFF or not 0 < u - h < 0x8000 or counter != (self.anchor_counter + self.P * (u - self.anchor_u)) & 0xFFFF:
             return None
-        s = self.s
         jump = (u - h) * self.P / self.rate
         if jump > s.resync_after or (s.jump_tolerance is not None and jump > (arrival - self.highest_arrival) + s.jump_tolerance):
             return None
         st = self.stats
         st.packets += 1
         st.received += 1
-        self.last_arrival = max(self.last_arrival, arrival)
+        if arrival > self.last_arrival:
+            self.last_arrival = arrival
         self.highest = u
         self.highest_arrival = arrival
         self._remember(u, crc)

@@ -147,7 +147,22 @@ class SourcePinning:
         in order, before anything else.
         """
         released, run = 0, []
+        fixed, learned, last_seen, isfinite = self.fixed, self.learned, self._last_seen, math.isfinite
         for d in datagrams:
+            data = d.data
+            if len(data) >= 2:
+                # The common case inline (a pinned node from its pin's exact source): _verdict's "pass" for it.
+                nid = data[1]
+                pin = fixed.get(nid)
+                if pin is None:
+                    pin = learned.get(nid)
+                if pin is not None and d.source == pin:
+                    t = float(d.arrival_time)
+                    if isfinite(t):
+                        last = last_seen.get(nid, t)
+                        last_seen[nid] = t if t > last else last
+                    run.append(d)
+                    continue
             verdict = self._verdict(d)
             if verdict == "pass":
                 run.append(d)

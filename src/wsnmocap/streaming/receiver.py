@@ -26,6 +26,7 @@ The receiver is not thread-safe: feed it from one thread (or one event loop).
 from __future__ import annotations
 
 import asyncio
+import bisect
 import logging
 import math
 import time
@@ -60,20 +61,47 @@ def _decode(data):
         return exc
 
 
-class _Taken(NamedTuple):
+class TakenBatch(NamedTuple):
     """A batch after sequencing: its datagrams' bytes and arrival times, the per-datagram rest, and the fast rows.
 
-    ``raw (k, P, 9)`` readings (None when k = 0), ``chans`` channel indices, ``us`` unwrapped sequence
-    numbers and ``arrivals`` of the fast rows, in batch order: what :meth:`.fast_path.FastLane.release` takes.
+    The fast rows' readings are ``readings[rows]`` (``rows``: rows of the columns the batch was
+    sequenced from), ``chans`` their channel indices, ``us`` unwrapped sequence numbers and
+    ``arrivals``, in batch order: with ``raw`` what :meth:`.fast_path.FastLane.release` takes.
     """
 
     datas: list
     nows: list
     slow: list
-    raw: np.ndarray | None
+    readings: np.ndarray
+    rows: list
     chans: list
     us: list
     arrivals: list
+
+    @property
+    def raw(self) -> np.ndarray:
+        """``(k, P, 9)`` int16 readings of the fast rows."""
+        return self.readings[self.rows]
+
+
+class BatchColumns(NamedTuple):
+    """:func:`~.batch_decode.v1_columns` of a wake-up's datagrams, header fields as lists (the sequencing loop reads ints).
+
+    Row ``j`` is datagram ``rows[j]`` of the joined batch; a :class:`~.receiver_group.ReceiverGroup`
+    decodes all members' datagrams at once, member after member.
+    """
+
+    cols: object
+    rows: list
+    nodes: list
+    seqs: list
+    counters: list
+    crcs: list
+
+    @classmethod
+    def of(cls, datas: list, samples_per_packet: int) -> "BatchColumns":
+        c = v1_columns(datas, samples_per_packet)
+        return cls(c, c.rows.tolist(), c.node_id.tolist(), c.seq.tolist(), c.counter.tolist(), c.crc.tolist())
 
 
 class _JointState:
@@ -267,31 +295,44 @@ class Receiver:
         into updates (one per joint per batch for the fast rows).
         """
         before = self.stats.segment_updates
-        taken = self._take_batch(datagrams)
+        arrived = self.arrive(datagrams)
+        taken = self.take_batch(*arrived, None, 0)
         if taken is not None:
             if taken.chans:
                 try:
                     self._publish_batch(self._lane.release(taken.raw, taken.chans, taken.us, taken.arrivals, self.clock()))
                 except Exception:
-                    self._fast_rows_failed(len(taken.chans))
-            self._feed_slow(taken.datas, taken.nows, taken.slow)
+                    self.fast_rows_failed(len(taken.chans))
+            self.feed_slow(taken.datas, taken.nows, taken.slow)
         return self.stats.segment_updates - before
 
-    def _take_batch(self, datagrams: Sequence[Datagram]) -> "_Taken | None":
-        """A batch's first step (counted, tapped, sequenced): its fast rows taken and the rest, or None when it failed (dropped)."""
+    # The steps of feed_batch, public for a ReceiverGroup (which runs them for many receivers, the decode and
+    # the release once for all): arrive, take_batch, release (the lane's), publish_released, feed_slow.
+
+    def arrive(self, datagrams: Sequence[Datagram]) -> tuple[list, list[float]]:
+        """A batch's first step: counted and tapped; its datagrams' bytes and arrival times."""
         nows = [self._time(d.arrival_time) for d in datagrams]
         self.stats.datagrams += len(nows)
         if self._on_datagram or self._on_datagram_batch:
             self._tap(datagrams, nows)
-        datas = [d.data for d in datagrams]
+        return [d.data for d in datagrams], nows
+
+    def take_batch(self, datas: list, nows: list[float], columns: "BatchColumns | None", offset: int) -> "TakenBatch | None":
+        """The batch sequenced: its fast rows taken and the rest, or None when it failed (dropped).
+
+        ``columns`` are those of a joined batch in which this one starts at datagram ``offset``
+        (None: decoded here).
+        """
         try:
-            return self._take_fast(datas, nows)
+            if columns is None:
+                columns, offset = BatchColumns.of(datas, self.body.samples_per_packet), 0
+            return self._take_fast(datas, nows, columns, offset)
         except Exception:
             self.stats.internal_errors += 1
             log.exception("receiver failed on a batch of %d datagrams; they were dropped", len(datas))
             return None
 
-    def _fast_rows_failed(self, n: int) -> None:
+    def fast_rows_failed(self, n: int) -> None:
         # As feed_datagram loses one datagram: the fast rows are lost, the rest of the batch still goes on.
         self.stats.internal_errors += 1
         log.exception("receiver failed releasing %d in-order packets of a batch; they were dropped", n)
@@ -306,17 +347,18 @@ class Receiver:
             for d in taps:
                 self._call(self._on_datagram_each, d)
 
-    def _take_fast(self, datas: list, nows: list[float]) -> "_Taken":
-        """Sequence the batch's fast rows (not released yet); ``slow`` lists ``(position, packet or DecodeError)`` of the rest."""
+    def _take_fast(self, datas: list, nows: list[float], columns: BatchColumns, offset: int) -> "TakenBatch":
+        """Sequence the batch's fast rows (not released yet); ``slow`` lists ``(position, packet or DecodeError)`` of the rest.
+
+        The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from.
+        """
         lane = self._lane
-        cols = v1_columns(datas, self.body.samples_per_packet)
-        rows, nodes, seqs = cols.rows.tolist(), cols.node_id.tolist(), cols.seq.tolist()
-        counters, crcs = cols.counter.tolist(), cols.crc.tolist()
+        cols, rows, nodes, seqs, counters, crcs = columns
         index_of, takers = lane.index_of, lane.takers
         blocked: set[int] = set()  # channels with a datagram on the per-datagram path: their later ones follow it
         slow, take_j, take_c, take_u, take_a = [], [], [], [], []
-        j, m = 0, len(rows)
-        for i, now in enumerate(nows):
+        j, m = bisect.bisect_left(rows, offset) if offset else 0, len(rows)
+        for i, now in enumerate(nows, offset):
             if j < m and rows[j] == i:
                 c = index_of.get(nodes[j])
                 if c is not None and c not in blocked:
@@ -326,18 +368,18 @@ class Receiver:
                         j += 1
                         continue
                     blocked.add(c)
-                slow.append((i, packet_of_columns(cols, j)))
+                slow.append((i - offset, packet_of_columns(cols, j)))
                 j += 1
                 continue
-            packet = _decode(datas[i])
+            packet = _decode(datas[i - offset])
             if not isinstance(packet, DecodeError):
                 c = index_of.get(packet.node_id)
                 if c is not None:
                     blocked.add(c)
-            slow.append((i, packet))
-        return _Taken(datas, nows, slow, cols.raw[take_j] if take_j else None, take_c, take_u, take_a)
+            slow.append((i - offset, packet))
+        return TakenBatch(datas, nows, slow, cols.raw, take_j, take_c, take_u, take_a)
 
-    def _feed_slow(self, datas: list, nows: list[float], slow: list) -> None:
+    def feed_slow(self, datas: list, nows: list[float], slow: list) -> None:
         """The per-datagram path for ``slow``, with the timeouts checked at every datagram's arrival, in order.
 
         A timeout check at a time no later than one already made, with nothing
@@ -451,12 +493,27 @@ class Receiver:
             for update in batch.updates():
                 self._call(on_each, update)
 
-    def _share(self, bank_rows, joint_slice) -> None:
+    def share_banks(self, bank_rows, joint_slice) -> None:
         """Take the estimator rows and joint tracks a :class:`~.receiver_group.ReceiverGroup` holds for this receiver."""
         self._lane.bank = bank_rows
         self._joint_bank = joint_slice
         for ch in self._ordered:
             ch.track = joint_slice.track(ch.index)
+
+    def publish_released(self, segments: SegmentBatch, joints) -> None:
+        """Publish packets released outside :meth:`feed_batch` (a group's share): ``segments``, then ``joints`` (or None)."""
+        self._publish_segments(segments)
+        self._publish_joints(joints)
+
+    @property
+    def channels(self) -> tuple:
+        """The nodes' channels in configuration order (a :class:`~.receiver_group.ReceiverGroup` builds its lane on them)."""
+        return tuple(self._ordered)
+
+    @property
+    def joint_bank(self):
+        """The :class:`~.joint_batch.JointBank` (or a group's :class:`~.joint_batch.JointSlice`) holding the tracks and joints."""
+        return self._joint_bank
 
     def _publish_correction(self, ch: _NodeChannel, correction) -> None:
         if self._on_correction:
@@ -480,6 +537,11 @@ class Receiver:
         """How many restarts/resyncs node ``node_id`` has had."""
         return self._channels[node_id].session
 
+    def v2_counts(self, node_id: int) -> dict | None:
+        """Node ``node_id``'s wire-v2 bridge counters (``statistics()["nodes"][id]["v2"]``), None for a v1 strategy."""
+        bridge = self._channels[node_id].v2
+        return None if bridge is None else bridge.as_dict()
+
     def estimator(self, node_id: int) -> LossTolerantEstimator:
         """The live estimator of node ``node_id`` (read it; do not drive it)."""
         return self._channels[node_id].estimator
@@ -492,7 +554,7 @@ class Receiver:
         out = self.stats.as_dict()
         out["nodes"] = {
             nid: {"segment": ch.segment, "pending": ch.pending, "session": ch.session, **ch.stats.as_dict(latency),
-                  **({"v2": ch.v2.as_dict()} if ch.v2 is not None else {})}
+                  **({"v2": self.v2_counts(nid)} if ch.v2 is not None else {})}
             for nid, ch in self._channels.items()
         }
         return out

@@ -40,12 +40,36 @@ import numpy as np
 from .fast_path import BankRows, FastLane
 from .joint_batch import join_banks
 from .pinning import SourcePinning
-from .receiver import Receiver
+from .receiver import Receiver, BatchColumns
 from .transports import DatagramQueue
 
-__all__ = ["ReceiverGroup", "SharedReceiveLoop", "consume_group"]
+__all__ = ["ReceiverGroup", "SharedReceiveLoop", "check_members", "consume_group"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
+
+
+def check_members(members: Sequence) -> list[Receiver]:
+    """The receivers of ``members`` when they can form a :class:`ReceiverGroup` (``ValueError`` naming the member otherwise)."""
+    if not members:
+        raise ValueError("members must name at least one receiver")
+    receivers = [m.receiver if isinstance(m, SourcePinning) else m for m in members]
+    for i, rx in enumerate(receivers):
+        if not isinstance(rx, Receiver):
+            raise ValueError(f"members[{i}] must be a Receiver or a SourcePinning, got {type(members[i]).__name__}")
+    if len({id(rx) for rx in receivers}) != len(receivers):
+        raise ValueError("members: the same receiver appears twice")
+    first = receivers[0]
+    for i, rx in enumerate(receivers):
+        b = rx.body
+        if rx.clock is not first.clock:
+            raise ValueError(f"members[{i}]: every receiver must use the same clock (one publication time per wake-up)")
+        if (b.samples_per_packet, b.rate) != (first.body.samples_per_packet, first.body.rate):
+            raise ValueError(f"members[{i}]: samples_per_packet and rate must be those of members[0] "
+                             f"({first.body.samples_per_packet}, {first.body.rate}), got ({b.samples_per_packet}, {b.rate})")
+        if rx.joint_bank.keep != first.joint_bank.keep:
+            raise ValueError(f"members[{i}]: banks must keep the same number of rows per track to share one bank, "
+                             f"got {sorted({first.joint_bank.keep, rx.joint_bank.keep})}")
+    return receivers
 
 
 class ReceiverGroup:
@@ -60,32 +84,19 @@ class ReceiverGroup:
 
     def __init__(self, members: Sequence[Receiver | SourcePinning]):
         self.members = list(members)
-        if not self.members:
-            raise ValueError("members must name at least one receiver")
-        self.receivers = [m.receiver if isinstance(m, SourcePinning) else m for m in self.members]
-        for i, rx in enumerate(self.receivers):
-            if not isinstance(rx, Receiver):
-                raise ValueError(f"members[{i}] must be a Receiver or a SourcePinning, got {type(self.members[i]).__name__}")
-        if len({id(rx) for rx in self.receivers}) != len(self.receivers):
-            raise ValueError("members: the same receiver appears twice")
+        self.receivers = check_members(self.members)
         first = self.receivers[0]
-        for i, rx in enumerate(self.receivers):
-            b = rx.body
-            if rx.clock is not first.clock:
-                raise ValueError(f"members[{i}]: every receiver must use the same clock (one publication time per wake-up)")
-            if (b.samples_per_packet, b.rate) != (first.body.samples_per_packet, first.body.rate):
-                raise ValueError(f"members[{i}]: samples_per_packet and rate must be those of members[0] "
-                                 f"({first.body.samples_per_packet}, {first.body.rate}), got ({b.samples_per_packet}, {b.rate})")
         self.clock = first.clock
+        self._P = first.body.samples_per_packet
         channels, self._offsets = [], []
         for rx in self.receivers:
             self._offsets.append(len(channels))
-            channels += rx._ordered
+            channels += rx.channels
         # The joint bank first: it refuses unequal track lengths before any estimator moves.
-        self._joints, slices = join_banks([rx._joint_bank for rx in self.receivers])
+        self._joints, slices = join_banks([rx.joint_bank for rx in self.receivers])
         self._lane = FastLane(channels, first.body)
         for rx, off, part in zip(self.receivers, self._offsets, slices):
-            rx._share(BankRows(self._lane.bank, off), part)
+            rx.share_banks(BankRows(self._lane.bank, off), part)
         self._slices = slices
 
     def feed(self, batches: Sequence[Sequence]) -> int:
@@ -99,19 +110,29 @@ class ReceiverGroup:
         if len(batches) != len(self.members):
             raise ValueError(f"batches must have one entry per member ({len(self.members)}), got {len(batches)}")
         before = sum(rx.stats.segment_updates for rx in self.receivers)
-        taken = []
+        arrived = []
         for i, (member, datagrams) in enumerate(zip(self.members, batches)):
             if not datagrams:
                 continue
             run = member.admit(datagrams)[1] if isinstance(member, SourcePinning) else datagrams
-            t = self.receivers[i]._take_batch(run) if run else None
+            if run:
+                arrived.append((i, *self.receivers[i].arrive(run)))
+        # One decode for the whole wake-up (member after member), each member sequencing its own part of it.
+        try:
+            columns = BatchColumns.of([d for _, datas, _ in arrived for d in datas], self._P) if arrived else None
+        except Exception:
+            columns = None  # each member decodes its own part (and counts its own failure)
+        taken, offset = [], 0
+        for i, datas, nows in arrived:
+            t = self.receivers[i].take_batch(datas, nows, columns, offset)
+            offset += len(datas)
             if t is not None:
                 taken.append((i, t))
         fast = [(i, t) for i, t in taken if t.chans]
         if fast:
             self._release(fast)
         for i, t in taken:
-            self.receivers[i]._feed_slow(t.datas, t.nows, t.slow)
+            self.receivers[i].feed_slow(t.datas, t.nows, t.slow)
         return sum(rx.stats.segment_updates for rx in self.receivers) - before
 
     def _release(self, fast: list) -> None:
@@ -119,7 +140,7 @@ class ReceiverGroup:
         chans = [self._offsets[i] + c for i, t in fast for c in t.chans]
         now = self.clock()
         try:
-            raw = np.concatenate([t.raw for _, t in fast]) if len(fast) > 1 else fast[0][1].raw
+            raw = fast[0][1].readings[[j for _, t in fast for j in t.rows]]  # every member's rows of the one decode
             batch = self._lane.release(raw, chans, [u for _, t in fast for u in t.us],
                                        [a for _, t in fast for a in t.arrivals], now)
             joints = self._joints.update(np.array(chans, dtype=np.int64), batch.session, batch.start, batch.t, batch.q,
@@ -129,14 +150,12 @@ class ReceiverGroup:
                                                                  np.arange(len(self.members) + 1)).tolist()
         except Exception:
             for i, t in fast:
-                self.receivers[i]._fast_rows_failed(len(t.chans))
+                self.receivers[i].fast_rows_failed(len(t.chans))
             return
         k = 0
         for i, t in fast:
             rx, n = self.receivers[i], len(t.chans)
-            rx._publish_segments(batch.packets(k, k + n))
-            if joints is not None:
-                rx._publish_joints(self._slices[i].part(joints, bounds[i], bounds[i + 1]))
+            rx.publish_released(batch.packets(k, k + n), None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1]))
             k += n
 
     def poll(self, now: float | None = None) -> int:
@@ -190,7 +209,8 @@ class SharedReceiveLoop:
 
     A session given ``receive_loop=`` awaits :meth:`serve` instead of running
     its own :func:`~.receiver.consume`: every session attached is a member of
-    one :class:`ReceiverGroup` (rebuilt when a session attaches), and one task
+    one :class:`ReceiverGroup` (rebuilt at the task's first wake-up after
+    sessions attached, once for all that attached meanwhile), and one task
     feeds all of them at each wake-up.
     """
 
@@ -210,10 +230,13 @@ class SharedReceiveLoop:
         """
         if self._ready is None:
             self._ready = asyncio.Event()
+        check_members([p for _, p in self._members] + [pins])  # a member that cannot join fails its own session only
         self._members.append((queue, pins))
         self._active.append(True)
         me = len(self._members) - 1
-        self._group = ReceiverGroup([p for _, p in self._members])
+        # Built by the task at its next wake-up: sessions attaching together cost one build of the shared banks
+        # (2,000 segments' tracks are ~100 MB), not one per session.
+        self._group = None
         queue.share_wake_up(self._ready)
         if self._task is None or self._task.done():
             self._task = asyncio.ensure_future(self._run())
@@ -235,6 +258,8 @@ class SharedReceiveLoop:
             woken = await _wake_up([q for q, _ in self._members], self._ready, self.poll_interval)
             # The members as they are now: a session may have attached during the wait (the group was rebuilt).
             # A member that left gets nothing: its session drains its own queue.
+            if self._group is None:
+                self._group = ReceiverGroup([p for _, p in self._members])
             if woken:
                 self._group.feed([q.take_all() if on else [] for (q, _), on in zip(self._members, self._active)])
             self._group.poll()

@@ -200,7 +200,7 @@ class StatusBoard:
                 return st.lost / n if n else 0.0
 
             shown = sorted(sorted(ids, key=loss, reverse=True)[: self.max_rows])
-        v2 = {nid: self._v2_counts(nid) for nid in ids}
+        v2 = {nid: self.receiver.v2_counts(nid) for nid in ids}
         wide = any(c is not None for c in v2.values())
         table = _table(v2=wide)
         seg = {n.node_id: n.segment for n in rx.body.nodes}
@@ -215,10 +215,6 @@ class StatusBoard:
             table.add_row(*row)
         return Group(self._header(), table)
 
-    def _v2_counts(self, node_id: int) -> dict | None:
-        """The node's wire-v2 counters (``statistics()["nodes"][id]["v2"]``), None for a v1 strategy."""
-        bridge = getattr(self.receiver._channels[node_id], "v2", None)  # the receiver keeps no public handle to it
-        return None if bridge is None else bridge.as_dict()
 
 
 def statistics_table(statistics: Mapping, *, max_rows: int = 64) -> Group:

@@ -19,7 +19,11 @@ that goes nowhere:
 
 :class:`~.session.Session` (``wsnmocap serve``) calls it before it opens its
 inputs: nothing is listening yet, so a cold cache costs start-up time, not
-packets.
+packets. A session on a :class:`~.receiver_group.SharedReceiveLoop` needs
+nothing more: a group runs the same kernels on the same types (one decode,
+one estimator-bank and one joint-bank call for all members;
+tests/test_warmup.py feeds the traffic through a group after the warm-up and
+sees no new signature).
 """
 
 from __future__ import annotations
