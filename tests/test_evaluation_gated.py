@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from wsnmocap import frames
 from wsnmocap import quaternion as qt
 from wsnmocap.evaluation.synthetic import constant_rotation_trial
-from wsnmocap.filters import EKF, Madgwick, Mahony
+from wsnmocap.filters import EKF, Madgwick, Mahony, layout
 from wsnmocap.hybrid import ALL_STRATEGIES, STRATEGIES, LossTolerantEstimator, RecoveryResult, RecoverySettings, parse_strategy
 from wsnmocap.hybrid import kernel as K
 from wsnmocap.metrics import orientation_error
@@ -195,7 +195,8 @@ def test_any_loss_pattern_gives_unit_quaternions(packets, strategy, gap_output):
 def test_the_correction_ends_and_the_plain_filter_carries_on(strategy):
     """Once both uncertainties fall below (0.01 rad)² they are set to 0: the correction ends, and from then on the
     strategy is the plain filter carried on from where the correction left it (no endless weak corrections, and
-    gated's cheap no-loss path again). Up to the last bits: setting the plain filter's q renormalises it."""
+    gated's cheap no-loss path again). Bit for bit: the plain filter gets the state's q as it is (setting ``q``
+    renormalises it, and this wobble grows a 1e-16 change to 1e-13 over the 600 samples)."""
     from wsnmocap.hybrid.carry import C_PH, C_PT
 
     n = 1500
@@ -210,5 +211,6 @@ def test_the_correction_ends_and_the_plain_filter_carries_on(strategy):
     assert est._carry[C_PT] == 0.0 and est._carry[C_PH] == 0.0
     plain = Madgwick(0.1)
     plain.q = est.filter.q
-    np.testing.assert_allclose(est.run(gyr[900:], acc[900:], mag[900:], dt=DT).q,
-                               plain.run(gyr[900:], acc[900:], mag[900:], dt=DT).q, rtol=0, atol=1e-13)
+    plain._state[layout.Q] = est.filter._state[layout.Q]
+    np.testing.assert_array_equal(est.run(gyr[900:], acc[900:], mag[900:], dt=DT).q,
+                                  plain.run(gyr[900:], acc[900:], mag[900:], dt=DT).q)

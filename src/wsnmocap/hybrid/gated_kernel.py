@@ -8,6 +8,8 @@ of :func:`gated_update` are inlined into it too: it is compiled ``_nrt=False``,
 so inlining adds no reference counting there, and the calls it saves cost 8–10 %
 of the ``gated`` row (``benchmarks/pipeline_ab.py``; outputs bit for bit the same).
 Everything remembered lives in the ``carry`` vector (:mod:`.carry`).
+:func:`learn` reads its ring without ``%`` (a compare wraps the index) and stops at the first
+virtual gap that does not fit (bit for bit the same).
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
@@ -227,16 +229,19 @@ def learn(carry, gx, gy, gz, dt, tau):
     """
     if not (np.isfinite(dt) and dt > 0.0):
         return
-    g = (gx, gy, gz)
     head = int(carry[C_HEAD])
     run = carry[C_RUN]
     prev = C_RINGS + 6 * head
-    head = (head + 1) % RING
+    # The ring index wraps by a compare, not ``%`` (whose sign fix-up numba emits on every use).
+    head = head + 1 if head + 1 < RING else 0
     base = C_RINGS + 6 * head
-    for c in range(3):
-        s_prev = carry[prev + 3 + c] if run > 0.0 else 0.0
-        carry[base + c] = g[c]
-        carry[base + 3 + c] = s_prev + g[c] * dt
+    if run > 0.0:
+        s0, s1, s2 = carry[prev + 3], carry[prev + 4], carry[prev + 5]
+    else:
+        s0, s1, s2 = 0.0, 0.0, 0.0
+    carry[base], carry[base + 1], carry[base + 2] = gx, gy, gz
+    t0, t1, t2 = s0 + gx * dt, s1 + gy * dt, s2 + gz * dt
+    carry[base + 3], carry[base + 4], carry[base + 5] = t0, t1, t2
     carry[C_HEAD] = head
     run = min(run + 1.0, RING + 1.0)
     carry[C_RUN] = run
@@ -244,17 +249,18 @@ def learn(carry, gx, gy, gz, dt, tau):
     for j in range(N_VG):
         lv = VGAPS[j]
         if run < lv + 2.0:
-            continue
-        ia = C_RINGS + 6 * ((head - int(lv) - 1 + RING) % RING)
-        uu = 0.0
-        uy = 0.0
-        yy = 0.0
-        for c in range(3):
-            y = carry[base + 3 + c] - carry[ia + 3 + c] - g[c] * dt
-            u = 0.5 * lv * (carry[ia + c] + g[c]) * dt
-            uu += u * u
-            uy += u * y
-            yy += y * y
+            break  # VGAPS ascend: no longer window fits either
+        ia = head - int(lv) - 1
+        ia = C_RINGS + 6 * (ia + RING if ia < 0 else ia)
+        y0 = t0 - carry[ia + 3] - gx * dt
+        y1 = t1 - carry[ia + 4] - gy * dt
+        y2 = t2 - carry[ia + 5] - gz * dt
+        u0 = 0.5 * lv * (carry[ia] + gx) * dt
+        u1 = 0.5 * lv * (carry[ia + 1] + gy) * dt
+        u2 = 0.5 * lv * (carry[ia + 2] + gz) * dt
+        uu = u0 * u0 + u1 * u1 + u2 * u2
+        uy = u0 * y0 + u1 * y1 + u2 * y2
+        yy = y0 * y0 + y1 * y1 + y2 * y2
         carry[C_VN + j] += beta * (1.0 - carry[C_VN + j])
         carry[C_VUU + j] += beta * (uu - carry[C_VUU + j])
         carry[C_VUY + j] += beta * (uy - carry[C_VUY + j])
