@@ -64,18 +64,18 @@ def _wait(cond, timeout=20.0):
     return go()
 
 
-def _poll_guard(shared, limit=2000):
-    """Make the shared task fail (instead of hanging the test) if it polls far more often than its interval allows."""
-    group, calls = shared._group, [0]
-    plain = group.poll
+def _poll_guard(monkeypatch, limit=2000):
+    """Make a shared task fail (instead of hanging the test) if it polls far more often than its interval allows."""
+    calls = [0]
+    plain = ReceiverGroup.poll
 
-    def poll(now=None):
+    def poll(self, now=None):
         calls[0] += 1
         if calls[0] > limit:
             raise RuntimeError("the shared receive task spins without yielding to the event loop")
-        return plain(now)
+        return plain(self, now)
 
-    group.poll = poll
+    monkeypatch.setattr(ReceiverGroup, "poll", poll)
 
 
 async def _start(bodies, clock, shared):
@@ -88,7 +88,7 @@ async def _start(bodies, clock, shared):
     return rxs, queues, stops, tasks
 
 
-def test_a_shared_loop_drains_at_the_stop_ends_with_its_members_and_restarts():
+def test_a_shared_loop_drains_at_the_stop_ends_with_its_members_and_restarts(monkeypatch):
     """Datagrams still queued when a member stops are fed before its serve returns; the task ends when every member
     has left, and a session attaching later gets a new one that feeds it. Mutations killed: the drain dropped, the
     members never marked as gone (the task runs on), no new task when the old one ended."""
@@ -100,7 +100,7 @@ def test_a_shared_loop_drains_at_the_stop_ends_with_its_members_and_restarts():
         clock.advance_to(1e6)
         shared = SharedReceiveLoop(poll_interval=2.0)
         rxs, queues, stops, tasks = await _start(bodies, clock, shared)
-        _poll_guard(shared)
+        _poll_guard(monkeypatch)
         for q, g in zip(queues, grams):
             for d in g[:30]:
                 q.put(d)
@@ -134,7 +134,7 @@ def test_a_shared_loop_drains_at_the_stop_ends_with_its_members_and_restarts():
 @pytest.mark.xfail(strict=True, raises=RuntimeError, reason="defect reported to rx2000 (REQUESTS.md, review 2): "
                    "a datagram reaching a member's queue after it left keeps _wake_up returning at once, and the "
                    "shared task loops without ever yielding: the event loop (every other session) freezes")
-def test_a_member_that_left_is_not_fed_and_the_others_are_still_served():
+def test_a_member_that_left_is_not_fed_and_the_others_are_still_served(monkeypatch):
     """Member 0 stops; its nodes keep sending (its socket is still open while its session shuts down): what reaches
     its queue is not fed by the shared task, and member 1 is still served. Mutation killed (once the defect is
     fixed): the shared task feeding every queue, left members' too."""
@@ -146,7 +146,7 @@ def test_a_member_that_left_is_not_fed_and_the_others_are_still_served():
         clock.advance_to(1e6)
         shared = SharedReceiveLoop(poll_interval=0.01)
         rxs, queues, stops, tasks = await _start(bodies, clock, shared)
-        _poll_guard(shared)
+        _poll_guard(monkeypatch)
         stops[0].set()
         await tasks[0]
         for d in grams[0][:10]:
