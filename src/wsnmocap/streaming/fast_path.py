@@ -94,6 +94,7 @@ class FastLane:
         self._segments = [ch.segment for ch in self.channels]
         self.scale = np.array([ch.cfg.sensors.scale for ch in self.channels]).reshape(-1, 9)
         self.limit = np.array([ch.cfg.sensors.limit for ch in self.channels]).reshape(-1, 9)
+        self._dt = np.array([ch.dt for ch in self.channels], dtype=np.float64)
         self.bank = make_bank([ch.estimator for ch in self.channels])
 
     # -- release ------------------------------------------------------------------------------
@@ -139,7 +140,7 @@ class FastLane:
     def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> None:
         R = np.array(banked, dtype=np.int64)
         n, P = len(banked), self.P
-        dt = np.array([self.channels[chans[r]].dt for r in banked])
+        dt = self._dt[ci[R]]
         try:
             res = self.bank.push_packets(ci[R], gyr[R], acc[R], mag[R], np.zeros(n, dtype=np.int64), dt, reset_non_finite=True)
             q[R] = res.q.reshape(n, P, 4)

@@ -311,7 +311,8 @@ class Receiver:
 
     def arrive(self, datagrams: Sequence[Datagram]) -> tuple[list, list[float]]:
         """A batch's first step: counted and tapped; its datagrams' bytes and arrival times."""
-        nows = [self._time(d.arrival_time) for d in datagrams]
+        # t - t == 0 exactly for a finite float: the common case without _time's call.
+        nows = [t if type(t := d.arrival_time) is float and t - t == 0.0 else self._time(t) for d in datagrams]
         self.stats.datagrams += len(nows)
         if self._on_datagram or self._on_datagram_batch:
             self._tap(datagrams, nows)
