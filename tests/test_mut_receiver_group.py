@@ -131,9 +131,6 @@ def test_a_shared_loop_drains_at_the_stop_ends_with_its_members_and_restarts(mon
     asyncio.run(main())
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="defect reported to rx2000 (REQUESTS.md, review 2): "
-                   "a datagram reaching a member's queue after it left keeps _wake_up returning at once, and the "
-                   "shared task loops without ever yielding: the event loop (every other session) freezes")
 def test_a_member_that_left_is_not_fed_and_the_others_are_still_served(monkeypatch):
     """Member 0 stops; its nodes keep sending (its socket is still open while its session shuts down): what reaches
     its queue is not fed by the shared task, and member 1 is still served. Mutation killed (once the defect is

@@ -255,7 +255,10 @@ class SharedReceiveLoop:
 
     async def _run(self) -> None:
         while any(self._active):
-            woken = await _wake_up([q for q, _ in self._members], self._ready, self.poll_interval)
+            # Only the members still served wake the task: a left member's queue may go on filling (its socket
+            # closes later) and would make every wait return at once, the task never yielding the event loop.
+            woken = await _wake_up([q for (q, _), on in zip(self._members, self._active) if on], self._ready,
+                                   self.poll_interval)
             # The members as they are now: a session may have attached during the wait (the group was rebuilt).
             # A member that left gets nothing: its session drains its own queue.
             if self._group is None:
