@@ -332,14 +332,37 @@ def _stream(body, seconds: float, loss: str = "none"):
     return items
 
 
-def profile_feed(seconds: float = 8.0, loss: str = "none") -> dict:
-    """Time the feed path of one 250-node body in process."""
+def feed_stages() -> list[tuple[object, str, str]]:
+    """The (owner, attribute, stage name) pairs :func:`profile_feed` wraps with timers.
+
+    Kept apart so a test can check each still exists: a renamed method would
+    otherwise stop the benchmark at its profile step (``channel._Track`` did).
+    """
     import wsnmocap.streaming.channel as cmod
     import wsnmocap.streaming.receiver as rmod
     from wsnmocap.hybrid import LossTolerantEstimator
+    from wsnmocap.streaming import Receiver
+    from wsnmocap.streaming.joint_batch import BankTrack
+    from wsnmocap.streaming.wire import SensorConfig
+
+    return [
+        (Receiver, "feed", "receiver.feed (rest)"),
+        (rmod, "decode_packet", "decode"),
+        (cmod._NodeChannel, "accept", "sequencing (accept, jitter buffer)"),
+        (cmod._NodeChannel, "_release", "release (bookkeeping, SegmentUpdate)"),
+        (SensorConfig, "to_si", "to_si"),
+        (SensorConfig, "saturated", "saturation flags"),
+        (LossTolerantEstimator, "push_packet", "push_packet (estimator)"),
+        (BankTrack, "append", "track append (incl. pitch)"),
+        (Receiver, "_publish_joints", "joints"),
+        (Receiver, "_call", "listeners (dispatch)"),
+    ]
+
+
+def profile_feed(seconds: float = 8.0, loss: str = "none") -> dict:
+    """Time the feed path of one 250-node body in process."""
     from wsnmocap.streaming import Receiver, VirtualClock
     from wsnmocap.streaming.session import warm_up
-    from wsnmocap.streaming.wire import SensorConfig
 
     body = make_bodies(MAX_NODES_PER_BODY)[0]
     warm_up(body)
@@ -373,18 +396,7 @@ def profile_feed(seconds: float = 8.0, loss: str = "none") -> dict:
 
     # 2. exclusive stage timers (wrappers cost ~0.5 µs each; reported as measured)
     st = _Stages()
-    patches = [
-        (Receiver, "feed", "receiver.feed (rest)"),
-        (rmod, "decode_packet", "decode"),
-        (cmod._NodeChannel, "accept", "sequencing (accept, jitter buffer)"),
-        (cmod._NodeChannel, "_release", "release (bookkeeping, SegmentUpdate)"),
-        (SensorConfig, "to_si", "to_si"),
-        (SensorConfig, "saturated", "saturation flags"),
-        (LossTolerantEstimator, "push_packet", "push_packet (estimator)"),
-        (cmod._Track, "append", "track append (incl. pitch)"),
-        (Receiver, "_update_joint", "joints"),
-        (Receiver, "_call", "listeners (dispatch)"),
-    ]
+    patches = feed_stages()
     saved = [(obj, attr, getattr(obj, attr)) for obj, attr, _ in patches]
     try:
         for obj, attr, name in patches:
