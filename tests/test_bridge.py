@@ -9,6 +9,8 @@ from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import LossTolerantEstimator, NodePackets, parse_strategy, run_bridged
 from wsnmocap.hybrid.bridge import bridge_orientation, fill_gap, packet_increment, recover_ends
 
+from tilted_rotation_scene import tilted_rotation  # tests/tilted_rotation_scene.py, shared with test_mut_bridge_fill
+
 DT = 0.02
 P = 6
 
@@ -91,15 +93,7 @@ def test_hermite_fill_is_exact_for_a_constant_rate():
 
 def _synthetic(n):
     """Rotation about a tilted axis with consistent acc/mag (ENU, no noise)."""
-    t = np.arange(n) * DT
-    w = np.column_stack([0.6 * np.sin(t), 0.4 * np.cos(0.7 * t), 0.8 * np.sin(0.3 * t)])
-    q = [np.array([1.0, 0, 0, 0])]
-    for k in range(1, n):
-        q.append(qt.normalize(qt.multiply(q[-1], qt.from_rotvec(w[k] * DT))))
-    q = np.array(q)
-    acc = qt.rotate(qt.conjugate(q), np.tile([0, 0, 9.81], (n, 1)))
-    mag = qt.rotate(qt.conjugate(q), np.tile([0, 20.0, -40.0], (n, 1)))
-    return w, acc, mag, q
+    return tilted_rotation(n, DT)
 
 
 def test_run_bridged_matches_the_lossless_run_after_a_gap():

@@ -24,6 +24,8 @@ from wsnmocap.hybrid import LossTolerantEstimator, NodePackets, run_bridged
 from wsnmocap.hybrid.bridged import BridgeCounts, gap_fill
 from wsnmocap.node.history import DEFAULT_SPANS, packet_spans
 
+from tilted_rotation_scene import tilted_rotation  # tests/tilted_rotation_scene.py, shared with test_bridge
+
 DT, P = 0.02, 6
 SESSION5_SPANS = (1, 1, 3, 4, 4)  # one layout for every packet: what the C2 test's gap needs, whatever the default
 M, POST = 40, 30  # packets in the scene; the first received packet after the burst
@@ -73,15 +75,7 @@ def test_the_union_find_reference_itself(spans, fill, reach):
 
 def _scene():
     """A node turning about a tilted, slowly wandering axis: exact histories of the default layout."""
-    n = M * P
-    t = np.arange(n) * DT
-    w = np.column_stack([0.6 * np.sin(t), 0.4 * np.cos(0.7 * t), 0.8 * np.sin(0.3 * t)])
-    q = [np.array([1.0, 0, 0, 0])]
-    for k in range(1, n):
-        q.append(qt.normalize(qt.multiply(q[-1], qt.from_rotvec(w[k] * DT))))
-    q = np.array(q)
-    acc = qt.rotate(qt.conjugate(q), np.tile([0, 0, 9.81], (n, 1)))
-    mag = qt.rotate(qt.conjugate(q), np.tile([0, 20.0, -40.0], (n, 1)))
+    w, acc, mag, q = tilted_rotation(M * P, DT)
     ends = q[P - 1::P]
     hist = np.full((M, len(_spans(DEFAULT_SPANS, 0)), 3), np.nan)
     for i in range(M):

@@ -142,16 +142,21 @@ def test_a_group_refuses_members_it_cannot_share():
         ReceiverGroup([a]).feed([[], []])
 
 
+
+def _pinned_members(bodies, items):
+    """Per body: a collector, a pinned receiver on one virtual clock past the last item, a datagram queue on this loop."""
+    clock = VirtualClock()
+    clock.advance_to(items[-1][0] + 10.0)
+    cols = [UpdateCollector() for _ in bodies]
+    pins = [SourcePinning(Receiver(b, clock=clock, listeners=[c])) for b, c in zip(bodies, cols)]
+    return cols, pins, [DatagramQueue(100000, loop=asyncio.get_running_loop()) for _ in bodies]
+
+
 def test_consume_group_feeds_every_queue_and_flushes_on_stop():
     bodies, items = bodies_and_items([{}, {"jitter": PERIOD}])
 
     async def serve():
-        loop = asyncio.get_running_loop()
-        clock = VirtualClock()
-        clock.advance_to(items[-1][0] + 10.0)
-        cols = [UpdateCollector() for _ in bodies]
-        pins = [SourcePinning(Receiver(b, clock=clock, listeners=[c])) for b, c in zip(bodies, cols)]
-        queues = [DatagramQueue(100000, loop=loop) for _ in bodies]
+        cols, pins, queues = _pinned_members(bodies, items)
         stop = asyncio.Event()
         task = asyncio.ensure_future(consume_group(queues, ReceiverGroup(pins), poll_interval=0.01, stop=stop))
         for i in range(0, len(items), 50):
@@ -250,11 +255,7 @@ def test_a_session_attaching_while_the_shared_task_waits_is_fed_with_the_others(
 
     async def serve():
         loop = asyncio.get_running_loop()
-        clock = VirtualClock()
-        clock.advance_to(items[-1][0] + 10.0)
-        cols = [UpdateCollector() for _ in bodies]
-        pins = [SourcePinning(Receiver(b, clock=clock, listeners=[c])) for b, c in zip(bodies, cols)]
-        queues = [DatagramQueue(100000, loop=loop) for _ in bodies]
+        cols, pins, queues = _pinned_members(bodies, items)
         shared = SharedReceiveLoop(poll_interval=0.05)
         stop = asyncio.Event()
         first = asyncio.ensure_future(shared.serve(queues[0], pins[0], stop=stop))
