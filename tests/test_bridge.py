@@ -9,7 +9,7 @@ from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import LossTolerantEstimator, NodePackets, parse_strategy, run_bridged
 from wsnmocap.hybrid.bridge import bridge_orientation, fill_gap, packet_increment, recover_ends
 
-from tilted_rotation_scene import tilted_rotation  # tests/tilted_rotation_scene.py, shared with test_mut_bridge_fill
+from rotation_scenes import tilted_rotation  # tests/rotation_scenes.py, shared with test_mut_bridge_fill
 
 DT = 0.02
 P = 6

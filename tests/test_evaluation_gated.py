@@ -15,17 +15,15 @@ from wsnmocap.hybrid import ALL_STRATEGIES, STRATEGIES, LossTolerantEstimator, R
 from wsnmocap.hybrid import kernel as K
 from wsnmocap.metrics import orientation_error
 
+from rotation_scenes import smooth_turn  # tests/rotation_scenes.py, one home for the turn
+
 DT = 0.02
 P = 6
 
 
 def wobble(n=900, noise=0.05, seed=0):
     """Smooth 3-D rotation with sensor noise (rad/s, m/s², µT), truth (N, 4) scalar first, sensor→ENU."""
-    t = np.arange(n + 1) * DT
-    rv = np.stack([0.8 * np.sin(0.7 * t), 0.5 * np.sin(1.1 * t + 1), 1.2 * np.sin(0.3 * t + 2)], axis=1)
-    q = qt.from_rotvec(rv)
-    gyr = qt.as_rotvec(qt.multiply(qt.conjugate(q[:-1]), q[1:])) / DT
-    q = q[1:]
+    q, gyr = smooth_turn(n, DT)
     rng = np.random.default_rng(seed)
     acc = qt.rotate(qt.conjugate(q), np.tile(frames.gravity_reference(g=9.81), (n, 1))) + rng.normal(0, 0.1 * noise, (n, 3))
     mag = qt.rotate(qt.conjugate(q), np.tile(frames.magnetic_reference(np.radians(60), magnitude=48.0), (n, 1)))

@@ -11,6 +11,8 @@ from wsnmocap.hybrid import LossTolerantEstimator, RecoveryResult, RecoverySetti
 from wsnmocap.hybrid import window as W
 from wsnmocap.metrics import orientation_error
 
+from rotation_scenes import smooth_turn  # tests/rotation_scenes.py, one home for the turn
+
 DT = 0.02
 P = 6
 DIP = np.radians(65.0)
@@ -24,11 +26,7 @@ def make(strategy, kind="madgwick", beta=0.1, **kw):
 
 
 def wobble(n=900, noise=0.05, seed=0):
-    t = np.arange(n + 1) * DT
-    rv = np.stack([0.8 * np.sin(0.7 * t), 0.5 * np.sin(1.1 * t + 1), 1.2 * np.sin(0.3 * t + 2)], axis=1)
-    q = qt.from_rotvec(rv)
-    gyr = qt.as_rotvec(qt.multiply(qt.conjugate(q[:-1]), q[1:])) / DT
-    q = q[1:]
+    q, gyr = smooth_turn(n, DT)
     rng = np.random.default_rng(seed)
     acc = qt.rotate(qt.conjugate(q), np.tile(UP, (n, 1))) + rng.normal(0, 0.1 * noise, (n, 3))
     mag = qt.rotate(qt.conjugate(q), np.tile(NORTH, (n, 1)))

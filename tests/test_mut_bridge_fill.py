@@ -24,7 +24,7 @@ from wsnmocap.hybrid import LossTolerantEstimator, NodePackets, run_bridged
 from wsnmocap.hybrid.bridged import BridgeCounts, gap_fill
 from wsnmocap.node.history import DEFAULT_SPANS, packet_spans
 
-from tilted_rotation_scene import tilted_rotation  # tests/tilted_rotation_scene.py, shared with test_bridge
+from rotation_scenes import tilted_rotation  # tests/rotation_scenes.py, shared with test_bridge
 
 DT, P = 0.02, 6
 SESSION5_SPANS = (1, 1, 3, 4, 4)  # one layout for every packet: what the C2 test's gap needs, whatever the default

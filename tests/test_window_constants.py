@@ -20,6 +20,8 @@ from wsnmocap.hybrid import RecoverySettings
 from wsnmocap.hybrid import window as W
 from wsnmocap.metrics import orientation_error
 
+from rotation_scenes import smooth_turn  # tests/rotation_scenes.py, one home for the turn
+
 DT = 0.02
 G = 9.81
 M = 48.0
@@ -32,13 +34,10 @@ CONSTANTS = ("window_noise", "window_spread", "window_tau", "window_acc", "windo
 def rotating(n, push=0.0, mag_scale=1.0, mag_tilt=0.0, seed=0):
     """A turning sensor; ``push`` m/s² of 2 Hz body acceleration, the field scaled by ``mag_scale`` and turned
     ``mag_tilt`` rad about east (a disturbed |mag| and dip). Exact gyro (rad/s), truth (N, 4)."""
-    t = np.arange(n + 1) * DT
-    rv = np.stack([0.8 * np.sin(0.7 * t), 0.5 * np.sin(1.1 * t + 1), 1.2 * np.sin(0.3 * t + 2)], axis=1)
-    q = qt.from_rotvec(rv)
-    gyr = qt.as_rotvec(qt.multiply(qt.conjugate(q[:-1]), q[1:])) / DT
-    q = q[1:]
+    q, gyr = smooth_turn(n, DT)
+    t = np.arange(1, n + 1) * DT  # the samples' times
     rng = np.random.default_rng(seed)
-    body = push * np.sin(2 * np.pi * 2.0 * t[1:, None] + rng.uniform(0, 2 * np.pi, 3)) * rng.uniform(0.5, 1.0, 3)
+    body = push * np.sin(2 * np.pi * 2.0 * t[:, None] + rng.uniform(0, 2 * np.pi, 3)) * rng.uniform(0.5, 1.0, 3)
     acc = qt.rotate(qt.conjugate(q), UP + body)
     field = mag_scale * qt.rotate(qt.from_axis_angle([1.0, 0.0, 0.0], mag_tilt), NORTH)
     return q, gyr, acc, qt.rotate(qt.conjugate(q), np.tile(field, (n, 1)))
