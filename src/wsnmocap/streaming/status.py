@@ -216,7 +216,6 @@ class StatusBoard:
         return Group(self._header(), table)
 
 
-
 def statistics_table(statistics: Mapping, *, max_rows: int = 64) -> Group:
     """The final statistics (``Receiver.statistics()``) as a rich renderable.
 
