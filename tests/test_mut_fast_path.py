@@ -93,23 +93,15 @@ def test_an_estimator_that_raises_on_the_push_packet_rows_is_handled_as_one_by_o
 
 def _two_parts(body, items, head: int, batched: bool):
     """``items[:head]`` then the rest as one part each (fed with ``feed_batch`` or one by one), polled after each."""
-    from test_receiver_batch import BatchTap
+    from test_receiver_batch import BatchTap, feed_part
     from wsnmocap.streaming import Receiver, UpdateCollector, VirtualClock
     from wsnmocap.streaming.pinning import SourcePinning
-    from wsnmocap.streaming.transports import Datagram
 
     clock = VirtualClock()
     col = UpdateCollector()
     pins = SourcePinning(Receiver(body, clock=clock, listeners=[col, BatchTap()]))
     for part in (items[:head], items[head:]):
-        clock.advance_to(part[-1][0])
-        ds = [Datagram(b, t, s) for t, b, s in part]
-        if batched:
-            pins.feed_batch(ds)
-        else:
-            for d in ds:
-                pins.feed_datagram(d)
-        pins.poll()
+        feed_part(pins, clock, part, batched)
     pins.flush()
     return pins, col
 

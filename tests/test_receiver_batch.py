@@ -156,16 +156,21 @@ def run(body, items, size: int, batched: bool = True, between=None):
         part = items[i:i + size]
         if between is not None:
             between(rx, part[0][0])
-        clock.advance_to(part[-1][0])  # the clock stands at the part's last arrival while it is fed
-        ds = [Datagram(b, t, s) for t, b, s in part]
-        if batched:
-            pins.feed_batch(ds)
-        else:
-            for d in ds:
-                pins.feed_datagram(d)
-        pins.poll()
+        feed_part(pins, clock, part, batched)
     pins.flush()
     return pins, col, tap
+
+
+def feed_part(pins, clock, part, batched: bool) -> None:
+    """One part of ``(arrival, bytes, source)`` items into ``pins`` (``feed_batch`` or one by one), then a poll."""
+    clock.advance_to(part[-1][0])  # the clock stands at the part's last arrival while it is fed
+    ds = [Datagram(b, t, s) for t, b, s in part]
+    if batched:
+        pins.feed_batch(ds)
+    else:
+        for d in ds:
+            pins.feed_datagram(d)
+    pins.poll()
 
 
 _FIELDS = ("node_id", "segment", "seq", "session", "lam", "arrival_time", "published_time")
