@@ -179,9 +179,10 @@ class EstimatorBank:
         r = _int_vector(rows, "rows")
         ok = self.bankable_rows(r)
         ests, filters = self.estimators, self._filters
-        for k, i in enumerate(r.tolist()):
-            if ok[k] and ests[i].filter is not filters[i]:
-                ok[k] = False
+        # Called for every batch of the receive path: one list pass, numpy touched only when a filter was replaced.
+        replaced = [k for k, (i, fine) in enumerate(zip(r.tolist(), ok.tolist())) if fine and ests[i].filter is not filters[i]]
+        if replaced:
+            ok[replaced] = False
         return ok
 
     def _check_range(self, rows: np.ndarray) -> None:

@@ -90,6 +90,10 @@ class _NodeChannel:
         self.rate = body.rate
         self.dt = 1.0 / body.rate
         self.s = body.receiver
+        # The settings take_in_order reads for every datagram of the batched path (ReceiverSettings is frozen).
+        self._resync_after = self.s.resync_after
+        self._jump_tolerance = self.s.jump_tolerance
+        self._history_limit = 2 * self.s.history_packets
         self.estimator: LossTolerantEstimator = cfg.estimator.build()
         # bridge / bridge+fill (wire v2): the node's own orientation carries gaps across (v2_channel).
         self.v2 = live_bridge_for(cfg.estimator.strategy, self.P, self.dt)
@@ -310,10 +314,10 @@ class _NodeChannel:
         caller does the rest of the release). None otherwise, with nothing
         changed: the packet must go through :meth:`accept`.
         """
-        s = self.s
+        # Called for every datagram of the batched path: each attribute read once, the common case first.
         u = self.next
-        if (not self.started or self.buffer or self.candidate is not None or u is None or self.pending_lost
-                or self.v2 is not None or arrival - self.last_arrival > s.resync_after):
+        if (u is None or self.buffer or self.candidate is not None or self.pending_lost or self.v2 is not None
+                or not self.started or arrival - self.last_arrival > self._resync_after):
             return None
         h = self.highest
         # accept's u = h + _signed16(seq - h) is the expected u > h exactly when seq is u's low 16 bits and
@@ -321,7 +325,8 @@ class _NodeChannel:
         if (seq - u) & 0xFFFF or not 0 < u - h < 0x8000 or counter != (self.anchor_counter + self.P * (u - self.anchor_u)) & 0xFFFF:
             return None
         jump = (u - h) * self.P / self.rate
-        if jump > s.resync_after or (s.jump_tolerance is not None and jump > (arrival - self.highest_arrival) + s.jump_tolerance):
+        tol = self._jump_tolerance
+        if jump > self._resync_after or (tol is not None and jump > (arrival - self.highest_arrival) + tol):
             return None
         st = self.stats
         st.packets += 1
@@ -330,16 +335,24 @@ class _NodeChannel:
             self.last_arrival = arrival
         self.highest = u
         self.highest_arrival = arrival
-        self._remember(u, crc)
+        # _remember, inline.
+        self.next = u + 1
+        history = self.history
+        history[u] = crc
+        if len(history) > self._history_limit:
+            self._prune_history()
         return u
 
     def _remember(self, u: int, crc: int) -> None:
         """Packet ``u`` (CRC ``crc``) released: the next one expected is ``u + 1``; the history keeps its CRC."""
         self.next = u + 1
         self.history[u] = crc
-        if len(self.history) > 2 * self.s.history_packets:
-            cut = self.next - self.s.history_packets
-            self.history = {k: v for k, v in self.history.items() if k >= cut}
+        if len(self.history) > self._history_limit:
+            self._prune_history()
+
+    def _prune_history(self) -> None:
+        cut = self.next - self.s.history_packets
+        self.history = {k: v for k, v in self.history.items() if k >= cut}
 
     # -- estimation ----------------------------------------------------------------------
 

@@ -96,6 +96,9 @@ class FastLane:
         self.limit = np.array([ch.cfg.sensors.limit for ch in self.channels]).reshape(-1, 9)
         self._dt = np.array([ch.dt for ch in self.channels], dtype=np.float64)
         self.bank = make_bank([ch.estimator for ch in self.channels])
+        # A channel's mounting and latency window are fixed when it is built: looked up once, not per row.
+        self._any_mounted = any(ch.mounting_inverse is not None for ch in self.channels)
+        self._latency_appenders = [ch.stats.latencies.append for ch in self.channels]
 
     # -- release ------------------------------------------------------------------------------
 
@@ -104,20 +107,24 @@ class FastLane:
         ci = np.array(chans, dtype=np.int64)
         v, sat = counts_to_si_rows(raw, self.scale[ci], self.limit[ci])
         q, in_gap = self._estimate(chans, ci, v)
-        self._mount(q, chans)
-        idx, t = self._times(chans, us)
+        if self._any_mounted:
+            self._mount(q, chans)
+        chs = [self.channels[c] for c in chans]
+        idx, t = self._times(chs, us)
         k, P = len(chans), self.P
-        n_sat = np.count_nonzero(sat, axis=1).tolist()
-        channels, segments = self.channels, self._segments
-        for r, c in enumerate(chans):
-            st = channels[c].stats
-            if n_sat[r]:
-                st.saturated_samples += n_sat[r]
-            st.latencies.append(now - arrivals[r])
+        n_sat = np.count_nonzero(sat, axis=1)
+        if n_sat.any():
+            for r in np.flatnonzero(n_sat).tolist():
+                chs[r].stats.saturated_samples += int(n_sat[r])
+        arrival = np.array(arrivals, dtype=np.float64)
+        # now - arrivals[r] for each row (the same float64 subtraction), appended row by row in release order.
+        appenders = self._latency_appenders
+        for c, latency in zip(chans, (now - arrival).tolist()):
+            appenders[c](latency)
         return SegmentBatch(
-            node_id=self._node_ids[ci], segment=tuple([segments[c] for c in chans]),
-            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([channels[c].session for c in chans], dtype=np.int64),
-            lam=np.zeros(k, dtype=np.int64), arrival_time=np.array(arrivals, dtype=np.float64), published_time=now,
+            node_id=self._node_ids[ci], segment=tuple([self._segments[c] for c in chans]),
+            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([ch.session for ch in chs], dtype=np.int64),
+            lam=np.zeros(k, dtype=np.int64), arrival_time=arrival, published_time=now,
             start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=q.reshape(k * P, 4),
             in_gap=in_gap.reshape(-1), saturated=sat.reshape(-1))
 
@@ -186,12 +193,11 @@ class FastLane:
             m = np.repeat(np.array([self.channels[chans[r]].mounting_inverse for r in rows]), self.P, axis=0)
             q[rows] = qt.multiply(q[rows].reshape(-1, 4), m).reshape(len(rows), self.P, 4)
 
-    def _times(self, chans: list[int], us: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Sample indices ``(k, P)`` int64 and times ``(k, P)`` s, as ``_release`` computes them (λ = 0)."""
+    def _times(self, chs: list, us: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Sample indices ``(k, P)`` int64 and times ``(k, P)`` s of rows of channels ``chs``, as ``_release`` computes them (λ = 0)."""
         P = self.P
-        chs = [self.channels[c] for c in chans]
         c0 = np.array([ch.anchor_counter + (u - ch.anchor_u) * P for ch, u in zip(chs, us)], dtype=np.int64)
-        ref = np.array([ch.anchor_counter + P - 1 for ch in chs], dtype=np.int64)
+        ref = np.array([ch.anchor_counter for ch in chs], dtype=np.int64) + (P - 1)
         a0 = np.array([ch.anchor_arrival for ch in chs], dtype=np.float64)
         idx = c0[:, None] + np.arange(P, dtype=np.int64)
         return idx, a0[:, None] + (idx - ref[:, None]) / self.rate

@@ -37,7 +37,7 @@ from numba import njit
 
 from ..joints import pitch_s
 from .joint_rows import joint_fill, joint_span
-from .updates import JointUpdate
+from .updates import JointUpdate, _built
 
 __all__ = ["JointBank", "JointBatch", "JointSlice", "BankTrack", "join_banks"]
 
@@ -452,7 +452,7 @@ class JointSlice:
             return None
         start = joints.start
         r0, r1, j0 = int(start[a]), int(start[b]), self.joint0
-        return JointBatch(joint=joints.joint[a:b] - j0, start=joints.start[a:b + 1] - r0, t=joints.t[r0:r1],
+        return _built(JointBatch, joint=joints.joint[a:b] - j0, start=joints.start[a:b + 1] - r0, t=joints.t[r0:r1],
                           angle_rad=joints.angle_rad[r0:r1], pitch_difference_rad=joints.pitch_difference_rad[r0:r1],
                           in_gap=joints.in_gap[r0:r1], isb_rad=joints.isb_rad[r0:r1], published_time=joints.published_time,
                           names=self.names, parents=self.parents, children=self.children, isb_angles=self.isb_angles)

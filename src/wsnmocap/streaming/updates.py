@@ -111,7 +111,7 @@ class SegmentBatch:
     def packets(self, a: int, b: int) -> "SegmentBatch":
         """Packets ``a:b`` as a batch of their own (views into this batch's arrays; row offsets from 0)."""
         r0, r1 = int(self.start[a]), int(self.start[b])
-        return SegmentBatch(node_id=self.node_id[a:b], segment=self.segment[a:b], seq=self.seq[a:b], session=self.session[a:b],
+        return _built(SegmentBatch, node_id=self.node_id[a:b], segment=self.segment[a:b], seq=self.seq[a:b], session=self.session[a:b],
                             lam=self.lam[a:b], arrival_time=self.arrival_time[a:b], published_time=self.published_time,
                             start=self.start[a:b + 1] - r0, sample_index=self.sample_index[r0:r1], t=self.t[r0:r1],
                             q=self.q[r0:r1], in_gap=self.in_gap[r0:r1], saturated=self.saturated[r0:r1])
@@ -151,6 +151,17 @@ class SegmentBatch:
                    published_time=max((u.published_time for u in ups), default=0.0), start=start,
                    sample_index=rows("sample_index", np.int64), t=rows("t", float),
                    q=rows("q", float, (4,)), in_gap=rows("in_gap", bool), saturated=rows("saturated", bool))
+
+
+def _built(cls, **fields):
+    """A frozen dataclass ``cls`` of ``fields`` (every field, already checked) without its ``__init__``.
+
+    The group path cuts one batch per member and wake-up: a frozen ``__init__`` sets each of the
+    thirteen fields through ``object.__setattr__``, which costs more than the slicing itself.
+    """
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
 
 
 @dataclass(frozen=True, eq=False)
