@@ -33,38 +33,60 @@ def unit_or_none(v):
     return v / n if np.isfinite(n) and n > 0.0 else None
 
 
-def vector_update(q, p, meas, h, r):
-    """Kalman update of q and P for a unit measurement ``meas`` predicted as ``h`` (noise r·I)."""
-    big_h = skew(h)
-    s = big_h @ p @ big_h.T + r * np.eye(3)
-    k = p @ big_h.T @ np.linalg.inv(s)
-    dtheta = k @ (meas - h)
-    q = qt.multiply(q, np.concatenate([[1.0], dtheta / 2]))
-    q = q / np.linalg.norm(q)
-    a = np.eye(3) - k @ big_h
-    return q, a @ p @ a.T + r * k @ k.T
-
-
-def reference_step(q, p, gyr, acc, mag, dt, gyr_noise, acc_noise, mag_noise, use_mag):
-    """One EKF step in matrix form: returns the new (q, P)."""
+def rotation_step(gyr, dt):
+    """``exp(ω·dt/2)`` with numpy's sin and cos."""
     rotvec = gyr * dt
     angle = np.linalg.norm(rotvec)
     if angle > 1e-12:
-        delta = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * rotvec / angle])
-    else:
-        delta = np.concatenate([[1.0], rotvec / 2])
+        return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * rotvec / angle])
+    return np.concatenate([[1.0], rotvec / 2])
+
+
+def kalman_update(q, p, z, big_h, r):
+    """Earth-frame error update, Joseph form: returns ``(normalise([1, δθ/2] ⊗ q), P)``; ``r`` is the noise covariance."""
+    s = big_h @ p @ big_h.T + r
+    k = p @ big_h.T @ np.linalg.inv(s)
+    q = qt.multiply(np.concatenate([[1.0], k @ z / 2]), q)
+    a = np.eye(3) - k @ big_h
+    return q / np.linalg.norm(q), a @ p @ a.T + k @ r @ k.T
+
+
+TILT_H = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+HEADING_H = np.array([[0.0, 0.0, 1.0]])
+
+
+def reference_step(q, p, gyr, acc, mag, dt, gyr_noise, acc_noise, mag_noise, use_mag):
+    """One step of the kernel's model in matrix form, the corrections applied one after the other: the new (q, P)."""
+    q = qt.multiply(q, rotation_step(gyr, dt))
+    p = p + (gyr_noise * dt) ** 2 * np.eye(3)
+    a = unit_or_none(acc)
+    if a is not None:
+        z = (qt.to_matrix(q) @ a)[:2]
+        q, p = kalman_update(q, p, z, TILT_H, acc_noise**2 * np.eye(2))
+        m = unit_or_none(mag)
+        if use_mag and m is not None:
+            e = qt.to_matrix(q) @ m
+            eh2 = e[0] ** 2 + e[1] ** 2
+            q, p = kalman_update(q, p, np.array([np.arctan2(e[0], e[1])]), HEADING_H, np.array([[mag_noise**2 / eh2]]))
+    return q, (p + p.T) / 2
+
+
+def body_frame_imu_step(q, p, gyr, acc, dt, gyr_noise, acc_noise):
+    """The body-frame form (``q_true = q ⊗ [1, δθ/2]``, ``F = R(ω·dt)ᵀ``, 3-D update with ``H = [h×]``), IMU only."""
+    delta = rotation_step(gyr, dt)
     q = qt.multiply(q, delta)
     f = qt.to_matrix(delta).T
     p = f @ p @ f.T + (gyr_noise * dt) ** 2 * np.eye(3)
     a = unit_or_none(acc)
     if a is not None:
-        q, p = vector_update(q, p, a, qt.to_matrix(q).T @ UP, acc_noise**2)
-        m = unit_or_none(mag)
-        if use_mag and m is not None:
-            r = qt.to_matrix(q)
-            m_earth = r @ m
-            b = np.array([0.0, np.hypot(m_earth[0], m_earth[1]), m_earth[2]])
-            q, p = vector_update(q, p, m, r.T @ b, mag_noise**2)
+        h = qt.to_matrix(q).T @ UP
+        big_h = skew(h)
+        s = big_h @ p @ big_h.T + acc_noise**2 * np.eye(3)
+        k = p @ big_h.T @ np.linalg.inv(s)
+        q = qt.multiply(q, np.concatenate([[1.0], k @ (a - h) / 2]))
+        q = q / np.linalg.norm(q)
+        a_ = np.eye(3) - k @ big_h
+        p = a_ @ p @ a_.T + acc_noise**2 * k @ k.T
     return q, (p + p.T) / 2
 
 
@@ -159,10 +181,90 @@ def test_missing_acc_row_is_a_pure_prediction_and_skips_the_magnetometer():
     p0 = np.diag([1e-3, 2e-3, 3e-3])
     g, dt = np.array([0.4, -1.0, 0.2]), 0.01
     q, p, _ = kernel_step(q0, p0, g, np.full(3, np.nan), np.array([0.0, 20.0, -40.0]), dt, (0.05, 0.15, 0.3), True)
-    delta = qt.from_rotvec(g * dt)
-    np.testing.assert_allclose(q, qt.multiply(q0, delta), atol=1e-15)
-    f = qt.to_matrix(delta).T
-    np.testing.assert_allclose(p, f @ p0 @ f.T + (0.05 * dt) ** 2 * np.eye(3), atol=1e-18)
+    np.testing.assert_allclose(q, qt.multiply(q0, qt.from_rotvec(g * dt)), atol=1e-15)
+    # Earth-frame error: the prediction only adds the gyro's noise (F = I).
+    np.testing.assert_array_equal(p, p0 + (0.05 * dt) ** 2 * np.eye(3))
+
+
+def test_prediction_is_the_exact_rotation_on_both_sides_of_the_series_threshold():
+    """The kernel's ``exp`` (Taylor series below |ω·dt/2|² = 0.01, sin/cos above) is numpy's to a few ulps."""
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(400, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    # Half-angles from 1e-9 to 0.5 rad, many of them just below and above the threshold at 0.1 rad.
+    half = np.concatenate([10.0 ** rng.uniform(-9, -0.3, 200), 0.1 * (1 + rng.uniform(-1e-3, 1e-3, 200))])
+    dt = 0.01
+    for axis, h in zip(axes, half):
+        gyr = axis * (2 * h / dt)
+        q, _, _ = kernel_step(np.array([1.0, 0, 0, 0]), np.eye(3), gyr, np.full(3, np.nan), np.zeros(3), dt,
+                              (0.05, 0.15, 0.3), True)
+        np.testing.assert_allclose(q, np.concatenate([[np.cos(h)], np.sin(h) * axis]), rtol=0, atol=4.5e-16)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_imu_step_is_the_body_frame_step_in_other_coordinates(seed):
+    """Without the magnetometer one step of the earth-frame filter is one of the body-frame filter.
+
+    Same q, and ``P_earth = R P_body Rᵀ`` with R of the predicted q (the point where
+    both linearise; afterwards each keeps its P in its own frame, so free runs part at
+    second order). Independent of the kernel's model statement: the body-frame
+    reference propagates P with ``F = R(ω·dt)ᵀ`` and runs the 3-D update with ``H = [h×]``.
+    """
+    n, noises = 2000, (0.05, 0.15, 0.3)
+    gyr, acc, mag, dt = random_rows(n, seed + 30)
+    rng = np.random.default_rng(seed)
+    q = qt.from_rotvec(rng.normal(0, 1.5, 3))
+    basis = qt.to_matrix(qt.from_rotvec(rng.normal(0, 1, 3)))
+    p_body = basis @ np.diag([1e-2, 3e-3, 5e-4]) @ basis.T
+    for k in range(n):
+        r = qt.to_matrix(q)
+        q_k, p_k, _ = kernel_step(q, r @ p_body @ r.T, gyr[k], acc[k], mag[k], dt[k], noises, False)
+        r_pred = qt.to_matrix(qt.multiply(q, rotation_step(gyr[k], dt[k])))
+        q, p_body = body_frame_imu_step(q, p_body, gyr[k], acc[k], dt[k], noises[0], noises[1])
+        np.testing.assert_allclose(q_k, q, rtol=0, atol=TOL, err_msg=f"q at sample {k}")
+        p_earth = r_pred @ p_body @ r_pred.T
+        np.testing.assert_allclose(p_k, p_earth, rtol=0, atol=TOL * np.abs(p_earth).max(), err_msg=f"P at sample {k}")
+
+
+def up_in_body(q):
+    """The earth vertical seen in the sensor frame: the estimate's inclination (``Rᵀ·up``)."""
+    return np.einsum("nji,j->ni", qt.to_matrix(q), UP)
+
+
+def test_magnetometer_never_tilts_the_estimate():
+    """Heading-only update: with an isotropic P0, the inclination is the IMU variant's whatever the field says.
+
+    The field here is disturbed at random (direction and strength change every sample).
+    """
+    gyr, acc, mag, dt = random_rows(3000, 11)
+    mag = np.random.default_rng(12).normal(0.0, 40.0, mag.shape)
+    q0 = qt.from_rotvec([0.5, -0.8, 2.0])
+    marg = EKF(q0=q0).run(gyr, acc, mag, dt=dt).q
+    imu = EKF(use_mag=False, q0=q0).run(gyr, acc, mag, dt=dt).q
+    np.testing.assert_allclose(up_in_body(marg), up_in_body(imu), rtol=0, atol=1e-12)
+    # ... while the heading is not the IMU variant's (the update does act).
+    assert np.max(np.abs(marg - imu)) > 0.1
+
+
+def test_heading_update_known_answer():
+    """Level, at rest, yawed by α from the truth: the heading update turns by ``2·atan(g·ψ/2)`` about the vertical.
+
+    ``ψ = −α`` (the field's heading in the estimate's earth frame), ``g = c / (c + σ_m²/cos² dip)``
+    the scalar gain, and ``[1, δθ/2]`` (normalised) turns by ``2·atan(|δθ|/2)``.
+    """
+    alpha, dip, dt, noises = 0.7, np.radians(60.0), 0.01, (0.05, 0.15, 0.3)
+    q0 = qt.from_rotvec([0.0, 0.0, alpha])
+    p0 = np.diag([1e-3, 1e-3, 4e-2])
+    field = 45.0 * np.array([0.0, np.cos(dip), -np.sin(dip)])
+    q, p, _ = kernel_step(q0, p0, np.zeros(3), 9.81 * UP, field, dt, noises, True)
+    c = 4e-2 + (noises[0] * dt) ** 2
+    g = c / (c + noises[2] ** 2 / np.cos(dip) ** 2)
+    np.testing.assert_allclose(q, qt.from_rotvec([0.0, 0.0, alpha - 2 * np.arctan(g * alpha / 2)]), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(p[2, 2], c * (1 - g), rtol=1e-14)
+    # The level reading moves nothing, but it still informs: the tilt variance drops to pt·r/(pt + r).
+    pt, ra = 1e-3 + (noises[0] * dt) ** 2, noises[1] ** 2
+    np.testing.assert_allclose(p[:2, :2], pt * ra / (pt + ra) * np.eye(2), rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(p[:2, 2], 0.0)
 
 
 def finite_floats(**kw):

@@ -12,11 +12,11 @@ before ``run_recovery`` was rebuilt from named steps::
 Do not regenerate it to make this test pass: a difference means the kernel's
 arithmetic changed. Quaternions: scalar first, sensor→ENU.
 
-The EKF step changed its arithmetic on purpose after the record (issue 15, for speed):
-symmetric Joseph update, fused multiply-adds, the division off the critical path. Exact
-identities, so the cases on the EKF (:func:`changed_last_bits`) must match the record to
-round-off, :data:`Q_TOL`, with every other field bit for bit; all other cases stay bit for
-bit, and a chunked run still equals a batch run bit for bit.
+The EKF's model changed on purpose in session 7 (issue 15: earth-frame error, tilt update in
+2-D, heading-only magnetometer update; re-validated on BROAD, docs/evaluation.md): its four
+cases were re-recorded then, alone, as ``*-s7`` (every other case's bytes kept; the old
+EKF cases are still in the file but no longer run). Every case is bit for bit, and a chunked
+run still equals a batch run bit for bit.
 """
 
 from __future__ import annotations
@@ -53,23 +53,14 @@ CASES = [
     # run: gate_wmin was removed (issue 12: switched on it only made BROAD worse).
     ("mahony-adaptive-gain+slerp", "mahony", "adaptive-gain+slerp", {"rho": 1, "tau": 2}),
     ("mahony-interp+gated", "mahony", "interp+gated", {"gap_output": "predict"}),
-    ("ekf-hold", "ekf", "hold", {}),
-    ("ekf-ekf", "ekf", "ekf", {}),
-    ("ekf-ekf+interp+slerp", "ekf", "ekf+interp+slerp", {}),
-    ("ekf-gated", "ekf", "gated", {}),
+    ("ekf-hold-s7", "ekf", "hold", {}),
+    ("ekf-ekf-s7", "ekf", "ekf", {}),
+    ("ekf-ekf+interp+slerp-s7", "ekf", "ekf+interp+slerp", {}),
+    ("ekf-gated-s7", "ekf", "gated", {}),
     # The window's estimate changed on purpose in session 4 (mean of acc vectors, TRIAD start, the carried
     # magnet's field; issue 12): this case was re-recorded then, alone (every other case's bytes kept).
     ("madgwick-window-s4", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
-
-
-# Quaternion components: the identities move the record's last bits (≤ 5e-15 seen), nothing more.
-Q_TOL = 1e-13
-
-
-def changed_last_bits(name: str) -> bool:
-    """The case runs the EKF, whose arithmetic changed after the record."""
-    return next(c for c in CASES if c[0] == name)[1] == "ekf"
 
 
 def make_inputs(seed: int = 20261216) -> dict[str, np.ndarray]:
@@ -126,25 +117,21 @@ def inputs(reference):
     return {k[len("input_"):]: v for k, v in reference.items() if k.startswith("input_")}
 
 
-def assert_identical(got, reference, name, last_bits=False):
-    """``got`` equals the record bit for bit, NaNs included (``last_bits``: q to :data:`Q_TOL`, NaN where the record has NaN)."""
+def assert_identical(got, reference, name):
+    """``got`` equals the record bit for bit, NaNs included."""
     for f in FIELDS:
         want = reference[f"{name}/{f}"]
         assert got[f].dtype == want.dtype and got[f].shape == want.shape, (name, f)
-        if last_bits and f == "q":
-            np.testing.assert_array_equal(np.isnan(got[f]), np.isnan(want), err_msg=f"{name}: NaN rows of q moved")
-            np.testing.assert_allclose(got[f], want, rtol=0, atol=Q_TOL, err_msg=f"{name}: q differs from the record")
-            continue
         # Bitwise, NaNs included: the same arithmetic gives the same bits.
         assert np.array_equal(got[f].view(np.uint8), want.view(np.uint8)), f"{name}: {f} differs from the recorded output"
 
 
 @pytest.mark.parametrize("name, filt, strategy, overrides", CASES, ids=[c[0] for c in CASES])
 def test_batch_run_matches_recorded_output(reference, inputs, name, filt, strategy, overrides):
-    assert_identical(run_case(inputs, filt, strategy, overrides), reference, name, changed_last_bits(name))
+    assert_identical(run_case(inputs, filt, strategy, overrides), reference, name)
 
 
-@pytest.mark.parametrize("name", ["madgwick-interp+gated", "ekf-ekf+interp+slerp", "mahony-adaptive-gain+slerp"])
+@pytest.mark.parametrize("name", ["madgwick-interp+gated", "ekf-ekf+interp+slerp-s7", "mahony-adaptive-gain+slerp"])
 def test_chunked_run_matches_recorded_output(reference, inputs, name):
     """The carry vector makes 3 chunks (gaps cut in the middle) give the recorded batch output."""
     _, filt, strategy, overrides = next(c for c in CASES if c[0] == name)
@@ -155,7 +142,7 @@ def test_chunked_run_matches_recorded_output(reference, inputs, name):
                     received=inputs["received"][sl])
         parts.append({f: getattr(r, f) for f in FIELDS})
     chunked = {f: np.concatenate([p[f] for p in parts]) for f in FIELDS}
-    assert_identical(chunked, reference, name, changed_last_bits(name))
+    assert_identical(chunked, reference, name)
     batch = run_case(inputs, filt, strategy, overrides)
     for f in FIELDS:
         assert np.array_equal(chunked[f].view(np.uint8), batch[f].view(np.uint8)), f"{name}: chunked {f} differs from the batch run"
@@ -169,12 +156,27 @@ def test_reference_cases_exercise_every_branch(reference):
     assert np.any((mu > 0) & (mu < 1))
     # Each strategy changes the output after a gap, so each of its branches is in the record.
     for name in ("madgwick-hold-predict", "madgwick-slerp", "madgwick-dt-stretch", "madgwick-interp",
-                 "madgwick-interp-accmag", "madgwick-adaptive-gain", "madgwick-gated", "ekf-ekf", "ekf-gated"):
-        hold = reference[f"{name.split('-')[0]}-hold/q"]
+                 "madgwick-interp-accmag", "madgwick-adaptive-gain", "madgwick-gated", "ekf-ekf-s7", "ekf-gated-s7"):
+        hold = reference["ekf-hold-s7/q" if name.startswith("ekf") else "madgwick-hold/q"]
         assert not np.array_equal(reference[f"{name}/q"], hold, equal_nan=True), name
 
+def record_cases(names) -> None:
+    """Add (or replace) the named cases in the record, computed by this checkout; every other key's bytes kept."""
+    with np.load(REFERENCE) as z:
+        arrays = {k: z[k] for k in z.files}
+    inputs = {k[len("input_"):]: v for k, v in arrays.items() if k.startswith("input_")}
+    for name, filt, strategy, overrides in CASES:
+        if name in names:
+            for f, v in run_case(inputs, filt, strategy, overrides).items():
+                arrays[f"{name}/{f}"] = v
+    np.savez_compressed(REFERENCE, **arrays)
+
+
 if __name__ == "__main__":
-    if sys.argv[1:] != ["--write"]:
-        sys.exit("usage: python tests/test_recovery_reference.py --write   (only with the pre-refactor kernel)")
-    write_reference()
+    if sys.argv[1:2] == ["--write"] and len(sys.argv) == 2:
+        write_reference()  # only with the pre-refactor kernel
+    elif sys.argv[1:2] == ["--record"] and len(sys.argv) > 2:
+        record_cases(sys.argv[2:])  # only for a case whose output changed on purpose (say why in CASES)
+    else:
+        sys.exit("usage: python tests/test_recovery_reference.py --write | --record CASE...")
     print(f"wrote {REFERENCE}")

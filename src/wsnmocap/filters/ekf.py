@@ -3,6 +3,8 @@
 Reference: A. M. Sabatini, "Quaternion-based extended Kalman filter for
 determining orientation by inertial and magnetic sensing", IEEE Trans.
 Biomedical Engineering 53(7), 2006. See :mod:`.ekf_kernel` for the equations.
+Unlike the paper's filter, the magnetometer corrects the heading only (as VQF and
+Fusion do), so a disturbed field cannot tilt the estimate.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ class EKFSettings:
     acc_noise: float = setting(0.15, "", chosen_by=_NOT_TUNED,
                                meaning="Standard deviation on the unit specific-force direction (covers sensor noise and body acceleration).")
     mag_noise: float = setting(0.3, "", chosen_by=_NOT_TUNED,
-                               meaning="Standard deviation on the unit field direction.")
+                               meaning="Standard deviation on the unit field direction; the heading it gives has variance "
+                                       "mag_noise² / (horizontal part of the unit field)² rad².")
     initial_std: float = setting(0.1, "rad", chosen_by=_NOT_TUNED,
                                  meaning="Standard deviation of the initial attitude error (P0 = initial_std²·I).")
 
@@ -47,7 +50,7 @@ class EKF(FusionFilter):
 
     Orientations are Hamilton quaternions, scalar first ``[w, x, y, z]``,
     sensor→``frame`` (ENU default). ``state.covariance`` is the 3×3 covariance
-    (rad²) of the body-frame attitude error.
+    (rad²) of the attitude error δθ in the ENU earth frame (``q_true = [1, δθ/2] ⊗ q``).
     """
 
     _batch = staticmethod(run_ekf)
@@ -75,5 +78,5 @@ class EKF(FusionFilter):
 
     @property
     def covariance(self) -> np.ndarray:
-        """Copy of the attitude-error covariance P (3×3, rad², body frame)."""
+        """Copy of the attitude-error covariance P (3×3, rad², error in the ENU earth frame)."""
         return self._state[layout.COV].reshape(3, 3).copy()

@@ -1,44 +1,46 @@
 """Compiled update of a quaternion extended Kalman filter in the spirit of Sabatini (2006).
 
 Multiplicative (error-state) form: the state is the quaternion q (scalar
-first, sensor→ENU) and the covariance P (3×3, rad²) of a small body-frame
-rotation error δθ with ``q_true = q ⊗ [1, δθ/2]``. This keeps q unit and P
-well conditioned, where Sabatini's additive 4-state form needs a
-normalisation pseudo-measurement.
+first, sensor→ENU) and the covariance P (3×3, rad²) of a small rotation error
+δθ expressed in the earth frame (ENU), ``q_true = [1, δθ/2] ⊗ q``. This keeps q
+unit and P well conditioned, where Sabatini's additive 4-state form needs a
+normalisation pseudo-measurement. In the earth frame the error does not turn
+with the body, so the prediction needs no Jacobian, the gravity Jacobian is a
+constant and the magnetometer can correct the heading alone.
 
 * Prediction: ``q ← q ⊗ exp(ω·dt/2)`` (exact for a constant rate over dt),
-  ``P ← F P Fᵀ + (σ_g·dt)² I`` with ``F = R(ω·dt)ᵀ``.
-* Accelerometer update: measured unit specific force vs. ``Rᵀ·up``,
-  Jacobian ``[h×]``, noise ``σ_a²·I`` (dimensionless, on the unit vector).
-* Magnetometer update: measured unit field vs. ``Rᵀ·b`` where ``b`` puts the
-  measured field's horizontal part on north (dip from the data), noise ``σ_m²·I``.
-  It runs only after an accelerometer update (a row without usable acc is a
-  prediction only).
-Each vector update, with ``H = [h×]`` for the predicted unit vector ``h`` and
-``r`` the measurement noise variance::
+  ``P ← P + (σ_g·dt)² I`` (``F = I``: isotropic gyro noise is the same in every frame).
+* Accelerometer update (tilt): ``z = (R·a)_xy`` for the measured unit specific force
+  ``a``, predicted 0 (gravity is ``up``), ``H = [[0, −1, 0], [1, 0, 0]]``, noise
+  ``σ_a²·I₂`` (dimensionless, on the unit vector). The vertical component carries
+  no first-order information (its row of ``[up×]`` is zero), so this 2-D update
+  is the body-frame form's 3-D vector update in earth coordinates, in fewer operations.
+* Magnetometer update (heading only, as VQF and Fusion do: a disturbed field
+  cannot tilt the estimate): ``z = atan2(e_x, e_y)`` (rad), the heading of the
+  horizontal part of the measured unit field ``e = R·m`` (R after the
+  accelerometer's correction), predicted 0 (north), ``H = [0, 0, 1]`` (the earth
+  vertical), noise ``σ_m² / (e_x² + e_y²)`` rad² (σ_m on the unit field direction,
+  seen through its horizontal part: a steep field gives a poor heading). It runs
+  only after an accelerometer update (a row without usable acc is a prediction only).
 
-    S = H P Hᵀ + r I,   K = P Hᵀ S⁻¹,   δθ = K (meas − h),
-    q ← normalise(q ⊗ [1, δθ/2]),   P ← (I − K H) P (I − K H)ᵀ + r K Kᵀ
+Each update with measurement ``z``, Jacobian ``H`` and noise ``R_n``::
 
-(Joseph form, so P stays symmetric positive definite).
+    S = H P Hᵀ + R_n,   K = P Hᵀ S⁻¹,   δθ = K z,
+    P ← (I − K H) P (I − K H)ᵀ + K R_n Kᵀ
 
-Implementation: the 3×3 algebra is written out on scalars and tuples, with
-``S⁻¹`` from its adjugate and determinant, so a step allocates nothing and
-numba compiles only scalar code: against the earlier version on numba's
-small-matrix ``@`` and ``np.linalg.inv`` (benchmarks/run.py) the first compile
-went from ~8.7 s to ~1.3 s and a step from ~6 µs to ~0.2 µs. The results agree
-with the matrix form to round-off (tests/test_filters_ekf.py holds the two
-together).
+and ``q ← normalise([1, δθ_mag/2] ⊗ [1, δθ_acc/2] ⊗ q)``: the two corrections
+are composed first, then applied once (the same rotation as one after the other).
+(Joseph form, so P stays symmetric positive definite; it is computed on its upper
+half, 6-tuples, so it is symmetric by construction.)
 
-Speed (issue 15; the step is one chain of dependent operations, so its latency
-is much of its cost): P, S and adj(S) are symmetric, so only their upper halves
-are computed (6-tuples; ``A P Aᵀ`` as ``(A P)`` then the upper half of ``· Aᵀ``),
-and a P symmetric by construction needs no symmetrising at the end. ``K`` is
-``(M adj S)·(1/det S)``, so the division runs alongside the product; the norm of
-``q ⊗ [1, δθ/2]`` is ``|q|·|[1, δθ/2]|``, from the inputs; multiply-adds may fuse
-(``fastmath={"contract"}``; NaN/inf semantics unchanged). Exact identities: the
-quaternions differ from the general 9-tuple form in the last bits (≤ 2e-15 on
-tests/test_recovery_reference.py's inputs; BROAD RMSE figures within 2.2e-13 rad).
+Implementation: scalar code on tuples (a step allocates nothing; numba compiles
+only scalars). Speed (issue 15: the step is a chain of dependent operations, so
+its latency is much of its cost): ``exp`` of a small rotation is its Taylor
+series to the rounding of float64 (no sqrt, sin, cos); the accelerometer's
+correction is applied to ``e`` instead of recomputing R; the norm of the
+corrected q comes from its factors, alongside the product; multiply-adds may
+fuse (``fastmath={"contract"}``; NaN/inf semantics unchanged).
+tests/test_filters_ekf.py holds the kernel against a plain numpy matrix form.
 """
 
 import numpy as np
@@ -47,128 +49,9 @@ from numba import njit
 # Multiply-adds may fuse (one rounding instead of two); NaN/inf handling unchanged.
 _FAST = {"contract"}
 
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _cross(a0, a1, a2, b0, b1, b2):
-    """``a × b``: every product with a skew matrix ``[v×]`` below is a set of these."""
-    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _sandwich(a, p):
-    """``A P Aᵀ`` for a row-major 3×3 9-tuple ``A`` and a symmetric 6-tuple ``P``, as a symmetric 6-tuple."""
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
-    p00, p01, p02, p11, p12, p22 = p
-    # T = A P (P's lower half read from its upper half).
-    t00 = a00 * p00 + a01 * p01 + a02 * p02
-    t01 = a00 * p01 + a01 * p11 + a02 * p12
-    t02 = a00 * p02 + a01 * p12 + a02 * p22
-    t10 = a10 * p00 + a11 * p01 + a12 * p02
-    t11 = a10 * p01 + a11 * p11 + a12 * p12
-    t12 = a10 * p02 + a11 * p12 + a12 * p22
-    t20 = a20 * p00 + a21 * p01 + a22 * p02
-    t21 = a20 * p01 + a21 * p11 + a22 * p12
-    t22 = a20 * p02 + a21 * p12 + a22 * p22
-    # T Aᵀ, upper half only: the product is symmetric.
-    return (
-        t00 * a00 + t01 * a01 + t02 * a02,
-        t00 * a10 + t01 * a11 + t02 * a12,
-        t00 * a20 + t01 * a21 + t02 * a22,
-        t10 * a10 + t11 * a11 + t12 * a12,
-        t10 * a20 + t11 * a21 + t12 * a22,
-        t20 * a20 + t21 * a21 + t22 * a22,
-    )
-
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _rotate_by_error(q, d0, d1, d2):
-    """``q ⊗ [1, δθ/2]``, normalised."""
-    w, x, y, z = q
-    hx, hy, hz = 0.5 * d0, 0.5 * d1, 0.5 * d2
-    nw = w - x * hx - y * hy - z * hz
-    nx = x + w * hx + y * hz - z * hy
-    ny = y + w * hy - x * hz + z * hx
-    nz = z + w * hz + x * hy - y * hx
-    # |q ⊗ p| = |q|·|p|: the norm comes from the inputs, alongside the product, not after it.
-    n = 1.0 / np.sqrt((w * w + x * x + y * y + z * z) * (1.0 + hx * hx + hy * hy + hz * hz))
-    return nw * n, nx * n, ny * n, nz * n
-
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _gain(p, v0, v1, v2, var):
-    """``K = M S⁻¹`` (row-major 9-tuple) for ``H = [v×]`` and ``M = P Hᵀ``, or None when S is singular.
-
-    ``S = H P Hᵀ + r I`` is symmetric, so its upper half and its symmetric adjugate suffice.
-    """
-    p00, p01, p02, p11, p12, p22 = p
-    # M = P Hᵀ: row i of M is v × (row i of P).
-    m00, m01, m02 = _cross(v0, v1, v2, p00, p01, p02)
-    m10, m11, m12 = _cross(v0, v1, v2, p01, p11, p12)
-    m20, m21, m22 = _cross(v0, v1, v2, p02, p12, p22)
-    # S = H M + r I: column j of H M is v × (column j of M); upper half.
-    s00 = v1 * m20 - v2 * m10 + var
-    s01 = v1 * m21 - v2 * m11
-    s02 = v1 * m22 - v2 * m12
-    s11 = v2 * m01 - v0 * m21 + var
-    s12 = v2 * m02 - v0 * m22
-    s22 = v0 * m12 - v1 * m02 + var
-    c00 = s11 * s22 - s12 * s12
-    c01 = s02 * s12 - s01 * s22
-    c02 = s01 * s12 - s02 * s11
-    c11 = s00 * s22 - s02 * s02
-    c12 = s01 * s02 - s00 * s12
-    c22 = s00 * s11 - s01 * s01
-    # S ⪰ r I, so det(S) ≥ r³ > 0 unless r³ underflows (noise settings below ~1e-100).
-    det = s00 * c00 + s01 * c01 + s02 * c02
-    if not det > 0.0:
-        return None
-    # K = (M adj S) / det: the product runs while the division is in flight.
-    e = 1.0 / det
-    return (
-        (m00 * c00 + m01 * c01 + m02 * c02) * e, (m00 * c01 + m01 * c11 + m02 * c12) * e,
-        (m00 * c02 + m01 * c12 + m02 * c22) * e,
-        (m10 * c00 + m11 * c01 + m12 * c02) * e, (m10 * c01 + m11 * c11 + m12 * c12) * e,
-        (m10 * c02 + m11 * c12 + m12 * c22) * e,
-        (m20 * c00 + m21 * c01 + m22 * c02) * e, (m20 * c01 + m21 * c11 + m22 * c12) * e,
-        (m20 * c02 + m21 * c12 + m22 * c22) * e,
-    )
-
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _joseph(p, k, v0, v1, v2, var):
-    """``(I − K H) P (I − K H)ᵀ + r K Kᵀ`` for ``H = [v×]``, as a symmetric 6-tuple (stays positive definite)."""
-    k00, k01, k02, k10, k11, k12, k20, k21, k22 = k
-    # A = I − K H: row i of K H is (row i of K) × v.
-    h00, h01, h02 = _cross(k00, k01, k02, v0, v1, v2)
-    h10, h11, h12 = _cross(k10, k11, k12, v0, v1, v2)
-    h20, h21, h22 = _cross(k20, k21, k22, v0, v1, v2)
-    apa = _sandwich((1.0 - h00, -h01, -h02, -h10, 1.0 - h11, -h12, -h20, -h21, 1.0 - h22), p)
-    return (
-        apa[0] + var * (k00 * k00 + k01 * k01 + k02 * k02),
-        apa[1] + var * (k00 * k10 + k01 * k11 + k02 * k12),
-        apa[2] + var * (k00 * k20 + k01 * k21 + k02 * k22),
-        apa[3] + var * (k10 * k10 + k11 * k11 + k12 * k12),
-        apa[4] + var * (k10 * k20 + k11 * k21 + k12 * k22),
-        apa[5] + var * (k20 * k20 + k21 * k21 + k22 * k22),
-    )
-
-
-@njit(cache=True, inline="always", fastmath=_FAST)
-def _vector_update(q, p, m0, m1, m2, v0, v1, v2, var):
-    """Kalman update of ``q`` (4-tuple) and ``P`` (symmetric 6-tuple) for the unit measurement ``m`` predicted as ``v``.
-
-    Returns the new ``(q, P)``; both unchanged when S is singular (the noise variance
-    underflowed to zero: no information to fuse, and numba would raise on the division).
-    """
-    k = _gain(p, v0, v1, v2, var)
-    if k is None:
-        return q, p
-    k00, k01, k02, k10, k11, k12, k20, k21, k22 = k
-    r0, r1, r2 = m0 - v0, m1 - v1, m2 - v2
-    d0 = k00 * r0 + k01 * r1 + k02 * r2
-    d1 = k10 * r0 + k11 * r1 + k12 * r2
-    d2 = k20 * r0 + k21 * r1 + k22 * r2
-    return _rotate_by_error(q, d0, d1, d2), _joseph(p, k, v0, v1, v2, var)
+# Below this squared half-angle (rad²) exp's series to h⁸ is exact to float64's
+# rounding: the first omitted terms are h¹⁰/10! ≤ 3e-17 (cos) and h¹⁰/11! (sin(h)/h).
+_SERIES_H2 = 0.01
 
 
 @njit(cache=True)
@@ -189,51 +72,101 @@ def _huge_rotation(gx, gy, gz, dt):
 
 
 @njit(cache=True, inline="always", fastmath=_FAST)
-def _predict(state, p, gx, gy, gz, dt, gyr_noise):
-    """``(q ⊗ exp(ω·dt/2), F P Fᵀ + (σ_g·dt)² I)`` from the state's q and ``p``, with ``F = R(ω·dt)ᵀ``."""
-    rx, ry, rz = gx * dt, gy * dt, gz * dt
-    ang2 = rx * rx + ry * ry + rz * rz
-    if ang2 <= 1e300:
-        ang = np.sqrt(ang2)
-        if ang > 1e-12:
-            s = np.sin(0.5 * ang) / ang
-            dw, dx, dy, dz = np.cos(0.5 * ang), rx * s, ry * s, rz * s
-        else:
-            dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-    else:
-        dw, dx, dy, dz = _huge_rotation(gx, gy, gz, dt)
-    w, x, y, z = state[0], state[1], state[2], state[3]
-    q = (
-        w * dw - x * dx - y * dy - z * dz,
-        w * dx + x * dw + y * dz - z * dy,
-        w * dy - x * dz + y * dw + z * dx,
-        w * dz + x * dy - y * dx + z * dw,
-    )
-    # F = R(δ)ᵀ, the error propagates against the body rotation.
-    f = (
-        1 - 2 * (dy * dy + dz * dz), 2 * (dx * dy + dw * dz), 2 * (dx * dz - dw * dy),
-        2 * (dx * dy - dw * dz), 1 - 2 * (dx * dx + dz * dz), 2 * (dy * dz + dw * dx),
-        2 * (dx * dz + dw * dy), 2 * (dy * dz - dw * dx), 1 - 2 * (dx * dx + dy * dy),
-    )
-    fpf = _sandwich(f, p)
-    # Capped at π² rad²: beyond that the attitude is unknown anyway, and an
-    # unbounded value would make P infinite and then NaN for good.
-    qn = min((gyr_noise * dt) ** 2, np.pi * np.pi)
-    return q, (fpf[0] + qn, fpf[1], fpf[2], fpf[3] + qn, fpf[4], fpf[5] + qn)
+def _rotation_step(gx, gy, gz, dt):
+    """``exp(ω·dt/2)``: the unit quaternion of a rotation by the vector ``ω·dt``."""
+    hx, hy, hz = 0.5 * gx * dt, 0.5 * gy * dt, 0.5 * gz * dt
+    h2 = hx * hx + hy * hy + hz * hz
+    if h2 < _SERIES_H2:
+        # cos h and sin(h)/h by Horner in h²: exact to rounding here (see _SERIES_H2).
+        c = 1.0 + h2 * (-1.0 / 2 + h2 * (1.0 / 24 + h2 * (-1.0 / 720 + h2 * (1.0 / 40320))))
+        s = 1.0 + h2 * (-1.0 / 6 + h2 * (1.0 / 120 + h2 * (-1.0 / 5040 + h2 * (1.0 / 362880))))
+        return c, hx * s, hy * s, hz * s
+    if h2 <= 1e300:
+        h = np.sqrt(h2)
+        s = np.sin(h) / h
+        return np.cos(h), hx * s, hy * s, hz * s
+    return _huge_rotation(gx, gy, gz, dt)
 
 
 @njit(cache=True, inline="always", fastmath=_FAST)
-def _field_direction(q, m0, m1, m2):
-    """``Rᵀ b``: the unit field ``m`` predicted from ``q``, ``b`` its earth-frame value with the horizontal part on north."""
-    w, x, y, z = q
-    hx = (1 - 2 * (y * y + z * z)) * m0 + 2 * (x * y - w * z) * m1 + 2 * (x * z + w * y) * m2
-    hy = 2 * (x * y + w * z) * m0 + (1 - 2 * (x * x + z * z)) * m1 + 2 * (y * z - w * x) * m2
-    hz = 2 * (x * z - w * y) * m0 + 2 * (y * z + w * x) * m1 + (1 - 2 * (x * x + y * y)) * m2
-    by = np.sqrt(hx * hx + hy * hy)
-    bz = hz
-    return (2 * (x * y + w * z) * by + 2 * (x * z - w * y) * bz,
-            (1 - 2 * (x * x + z * z)) * by + 2 * (y * z + w * x) * bz,
-            2 * (y * z - w * x) * by + (1 - 2 * (x * x + y * y)) * bz)
+def _tilt_update(p, z0, z1, var):
+    """Accelerometer update: ``(δθ, P)`` for ``z = (R a)_xy``, ``H = [[0, −1, 0], [1, 0, 0]]``, noise ``var·I₂``.
+
+    ``δθ`` is zero and P unchanged when S is singular (the variance underflowed and
+    P is zero in the horizontal: nothing to fuse, and numba would raise on the division).
+    """
+    p00, p01, p02, p11, p12, p22 = p
+    # M = P Hᵀ: its columns are −P[:, 1] and P[:, 0].
+    # S = H P Hᵀ + r I = [[p11 + r, −p01], [−p01, p00 + r]].
+    s00 = p11 + var
+    s11 = p00 + var
+    det = s00 * s11 - p01 * p01
+    if not det > 0.0:
+        return (0.0, 0.0, 0.0), p
+    e = 1.0 / det
+    # K = M S⁻¹, S⁻¹ = [[s11, p01], [p01, s00]] / det; row i of M is (−p_i1, p_i0).
+    k00, k01 = (p00 * p01 - p01 * s11) * e, (p00 * s00 - p01 * p01) * e
+    k10, k11 = (p01 * p01 - p11 * s11) * e, (p01 * s00 - p11 * p01) * e
+    k20, k21 = (p02 * p01 - p12 * s11) * e, (p02 * s00 - p12 * p01) * e
+    d = (k00 * z0 + k01 * z1, k10 * z0 + k11 * z1, k20 * z0 + k21 * z1)
+    # Joseph form A P Aᵀ + r K Kᵀ, A = I − K H = [[1 − k01, k00, 0], [−k11, 1 + k10, 0], [−k21, k20, 1]]
+    # (P − K Mᵀ is cheaper but can lose definiteness to rounding).
+    a00, a01, a10, a11, a20, a21 = 1.0 - k01, k00, -k11, 1.0 + k10, -k21, k20
+    t00, t01, t02 = a00 * p00 + a01 * p01, a00 * p01 + a01 * p11, a00 * p02 + a01 * p12
+    t10, t11, t12 = a10 * p00 + a11 * p01, a10 * p01 + a11 * p11, a10 * p02 + a11 * p12
+    t20, t21, t22 = a20 * p00 + a21 * p01 + p02, a20 * p01 + a21 * p11 + p12, a20 * p02 + a21 * p12 + p22
+    return d, (
+        t00 * a00 + t01 * a01 + var * (k00 * k00 + k01 * k01),
+        t00 * a10 + t01 * a11 + var * (k00 * k10 + k01 * k11),
+        t00 * a20 + t01 * a21 + t02 + var * (k00 * k20 + k01 * k21),
+        t10 * a10 + t11 * a11 + var * (k10 * k10 + k11 * k11),
+        t10 * a20 + t11 * a21 + t12 + var * (k10 * k20 + k11 * k21),
+        t20 * a20 + t21 * a21 + t22 + var * (k20 * k20 + k21 * k21),
+    )
+
+
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _heading_update(p, psi, eh2, var):
+    """Magnetometer update: ``(δθ, P)`` for the heading ``psi`` (rad), ``H = [0, 0, 1]``, noise ``var / eh2`` rad².
+
+    ``eh2`` is the squared horizontal part of the unit field. ``δθ`` is zero and P
+    unchanged when there is nothing to fuse (no horizontal field, or P zero about
+    the vertical with a variance that underflowed).
+    """
+    p00, p01, p02, p11, p12, p22 = p
+    # K = P[:, 2] / (p22 + var/eh2) = P[:, 2]·g with g = eh2 / (p22·eh2 + var).
+    den = p22 * eh2 + var
+    if not (eh2 > 0.0 and den > 0.0):
+        return (0.0, 0.0, 0.0), p
+    e = 1.0 / den
+    g = eh2 * e
+    k0, k1, k2 = g * p02, g * p12, g * p22
+    # Joseph form (I − K Hᵀ) P (I − K Hᵀ)ᵀ + r K Kᵀ, r K Kᵀ = (var·eh2/den²)·P[:, 2] P[:, 2]ᵀ.
+    rg = var * eh2 * e * e
+    return (k0 * psi, k1 * psi, k2 * psi), (
+        p00 - 2.0 * k0 * p02 + k0 * k0 * p22 + rg * p02 * p02,
+        p01 - k0 * p12 - k1 * p02 + k0 * k1 * p22 + rg * p02 * p12,
+        p02 - k0 * p22 - k2 * p02 + k0 * k2 * p22 + rg * p02 * p22,
+        p11 - 2.0 * k1 * p12 + k1 * k1 * p22 + rg * p12 * p12,
+        p12 - k1 * p22 - k2 * p12 + k1 * k2 * p22 + rg * p12 * p22,
+        p22 - 2.0 * k2 * p22 + k2 * k2 * p22 + rg * p22 * p22,
+    )
+
+
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _corrected_heading(e0, e1, e2, v0, v1, v2):
+    """Heading ``atan2(e'_x, e'_y)`` and ``|e'_xy|²`` of the unit vector ``e`` turned by the unit quaternion ``[1, v]/|[1, v]|``.
+
+    ``(1 − |v|²) e + 2 (v·e) v + 2 v × e`` is ``e'·|[1, v]|²``: the angle needs no
+    normalisation, the squared horizontal norm divides by ``|[1, v]|⁴``.
+    """
+    vv = v0 * v0 + v1 * v1 + v2 * v2
+    ve2 = 2.0 * (v0 * e0 + v1 * e1 + v2 * e2)
+    a = 1.0 - vv
+    f0 = a * e0 + ve2 * v0 + 2.0 * (v1 * e2 - v2 * e1)
+    f1 = a * e1 + ve2 * v1 + 2.0 * (v2 * e0 - v0 * e2)
+    n2 = 1.0 + vv
+    return np.arctan2(f0, f1), (f0 * f0 + f1 * f1) / (n2 * n2)
 
 
 @njit(cache=True, inline="always", fastmath=_FAST)
@@ -246,31 +179,61 @@ def _store(state, q, p):
     state[13], state[14], state[15] = p02, p12, p22
 
 
+@njit(cache=True, inline="always", fastmath=_FAST)
+def _correct(q, a0, a1, a2, b0, b1, b2):
+    """``normalise([1, b/2] ⊗ [1, a/2] ⊗ q)``: the tilt correction ``a`` then the heading correction ``b`` (rad, earth frame)."""
+    ha0, ha1, ha2 = 0.5 * a0, 0.5 * a1, 0.5 * a2
+    hb0, hb1, hb2 = 0.5 * b0, 0.5 * b1, 0.5 * b2
+    # c = [1, hb] ⊗ [1, ha]; |c|² = (1 + |ha|²)(1 + |hb|²).
+    cw = 1.0 - (hb0 * ha0 + hb1 * ha1 + hb2 * ha2)
+    cx = ha0 + hb0 + hb1 * ha2 - hb2 * ha1
+    cy = ha1 + hb1 + hb2 * ha0 - hb0 * ha2
+    cz = ha2 + hb2 + hb0 * ha1 - hb1 * ha0
+    w, x, y, z = q
+    # |c ⊗ q| = |c|·|q|: the norm comes from the factors, alongside the product, not after it.
+    n = 1.0 / np.sqrt((w * w + x * x + y * y + z * z)
+                      * ((1.0 + ha0 * ha0 + ha1 * ha1 + ha2 * ha2) * (1.0 + hb0 * hb0 + hb1 * hb1 + hb2 * hb2)))
+    return ((cw * w - cx * x - cy * y - cz * z) * n, (cw * x + cx * w + cy * z - cz * y) * n,
+            (cw * y - cx * z + cy * w + cz * x) * n, (cw * z + cx * y - cy * x + cz * w) * n)
+
+
 @njit(cache=True, _nrt=False, fastmath=_FAST)
 def ekf_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, gyr_noise, acc_noise, mag_noise, use_mag):
-    """One EKF step (predict with the gyro, update with acc and mag) on ``state`` in place.
+    """One EKF step (predict with the gyro, tilt update with acc, heading update with mag) on ``state`` in place.
 
     ``state`` is the filter state vector (:mod:`.layout`): q at 0:4 (Hamilton,
-    scalar first, sensor→ENU), P at 7:16 (3×3 row-major, rad², symmetric: its upper half is read). ``gyr_noise``
-    in rad/s (per-sample standard deviation of the rate), ``acc_noise`` and
-    ``mag_noise`` dimensionless (on the unit vectors). A NaN acc row skips both
-    updates, a NaN mag row (or ``use_mag`` false) the magnetometer one. The
-    gyro row must be finite and ``dt`` > 0 (callers skip other samples).
+    scalar first, sensor→ENU), P at 7:16 (3×3 row-major, rad², earth-frame
+    error, symmetric: its upper half is read). ``gyr_noise`` in rad/s
+    (per-sample standard deviation of the rate), ``acc_noise`` and ``mag_noise``
+    dimensionless (on the unit vectors). A NaN acc row skips both updates, a NaN
+    mag row (or ``use_mag`` false) the magnetometer one. The gyro row must be
+    finite and ``dt`` > 0 (callers skip other samples).
     """
-    # P is stored symmetric (both halves equal), so its upper half is all of it.
-    p = (state[7], state[8], state[9], state[11], state[12], state[15])
-    q, p = _predict(state, p, gx, gy, gz, dt, gyr_noise)
+    dw, dx, dy, dz = _rotation_step(gx, gy, gz, dt)
+    w, x, y, z = state[0], state[1], state[2], state[3]
+    q = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+         w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)
+    # Capped at π² rad²: beyond that the attitude is unknown anyway, and an
+    # unbounded value would make P infinite and then NaN for good.
+    qn = min((gyr_noise * dt) ** 2, np.pi * np.pi)
+    p = (state[7] + qn, state[8], state[9], state[11] + qn, state[12], state[15] + qn)
     an = np.sqrt(ax * ax + ay * ay + az * az)
     if an > 0.0 and np.isfinite(an):
         w, x, y, z = q
-        q, p = _vector_update(
-            q, p, ax / an, ay / an, az / an,
-            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
-            acc_noise * acc_noise,
-        )
+        # Rows 0 and 1 of R(q): the earth x, y of a body vector.
+        r00, r01, r02 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)
+        r10, r11, r12 = 2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)
+        ia = 1.0 / an
+        ux, uy, uz = ax * ia, ay * ia, az * ia
+        da, p = _tilt_update(p, r00 * ux + r01 * uy + r02 * uz, r10 * ux + r11 * uy + r12 * uz, acc_noise * acc_noise)
+        db = (0.0, 0.0, 0.0)
         mn = np.sqrt(mx * mx + my * my + mz * mz)
         if use_mag and mn > 0.0 and np.isfinite(mn):
-            m0, m1, m2 = mx / mn, my / mn, mz / mn
-            v0, v1, v2 = _field_direction(q, m0, m1, m2)
-            q, p = _vector_update(q, p, m0, m1, m2, v0, v1, v2, mag_noise * mag_noise)
+            im = 1.0 / mn
+            m0, m1, m2 = mx * im, my * im, mz * im
+            r20, r21, r22 = 2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)
+            psi, eh2 = _corrected_heading(r00 * m0 + r01 * m1 + r02 * m2, r10 * m0 + r11 * m1 + r12 * m2,
+                                          r20 * m0 + r21 * m1 + r22 * m2, 0.5 * da[0], 0.5 * da[1], 0.5 * da[2])
+            db, p = _heading_update(p, psi, eh2, mag_noise * mag_noise)
+        q = _correct(q, da[0], da[1], da[2], db[0], db[1], db[2])
     _store(state, q, p)

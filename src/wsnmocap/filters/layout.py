@@ -11,7 +11,7 @@ slice     meaning                                                  unit
 ========  =======================================================  =========
 0:4       orientation q, Hamilton, scalar first, sensor→ENU        –
 4:7       gyroscope bias estimate (Mahony: -integral term)         rad/s
-7:16      error-state covariance P (EKF, 3×3 row-major)            rad²
+7:16      error-state covariance P (EKF, 3×3 row-major, ENU)       rad²
 ========  =======================================================  =========
 """
 
