@@ -13,6 +13,7 @@ The defaults in ``wsnmocap.hybrid.strategy.RecoverySettings`` come from this run
 and ``window_*`` ones, which come from BROAD:
 
     .venv/bin/python benchmarks/tune_recovery.py --broad [--jobs 2]
+    .venv/bin/python benchmarks/tune_recovery.py --schedule      # window_every: speed against BROAD accuracy
 
 sensitivity of every ``gate_*`` / ``window_*`` constant (each halved and
 doubled, or switched off) for ``interp+gated`` and ``interp+window``, then
@@ -78,7 +79,49 @@ def grid(title, make_filter, strategy, **axes):
     return dict(zip(names, best)), results[best]
 
 
+def schedule_table(every_s=(0.0, 0.02, 0.04, 0.06, 0.12, 0.24), jobs=2) -> None:
+    """``--schedule``: the window's solve schedule (``window_every``), speed against BROAD accuracy (issue 15).
+
+    Speed: ``make bench``'s interp+window row (100 Hz, 10 % loss) over vqf's BasicVQF, CPU time, best of
+    interleaved rounds in this process. Accuracy: ``tune_recovery.py --broad``'s score (50 Hz, 6-sample
+    packets, ge:p=0.028,r=0.25, 5 seeds, post-gap RMSE), paired with the solve at every sample.
+    """
+    import os
+
+    from bench_common import make_sequence, time_round_robin
+    from broad_cv import Scorer, handover_jerk
+    from run import pipeline_loss_mask
+    import vqf
+
+    seq = make_sequence()
+    rec = pipeline_loss_mask(len(seq))
+    g, a, m, dt = seq.gyr, seq.acc, seq.mag, seq.dt
+    fns = {"BasicVQF": lambda: vqf.BasicVQF(dt).updateBatch(g, a, m)["quat9D"]}
+    for e in every_s:
+        st = RecoverySettings(window_every=e)
+        fns[e] = lambda st=st: LossTolerantEstimator("madgwick", "interp+window", settings=st).run(
+            g, a, m, dt=dt, received=rec).q
+    for fn in fns.values():
+        fn()
+    load = os.getloadavg()[0]
+    t = time_round_robin(fns, len(seq), 7)
+    v = min(t["BasicVQF"].cpu_times)
+    sc = Scorer("interp+window", jobs)
+    scores = sc.scores([{"window_every": e} if e else {} for e in every_s])
+    print(f"interp+window by window_every (load {load:.1f} -> {os.getloadavg()[0]:.1f}; bench at 100 Hz, BROAD at 50 Hz)")
+    print("| window_every | bench x BasicVQF | BROAD post-gap | change | trials worse | jerk / lossless (worst) |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for e, sco in zip(every_s, scores):
+        j = handover_jerk("interp+window", RecoverySettings(window_every=e))
+        print(f"| {e:g} s | {v / min(t[e].cpu_times):.2f} | {sco.mean():.2f} | {sco.mean() - scores[0].mean():+.2f} | "
+              f"{int((sco > scores[0] + 1e-9).sum())}/{len(sco)} | {j['mean']:.2f} ({max(j['ratio']):.2f}) |")
+
+
 def main() -> int:
+    if "--schedule" in sys.argv:
+        sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+        schedule_table()
+        return 0
     if "--broad" in sys.argv:
         from broad_cv_main import main as broad_main
 

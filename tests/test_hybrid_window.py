@@ -222,3 +222,57 @@ def test_bad_rows_after_a_gap_neither_crash_nor_poison_the_state():
     mag[230:236] = 0.0
     q = make("interp+window").run(gyr, acc, mag, dt=DT, received=rec).q
     assert np.all(np.isfinite(q[1:])) and np.allclose(np.linalg.norm(q[1:], axis=1), 1.0)
+
+
+def test_window_every_solves_on_its_schedule_and_holds_the_correction_in_between():
+    """window_every = 3 samples: δ is solved at the window's first sample and every third one after it, held
+    exactly in between, and each solve comes back to the every-sample solution from the same sums (both
+    approach the MAP of the same cost; only their Gauss–Newton starts differ)."""
+    q, gyr, acc, mag = wobble(300, noise=0.5)
+    start = qt.multiply(qt.from_rotvec(np.radians(20.0) * np.array([0.6, -0.64, 0.48])), q[100])
+    deltas = {}
+    for every in (0.0, 3 * DT):
+        wp = RecoverySettings(window_smooth=0.15, window_every=every).window_params()
+        wc = np.zeros(W.W_SIZE)
+        out = np.empty(4)
+        W.window_start(wc, start, 1.0, 1.0)
+        d = []
+        for k in range(100, 130):
+            W.window_update(wc, gyr[k], acc[k], mag[k], DT, wp, 9.81, 48.0, DIP, k == 100, out)
+            d.append(wc[W.W_D:W.W_D + 3].copy())
+        deltas[every] = np.array(d)
+        # A window opened again on the same carry solves at its first sample as the first window did.
+        W.window_start(wc, start, 1.0, 1.0)
+        W.window_update(wc, gyr[100], acc[100], mag[100], DT, wp, 9.81, 48.0, DIP, True, out)
+        np.testing.assert_array_equal(wc[W.W_D:W.W_D + 3], d[0])
+    every_sample, held = deltas[0.0], deltas[3 * DT]
+    moved = np.any(held[1:] != held[:-1], axis=1)
+    assert np.flatnonzero(moved).tolist() == list(range(2, 29, 3))  # steps into samples 3, 6, ..., 27
+    assert np.all(np.any(every_sample[1:] != every_sample[:-1], axis=1))
+    solved = np.abs(held[::3] - every_sample[::3]).max()
+    assert solved < 2e-4  # two Gauss–Newton steps from a start three samples old
+    # Every held sample (two samples after its solve) is farther from the every-sample δ than any re-solve is.
+    assert solved < np.abs(held[2::3] - every_sample[2::3]).max(axis=1).min()
+
+
+def test_window_every_keeps_batch_equal_to_streaming_and_is_checked():
+    n = 1200
+    _, gyr, acc, mag = wobble(n)
+    ok = np.random.default_rng(5).random(n // P) > 0.2
+    rec = np.repeat(ok, P)
+    batch = make("interp+window", window_every=0.1).run(gyr, acc, mag, dt=DT, received=rec)
+    stream = make("interp+window", window_every=0.1)
+    parts, lost = [], 0
+    for i, good in enumerate(ok):
+        if not good:
+            lost += P
+            continue
+        sl = slice(i * P, (i + 1) * P)
+        parts.append(stream.push_packet(gyr[sl], acc[sl], mag[sl], dt=DT, lost_before=lost))
+        lost = 0
+    joined = RecoveryResult.concatenate(parts)
+    np.testing.assert_array_equal(joined.q, batch.q[: len(joined.q)])
+    assert np.nanmax(np.abs(batch.q - make("interp+window").run(gyr, acc, mag, dt=DT, received=rec).q)) > 1e-6
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="window_every"):
+            RecoverySettings(window_every=bad)

@@ -296,6 +296,9 @@ class RecoverySettings:
                                        "13.92-14.09°; its effect shows only on the attached-magnet trials, so leaving them out of the "
                                        "cross-validation picked a prior that turns the magnet model off (docs/evaluation.md)",
                                        meaning="``window``: weight of 'no magnet' in that estimate, in seconds of turning evidence.")
+    window_every: float = setting(0.0, "s", chosen_by="0: every schedule tried costs BROAD post-gap accuracy (0.04 s: +0.15° in 11 of 11 trials; benchmarks/tune_recovery.py --schedule, docs/evaluation.md)",
+                                  meaning="``window``: time between two solves for the correction (0: at every sample); the "
+                                          "applied correction keeps its low-pass in between.")
 
     def __post_init__(self):
         check_int(self.rho, "rho", lo=1)
@@ -308,7 +311,7 @@ class RecoverySettings:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v}")
         if not (math.isfinite(self.gain_decay) and self.gain_decay > 0):
             raise ValueError(f"gain_decay must be a finite number of seconds > 0, got {self.gain_decay}")
-        for name in ("window_spread", "window_acc", "window_mag", "window_smooth"):
+        for name in ("window_spread", "window_acc", "window_mag", "window_smooth", "window_every"):
             check_real(getattr(self, name), name, lo=0)
         for name in ("gate_noise", "gate_ref_tau", "gate_learn", "gate_window", "window_noise", "window_tau",
                      "window_tmax", "window_iron_tau", "window_iron_prior"):
@@ -327,7 +330,8 @@ class RecoverySettings:
     def window_params(self) -> np.ndarray:
         """The ``window`` parameters in the order :mod:`.window` reads them."""
         return np.array([self.window_noise, self.window_spread, self.window_tau, self.window_mag, self.window_tmax,
-                         self.window_acc, self.window_smooth, self.window_iron_tau, self.window_iron_prior],
+                         self.window_acc, self.window_smooth, self.window_iron_tau, self.window_iron_prior,
+                         self.window_every],
                         dtype=np.float64)
 
 
@@ -336,5 +340,5 @@ class RecoverySettings:
 (S_RHO, S_TAU, S_PREDICT, S_INTERP_ACCMAG, S_GAIN_BOOST, S_GAIN_DECAY, S_GAP_RATE, S_GATE_RATE, S_GATE_NOISE,
  S_GATE_ACC, S_GATE_MAG, S_GATE_SIGMA, S_GATE_REF_TAU, S_GATE_GYR, S_GATE_LEARN, S_GATE_DISP,
  S_GATE_WINDOW, S_WINDOW_NOISE, S_WINDOW_SPREAD, S_WINDOW_TAU, S_WINDOW_ACC, S_WINDOW_MAG,
- S_WINDOW_TMAX, S_WINDOW_SMOOTH, S_WINDOW_IRON_TAU, S_WINDOW_IRON_PRIOR) = range(26)
-SETTINGS_SIZE = 26
+ S_WINDOW_TMAX, S_WINDOW_SMOOTH, S_WINDOW_IRON_TAU, S_WINDOW_IRON_PRIOR, S_WINDOW_EVERY) = range(27)
+SETTINGS_SIZE = 27

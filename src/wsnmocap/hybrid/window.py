@@ -31,7 +31,8 @@ arrive, and a window takes each mag sample without it when that brings
 
 The correction is re-computed from the same sums at every sample (not
 applied incrementally, which would count the same evidence again and
-again) and applied through a low-pass (``smooth``) after the first sample
+again; ``window_every`` > 0 re-computes it only that often and holds it in
+between, a speed/accuracy trade-off measured in docs/evaluation.md) and applied through a low-pass (``smooth``) after the first sample
 (where the output jumps from the held orientation anyway): two first-order
 stages of ``smooth``/2 each, so the applied correction's rate changes
 smoothly too (one stage of ``smooth`` has the same delay but turns its
@@ -81,12 +82,13 @@ W_FTAU = 36  # iron_tau (s) they are for
 W_FSM = 37  # smooth (s) they are for
 W_FIRON = 38  # exp(-dt/iron_tau)
 W_FSMOOTH = 39  # 1 - exp(-2 dt/smooth) (the low-pass step), 1.0 when smooth <= 0
-W_IRON = 40  # 40:40 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
+W_TSOLVE = 40  # W_T (s) from which the next sample solves for δ again (window_every)
+W_IRON = 41  # 41:41 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
 W_SIZE = W_IRON + I_SIZE
 
 # Order of the window parameters (RecoverySettings.window_params()).
-WP_NOISE, WP_SPREAD, WP_TAU, WP_MAG, WP_TMAX, WP_ACC, WP_SMOOTH, WP_IRON_TAU, WP_IRON_PRIOR = 0, 1, 2, 3, 4, 5, 6, 7, 8
-WP_SIZE = 9
+WP_NOISE, WP_SPREAD, WP_TAU, WP_MAG, WP_TMAX, WP_ACC, WP_SMOOTH, WP_IRON_TAU, WP_IRON_PRIOR, WP_EVERY = range(10)
+WP_SIZE = 10
 
 
 @njit(cache=True, _nrt=False)
@@ -112,6 +114,7 @@ def window_start(wc, q, p_tilt, p_head):
         wc[W_DS1 + c] = 0.0
         wc[W_B + c] = 0.0
     wc[W_T] = 0.0
+    wc[W_TSOLVE] = 0.0
     wc[W_N] = 0.0
     wc[W_NM] = 0.0
     wc[W_DEV] = 0.0
@@ -168,7 +171,7 @@ def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     wc[W_SM + 1] += ey
     wc[W_SM + 2] += ez
     wc[W_NM] += 1.0
-    # The dip is judged on the means (in _estimate): a single sample's acc is not gravity.
+    # The dip is judged on the means (in _solve): a single sample's acc is not gravity.
     dev = abs(mn / m_ref - 1.0) if m_ref > 0.0 and np.isfinite(m_ref) else 0.0
     wc[W_DEV] += dev
 
@@ -221,7 +224,11 @@ def window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref
         wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw / nn, nx / nn, ny / nn, nz / nn
         wc[W_T] += dt
     _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref)
-    q = _estimate(wc, wp, dip_ref, dt)
+    if wc[W_T] >= wc[W_TSOLVE]:
+        _solve(wc, wp, dip_ref)
+        # Half a step early, so rounding in the sum of the steps cannot push a solve one sample late.
+        wc[W_TSOLVE] = wc[W_T] + wp[WP_EVERY] - (0.5 * dt if np.isfinite(dt) and dt > 0.0 else 0.0)
+    q = _apply(wc, wp, dt)
     if wc[W_T] >= wp[WP_TMAX]:
         window_stop(wc)
     return q
@@ -360,7 +367,7 @@ def _triad_s(ua, use_m, um):
 
 @njit(cache=True, inline="always")
 def _cost(d0, d1, d2, p_t, p_h, ra, wa, use_m, rm, north, wm):
-    """The MAP cost of δ (see :func:`_estimate`), ``ra``, ``rm`` the mean directions rotated by exp(δ)."""
+    """The MAP cost of δ (see :func:`_solve`), ``ra``, ``rm`` the mean directions rotated by exp(δ)."""
     j = (d0 * d0 + d1 * d1) / p_t + d2 * d2 / p_h
     u0, u1, u2 = ra
     j += wa * (u0 * u0 + u1 * u1 + (u2 - 1.0) ** 2)
@@ -403,11 +410,11 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
 
 
 @njit(cache=True, _nrt=False)
-def _estimate(wc, wp, dip_ref, dt):
-    """``exp(δ) ⊗ q_base`` as a 4-tuple, δ the MAP correction from the prior P and the two mean directions.
+def _solve(wc, wp, dip_ref):
+    """δ (``wc[W_D:+3]``), the MAP correction from the prior P and the two mean directions, and its posterior.
 
     Gauss–Newton on ``|δ|²_P⁻¹ + |exp(δ)·u_a − up|²/R_a + |exp(δ)·u_m − north|²/R_m``
-    (``north`` = (0, cos δ_ref, −sin δ_ref)), warm-started from the previous sample's δ.
+    (``north`` = (0, cos δ_ref, −sin δ_ref)), warm-started from the previous solution's δ.
     """
     r_a, r_m, use_a, use_m = _noises(wc, wp, dip_ref)
     if use_a:
@@ -421,6 +428,11 @@ def _estimate(wc, wp, dip_ref, dt):
         _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
         ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
         _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
+
+
+@njit(cache=True, _nrt=False)
+def _apply(wc, wp, dt):
+    """``exp(δ_s) ⊗ q_base`` as a 4-tuple, δ_s the low-passed δ (:func:`_solve`)."""
     # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a low-pass keeps the
     # output (and the filter re-seeded with it) smooth. Two first-order stages of smooth/2: the same delay as one
     # of smooth, but the applied rate does not jump (BROAD worst-trial hand-over jerk 2.37x -> 1.40x lossless). Not at the gap's first sample: the output
