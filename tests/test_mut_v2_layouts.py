@@ -60,3 +60,62 @@ def test_the_history_check_counts_a_contradiction_just_beyond_the_closure_tolera
         c = BridgeCounts()
         check_history(pk, c)
         assert c.history_inconsistent == counted, factor
+
+
+@pytest.mark.parametrize("post, lost, beyond", [(31, 16, 0), (31, 23, 0), (31, 24, 1), (30, 13, 0), (30, 14, 1)])
+def test_a_gap_is_measured_with_the_reach_of_its_first_packets_own_layout(post, lost, beyond):
+    """gap_ends reads the first packet after the gap in its own layout: an odd one (spans 2, 2, 4, 6, 8) reaches 22
+    packets behind its predecessor, so a burst of 16 after an even packet is within its history, its chain closes on
+    the received end 22 back and the lost ends it spans come out exact. Mutation: the offsets (the older ends kept
+    and the beyond-history count) taken from the last packet before the gap, whose layout reaches 12."""
+    from wsnmocap import quaternion as qt
+    from wsnmocap.hybrid.bridged import BridgeCounts, gap_ends
+
+    pk = _exact_packets(m=40)
+    node = pk.q_end.copy()
+    pre = post - lost - 1
+    pk.received[pre + 1:post] = False
+    pk.q_end[pre + 1:post] = np.nan
+    c = BridgeCounts()
+    ends = gap_ends(pk, pre, post, node[post - 1], c, 1)
+    assert c.beyond_history == beyond and c.history_inconsistent == 0
+    ok = np.all(np.isfinite(ends), axis=1)
+    assert np.degrees(qt.angle_between(ends[ok], node[pre:post][ok])).max() < 1e-6
+    reach = int(np.sum(pk.packet_spans(post)))
+    assert c.history_closed == int(lost <= reach)  # the chain reaches the gap's start or passes it to a received end
+
+
+def test_each_history_check_counts_when_the_live_checks_run_one_at_a_time():
+    """The live bridge queues its history checks and runs them in blocks as long as the longest first span needs
+    (statistics() runs the queue). Asked for statistics after every packet, each check is the first of its run:
+    the counts must still be the batch driver's. Mutation: the block sized by the shortest first span (an odd
+    packet's first block then reached before the array and its check was dropped)."""
+    import dataclasses
+
+    from test_v2_live import batch, v2_body
+
+    from wsnmocap.streaming import Receiver, VirtualClock
+    from wsnmocap.streaming.emulator import Emulator, load_source
+    from wsnmocap.streaming.wire import PacketV2, decode_packet, encode_packet
+
+    body = v2_body("bridge+fill")
+    sig = load_source("sim", body, duration=5.0, seed=4)
+    plans = []
+    for plan in Emulator(body, sig, packet_format="v2", loss="ge:p=0.06,r=0.3", seed=6).plans:
+        pks = [decode_packet(b) for b in plan.packets]
+        data = [encode_packet(PacketV2(p.node_id, p.seq, p.counter, p.raw, p.q_end, p.history ^ (0b111 << 6)))
+                if i % 3 == 1 else b for i, (p, b) in enumerate(zip(pks, plan.packets))]
+        plans.append(dataclasses.replace(plan, packets=data))
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    for k in range(max(len(p.packets) for p in plans)):
+        t = 100.0 + (k + 1) * body.samples_per_packet / body.rate
+        clock.advance_to(t)
+        for plan in plans:
+            if k < len(plan.packets) and not plan.dropped[k]:
+                rx.feed(plan.packets[k], t)
+                rx.statistics()
+    rx.flush()
+    for plan in plans:
+        _, counts = batch(body, plan, fill=True)
+        assert rx.statistics()["nodes"][plan.node_id]["v2"]["history_inconsistent"] == counts.history_inconsistent > 2
