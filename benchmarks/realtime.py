@@ -1,6 +1,14 @@
 """Real-time receiver benchmark: packets per second one serve process sustains, and its latency.
 
-Not a test. ``.venv/bin/python benchmarks/realtime.py [--nodes 20,200,2000] [--seconds 10]``.
+Not a test. ``.venv/bin/python benchmarks/realtime.py [--nodes 20,200,2000] [--seconds 10] [--runs 5] [--trace]``.
+
+Tails vary from run to run far more than any change (the same code gave p99
+14.6 and 99.5 ms): ``--runs N`` repeats each loopback row in fresh processes
+and prints each run's p99, then the median and range. ``--trace`` traces the
+receiver's event loop over the measured window (:mod:`stall_trace`: every
+callback timed, its stalls sampled, each ``ReceiverGroup.feed`` with its
+datagrams) and splits the waiting of the packets later than 5 ms by the
+callbacks that ran meanwhile.
 
 Loopback (per node count N, 50 Hz, 6 samples per packet: N · 8.33 packets/s):
 
@@ -23,8 +31,11 @@ behind and the socket buffer overflowed) or in the DatagramQueue, the
 receiver process's CPU use, and latency
 
 * **arrival → published**: ``SegmentUpdate.published_time − arrival_time``
-  (``arrival_time`` is stamped when the event loop reads the datagram, so
-  this is the receiver's own processing plus queueing in the DatagramQueue);
+  (``arrival_time`` is the kernel's receive time of the datagram on Linux,
+  ``SO_TIMESTAMPNS``, :class:`~wsnmocap.streaming.transports.UdpBatchReader`:
+  so this is the receiver's processing plus every wait after the datagram
+  reached its socket, in the socket buffer included; where the kernel does
+  not stamp, the time the event loop read it);
 * **sent → published**: ``published_time`` minus the sender's deadline for
   that packet (same CLOCK_MONOTONIC in both processes): includes the kernel's
   socket buffer, i.e. what a consumer sees when the receiver falls behind.
@@ -115,7 +126,7 @@ class _LatencyTap:
         self.rows.append((self.b, u.node_id, u.seq, u.arrival_time, u.published_time))
 
 
-def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True) -> None:
+def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True, trace: bool = False) -> None:
     import shutil
     import tempfile
 
@@ -123,16 +134,32 @@ def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True
     taps = [_LatencyTap(i) for i in range(len(bodies))]
     folder = Path(tempfile.mkdtemp(prefix="wsnmocap-rt-bench-"))
     try:
-        _receive(bodies, taps, folder if record else None, conn, grouped)
+        _receive(bodies, taps, folder if record else None, conn, grouped, trace)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _receive(bodies, taps, folder, conn, grouped: bool = True) -> None:
+def _start_trace():
+    """The receiver process's :class:`stall_trace.LoopTrace`, timing every ``ReceiverGroup.feed`` with its datagrams."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from stall_trace import LoopTrace
+    from wsnmocap.streaming.receiver_group import ReceiverGroup
+
+    return LoopTrace(timed=[(ReceiverGroup, "feed", lambda args: sum(len(b) for b in args[1]))]).start()
+
+
+def _reader_counts(sessions) -> dict:
+    """Reads of the UDP sockets so far (wake-ups that found datagrams), and how many hit the drain bound."""
+    readers = [u.protocol for s in sessions for u in s._udp]
+    return {k: sum(getattr(r, k, 0) for r in readers) for k in ("datagrams", "batches", "full_batches")}
+
+
+def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = False) -> None:
     """Run one session per body on one event loop (recording into ``folder`` unless None) and report to ``conn``.
 
     ``grouped``: the sessions share one receive task (:class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`:
-    one estimator call and one joint call per wake-up for all bodies); else each runs its own.
+    one estimator call and one joint call per wake-up for all bodies); else each runs its own. ``trace``: a
+    :class:`stall_trace.LoopTrace` over the measured window (its result in the report's ``trace``).
     """
     from wsnmocap.streaming import ServeConfig, Session
     from wsnmocap.streaming.receiver_group import SharedReceiveLoop
@@ -152,12 +179,15 @@ def _receive(bodies, taps, folder, conn, grouped: bool = True) -> None:
         t0, t_measure, t_end = await loop.run_in_executor(None, conn.recv)
         while time.monotonic() < t_measure:
             await asyncio.sleep(0.01)
+        tracer = _start_trace() if trace else None
         ru0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-        dg0 = sum(s.receiver.stats.datagrams for s in sessions)
+        dg0, reads0 = sum(s.receiver.stats.datagrams for s in sessions), _reader_counts(sessions)
         while time.monotonic() < t_end:
             await asyncio.sleep(0.01)
         ru1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-        dg1 = sum(s.receiver.stats.datagrams for s in sessions)
+        dg1, reads1 = sum(s.receiver.stats.datagrams for s in sessions), _reader_counts(sessions)
+        if tracer is not None:
+            await tracer.stop()
         # Let the receiver drain what is queued (bounded), then stop.
         last, quiet_since = -1, time.monotonic()
         while time.monotonic() - quiet_since < 0.5 and time.monotonic() < t_end + 30:
@@ -177,7 +207,9 @@ def _receive(bodies, taps, folder, conn, grouped: bool = True) -> None:
             "received": sum(n["received"] for r in results for n in r.statistics["nodes"].values()),
             "lost": sum(n["lost"] for r in results for n in r.statistics["nodes"].values()),
             "errors": [e for r in results for e in r.errors],
+            "reads_in_window": {k: reads1[k] - reads0[k] for k in reads0},
             "rows": rows,
+            "trace": tracer.result() if tracer is not None else None,
         })
 
     asyncio.run(main())
@@ -224,12 +256,41 @@ def _sender_main(n_nodes: int, seconds: float, conn) -> None:
                "late_max": float(late.max())})
 
 
-def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = True, grouped: bool = True) -> dict:
+#: Packets later than this (arrival → published) are the ones ``--trace`` attributes to the callbacks that ran meanwhile.
+LATE_S = 0.005
+
+
+def _trace_summary(trace: dict, arrival, published) -> dict:
+    """The receiver's trace with its timed feeds summarised and the late packets' waits attributed to callbacks."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from stall_trace import overlap_by_callback
+
+    out = {k: v for k, v in trace.items() if k not in ("slow_callbacks", "calls")}
+    feeds = trace["calls"].get("feed", np.zeros((0, 3)))
+    pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
+    out["feeds"] = {"count": len(feeds),
+                    "datagrams_p50": pct(feeds[:, 2], 50), "datagrams_p99": pct(feeds[:, 2], 99),
+                    "datagrams_max": float(feeds[:, 2].max()) if len(feeds) else math.nan,
+                    "wall_ms_p50": 1e3 * pct(feeds[:, 1], 50), "wall_ms_p99": 1e3 * pct(feeds[:, 1], 99),
+                    "wall_ms_max": 1e3 * float(feeds[:, 1].max()) if len(feeds) else math.nan}
+    late = (published - arrival) > LATE_S
+    waits = np.column_stack([arrival[late], published[late]])
+    wait_total = float(np.sum(waits[:, 1] - waits[:, 0]))
+    by = overlap_by_callback(waits, trace["slow_callbacks"])
+    out["late"] = {"over_ms": 1e3 * LATE_S, "packets": int(late.sum()), "share": float(late.mean()) if len(late) else math.nan,
+                   "wait_s": wait_total,
+                   # Of the late packets' waiting, the share spent while each callback (over 2 ms) ran.
+                   "wait_share_by_callback": {k: round(v / wait_total, 4) for k, v in list(by.items())[:10]} if wait_total else {}}
+    return out
+
+
+def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = True, grouped: bool = True,
+                 trace: bool = False) -> dict:
     ctx = mp.get_context("spawn")
     rx_parent, rx_child = ctx.Pipe()
     tx_parent, tx_child = ctx.Pipe()
     # Not a daemon: its sessions record from recording processes of their own (a daemon falls back to threads).
-    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record, grouped), daemon=False)
+    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record, grouped, trace), daemon=False)
     tx = ctx.Process(target=_sender_main, args=(n_nodes, seconds, tx_child), daemon=True)
     rx.start()
     tx.start()
@@ -264,8 +325,10 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
     e2e = (published - deadline)[in_win]
     pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
     window = w1 - w0
+    reads = res["reads_in_window"]
     return {
         "nodes": n_nodes,
+        "load_average": os.getloadavg()[0],
         "record": record,
         "receivers": len(make_bodies(n_nodes)),
         "grouped": grouped,
@@ -279,7 +342,9 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
         "lat_p50_ms": 1e3 * pct(lat, 50), "lat_p99_ms": 1e3 * pct(lat, 99), "lat_max_ms": 1e3 * (lat.max() if len(lat) else math.nan),
         "e2e_p50_ms": 1e3 * pct(e2e, 50), "e2e_p99_ms": 1e3 * pct(e2e, 99),
         "sender_late_p99_ms": 1e3 * sender.get("late_p99", math.nan),
+        "datagrams_per_read": reads["datagrams"] / max(reads["batches"], 1), "reads_at_bound": reads["full_batches"],
         "errors": res["errors"],
+        "trace": None if res["trace"] is None else _trace_summary(res["trace"], arrival[in_win], published[in_win]),
     }
 
 
@@ -684,6 +749,35 @@ def _table(rows) -> str:
     return "\n".join(lines)
 
 
+def _spread(rows) -> dict:
+    """Median and range over runs of the figures a single run gets wrong (tails and drops)."""
+    out = {"nodes": rows[0]["nodes"], "runs": len(rows)}
+    for k in ("lat_p99_ms", "e2e_p99_ms", "sender_late_p99_ms", "kernel_dropped", "queue_dropped", "receiver_cpu", "load_average"):
+        v = np.array([r[k] for r in rows], dtype=np.float64)
+        out[k] = {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()), "runs": v.tolist()}
+    return out
+
+
+def _spread_text(sp: dict) -> str:
+    f = (lambda k, d=1: f"median {sp[k]['median']:.{d}f} (range {sp[k]['min']:.{d}f}–{sp[k]['max']:.{d}f})")
+    return (f"arrival→published p99 {f('lat_p99_ms')} ms; sent→published p99 {f('e2e_p99_ms')} ms; "
+            f"sender late p99 {f('sender_late_p99_ms')} ms; kernel dropped {f('kernel_dropped', 0)}; "
+            f"queue dropped {f('queue_dropped', 0)}; load {f('load_average', 2)}")
+
+
+def _print_trace(t: dict) -> None:
+    fd, late, pr = t["feeds"], t["late"], t["probe_lateness_ms"]
+    print(f"    trace: probe (5 ms) late p99 {pr['p99']:.1f} ms max {pr['max']:.1f} ms; {fd['count']} feeds of "
+          f"p50 {fd['datagrams_p50']:.0f} / p99 {fd['datagrams_p99']:.0f} / max {fd['datagrams_max']:.0f} datagrams, "
+          f"wall p50 {fd['wall_ms_p50']:.2f} / p99 {fd['wall_ms_p99']:.1f} / max {fd['wall_ms_max']:.1f} ms")
+    print(f"    packets over {late['over_ms']:g} ms: {late['packets']} ({100 * late['share']:.2f}%); their wait spent in "
+          + ", ".join(f"{k} {100 * v:.0f}%" for k, v in list(late["wait_share_by_callback"].items())[:5]))
+    for name, c in list(t["callbacks"].items())[:6]:
+        print(f"    callback {name}: {c['count']} runs, {c['wall_s']:.2f} s wall, {c['cpu_s']:.2f} s CPU, max {c['max_ms']:.1f} ms")
+    kinds = t["stalls_over_10ms"]["kinds"]
+    print(f"    stalls over 10 ms (sampled): {t['stalls_over_10ms']['traced']} {kinds}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--nodes", default="20,200,2000", help="comma-separated node counts")
@@ -691,24 +785,42 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=float, default=2.0, help="seconds left out of the measurement")
     ap.add_argument("--no-profile", action="store_true", help="skip the in-process profile")
     ap.add_argument("--no-record", action="store_true", help="leave recording out of the loopback rows (default: every row records)")
+    ap.add_argument("--runs", type=int, default=1, help="loopback runs per node count (fresh processes each); "
+                    "prints each run's p99 and the median and range over the runs")
+    ap.add_argument("--trace", action="store_true", help="trace the receiver's event loop over the measured window "
+                    "(stall tracer, every callback timed, late packets attributed to the callbacks that ran meanwhile)")
     ap.add_argument("--separate", action="store_true",
                     help="each session runs its own receive task (default: the sessions share one, SharedReceiveLoop)")
     args = ap.parse_args(argv)
     counts = [int(x) for x in args.nodes.split(",") if x.strip()]
+    if args.runs < 1:
+        ap.error("--runs must be at least 1")
     load0 = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load0[0]:.2f} "
           "(other processes compete for the cores; numbers scale with what is left)")
-    rows = []
+    rows, spread = [], []
     for n in counts:
-        print(f"loopback: {n} nodes ({n * RATE / P:.0f} packets/s) for {args.seconds:g} s ...", flush=True)
-        rows.append(run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate))
-        r = rows[-1]
-        print(f"  processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
-              f"{r['queue_dropped']}, arrival→published p50 {r['lat_p50_ms']:.2f} ms p99 {r['lat_p99_ms']:.2f} ms, "
-              f"sent→published p99 {r['e2e_p99_ms']:.1f} ms, receiver CPU {100 * r['receiver_cpu']:.0f}%", flush=True)
+        print(f"loopback: {n} nodes ({n * RATE / P:.0f} packets/s) for {args.seconds:g} s, {args.runs} run(s) ...", flush=True)
+        mine = []
+        for k in range(args.runs):
+            r = run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate,
+                             trace=args.trace)
+            r["run"] = k + 1
+            mine.append(r)
+            print(f"  run {k + 1}: processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
+                  f"{r['queue_dropped']}, arrival→published p50 {r['lat_p50_ms']:.2f} ms p99 {r['lat_p99_ms']:.2f} ms, "
+                  f"sent→published p99 {r['e2e_p99_ms']:.1f} ms, sender late p99 {r['sender_late_p99_ms']:.2f} ms, "
+                  f"receiver CPU {100 * r['receiver_cpu']:.0f}%, {r['datagrams_per_read']:.1f} datagrams/read, "
+                  f"load {r['load_average']:.2f}", flush=True)
+            if r["trace"] is not None:
+                _print_trace(r["trace"])
+        rows += mine
+        spread.append(_spread(mine))
+        if args.runs > 1:
+            print(f"  {n} nodes over {args.runs} runs: {_spread_text(spread[-1])}", flush=True)
     print()
     print(_table(rows))
-    out = {"loopback": rows}
+    out = {"loopback": rows, "loopback_spread": spread, "runs": args.runs}
     if not args.no_profile:
         out["profile"] = {}
         for loss in ("none", "ge:p=0.028,r=0.25"):

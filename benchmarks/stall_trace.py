@@ -30,10 +30,19 @@ to hand it over, so the samples land inside the code that runs.
 
 Linux only for the scheduler figures (elsewhere they are NaN and the classes
 fall back to the stacks).
+
+The samples are biased towards code that gives up the GIL (a socket read, a
+system call): that is where the watchdog gets to look. :class:`CallbackTimer`
+is the unbiased count beside it: the wall and on-CPU time of every callback
+the loop runs (asyncio's ``Handle._run`` timed), by callback, and each one
+longer than a threshold with its start; :func:`overlap_by_callback` then says
+which callbacks ran while the late packets waited (arrival → published).
 """
 
 from __future__ import annotations
 
+import asyncio
+import asyncio.events
 import collections
 import gc
 import math
@@ -42,7 +51,9 @@ import sys
 import threading
 import time
 
-__all__ = ["StallTracer", "callback_of", "classify", "summarize"]
+import numpy as np
+
+__all__ = ["CallbackTimer", "StallTracer", "callback_key_name", "callback_of", "classify", "overlap_by_callback", "summarize"]
 
 
 def _schedstat(tid: int) -> tuple[float, float]:
@@ -239,3 +250,190 @@ def summarize(stalls: list[dict], since: float = -math.inf, over: float = 0.0, t
                          "other_threads_ms": {k: round(1e3 * v, 2) for k, v in s["other_threads_s"].items()},
                          "cause": classify(s)[0], "stack": list(_innermost(s["samples"])[1][:8]),
                          "other_frames": s.get("other_frames", {})} for s in longest]}
+
+
+def _callback_key(cb):
+    """What a loop callback runs: the coroutine's code for a task's step or wake-up, else the function."""
+    owner = getattr(cb, "__self__", None)
+    if isinstance(owner, asyncio.Task):
+        coro = owner.get_coro()
+        return getattr(coro, "cr_code", None) or type(coro)
+    return getattr(cb, "__func__", cb)
+
+
+def callback_key_name(key) -> str:
+    """``module.qualname`` of a :func:`_callback_key` (a code object, a function or a type)."""
+    if hasattr(key, "co_qualname"):
+        parts = key.co_filename.replace("\\", "/").rsplit("/", 2)
+        return f"{'/'.join(parts[-2:])} {key.co_qualname}"
+    return f"{getattr(key, '__module__', '?')}.{getattr(key, '__qualname__', repr(key))}"
+
+
+class CallbackTimer:
+    """Wall and thread-CPU time of every event-loop callback of this process, by callback (module docstring).
+
+    :meth:`start` replaces ``asyncio.events.Handle._run`` (timer handles too)
+    for the whole process until :meth:`stop`: one loop per process here.
+    ``totals``: name → count, wall s, CPU s, max wall s. ``slow``: every
+    callback of ``keep_over`` s or more as (start on ``time.monotonic``, wall s,
+    CPU s, name), at most ``max_slow`` of them. About 1 µs per callback.
+    """
+
+    def __init__(self, keep_over: float = 0.002, max_slow: int = 200_000):
+        self.keep_over, self.max_slow = float(keep_over), int(max_slow)
+        self._totals: dict = {}
+        self._slow: list = []
+        self._orig = None
+
+    def start(self) -> "CallbackTimer":
+        if self._orig is not None:
+            raise RuntimeError("CallbackTimer already started")
+        orig = self._orig = asyncio.events.Handle._run
+        totals, slow, keep_over, max_slow = self._totals, self._slow, self.keep_over, self.max_slow
+        wall_clock, cpu_clock = time.monotonic, time.thread_time
+
+        def timed_run(handle):
+            w0, c0 = wall_clock(), cpu_clock()
+            try:
+                return orig(handle)
+            finally:
+                wall, cpu = wall_clock() - w0, cpu_clock() - c0
+                key = _callback_key(handle._callback)
+                e = totals.get(key)
+                if e is None:
+                    e = totals[key] = [0, 0.0, 0.0, 0.0]
+                e[0] += 1
+                e[1] += wall
+                e[2] += cpu
+                if wall > e[3]:
+                    e[3] = wall
+                if wall >= keep_over and len(slow) < max_slow:
+                    slow.append((w0, wall, cpu, key))
+
+        asyncio.events.Handle._run = timed_run
+        return self
+
+    def stop(self) -> None:
+        if self._orig is not None:
+            asyncio.events.Handle._run = self._orig
+            self._orig = None
+
+    @property
+    def totals(self) -> dict:
+        out: dict = {}
+        for key, (n, wall, cpu, top) in self._totals.items():
+            e = out.setdefault(callback_key_name(key), [0, 0.0, 0.0, 0.0])
+            e[0] += n
+            e[1] += wall
+            e[2] += cpu
+            e[3] = max(e[3], top)
+        return {k: {"count": n, "wall_s": w, "cpu_s": c, "max_ms": 1e3 * m} for k, (n, w, c, m) in out.items()}
+
+    @property
+    def slow(self) -> list[tuple[float, float, float, str]]:
+        names = {k: callback_key_name(k) for k in {k for *_, k in self._slow}}
+        return [(t, w, c, names[k]) for t, w, c, k in self._slow]
+
+
+def overlap_by_callback(waits: np.ndarray, callbacks: list[tuple[float, float, float, str]]) -> dict[str, float]:
+    """Seconds each callback name ran inside the waits, summed over the waits.
+
+    ``waits``: (n, 2) [start, end] (e.g. a late packet's arrival and
+    publication); ``callbacks``: (start, wall, CPU, name) rows as
+    :attr:`CallbackTimer.slow` keeps them. A callback running while three
+    packets waited counts three times (per name, runs of one callback do
+    not overlap: the loop runs one at a time).
+    """
+    waits = np.asarray(waits, dtype=np.float64).reshape(-1, 2)
+    by_name: dict[str, list] = {}
+    for t, w, _, name in callbacks:
+        by_name.setdefault(name, []).append((t, t + w))
+    out = {}
+    for name, iv in by_name.items():
+        iv = np.array(sorted(iv))
+        starts, lengths = iv[:, 0], iv[:, 1] - iv[:, 0]
+        before = np.concatenate([[0.0], np.cumsum(lengths)])  # time of the intervals wholly before each one
+
+        def covered(x):
+            """Time of the intervals before each x (disjoint, sorted): those before the one x is in, and its part."""
+            j = np.maximum(np.searchsorted(starts, x, side="right") - 1, 0)
+            return before[j] + np.clip(x - starts[j], 0.0, lengths[j])
+
+        out[name] = float(np.sum(covered(waits[:, 1]) - covered(waits[:, 0])))
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+class LoopTrace:
+    """What ``--trace`` keeps of one event loop: a probe's lateness, the stall tracer, the callback timer, timed calls.
+
+    ``timed``: (owner, attribute, size) triples: each call of
+    ``owner.attribute`` is kept as (start, wall s, size(args)) in
+    ``calls[attribute]`` (e.g. ``ReceiverGroup.feed`` with the number of
+    datagrams it was given). Start and stop it in the loop's thread, inside
+    the loop (:meth:`start` starts the probe task).
+    """
+
+    def __init__(self, tick: float = 0.005, threshold: float = 0.010, keep_over: float = 0.002, timed=()):
+        self.tick = float(tick)
+        self.stalls = StallTracer(tick, threshold=threshold)
+        self.callbacks = CallbackTimer(keep_over=keep_over)
+        self.calls: dict[str, list] = {}
+        self.lateness: list[tuple[float, float]] = []
+        self._timed = list(timed)
+        self._saved: list = []
+        self._stop = asyncio.Event()
+        self._probe = None
+
+    def _wrap(self, owner, attr, size) -> None:
+        fn = getattr(owner, attr)
+        rows = self.calls.setdefault(attr, [])
+        clock = time.monotonic
+
+        def timed(*args, **kwargs):
+            t = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                rows.append((t, clock() - t, size(args)))
+
+        self._saved.append((owner, attr, fn))
+        setattr(owner, attr, timed)
+
+    async def _run_probe(self) -> None:
+        loop = asyncio.get_running_loop()
+        while not self._stop.is_set():
+            t = loop.time()
+            await asyncio.sleep(self.tick)
+            self.stalls.beat()
+            self.lateness.append((time.monotonic(), loop.time() - t - self.tick))
+
+    def start(self) -> "LoopTrace":
+        for owner, attr, size in self._timed:
+            self._wrap(owner, attr, size)
+        self.stalls.start()
+        self.callbacks.start()
+        self._probe = asyncio.ensure_future(self._run_probe())
+        return self
+
+    async def stop(self) -> None:
+        self._stop.set()
+        if self._probe is not None:
+            await self._probe
+        self.callbacks.stop()
+        self.stalls.stop()
+        for owner, attr, fn in reversed(self._saved):
+            setattr(owner, attr, fn)
+        self._saved.clear()
+
+    def result(self, top: int = 12) -> dict:
+        """Picklable: the summaries and the raw rows (slow callbacks, timed calls) for attributing latency."""
+        late = np.array([x for _, x in self.lateness]) if self.lateness else np.zeros(1)
+        totals = sorted(self.callbacks.totals.items(), key=lambda kv: -kv[1]["wall_s"])[:top]
+        return {
+            "probe_lateness_ms": {"p99": 1e3 * float(np.percentile(late, 99)), "max": 1e3 * float(late.max()),
+                                  "over_10ms": int((late > 0.010).sum()), "n": len(self.lateness)},
+            "stalls_over_10ms": summarize(self.stalls.stalls, over=0.010, top=6),
+            "callbacks": dict(totals),
+            "slow_callbacks": self.callbacks.slow,
+            "calls": {k: np.array(v, dtype=np.float64).reshape(-1, 3) for k, v in self.calls.items()},
+        }

@@ -26,7 +26,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import platform
 import socket
+import struct
+import sys
 import threading
 import time
 from collections import deque
@@ -202,61 +205,145 @@ class UdpPacketProtocol(asyncio.DatagramProtocol):
         self.closed.set()
 
 
-#: Most datagrams read from a UDP socket per wake-up of the event loop (the rest wait for the next one).
-MAX_BATCH = 1024
+#: Most datagrams read from a UDP socket per wake-up of the event loop (the rest wait in the socket for the next one).
+#: A bound, so that a loop that fell behind hands the receiver slices it publishes in a few ms, not one batch of
+#: thousands (benchmarks/realtime.py --trace); nothing is lost across it, and with kernel timestamps the datagrams
+#: left in the socket keep the time they arrived.
+MAX_BATCH = 128
+
+#: The kernel's receive time of each datagram: Linux ``SO_TIMESTAMPNS`` (also the type of the control message
+#: carrying a ``struct timespec`` of two C longs). Python does not name it; 35 is its value in Linux's
+#: asm-generic/socket.h, which these 64-bit architectures use (others, e.g. SPARC and MIPS, number it otherwise).
+_SO_TIMESTAMPNS = (getattr(socket, "SO_TIMESTAMPNS", 35)
+                   if sys.platform.startswith("linux") and platform.machine() in ("x86_64", "aarch64") else None)
+_TIMESPEC = struct.Struct("@ll")
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 
 
 def _udp_source(addr) -> str:
     return f"udp:{addr[0]}:{addr[1]}" if isinstance(addr, tuple) and len(addr) >= 2 else "udp"
 
 
+def _enable_kernel_timestamps(sock: socket.socket) -> bool:
+    if _SO_TIMESTAMPNS is None or not _ANCILLARY:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
 class UdpBatchReader:
-    """Reads a non-blocking UDP socket in batches: at each wake-up, every queued datagram (up to ``max_batch``).
+    """Reads a non-blocking UDP socket in batches: at each wake-up, the queued datagrams, at most ``max_batch``.
 
     asyncio's own datagram transport reads one datagram per wake-up of the
     event loop; at thousands of datagrams per second the per-wake-up cost
-    dominates. Each datagram keeps its own arrival time (``clock()`` when read)
-    and source address (``Datagram.source``). ``batch_callback(list)`` gets a
-    whole batch; without it ``callback(datagram)`` is called per datagram. A
-    callback that raises is logged and counted (``callback_errors``); socket
-    errors (e.g. ICMP port-unreachable reports) are counted (``socket_errors``).
-    Counters match :class:`UdpPacketProtocol`'s, plus ``batches``.
+    dominates. A read stops at ``max_batch`` datagrams (``full_batches``
+    counts those reads): the rest stay in the socket for the next wake-up, so
+    a loop that fell behind hands its receiver bounded slices.
+
+    Each datagram keeps its own arrival time and source address
+    (``Datagram.source``). The arrival time is never later than the datagram
+    was there to be read, whatever waited in the socket meanwhile:
+
+    * with ``kernel_timestamps`` (default: on where the kernel offers them,
+      Linux ``SO_TIMESTAMPNS``, and ``clock`` is ``time.monotonic``) it is the
+      kernel's receive time, brought onto ``clock`` and kept between the last
+      time the socket was found empty and the read;
+    * else ``clock()`` at the read, but at most the time a read stopped at the
+      bound while this one has not yet emptied the socket (datagrams left
+      behind then were already there).
+
+    ``batch_callback(list)`` gets a whole batch; without it ``callback(datagram)``
+    is called per datagram. A callback that raises is logged and counted
+    (``callback_errors``); socket errors (e.g. ICMP port-unreachable reports)
+    are counted (``socket_errors``). Counters match
+    :class:`UdpPacketProtocol`'s, plus ``batches`` and ``full_batches``.
     """
 
     def __init__(self, sock: socket.socket, callback: DatagramCallback | None, clock: Callable[[], float] = time.monotonic,
-                 batch_callback: Callable[[list], None] | None = None, max_batch: int = MAX_BATCH):
+                 batch_callback: Callable[[list], None] | None = None, max_batch: int = MAX_BATCH,
+                 kernel_timestamps: bool | None = None):
         if callback is None and batch_callback is None:
             raise ValueError("give callback or batch_callback")
         self.sock = sock
         self.callback = callback
         self.batch_callback = batch_callback
         self.clock = clock
-        self.max_batch = int(max_batch)
+        self.max_batch = check_int(max_batch, "max_batch", lo=1)
+        if kernel_timestamps is None:
+            kernel_timestamps = clock is time.monotonic
+        #: Whether arrival times are the kernel's receive times (asked for and granted by the socket).
+        self.kernel_timestamps = bool(kernel_timestamps) and _enable_kernel_timestamps(sock)
         self.datagrams = 0
         self.batches = 0
+        self.full_batches = 0
         self.callback_errors = 0
         self.socket_errors = 0
         self.closed = asyncio.Event()
         self._sources: dict = {}
+        self._empty_at = -math.inf  # when a read last found the socket empty: every datagram queued now came later
+        self._cut_at = math.inf  # when a read last stopped at the bound without the socket being emptied since
+
+    def _source(self, addr) -> str:
+        src = self._sources.get(addr)
+        if src is None:
+            if len(self._sources) > 4096:
+                self._sources.clear()
+            src = self._sources[addr] = _udp_source(addr)
+        return src
 
     def read_batch(self) -> list[Datagram]:
         """The datagrams queued in the socket now (at most ``max_batch``), oldest first."""
-        recv, clock, sources = self.sock.recvfrom, self.clock, self._sources
+        batch = self._read_stamped() if self.kernel_timestamps else self._read_at_clock()
+        if len(batch) == self.max_batch:
+            self.full_batches += 1
+            self._cut_at = min(self._cut_at, self.clock())
+        return batch
+
+    def _emptied(self) -> None:
+        self._empty_at = self.clock()
+        self._cut_at = math.inf
+
+    def _read_at_clock(self) -> list[Datagram]:
+        recv, clock, sources, cut = self.sock.recvfrom, self.clock, self._sources, self._cut_at
         batch = []
         for _ in range(self.max_batch):
             try:
                 data, addr = recv(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
+                self._emptied()
                 break
             except OSError:
                 self.socket_errors += 1
                 break
-            src = sources.get(addr)
-            if src is None:
-                if len(sources) > 4096:
-                    sources.clear()
-                src = sources[addr] = _udp_source(addr)
-            batch.append(Datagram(data, clock(), src))
+            src = sources.get(addr) or self._source(addr)
+            t = clock()
+            batch.append(Datagram(data, t if t < cut else cut, src))
+        return batch
+
+    def _read_stamped(self) -> list[Datagram]:
+        recv, clock, sources, unpack = self.sock.recvmsg, self.clock, self._sources, _TIMESPEC.unpack
+        lo = self._empty_at
+        offset = time.time() - clock()  # the kernel stamps CLOCK_REALTIME: onto the monotonic clock
+        batch = []
+        for _ in range(self.max_batch):
+            try:
+                data, ancillary, _, addr = recv(MAX_DATAGRAM, _ANCILLARY)
+            except (BlockingIOError, InterruptedError):
+                self._emptied()
+                break
+            except OSError:
+                self.socket_errors += 1
+                break
+            src = sources.get(addr) or self._source(addr)
+            t = clock()
+            if ancillary and ancillary[0][1] == _SO_TIMESTAMPNS:
+                sec, ns = unpack(ancillary[0][2])
+                k = sec - offset + 1e-9 * ns
+                t = k if lo < k < t else (lo if k <= lo else t)
+            batch.append(Datagram(data, t, src))
         return batch
 
     def read_ready(self) -> None:
@@ -328,11 +415,13 @@ async def open_udp_receiver(
     clock: Callable[[], float] = time.monotonic,
     batch_callback: Callable[[list], None] | None = None,
     max_batch: int = MAX_BATCH,
+    kernel_timestamps: bool | None = None,
 ) -> UdpReceiver:
     """Bind UDP ``host:port`` (port 0: any free one) and call ``callback(Datagram)`` per datagram.
 
     With ``batch_callback`` the datagrams read at one wake-up go to it as one
-    list instead (:class:`UdpBatchReader`). Must be awaited in the event loop
+    list instead (:class:`UdpBatchReader`: at most ``max_batch`` per wake-up,
+    arrival times from the kernel where it stamps them, ``kernel_timestamps``). Must be awaited in the event loop
     that will run the callbacks. Use the returned object's ``address`` for the
     bound port and ``close()`` to stop.
     """
@@ -344,7 +433,7 @@ async def open_udp_receiver(
     try:
         sock.bind(addr)
         sock.setblocking(False)
-        reader = UdpBatchReader(sock, callback, clock, batch_callback, max_batch)
+        reader = UdpBatchReader(sock, callback, clock, batch_callback, max_batch, kernel_timestamps)
         loop.add_reader(sock.fileno(), reader.read_ready)
     except BaseException:
         sock.close()

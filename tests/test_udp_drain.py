@@ -1,0 +1,181 @@
+"""UdpBatchReader: the drain bound per wake-up, nothing lost across it, and honest arrival times.
+
+Arrival must never be later than the datagram was there to be read: with the kernel's receive stamps
+(Linux SO_TIMESTAMPNS) a datagram that waited in the socket keeps the time it arrived; without them, a
+datagram left behind by a read that stopped at the bound keeps (at most) the time of that read.
+"""
+
+import asyncio
+import math
+import socket
+import struct
+import sys
+import time
+
+import pytest
+
+from wsnmocap.streaming import transports as tr
+from wsnmocap.streaming.transports import UdpBatchReader, open_udp_receiver
+
+
+def _pair():
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    return rx, tx
+
+
+def _send(tx, rx, payloads):
+    for p in payloads:
+        tx.sendto(p, rx.getsockname())
+    time.sleep(0.02)  # loopback delivers synchronously; a margin for a loaded machine
+
+
+@pytest.mark.parametrize("kernel", [False, True])
+def test_a_backlog_comes_out_in_bounded_reads_in_order_and_complete(kernel):
+    rx, tx = _pair()
+    try:
+        reader = UdpBatchReader(rx, None, batch_callback=lambda b: None, max_batch=64, kernel_timestamps=kernel)
+        payloads = [b"p%05d" % i for i in range(300)]
+        _send(tx, rx, payloads)
+        reads = []
+        while batch := reader.read_batch():
+            reads.append(batch)
+        assert [len(b) for b in reads] == [64, 64, 64, 64, 44]
+        assert [d.data for b in reads for d in b] == payloads  # nothing lost or reordered across the bound
+        assert reader.full_batches == 4
+        times = [d.arrival_time for b in reads for d in b]
+        assert all(b >= a for a, b in zip(times, times[1:]))
+        assert all(d.source == f"udp:127.0.0.1:{tx.getsockname()[1]}" for b in reads for d in b)
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_the_event_loop_reader_counts_reads_and_reads_at_the_bound():
+    async def main():
+        got = []
+        udp = await open_udp_receiver(None, batch_callback=got.append, max_batch=16)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i in range(100):
+            tx.sendto(b"x%03d" % i, udp.address)
+        deadline = time.monotonic() + 5
+        while sum(map(len, got)) < 100 and time.monotonic() < deadline:
+            await asyncio.sleep(0.005)
+        tx.close()
+        udp.close()
+        return got, udp.protocol
+
+    got, reader = asyncio.run(main())
+    assert [d.data for b in got for d in b] == [b"x%03d" % i for i in range(100)]
+    assert max(map(len, got)) <= 16
+    assert reader.datagrams == 100 and reader.batches == len(got)
+    assert reader.full_batches == sum(len(b) == 16 for b in got) >= 100 // 16 - 1
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="kernel receive stamps: Linux SO_TIMESTAMPNS")
+def test_kernel_stamps_keep_the_time_a_datagram_waited_in_the_socket():
+    rx, tx = _pair()
+    try:
+        stamped = UdpBatchReader(rx, None, batch_callback=lambda b: None)  # default: kernel stamps on time.monotonic
+        assert stamped.kernel_timestamps
+        t0 = time.monotonic()
+        _send(tx, rx, [b"a"] * 5)
+        t1 = time.monotonic()
+        time.sleep(0.15)  # the loop is busy elsewhere: they wait in the socket
+        batch = stamped.read_batch()
+        t_read = time.monotonic()
+        assert len(batch) == 5
+        for d in batch:
+            assert t0 - 0.002 <= d.arrival_time <= t1 + 0.002  # when they arrived, not when they were read
+        assert t_read - batch[-1].arrival_time > 0.1
+        # Read-time stamps (the fallback) would have hidden the 150 ms.
+        rx.setsockopt(socket.SOL_SOCKET, tr._SO_TIMESTAMPNS, 0)
+        plain = UdpBatchReader(rx, None, batch_callback=lambda b: None, kernel_timestamps=False)
+        _send(tx, rx, [b"b"])
+        t2 = time.monotonic()
+        time.sleep(0.05)
+        (d,) = plain.read_batch()
+        assert d.arrival_time >= t2 + 0.05
+    finally:
+        rx.close()
+        tx.close()
+
+
+class _FakeSocket:
+    """recvmsg/recvfrom over a list of (bytes, kernel stamp in s on the realtime clock or None); then EAGAIN."""
+
+    def __init__(self):
+        self.queue = []
+        self.options = {}
+
+    def setsockopt(self, level, name, value):
+        self.options[(level, name)] = value
+
+    def recvmsg(self, size, ancsize):
+        if not self.queue:
+            raise BlockingIOError
+        data, stamp = self.queue.pop(0)
+        anc = [] if stamp is None else [(socket.SOL_SOCKET, tr._SO_TIMESTAMPNS,
+                                         struct.pack("@ll", int(stamp // 1), int(round(stamp % 1 * 1e9))))]
+        return data, anc, 0, ("10.0.0.9", 4000)
+
+    def recvfrom(self, size):
+        if not self.queue:
+            raise BlockingIOError
+        return self.queue.pop(0)[0], ("10.0.0.9", 4000)
+
+
+@pytest.mark.skipif(tr._SO_TIMESTAMPNS is None, reason="kernel receive stamps: Linux SO_TIMESTAMPNS")
+def test_kernel_stamps_are_kept_between_the_last_empty_socket_and_the_read(monkeypatch):
+    """A stamp from a realtime clock that jumped is clamped: never after the read, never before the socket was last
+    found empty (every datagram queued now came later)."""
+    now = {"mono": 100.0, "real": 5000.0}
+    monkeypatch.setattr(tr.time, "time", lambda: now["real"])
+    clock = lambda: now["mono"]  # noqa: E731
+    sock = _FakeSocket()
+    reader = UdpBatchReader(sock, None, clock=clock, batch_callback=lambda b: None, kernel_timestamps=True)
+    assert reader.kernel_timestamps and sock.options[(socket.SOL_SOCKET, tr._SO_TIMESTAMPNS)] == 1
+    sock.queue = [(b"early", 4999.25), (b"future", 5003.0), (b"none", None)]
+    a, b, c = reader.read_batch()  # found empty at its end: at mono 100
+    assert a.arrival_time == pytest.approx(99.25, abs=1e-6)  # 0.75 s in the socket, kept
+    assert b.arrival_time == 100.0  # after the read: clamped to it
+    assert c.arrival_time == 100.0  # no stamp: the read time
+    now.update(mono=101.0, real=5001.0)
+    sock.queue = [(b"stale", 5000.5), (b"ok", 5000.75)]  # 5000.5 real = 100.5 mono: fine; 99.0 would not be
+    sock.queue.insert(0, (b"before-empty", 4999.0))
+    x, y, z = reader.read_batch()
+    assert x.arrival_time == 100.0  # before the socket was last found empty (mono 100): clamped up to it
+    assert y.arrival_time == pytest.approx(100.5, abs=1e-6) and z.arrival_time == pytest.approx(100.75, abs=1e-6)
+
+
+def test_without_kernel_stamps_datagrams_left_at_the_bound_keep_the_time_of_that_read():
+    now = [1.0]
+    sock = _FakeSocket()
+    reader = UdpBatchReader(sock, None, clock=lambda: now[0], batch_callback=lambda b: None, max_batch=4)
+    assert not reader.kernel_timestamps  # not time.monotonic: the kernel's stamps cannot be brought onto it
+    sock.queue = [(b"%d" % i, None) for i in range(10)]
+    first = reader.read_batch()
+    assert [d.arrival_time for d in first] == [1.0] * 4 and reader.full_batches == 1
+    now[0] = 2.0
+    second = reader.read_batch()  # these were there at 1.0 already: not stamped later
+    assert [d.arrival_time for d in second] == [1.0] * 4 and reader.full_batches == 2
+    now[0] = 3.0
+    third = reader.read_batch()  # the last two, and the socket is empty again
+    assert [d.data for d in third] == [b"8", b"9"] and [d.arrival_time for d in third] == [1.0, 1.0]
+    now[0] = 4.0
+    sock.queue = [(b"new", None)]
+    (d,) = reader.read_batch()
+    assert d.arrival_time == 4.0  # a fresh datagram after an empty socket: its read time
+    assert reader.full_batches == 2
+
+
+def test_max_batch_is_checked():
+    sock = _FakeSocket()
+    with pytest.raises(ValueError, match="max_batch"):
+        UdpBatchReader(sock, None, batch_callback=lambda b: None, max_batch=0)
+    with pytest.raises(ValueError, match="max_batch"):
+        asyncio.run(open_udp_receiver(None, batch_callback=lambda b: None, max_batch=0))
+    assert math.isfinite(tr.MAX_BATCH) and tr.MAX_BATCH >= 1
