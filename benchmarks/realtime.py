@@ -32,7 +32,7 @@ receiver process's CPU use, and latency
 
 * **arrival → published**: ``SegmentUpdate.published_time − arrival_time``
   (``arrival_time`` is the kernel's receive time of the datagram on Linux,
-  ``SO_TIMESTAMPNS``, :class:`~wsnmocap.streaming.transports.UdpBatchReader`:
+  ``SO_TIMESTAMPNS``, :class:`~wsnmocap.streaming.udp.UdpBatchReader`:
   so this is the receiver's processing plus every wait after the datagram
   reached its socket, in the socket buffer included; where the kernel does
   not stamp, the time the event loop read it);
@@ -774,6 +774,8 @@ def _print_trace(t: dict) -> None:
           + ", ".join(f"{k} {100 * v:.0f}%" for k, v in list(late["wait_share_by_callback"].items())[:5]))
     for name, c in list(t["callbacks"].items())[:6]:
         print(f"    callback {name}: {c['count']} runs, {c['wall_s']:.2f} s wall, {c['cpu_s']:.2f} s CPU, max {c['max_ms']:.1f} ms")
+    print("    collections: " + ", ".join(f"{g} {c['count']} (max {c['max_ms']:.1f} ms, total {c['total_ms']:.0f} ms)"
+                                          for g, c in t["collections"].items()))
     kinds = t["stalls_over_10ms"]["kinds"]
     print(f"    stalls over 10 ms (sampled): {t['stalls_over_10ms']['traced']} {kinds}")
 

@@ -379,6 +379,8 @@ class LoopTrace:
         self.callbacks = CallbackTimer(keep_over=keep_over)
         self.calls: dict[str, list] = {}
         self.lateness: list[tuple[float, float]] = []
+        self.collections: list[tuple[float, float, int]] = []  # (start, pause s, generation) of every collection
+        self._gc_start = 0.0
         self._timed = list(timed)
         self._saved: list = []
         self._stop = asyncio.Event()
@@ -399,6 +401,12 @@ class LoopTrace:
         self._saved.append((owner, attr, fn))
         setattr(owner, attr, timed)
 
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc_start = time.monotonic()
+        else:
+            self.collections.append((self._gc_start, time.monotonic() - self._gc_start, info.get("generation", -1)))
+
     async def _run_probe(self) -> None:
         loop = asyncio.get_running_loop()
         while not self._stop.is_set():
@@ -412,6 +420,7 @@ class LoopTrace:
             self._wrap(owner, attr, size)
         self.stalls.start()
         self.callbacks.start()
+        gc.callbacks.append(self._on_gc)
         self._probe = asyncio.ensure_future(self._run_probe())
         return self
 
@@ -421,6 +430,8 @@ class LoopTrace:
             await self._probe
         self.callbacks.stop()
         self.stalls.stop()
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
         for owner, attr, fn in reversed(self._saved):
             setattr(owner, attr, fn)
         self._saved.clear()
@@ -429,11 +440,17 @@ class LoopTrace:
         """Picklable: the summaries and the raw rows (slow callbacks, timed calls) for attributing latency."""
         late = np.array([x for _, x in self.lateness]) if self.lateness else np.zeros(1)
         totals = sorted(self.callbacks.totals.items(), key=lambda kv: -kv[1]["wall_s"])[:top]
+        gcs = np.array(self.collections, dtype=np.float64).reshape(-1, 3)
+        by_gen = {f"gen{g}": {"count": int((gcs[:, 2] == g).sum()), "total_ms": 1e3 * float(gcs[gcs[:, 2] == g, 1].sum()),
+                              "max_ms": 1e3 * float(gcs[gcs[:, 2] == g, 1].max(initial=0.0))} for g in range(3)}
         return {
+            "collections": by_gen,
             "probe_lateness_ms": {"p99": 1e3 * float(np.percentile(late, 99)), "max": 1e3 * float(late.max()),
                                   "over_10ms": int((late > 0.010).sum()), "n": len(self.lateness)},
             "stalls_over_10ms": summarize(self.stalls.stalls, over=0.010, top=6),
             "callbacks": dict(totals),
-            "slow_callbacks": self.callbacks.slow,
+            # Collections of 1 ms or more ride along as callbacks named by generation: they ran inside some callback,
+            # so their share of the late packets' waits is part of that callback's, shown apart.
+            "slow_callbacks": self.callbacks.slow + [(t, w, w, f"gc gen{int(g)}") for t, w, g in gcs if w >= 0.001],
             "calls": {k: np.array(v, dtype=np.float64).reshape(-1, 3) for k, v in self.calls.items()},
         }

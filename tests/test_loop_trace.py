@@ -5,6 +5,7 @@ over several runs (single runs of the same code gave 14.6 and 99.5 ms).
 """
 
 import asyncio
+import gc
 import importlib.util
 import sys
 import time
@@ -105,16 +106,19 @@ def test_the_loop_trace_times_the_calls_it_was_given_and_restores_them():
         for n in (1, 3):
             thing.feed([0] * n)
             await asyncio.sleep(0.02)
+        gc.collect()
         await lt.stop()
+        gc.collect()  # after stop: not counted
         return lt.result()
 
-    orig = Thing.feed
+    orig, callbacks = Thing.feed, list(gc.callbacks)
     res = asyncio.run(main())
     assert Thing.feed is orig
     calls = res["calls"]["feed"]
     assert calls[:, 2].tolist() == [1, 3] and np.all(calls[:, 1] >= [0.001, 0.003])
     assert res["probe_lateness_ms"]["n"] >= 2
-    assert res["slow_callbacks"] == []
+    assert res["collections"]["gen2"]["count"] == 1 and gc.callbacks == callbacks
+    assert all(name.startswith("gc gen") for *_, name in res["slow_callbacks"])  # callbacks all under 0.5 s
 
 
 rt = _load("realtime")

@@ -14,8 +14,8 @@ import time
 
 import pytest
 
-from wsnmocap.streaming import transports as tr
-from wsnmocap.streaming.transports import UdpBatchReader, open_udp_receiver
+from wsnmocap.streaming import udp as tr
+from wsnmocap.streaming.udp import UdpBatchReader, open_udp_receiver
 
 
 def _pair():

@@ -136,7 +136,8 @@ def emulate_command(body_file, source, duration, speed, losses, seed, host, port
 
 def _open_sender(serial_url, host: str, port: int):
     """(sender with ``send(bytes)``, its close function, where it sends) for ``--serial`` or UDP."""
-    from ..streaming.transports import SerialSender, UdpSender, open_serial
+    from ..streaming.transports import SerialSender, open_serial
+    from ..streaming.udp import UdpSender
 
     if serial_url is not None:
         try:

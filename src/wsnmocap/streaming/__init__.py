@@ -52,12 +52,10 @@ from .transports import (
     Replay,
     SerialReader,
     SerialSender,
-    UdpReceiver,
-    UdpSender,
     VirtualClock,
     open_serial,
-    open_udp_receiver,
 )
+from .udp import UdpReceiver, UdpSender, open_udp_receiver
 from .updates import JointUpdate, Listener, SegmentBatch, SegmentUpdate, UpdateCollector
 from .wire import (
     MAX_PACKET_SIZE,

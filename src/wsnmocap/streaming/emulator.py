@@ -8,7 +8,7 @@ packets the radio drops; optionally some packets are duplicated (a MAC
 retransmission whose acknowledgement was lost) or corrupted (one reading
 byte flipped, so the receiver sees a CRC error). :class:`Emulator` then sends
 the rest at their deadlines through any ``send(bytes)`` callable (a
-:class:`~.transports.UdpSender`, a :class:`~.transports.SerialSender`, ...).
+:class:`~.udp.UdpSender`, a :class:`~.transports.SerialSender`, ...).
 
 Pacing: node ``i`` of ``n`` sends packet ``k`` at ``start + (φᵢ + (k + 1)·T)
 / speed`` with ``T = P / rate`` (0.12 s for 6 samples at 50 Hz) and phase

@@ -2,7 +2,7 @@
 
 :class:`Session` wires the existing pieces on one asyncio event loop:
 
-* UDP endpoints (:func:`~.transports.open_udp_receiver`) and serial readers
+* UDP endpoints (:func:`~.udp.open_udp_receiver`) and serial readers
   (:class:`~.transports.SerialReader`, in their own threads) put datagrams in
   one :class:`~.transports.DatagramQueue`;
 * :func:`~.receiver.consume` feeds the :class:`~.receiver.Receiver` from it
@@ -55,7 +55,8 @@ from .receiver_group import SharedReceiveLoop
 from .recorder import Recorder
 from .serve_config import OUTPUT_KEYS, ServeConfig, load_serve_file
 from .status import StatusBoard
-from .transports import DatagramQueue, SerialReader, open_serial, open_udp_receiver
+from .transports import DatagramQueue, SerialReader, open_serial
+from .udp import open_udp_receiver
 from .warmup import warm_up
 
 __all__ = ["OUTPUT_KEYS", "ServeConfig", "SessionResult", "Session", "load_serve_file", "warm_up", "run_session", "with_strategy"]
