@@ -284,8 +284,22 @@ def _trace_summary(trace: dict, arrival, published) -> dict:
     return out
 
 
+def _save_raw_trace(path: Path, trace: dict, rows: np.ndarray, in_win: np.ndarray) -> None:
+    """The raw rows behind a ``--trace`` summary, for a closer look: every packet in the window (body, node, seq,
+    arrival, published), every callback of 2 ms or more (start, wall, CPU, name), every feed (start, wall, datagrams)."""
+    slow = trace["slow_callbacks"]
+    names = sorted({n for *_, n in slow})
+    index = {n: i for i, n in enumerate(names)}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, packets=rows[in_win], callback_names=np.array(names, dtype=str),
+                        callbacks=np.array([(t, w, c, index[n]) for t, w, c, n in slow], dtype=np.float64).reshape(-1, 4),
+                        feeds=trace["calls"].get("feed", np.zeros((0, 3))))
+
+
 def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = True, grouped: bool = True,
-                 trace: bool = False) -> dict:
+                 trace: bool = False, raw_trace: Path | None = None) -> dict:
+    """One loopback row (module docstring); with ``trace``, its summary under ``trace``, and the raw rows saved to
+    ``raw_trace`` (an ``.npz``) if given."""
     ctx = mp.get_context("spawn")
     rx_parent, rx_child = ctx.Pipe()
     tx_parent, tx_child = ctx.Pipe()
@@ -326,6 +340,8 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
     pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
     window = w1 - w0
     reads = res["reads_in_window"]
+    if res["trace"] is not None and raw_trace is not None:
+        _save_raw_trace(raw_trace, res["trace"], rows, in_win)
     return {
         "nodes": n_nodes,
         "load_average": os.getloadavg()[0],
@@ -791,6 +807,8 @@ def main(argv=None) -> int:
                     "prints each run's p99 and the median and range over the runs")
     ap.add_argument("--trace", action="store_true", help="trace the receiver's event loop over the measured window "
                     "(stall tracer, every callback timed, late packets attributed to the callbacks that ran meanwhile)")
+    ap.add_argument("--trace-out", type=Path, default=None, metavar="DIR",
+                    help="--trace, and save each run's raw trace rows to DIR/trace-<nodes>-run<k>.npz")
     ap.add_argument("--separate", action="store_true",
                     help="each session runs its own receive task (default: the sessions share one, SharedReceiveLoop)")
     args = ap.parse_args(argv)
@@ -806,7 +824,8 @@ def main(argv=None) -> int:
         mine = []
         for k in range(args.runs):
             r = run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate,
-                             trace=args.trace)
+                             trace=args.trace or args.trace_out is not None,
+                             raw_trace=None if args.trace_out is None else args.trace_out / f"trace-{n}-run{k + 1}.npz")
             r["run"] = k + 1
             mine.append(r)
             print(f"  run {k + 1}: processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
