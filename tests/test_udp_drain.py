@@ -58,6 +58,7 @@ def test_the_event_loop_reader_counts_reads_and_reads_at_the_bound():
     async def main():
         got = []
         udp = await open_udp_receiver(None, batch_callback=got.append, max_batch=16)
+        udp.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for i in range(100):
             tx.sendto(b"x%03d" % i, udp.address)
@@ -179,3 +180,22 @@ def test_max_batch_is_checked():
     with pytest.raises(ValueError, match="max_batch"):
         asyncio.run(open_udp_receiver(None, batch_callback=lambda b: None, max_batch=0))
     assert math.isfinite(tr.MAX_BATCH) and tr.MAX_BATCH >= 1
+
+
+def test_closing_hands_on_what_the_bound_left_in_the_socket():
+    """Nothing lost across the bound at the end either: a session closes its sockets, then processes its queue."""
+
+    async def main():
+        got = []
+        udp = await open_udp_receiver(None, batch_callback=got.append, max_batch=16)
+        udp.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i in range(300):
+            tx.sendto(b"c%03d" % i, udp.address)
+        tx.close()
+        udp.close()  # before the loop read any of them
+        return got, udp.protocol
+
+    got, reader = asyncio.run(main())
+    assert [d.data for b in got for d in b] == [b"c%03d" % i for i in range(300)]
+    assert max(map(len, got)) == 16 and reader.datagrams == 300 and reader.closed.is_set()

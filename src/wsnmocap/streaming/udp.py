@@ -196,6 +196,20 @@ class UdpBatchReader:
             batch.append(Datagram(got[0], t, src))
         return batch
 
+    def drain(self, max_reads: int = 1024) -> int:
+        """Hand on what is still queued in the socket, read after read (at most ``max_reads``); return how many.
+
+        For closing: what the bound per wake-up left in the socket would be
+        thrown away with it.
+        """
+        start = self.datagrams
+        for _ in range(max_reads):
+            before = self.datagrams
+            self.read_ready()
+            if self.datagrams - before < self.max_batch:
+                break  # the socket is empty (or failed: counted)
+        return self.datagrams - start
+
     def read_ready(self) -> None:
         """Event-loop reader: read a batch and hand it on."""
         batch = self.read_batch()
@@ -233,9 +247,13 @@ class _SocketTransport:
         return {"socket": self._sock, "sockname": self._sock.getsockname()}.get(name, default)
 
     def close(self) -> None:
+        """Stop reading and close the socket; what is still queued in it is handed on first."""
         if self._sock.fileno() >= 0:
             self._loop.remove_reader(self._sock.fileno())
-            self._sock.close()
+            try:
+                self._reader.drain()
+            finally:
+                self._sock.close()
         self._reader.closed.set()
 
 
@@ -248,6 +266,7 @@ class UdpReceiver:
         self.address: tuple[str, int] = transport.get_extra_info("sockname")[:2]
 
     def close(self) -> None:
+        """Stop: the datagrams still queued in the socket are handed to the callback, then it is closed."""
         self.transport.close()
 
     async def __aenter__(self) -> "UdpReceiver":
