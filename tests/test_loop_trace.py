@@ -117,7 +117,7 @@ def test_the_loop_trace_times_the_calls_it_was_given_and_restores_them():
     calls = res["calls"]["feed"]
     assert calls[:, 2].tolist() == [1, 3] and np.all(calls[:, 1] >= [0.001, 0.003])
     assert res["probe_lateness_ms"]["n"] >= 2
-    assert res["collections"]["gen2"]["count"] == 1 and gc.callbacks == callbacks
+    assert res["collections"]["gen2"]["count"] >= 1 and gc.callbacks == callbacks  # ours, and any the interpreter ran
     assert all(name.startswith("gc gen") for *_, name in res["slow_callbacks"])  # callbacks all under 0.5 s
 
 

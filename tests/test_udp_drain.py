@@ -199,3 +199,31 @@ def test_closing_hands_on_what_the_bound_left_in_the_socket():
     got, reader = asyncio.run(main())
     assert [d.data for b in got for d in b] == [b"c%03d" % i for i in range(300)]
     assert max(map(len, got)) == 16 and reader.datagrams == 300 and reader.closed.is_set()
+
+
+def test_the_wall_clock_offset_skips_preempted_readings_and_follows_steps(monkeypatch):
+    """The offset of the kernel's CLOCK_REALTIME stamps: a reading with the two clock() calls far apart (preempted)
+    is not taken over a clean one, a change under 1 ms is noise (kept: stamps stay in the kernel's order), a step is
+    followed."""
+    mono = [[100.0, 100.0]]  # the two clock() values of the next reading
+    real = [5000.0]
+    monkeypatch.setattr(tr.time, "time", lambda: real[0])
+    calls = []
+
+    def clock():
+        pair = mono[0]
+        calls.append(pair[len(calls) % 2])
+        return calls[-1]
+
+    reader = UdpBatchReader(_FakeSocket(), None, clock=clock, batch_callback=lambda b: None, kernel_timestamps=True)
+
+    def reading(m1, m2, r):
+        calls.clear()
+        mono[0], real[0] = [m1, m2], r
+        return reader._realtime_offset()
+
+    assert reading(100.0, 100.01, 5000.0) == pytest.approx(4899.995)  # preempted, but the only one so far
+    assert reading(101.0, 101.00001, 5001.0) == pytest.approx(4900.0, abs=1e-5)  # clean: replaces it
+    assert reading(102.0, 102.00001, 5002.0005) == pytest.approx(4900.0, abs=1e-5)  # 0.5 ms off: noise, kept
+    assert reading(103.0, 103.2, 5013.0) == pytest.approx(4900.0, abs=1e-5)  # preempted: not taken
+    assert reading(104.0, 104.00001, 5014.0) == pytest.approx(4910.0, abs=1e-5)  # a clean 10 s step: followed

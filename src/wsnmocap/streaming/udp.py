@@ -148,6 +148,7 @@ class UdpBatchReader:
         self.closed = asyncio.Event()
         self._sources: dict = {}
         self._empty_at = -math.inf  # when a read last found the socket empty: every datagram queued now came later
+        self._offset, self._offset_clean = None, False  # CLOCK_REALTIME − clock, see _realtime_offset
         self._cut_at = math.inf  # when a read last stopped at the bound without the socket being emptied since
 
     def _source(self, addr) -> str:
@@ -166,12 +167,30 @@ class UdpBatchReader:
             self._cut_at = min(self._cut_at, self.clock())
         return batch
 
+    def _realtime_offset(self) -> float:
+        """``time.time() − clock()``: the kernel stamps on CLOCK_REALTIME, brought onto the monotonic clock.
+
+        Read between two ``clock()`` calls: a reading the process was
+        preempted in (the two over 50 µs apart) is not taken unless there is
+        none yet, and a change under 1 ms is a reading's error, not a step of
+        the wall clock (the two clocks run at one rate: NTP slews both), so the
+        offset stays and arrival times keep the kernel's order across reads.
+        """
+        m1 = self.clock()
+        real = time.time()
+        m2 = self.clock()
+        offset, clean = real - 0.5 * (m1 + m2), m2 - m1 <= 50e-6
+        kept = self._offset
+        if kept is None or (clean and (not self._offset_clean or abs(offset - kept) > 1e-3)):
+            self._offset, self._offset_clean = offset, clean
+        return self._offset
+
     def _read(self) -> list[Datagram]:
         stamped, clock, sources, unpack = self.kernel_timestamps, self.clock, self._sources, _TIMESPEC.unpack
         recv = self.sock.recvmsg if stamped else self.sock.recvfrom
         size = (MAX_DATAGRAM, _ANCILLARY) if stamped else (MAX_DATAGRAM,)
         lo, cut = self._empty_at, self._cut_at
-        offset = time.time() - clock()  # the kernel stamps CLOCK_REALTIME: onto the monotonic clock
+        offset = self._realtime_offset() if stamped else 0.0
         batch = []
         for _ in range(self.max_batch):
             try:
