@@ -191,7 +191,8 @@ def test_any_loss_pattern_gives_unit_quaternions(packets, strategy, gap_output):
 
 @pytest.mark.parametrize("strategy", ["gated", "interp+gated"])
 def test_the_correction_ends_and_the_plain_filter_carries_on(strategy):
-    """Once both uncertainties fall below (0.01 rad)² they are set to 0: the correction ends, and from then on the
+    """Once both uncertainties fall below (0.01 rad)² (or the filter's own correction is faster) they are set to 0:
+    the correction ends, and from then on the
     strategy is the plain filter carried on from where the correction left it (no endless weak corrections, and
     gated's cheap no-loss path again). Bit for bit: the plain filter gets the state's q as it is (setting ``q``
     renormalises it, and this wobble grows a 1e-16 change to 1e-13 over the 600 samples)."""

@@ -78,22 +78,36 @@ def heading(q, c, m, dev, tan_d, s):
     return q, False
 
 
-def reference_update(q, c, g, a, m, dt, s):
-    """One gated step on finite, non-zero acc and mag with the references set; returns (q, changed)."""
+def filter_is_faster(p, own_turn, own_fraction, s):
+    """The filter's own step (a turn of ``own_turn`` rad, or the fraction ``own_fraction`` of the error) removes at
+    least what gated's best step, weight p / (p + gate_noise²), removes from an error of sd √p."""
+    best = p / (p + s[S.S_GATE_NOISE] ** 2)
+    return best * np.sqrt(p) <= own_turn or best <= own_fraction
+
+
+def reference_update(q, c, g, a, m, dt, s, own=(0.0, 0.0, 0.0, 0.0)):
+    """One gated step on finite, non-zero acc and mag with the references set; returns (q, changed).
+
+    ``own``: the filter's own correction rates (turn rad/s and fraction 1/s, tilt then heading).
+    """
     an, mn = np.linalg.norm(a), np.linalg.norm(m)
     dip = np.arcsin(np.clip(-(a @ m) / (an * mn), -1.0, 1.0))
     changed = False
-    v, spread = track_up(q, c, a, dt, s)
-    if c["pt"] > 0.0:
+    if c["pt"] > 0.0:  # without P_t the spread is not tracked (it restarts at the next gap)
+        v, spread = track_up(q, c, a, dt, s)
         q, changed = tilt(q, c, v, abs(an / c["gref"] - 1.0), spread, np.linalg.norm(g), s)
     if c["ph"] > 0.0:
         dev = abs(mn / c["mref"] - 1.0) + abs(dip - c["dref"])
         q, moved = heading(q, c, m, dev, min(5.0, abs(np.tan(c["dref"]))), s)
         changed |= moved
-    lim = 0.01**2  # the correction ends below (0.01 rad)²
-    c["pt"] = 0.0 if c["pt"] < lim else c["pt"]
-    c["ph"] = 0.0 if c["ph"] < lim else c["ph"]
-    alpha = min(1.0, dt / s[S.S_GATE_REF_TAU])
+    lim = 0.01**2  # the correction ends below (0.01 rad)², or once the filter's own correction is faster
+    if c["pt"] > 0.0 and (c["pt"] < lim or filter_is_faster(c["pt"], own[0] * dt, own[1] * dt, s)):
+        c["pt"] = 0.0
+    if c["ph"] > 0.0 and (c["ph"] < lim or filter_is_faster(c["ph"], own[2] * dt, own[3] * dt, s)):
+        c["ph"] = 0.0
+    if c["run"] % C.LEARN_STRIDE != 0:
+        return q, changed  # the references move every LEARN_STRIDE-th sample of a run
+    alpha = min(1.0, C.LEARN_STRIDE * dt / s[S.S_GATE_REF_TAU])
     if abs(an / c["gref"] - 1.0) < 0.1:
         c["gref"] += alpha * (an - c["gref"])
         if abs(mn / c["mref"] - 1.0) < 0.1:
@@ -103,7 +117,8 @@ def reference_update(q, c, g, a, m, dt, s):
 
 
 # ----------------------------------------------------------------------------- data
-FIELDS = {"cnt": C.C_ACNT, "avar": C.C_AVAR, "pt": C.C_PT, "ph": C.C_PH, "gref": C.C_GREF, "mref": C.C_MREF, "dref": C.C_DREF}
+FIELDS = {"cnt": C.C_ACNT, "avar": C.C_AVAR, "pt": C.C_PT, "ph": C.C_PH, "gref": C.C_GREF, "mref": C.C_MREF, "dref": C.C_DREF,
+          "run": C.C_RUN}
 
 
 def random_case(rng):
@@ -111,7 +126,7 @@ def random_case(rng):
     q = qt.from_rotvec(rng.normal(0.0, 1.5, 3))
     c = {"cnt": float(rng.integers(0, 8)), "avar": rng.uniform(0.0, 0.05), "pt": rng.uniform(0.0, 0.3) ** 2,
          "ph": rng.uniform(0.0, 0.5) ** 2, "gref": 9.81 * rng.uniform(0.95, 1.05), "mref": 48.0 * rng.uniform(0.95, 1.05),
-         "dref": rng.uniform(0.3, 1.3), "abar": UP + rng.normal(0.0, 0.1, 3)}
+         "dref": rng.uniform(0.3, 1.3), "abar": UP + rng.normal(0.0, 0.1, 3), "run": float(rng.integers(0, 20))}
     g = rng.normal(0.0, 1.0, 3)
     # acc/mag near what the orientation predicts (so the tests pass and corrections happen), sometimes far.
     wrong = qt.multiply(qt.from_rotvec(rng.normal(0.0, 0.2, 3)), q)
@@ -121,7 +136,19 @@ def random_case(rng):
     return q, c, g, a, m, rng.uniform(0.005, 0.05)
 
 
-def kernel_update(q, c, g, a, m, dt, s):
+def random_own(rng):
+    """The filter's own correction rates: none (EKF, window), Madgwick's turn 2β or Mahony's fraction Kp (rad/s, 1/s)."""
+    kind = rng.integers(0, 3)
+    rate = rng.uniform(0.05, 3.0)
+    mag = rng.random() < 0.8
+    if kind == 0:
+        return 0.0, 0.0, 0.0, 0.0
+    if kind == 1:
+        return 2.0 * rate, 0.0, 2.0 * rate * mag, 0.0
+    return 0.0, rate, 0.0, rate * mag
+
+
+def kernel_update(q, c, g, a, m, dt, s, own=(0.0, 0.0, 0.0, 0.0)):
     state = np.zeros(layout.STATE_SIZE)
     state[:4] = q
     carry = np.zeros(C.CARRY_SIZE)
@@ -129,7 +156,10 @@ def kernel_update(q, c, g, a, m, dt, s):
         carry[i] = c[k]
     carry[C.C_ABAR:C.C_ABAR + 3] = c["abar"]
     carry[C.C_REFOK] = 1.0
-    changed = gated_update(state, carry, g[None], a[None], m[None], 0, dt, s)
+    carry[C.C_TREF] = min(5.0, abs(np.tan(c["dref"])))
+    changed = gated_update(state, carry, s, *g, *a, *m, dt, own)
+    # The tangent kept beside the dip reference is that reference's.
+    np.testing.assert_allclose(carry[C.C_TREF], min(5.0, abs(np.tan(carry[C.C_DREF]))), rtol=1e-14)
     out = {k: carry[i] for k, i in FIELDS.items()}
     out["abar"] = carry[C.C_ABAR:C.C_ABAR + 3].copy()
     return state[:4].copy(), out, changed
@@ -141,17 +171,39 @@ def test_gated_step_matches_the_plain_numpy_statement(overrides):
     """From 2,000 random states the compiled step lands where the straightforward formulas do (1e-12)."""
     s = RecoverySettings(**overrides).as_vector()
     rng = np.random.default_rng(15)
-    moved = 0
+    moved = handed_over = refs_moved = 0
     for case in range(2000):
         q, c, g, a, m, dt = random_case(rng)
+        own = random_own(rng)
         c_ref = dict(c)
-        q_ref, changed_ref = reference_update(q.copy(), c_ref, g, a, m, dt, s)
-        q_k, c_k, changed = kernel_update(q, c, g, a, m, dt, s)
+        q_ref, changed_ref = reference_update(q.copy(), c_ref, g, a, m, dt, s, own)
+        q_k, c_k, changed = kernel_update(q, c, g, a, m, dt, s, own)
         assert changed == changed_ref, f"case {case}"
         np.testing.assert_allclose(q_k, q_ref, rtol=0, atol=TOL, err_msg=f"q, case {case}")
         for k in FIELDS:
             np.testing.assert_allclose(c_k[k], c_ref[k], rtol=TOL, atol=TOL * 1e-3, err_msg=f"{k}, case {case}")
         np.testing.assert_allclose(c_k["abar"], c_ref["abar"], rtol=0, atol=TOL, err_msg=f"abar, case {case}")
         moved += changed
-    # Both corrections and their refusals are exercised.
+        # P above the fixed cut before, gone after: the filter took over.
+        handed_over += (c["pt"] >= 1e-4 and c_k["pt"] == 0.0) + (c["ph"] >= 1e-4 and c_k["ph"] == 0.0)
+        refs_moved += c_k["gref"] != c["gref"]
+    # Both corrections and their refusals are exercised, and so are the hand-over and the reference updates.
     assert 200 < moved < 1900, moved
+    assert 100 < handed_over < 3000, handed_over
+    assert 50 < refs_moved < 400, refs_moved
+
+
+def test_small_angle_forms_equal_libm_to_the_last_bit():
+    """Below their thresholds the Taylor forms of the turn's sin/cos and of the innovation's atan2 are libm's
+    values to one unit in the last place (the terms left out are 1e-20 of the result); beyond, libm itself."""
+    from wsnmocap.hybrid.gated_kernel import _SMALL_HALF_ANGLE, _angle, _sin_cos
+
+    rng = np.random.default_rng(3)
+    for x in np.concatenate([rng.uniform(-_SMALL_HALF_ANGLE, _SMALL_HALF_ANGLE, 3000), [0.0, _SMALL_HALF_ANGLE]]):
+        sn, c = _sin_cos(x)
+        assert abs(sn - np.sin(x)) <= 2.3e-16 * abs(np.sin(x)) and abs(c - np.cos(x)) <= 1.2e-16
+        for r in (1.0, 7.5, 1e-3):
+            assert abs(_angle(x * r, r) - np.arctan2(x * r, r)) <= 2.3e-16 * abs(np.arctan2(x * r, r))
+    for y, x in ((0.3, 1.0), (1.0, -2.0), (-0.5, 0.0), (2.0, 1.0)):
+        assert _angle(y, x) == np.arctan2(y, x)
+    assert _sin_cos(0.5) == (np.sin(0.5), np.cos(0.5))

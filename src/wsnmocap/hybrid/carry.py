@@ -12,6 +12,10 @@ import numpy as np
 VGAPS = np.array([6.0, 12.0, 24.0, 48.0])
 N_VG = 4
 RING = 50
+# The statistics (and the references of |acc|, |mag| and the dip) are updated every LEARN_STRIDE-th
+# received sample, not every one: the shortest virtual gap, so each sample still lies in a measured window of
+# every length, and every length is first measured as early as before (a window of L fits after L + 2 samples).
+LEARN_STRIDE = 6
 
 C_GYR = 0  # 0:3 last received gyro, rad/s
 C_ACC = 3  # 3:6 last received acc
@@ -27,7 +31,7 @@ C_GREF = 19  # gated: running reference of |acc|
 C_MREF = 20  # gated: running reference of |mag|
 C_DREF = 21  # gated: running reference of the dip angle, rad
 C_REFOK = 22  # gated: 1.0 once the references were set
-C_RUN = 23  # gated: consecutive received samples (capped at RING + 1)
+C_RUN = 23  # gated: consecutive received samples since the last gap
 C_HEAD = 24  # gated: ring index of the newest sample
 C_VN = 25  # gated: 25:29 running-mean normaliser per virtual gap length
 C_VUU = 29  # gated: 29:33 running mean of |u|², u = interp's rotation over the virtual gap, rad²
@@ -38,4 +42,5 @@ C_ABAR = C_RINGS + 6 * RING  # gated: 3 floats, running mean of the measured up 
 C_AVAR = C_ABAR + 3  # gated: its running variance (rad², about the spread angle squared)
 C_ACNT = C_ABAR + 4  # gated: samples since the last gap in that running mean
 C_LASTQ = C_ABAR + 5  # 4 floats: the last orientation emitted at a received sample
-CARRY_SIZE = C_LASTQ + 4
+C_TREF = C_LASTQ + 4  # gated: |tan| of the dip reference C_DREF, capped at 5 (kept with it: no tan per sample)
+CARRY_SIZE = C_TREF + 1

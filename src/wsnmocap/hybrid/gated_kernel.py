@@ -10,6 +10,14 @@ of the ``gated`` row (``benchmarks/pipeline_ab.py``; outputs bit for bit the sam
 Everything remembered lives in the ``carry`` vector (:mod:`.carry`).
 :func:`learn` reads its ring without ``%`` (a compare wraps the index) and stops at the first
 virtual gap that does not fit (bit for bit the same).
+
+Speed (issue 15, session 7; these change the outputs, re-validated on BROAD: docs/evaluation.md,
+"gated at filter speed"): the statistics and the references move every ``LEARN_STRIDE``-th
+received sample; a correction ends once the filter's own is faster (:func:`own_correction`), which
+at 10 % loss ends most of them within a few samples instead of never; the loop calls
+:func:`gated_update` only when it has something to do (:func:`gated_due`); without P_t the up
+direction is not tracked; sin/cos of the turns and the innovations' atan2 use Taylor forms below
+:data:`_SMALL_HALF_ANGLE` (libm's values to one unit in the last place).
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
@@ -17,9 +25,10 @@ import numpy as np
 from numba import njit
 
 from ..quaternion.kernels import rotate_s
+from ..filters import layout
 from .carry import (
-    C_ABAR, C_ACNT, C_AVAR, C_DREF, C_GREF, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS, C_RUN, C_VN,
-    C_VUU, C_VUY, C_VYY, N_VG, RING, VGAPS,
+    C_ABAR, C_ACNT, C_AVAR, C_DREF, C_GREF, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS, C_RUN, C_TREF, C_VN,
+    C_VUU, C_VUY, C_VYY, LEARN_STRIDE, N_VG, RING, VGAPS,
 )
 from .strategy import (
     DT_STRETCH, INTERP, S_GATE_ACC, S_GATE_DISP, S_GATE_GYR, S_GATE_MAG, S_GATE_NOISE, S_GATE_REF_TAU, S_GATE_SIGMA,
@@ -34,35 +43,64 @@ _MIN_SPREAD_SAMPLES = 3
 _P_END = 1e-4
 
 
+# Below this half angle (rad) sin and cos come from their Taylor polynomials: the first term left out is under
+# x^11/11! ≈ 2e-20·x relative, far below one unit in the last place, so the turn is libm's to round-off.
+_SMALL_HALF_ANGLE = 0.0625
+
+
+@njit(cache=True, inline="always")
+def _sin_cos(x):
+    """(sin x, cos x); Taylor polynomials (to x^9, x^10) for |x| <= _SMALL_HALF_ANGLE, libm beyond."""
+    if abs(x) > _SMALL_HALF_ANGLE:
+        return np.sin(x), np.cos(x)
+    x2 = x * x
+    sn = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0))))
+    c = 1.0 - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0 * (1.0 - x2 / 90.0))))
+    return sn, c
+
+
+@njit(cache=True, inline="always")
+def _angle(y, x):
+    """atan2(y, x) (rad); for |y| <= x·_SMALL_HALF_ANGLE its Taylor polynomial in t = y/x (to t^17: the first term
+    left out is under t^19/19, far below one unit in the last place), libm beyond."""
+    if not (x > 0.0 and abs(y) <= _SMALL_HALF_ANGLE * x):
+        return np.arctan2(y, x)
+    t = y / x
+    t2 = t * t
+    p = 1.0 / 17.0
+    p = 1.0 / 15.0 - t2 * p
+    p = 1.0 / 13.0 - t2 * p
+    p = 1.0 / 11.0 - t2 * p
+    p = 1.0 / 9.0 - t2 * p
+    p = 1.0 / 7.0 - t2 * p
+    p = 1.0 / 5.0 - t2 * p
+    p = 1.0 / 3.0 - t2 * p
+    return t * (1.0 - t2 * p)
+
+
 @njit(cache=True, _nrt=False, inline="always")
-def _premultiply(q, ang, ax, ay, az):
-    """``q[0:4] ← exp(ang·a) ⊗ q[0:4]`` (earth-frame rotation by ``ang`` rad about unit axis a), normalised."""
-    h = 0.5 * ang
-    c = np.cos(h)
-    sn = np.sin(h)
+def _turn(state, carry, ang, ax, ay, az):
+    """Earth-frame turn by ``ang`` rad about the unit axis a: ``q ← exp(ang·a) ⊗ q`` (normalised) and the same turn
+    of the running mean up direction ``carry[C_ABAR:+3]`` (Rodrigues, with the full angle's sin and cos from the half's)."""
+    sn, c = _sin_cos(0.5 * ang)
     pw, px, py, pz = c, sn * ax, sn * ay, sn * az
-    w, x, y, z = q[0], q[1], q[2], q[3]
+    w, x, y, z = state[0], state[1], state[2], state[3]
     nw = pw * w - px * x - py * y - pz * z
     nx = pw * x + px * w + py * z - pz * y
     ny = pw * y - px * z + py * w + pz * x
     nz = pw * z + px * y - py * x + pz * w
-    nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    q[0], q[1], q[2], q[3] = nw / nn, nx / nn, ny / nn, nz / nn
-
-
-@njit(cache=True, _nrt=False, inline="always")
-def _rotate_abar(carry, ang, ax, ay, az):
-    """Rotate the running mean up direction ``carry[C_ABAR:+3]`` by ``ang`` rad about the unit axis a (Rodrigues)."""
+    inv = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    state[0], state[1], state[2], state[3] = nw * inv, nx * inv, ny * inv, nz * inv
+    s2 = 2.0 * sn * c  # sin(ang)
+    c1 = 2.0 * sn * sn  # 1 - cos(ang)
     v = C_ABAR
-    c = np.cos(ang)
-    sn = np.sin(ang)
     d = ax * carry[v] + ay * carry[v + 1] + az * carry[v + 2]
     cx = ay * carry[v + 2] - az * carry[v + 1]
     cy = az * carry[v] - ax * carry[v + 2]
     cz = ax * carry[v + 1] - ay * carry[v]
-    v0 = carry[v] * c + cx * sn + ax * d * (1.0 - c)
-    v1 = carry[v + 1] * c + cy * sn + ay * d * (1.0 - c)
-    v2 = carry[v + 2] * c + cz * sn + az * d * (1.0 - c)
+    v0 = carry[v] * (1.0 - c1) + cx * s2 + ax * d * c1
+    v1 = carry[v + 1] * (1.0 - c1) + cy * s2 + ay * d * c1
+    v2 = carry[v + 2] * (1.0 - c1) + cz * s2 + az * d * c1
     carry[v], carry[v + 1], carry[v + 2] = v0, v1, v2
 
 
@@ -81,7 +119,8 @@ def _track_up(state, carry, ax, ay, az, an, dt, s):
     Gravity stays put in the earth frame, body acceleration does not: the spread of the
     measured up direction over the last samples shows how much of acc is not gravity.
     """
-    v0, v1, v2 = rotate_s(state[0], state[1], state[2], state[3], ax / an, ay / an, az / an)
+    inv = 1.0 / an
+    v0, v1, v2 = rotate_s(state[0], state[1], state[2], state[3], ax * inv, ay * inv, az * inv)
     cnt = carry[C_ACNT] + 1.0
     carry[C_ACNT] = cnt
     beta = max(1.0 / cnt, min(1.0, dt / s[S_GATE_WINDOW])) if np.isfinite(dt) and dt > 0.0 else 1.0 / cnt
@@ -116,14 +155,14 @@ def _correct_tilt(state, carry, v0, v1, v2, dev, spread, wn, s):
     # Axis v × z takes the measured up direction onto the earth's up.
     ax, ay = v1, -v0
     sn = np.sqrt(ax * ax + ay * ay)
-    theta = np.arctan2(sn, v2)
+    theta = _angle(sn, v2)
     p = carry[C_PT]
     w = p / (p + r_t) if np.isfinite(sd) else 0.0
     changed = False
     if w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
         if sn > 1e-12:
-            _premultiply(state, w * theta, ax / sn, ay / sn, 0.0)
-            _rotate_abar(carry, w * theta, ax / sn, ay / sn, 0.0)
+            inv = 1.0 / sn
+            _turn(state, carry, w * theta, ax * inv, ay * inv, 0.0)
             changed = True
         carry[C_PT] = (1.0 - w) * p
     return changed
@@ -146,24 +185,33 @@ def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
     hn = np.sqrt(e0 * e0 + e1 * e1)
     changed = False
     if hn > 1e-9 * mn and tilt_h <= carry[C_PH]:
-        psi = np.arctan2(e0, e1)
+        psi = _angle(e0, e1)
         p = carry[C_PH]
         w = p / (p + r_h)
         if not (sig2 > 0.0 and psi * psi > sig2 * (p + r_h)):
-            _premultiply(state, w * psi, 0.0, 0.0, 1.0)
-            _rotate_abar(carry, w * psi, 0.0, 0.0, 1.0)
+            _turn(state, carry, w * psi, 0.0, 0.0, 1.0)
             changed = True
             carry[C_PH] = (1.0 - w) * p
     return changed
 
 
 @njit(cache=True, _nrt=False, inline="always")
+def _set_dip_reference(carry, dip):
+    """``carry[C_DREF] = dip`` (rad) and its capped |tan| beside it, so no sample computes the tangent."""
+    carry[C_DREF] = dip
+    carry[C_TREF] = min(5.0, abs(np.tan(dip)))
+
+
+@njit(cache=True, _nrt=False, inline="always")
 def _follow_references(carry, an, mn, dip, ref, dt, s):
-    """Running references of |acc|, |mag| and the dip (rad), from samples that agree with them (so transients do not drag them)."""
+    """Running references of |acc|, |mag| and the dip (rad), from samples that agree with them (so transients do not drag them).
+
+    Called every LEARN_STRIDE-th sample with ``dt`` the time since the last call.
+    """
     if not ref:
         carry[C_GREF] = an
         carry[C_MREF] = mn
-        carry[C_DREF] = dip
+        _set_dip_reference(carry, dip)
         carry[C_REFOK] = 1.0
         return
     alpha = min(1.0, dt / s[S_GATE_REF_TAU]) if np.isfinite(dt) and dt > 0.0 else 0.0
@@ -171,47 +219,95 @@ def _follow_references(carry, an, mn, dip, ref, dt, s):
         carry[C_GREF] += alpha * (an - carry[C_GREF])
         if abs(mn / carry[C_MREF] - 1.0) < 0.1:
             carry[C_MREF] += alpha * (mn - carry[C_MREF])
-            carry[C_DREF] += alpha * (dip - carry[C_DREF])
+            _set_dip_reference(carry, carry[C_DREF] + alpha * (dip - carry[C_DREF]))
+
+
+@njit(cache=True, inline="always")
+def _filter_takes_over(p, angle, frac, n2):
+    """True when the filter's own correction per step beats ``gated``'s best one on an error of sd √p rad.
+
+    ``gated``'s best step (the floor noise ``n2`` rad², nothing disturbed) removes the fraction
+    ``p / (p + n2)`` of the error; the filter's removes ``angle / √p`` (Madgwick: a fixed turn of 2β·Δt rad)
+    or ``frac`` (Mahony: Kp·Δt). From then on the filter closes the rest faster on its own.
+    """
+    return p * np.sqrt(p) <= angle * (p + n2) or p <= frac * (p + n2)
+
+
+@njit(cache=True)
+def own_correction(kind, params, window):
+    """Rates of the filter's own tilt and heading correction, per second: what ``gated`` ends against.
+
+    Madgwick's normalised gradient step turns the state by 2β rad/s, Mahony's proportional one removes the
+    fraction Kp per second of the error; heading only with the magnetometer in use. The EKF (its own gain is
+    not one number) and ``window`` (which takes ``gated``'s P at the gap as its prior) get zeros: only the
+    fixed cut. Returns (turn tilt, fraction tilt, turn heading, fraction heading).
+    """
+    if window:
+        return 0.0, 0.0, 0.0, 0.0
+    mag = params[layout.USE_MAG] != 0.0
+    if kind == layout.MADGWICK:
+        a = 2.0 * params[layout.GAIN]
+        return a, 0.0, a if mag else 0.0, 0.0
+    if kind == layout.MAHONY:
+        f = params[layout.GAIN]
+        return 0.0, f, 0.0, f if mag else 0.0
+    return 0.0, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def gated_due(pt, ph, run, refok):
+    """False when :func:`gated_update` would do nothing (no uncertainty left, no reference update due).
+
+    Takes the carry's ``C_PT``, ``C_PH``, ``C_RUN`` and ``C_REFOK``: the loop asks before the call, which
+    passes six arrays.
+    """
+    return pt > 0.0 or ph > 0.0 or refok == 0.0 or int(run) % LEARN_STRIDE == 0
 
 
 @njit(cache=True, _nrt=False)
-def gated_update(state, carry, gyr, acc, mag, k, dt, s):
-    """Correct inclination (acc) and heading (mag) of row ``k`` by the gap uncertainty left in ``carry``.
+def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
+    """Correct inclination (acc ``a``) and heading (mag ``m``) of one sample by the gap uncertainty left in ``carry``.
 
-    Returns True when ``state``'s orientation changed. Rows with NaN or zero
-    acc/mag skip their part; nothing here can raise.
+    Scalars, not rows of the sample arrays: each array a call passes costs (the loop calls this at most
+    received samples while a correction is open). ``g`` the sample's gyro (rad/s), ``dt`` its step (s).
+
+    ``own`` is :func:`own_correction` of the filter (rates, times ``dt`` here). Returns True when ``state``'s orientation
+    changed. Rows with NaN or zero acc/mag skip their part; nothing here can raise.
     """
-    ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
-    mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
     an = np.sqrt(ax * ax + ay * ay + az * az)
     mn = np.sqrt(mx * mx + my * my + mz * mz)
     acc_ok = np.isfinite(ax) and np.isfinite(ay) and np.isfinite(az) and an > 0.0
     mag_ok = np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz) and mn > 0.0
     ref = carry[C_REFOK] != 0.0
-    # The heading's disturbance test and the references both want the dip: one arcsin per sample.
-    dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok else np.nan
+    # The references move every LEARN_STRIDE-th sample of a run (the first after a gap included).
+    tick = int(carry[C_RUN]) % LEARN_STRIDE == 0 or not ref
+    heading = mag_ok and carry[C_PH] > 0.0
+    # The heading's disturbance test and the references both want the dip: one arcsin, only when one of them runs.
+    dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok and (tick or (heading and ref)) else np.nan
     changed = False
-    if acc_ok:
+    # Without P_t the up direction's spread is not needed: it restarts at the next gap (C_ACNT = 0).
+    if acc_ok and carry[C_PT] > 0.0:
         v0, v1, v2, spread = _track_up(state, carry, ax, ay, az, an, dt, s)
-        if carry[C_PT] > 0.0:
-            gx, gy, gz = gyr[k, 0], gyr[k, 1], gyr[k, 2]
-            dev = abs(an / carry[C_GREF] - 1.0) if ref else 0.0
-            changed = _correct_tilt(state, carry, v0, v1, v2, dev, spread, np.sqrt(gx * gx + gy * gy + gz * gz), s)
-    if mag_ok and carry[C_PH] > 0.0:
+        dev = abs(an / carry[C_GREF] - 1.0) if ref else 0.0
+        changed = _correct_tilt(state, carry, v0, v1, v2, dev, spread, np.sqrt(gx * gx + gy * gy + gz * gz), s)
+    if heading:
         dev = 0.0
         tan_d = 0.0
         if ref:
             dev = abs(mn / carry[C_MREF] - 1.0)
             if acc_ok:
                 dev += abs(dip - carry[C_DREF])
-            tan_d = min(5.0, abs(np.tan(carry[C_DREF])))
+            tan_d = carry[C_TREF]
         changed |= _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s)
-    if carry[C_PT] < _P_END:
+    n2 = s[S_GATE_NOISE] * s[S_GATE_NOISE]
+    p = carry[C_PT]
+    if p > 0.0 and (p < _P_END or _filter_takes_over(p, own[0] * dt, own[1] * dt, n2)):
         carry[C_PT] = 0.0
-    if carry[C_PH] < _P_END:
+    p = carry[C_PH]
+    if p > 0.0 and (p < _P_END or _filter_takes_over(p, own[2] * dt, own[3] * dt, n2)):
         carry[C_PH] = 0.0
-    if acc_ok and mag_ok:
-        _follow_references(carry, an, mn, dip, ref, dt, s)
+    if acc_ok and mag_ok and tick:
+        _follow_references(carry, an, mn, dip, ref, LEARN_STRIDE * dt, s)
     return changed
 
 
@@ -243,9 +339,12 @@ def learn(carry, gx, gy, gz, dt, tau):
     t0, t1, t2 = s0 + gx * dt, s1 + gy * dt, s2 + gz * dt
     carry[base + 3], carry[base + 4], carry[base + 5] = t0, t1, t2
     carry[C_HEAD] = head
-    run = min(run + 1.0, RING + 1.0)
+    run = run + 1.0
     carry[C_RUN] = run
-    beta = min(1.0, dt / tau)
+    # Every LEARN_STRIDE-th sample, in the phase where each window length is first measured as soon as it fits.
+    if (int(run) - 2) % LEARN_STRIDE != 0:
+        return
+    beta = min(1.0, LEARN_STRIDE * dt / tau)
     for j in range(N_VG):
         lv = VGAPS[j]
         if run < lv + 2.0:

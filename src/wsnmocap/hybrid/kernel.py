@@ -37,8 +37,8 @@ from ..filters import layout
 from ..filters.batch import row_usable
 from ..filters.dispatch import step_scalars
 from ..quaternion.kernels import from_rotvec_s, mul_s, slerp_s
-from .carry import C_ACC, C_ACNT, C_BOOST, C_GAPQ, C_GAPT, C_GYR, C_HAVE, C_LAM, C_LASTQ, C_MAG, C_PH, C_PT, C_RUN, CARRY_SIZE  # noqa: F401
-from .gated_kernel import _gap_prediction, _learn, gap_variance, gated_update, learn  # noqa: F401 (_learn: tests)
+from .carry import C_ACC, C_ACNT, C_BOOST, C_GAPQ, C_GAPT, C_GYR, C_HAVE, C_LAM, C_LASTQ, C_MAG, C_PH, C_PT, C_REFOK, C_RUN, CARRY_SIZE  # noqa: F401
+from .gated_kernel import _gap_prediction, _learn, gap_variance, gated_due, gated_update, learn, own_correction  # noqa: F401 (_learn: tests)
 from .strategy import (
     ADAPTIVE_GAIN, COV_INFLATE, DT_STRETCH, GATED, INTERP, S_GAIN_BOOST, S_GAIN_DECAY, S_GAP_RATE, S_GATE_LEARN,
     S_GATE_RATE, S_INTERP_ACCMAG, S_PREDICT, S_RHO, S_TAU, SLERP_OUTPUT, SLERP_STATE, WINDOW, mu_weight,
@@ -207,6 +207,7 @@ def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, a
     predict = s[S_PREDICT] != 0.0
     blends = (flags & (SLERP_STATE | SLERP_OUTPUT)) != 0
     skip_step = (flags & WINDOW) != 0 and kind == layout.MADGWICK
+    own = own_correction(kind, params, (flags & WINDOW) != 0)
     for k in range(gyr.shape[0]):
         if not row_usable(gyr, dt, received, k):
             _lost_sample(state, carry, dt[k], predict, out_q, k)
@@ -242,7 +243,9 @@ def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, a
                                    gyr[k, 0], gyr[k, 1], gyr[k, 2], gap_t, learned_sd, s[S_GATE_RATE])
                 carry[C_PT] += var
                 carry[C_PH] += var
-            if gated_update(state, carry, gyr, acc, mag, k, dt[k], s):
+            if gated_due(carry[C_PT], carry[C_PH], carry[C_RUN], carry[C_REFOK]) and gated_update(
+                    state, carry, s, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
+                    mag[k, 0], mag[k, 1], mag[k, 2], dt[k], own):
                 for c in range(4):
                     out_q[k, c] = state[c]
             learn(carry, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt[k], s[S_GATE_LEARN])

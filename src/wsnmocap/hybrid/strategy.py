@@ -31,8 +31,9 @@ sample after ``λ`` consecutive lost samples:
                     magnetometer with the Kalman weight ``P / (P + R)``, where
                     the sample's noise R grows with signs of body acceleration
                     and magnetic disturbance. The correction lasts until P is
-                    below (0.01 rad)², so a gap that ends during strong
-                    motion is corrected once the measurements can be trusted.
+                    below (0.01 rad)² or the filter's own correction is
+                    faster, so a gap that ends during strong motion is
+                    corrected once the measurements can be trusted.
 ``bridge``          (wire format v2 only) at the first packet after a gap the
                     filter is re-seeded with the pre-gap estimate carried
                     across by the node's own integrated increment
@@ -64,7 +65,9 @@ also the end of virtual gaps of L = 6, 12, 24 and 48 samples: ``y`` is the
 rotation the gyro integrates over the L samples before it and ``u`` what
 linear interpolation between the rates at the window's ends would integrate
 (rotation vectors, small-angle sums). Running means (time constant
-``gate_learn``) of ``|u|²``, ``u·y`` and ``|y|²`` give, for a real gap of λ
+``gate_learn``, updated every 6th received sample of a run: the shortest L, so
+every sample still lies in a measured window of each length) of ``|u|²``,
+``u·y`` and ``|y|²`` give, for a real gap of λ
 samples (interpolated between the Ls, scaled by λ/L beyond them), the
 least-squares shrink factor ``α = clip(u·y / |u|², 0, 1)`` of the
 interpolation and its residual ``σ² = |y − α·u|²``. With ``interp`` the
@@ -95,10 +98,16 @@ Either correction is skipped when its innovation exceeds
 ``gate_sigma·sqrt(P + R)``; the filter is re-seeded with the result. A P below
 (0.01 rad)² is set to 0: the correction ends and the strategy is the plain
 filter again (a fixed cut, not a tuned constant: anywhere from 1e-4 to
-0.05 rad it moved ``interp+gated``'s BROAD post-gap RMSE by under 0.15°). At full weight the two steps give the TRIAD
+0.05 rad it moved ``interp+gated``'s BROAD post-gap RMSE by under 0.15°). So is
+a P whose best correction, the weight ``P / (P + gate_noise²)`` of an error
+√P, removes no more than the filter's own step does: Madgwick's turns by
+2β·Δt (``P·√P <= 2β·Δt·(P + gate_noise²)``), Mahony's removes the fraction
+Kp·Δt; from there the filter closes the rest faster on its own (no constant:
+the filter's gain; the EKF and ``window``, which takes P as its prior, keep the
+fixed cut only). At full weight the two steps give the TRIAD
 estimate. The references g_ref, m_ref (norms) and δ_ref follow the
 measurements with time constant ``gate_ref_tau``, from samples whose acc and
-mag norms are within 10 % of them. Without loss P stays 0 and the strategy
+mag norms are within 10 % of them, every 6th received sample of a run. Without loss P stays 0 and the strategy
 is exactly the plain filter; everything it remembers lives in the carry
 vector, so batch and packet-by-packet streaming agree.
 """
