@@ -122,10 +122,11 @@ FIELDS = {"cnt": C.C_ACNT, "avar": C.C_AVAR, "pt": C.C_PT, "ph": C.C_PH, "gref":
 
 
 def random_case(rng):
-    """A unit q, a carry with both uncertainties open and the references set, and one 9-axis sample."""
+    """A unit q, a carry with the uncertainties (mostly) open and the references set, and one 9-axis sample."""
     q = qt.from_rotvec(rng.normal(0.0, 1.5, 3))
-    c = {"cnt": float(rng.integers(0, 8)), "avar": rng.uniform(0.0, 0.05), "pt": rng.uniform(0.0, 0.3) ** 2,
-         "ph": rng.uniform(0.0, 0.5) ** 2, "gref": 9.81 * rng.uniform(0.95, 1.05), "mref": 48.0 * rng.uniform(0.95, 1.05),
+    # Now and then one uncertainty is already closed (P = 0: that correction, and for P_t the up tracking, are off).
+    c = {"cnt": float(rng.integers(0, 8)), "avar": rng.uniform(0.0, 0.05),
+         "pt": rng.uniform(0.0, 0.3) ** 2 * (rng.random() > 0.15), "ph": rng.uniform(0.0, 0.5) ** 2 * (rng.random() > 0.15), "gref": 9.81 * rng.uniform(0.95, 1.05), "mref": 48.0 * rng.uniform(0.95, 1.05),
          "dref": rng.uniform(0.3, 1.3), "abar": UP + rng.normal(0.0, 0.1, 3), "run": float(rng.integers(0, 20))}
     g = rng.normal(0.0, 1.0, 3)
     # acc/mag near what the orientation predicts (so the tests pass and corrections happen), sometimes far.
