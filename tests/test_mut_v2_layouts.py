@@ -119,3 +119,30 @@ def test_each_history_check_counts_when_the_live_checks_run_one_at_a_time():
     for plan in plans:
         _, counts = batch(body, plan, fill=True)
         assert rx.statistics()["nodes"][plan.node_id]["v2"]["history_inconsistent"] == counts.history_inconsistent > 2
+
+
+def test_the_fill_reads_every_fill_packets_links_that_reach_back_before_the_gap():
+    """Six fill packets after a burst of 16 that ends at an odd packet: the third (odd, reach 22) has an entry from
+    the received end 21 before the first packet to a lost end; the last (even) reaches only 12 back. A contradicting
+    value there must be seen (that packet is dropped as inconsistent, the others give exact ends). Mutation: the
+    least squares' first end taken from the last fill packet's reach (session 5's rule), which cut that link."""
+    from wsnmocap import quaternion as qt
+    from wsnmocap.hybrid.bridged import BridgeCounts, gap_ends
+
+    post, lost = 31, 16
+    pre = post - lost - 1
+    for corrupt, counted in ((False, 0), (True, 1)):
+        pk = _exact_packets(m=40)
+        node = pk.q_end.copy()
+        pk.received[pre + 1:post] = False
+        pk.q_end[pre + 1:post] = np.nan
+        assert pk.packet_spans(post + 2).tolist() == [2, 2, 4, 6, 8]
+        if corrupt:  # entry 5 of packet post + 2: from the end of packet post - 21 (received) to post - 13 (lost)
+            pk.history[post + 2, 4] = qt.as_rotvec(qt.multiply(qt.from_rotvec(pk.history[post + 2, 4]),
+                                                                qt.from_rotvec([0.0, 0.4, 0.0])))
+        c = BridgeCounts()
+        ends = gap_ends(pk, pre, post, node[post - 1], c, 6)
+        assert c.history_inconsistent == counted
+        ok = np.all(np.isfinite(ends), axis=1)
+        assert ok.sum() > lost // 2  # most ends tied (the exactness below is not vacuous)
+        assert np.degrees(qt.angle_between(ends[ok], node[pre:post][ok])).max() < 1e-6
