@@ -33,7 +33,7 @@ from numba import njit
 
 from .wire import BYTES_PER_SAMPLE, packet_size, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, decode_packet
 
-__all__ = ["BATCH_DECODERS", "V1Columns", "crc_matches", "decode_many", "packet_of_columns", "v1_columns", "v1_dtype"]
+__all__ = ["BATCH_DECODERS", "V1Columns", "crc_matches", "decode_many", "decode_one", "packet_of_columns", "v1_columns", "v1_dtype"]
 
 # Below this many datagrams of one kind the joined view costs more than it saves.
 _MIN_GROUP = 4
@@ -68,7 +68,8 @@ def _decode_v1(joined: bytes, count: int, length: int) -> list[Packet] | None:
 BATCH_DECODERS: dict[int, Callable[[bytes, int, int], list | None]] = {WIRE_VERSION: _decode_v1}
 
 
-def _one(data) -> Packet | DecodeError:
+def decode_one(data) -> Packet | DecodeError:
+    """:func:`~.wire.decode_packet` of ``data``, or the :class:`~.wire.DecodeError` it raises (as a value)."""
     try:
         return decode_packet(data)
     except DecodeError as exc:
@@ -91,12 +92,12 @@ def decode_many(datas: Sequence[bytes]) -> list:
         if type(d) is bytes and len(d) >= MIN_PACKET_SIZE and d[0] in BATCH_DECODERS and _crc_ok(d):
             groups.setdefault((d[0], len(d)), []).append(i)
         else:
-            out[i] = _one(d)
+            out[i] = decode_one(d)
     for (version, length), idx in groups.items():
         packets = BATCH_DECODERS[version](b"".join([datas[i] for i in idx]), len(idx), length) if len(idx) >= _MIN_GROUP else None
         if packets is None:
             for i in idx:
-                out[i] = _one(datas[i])
+                out[i] = decode_one(datas[i])
         else:
             for i, pk in zip(idx, packets):
                 out[i] = pk

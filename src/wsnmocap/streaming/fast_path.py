@@ -28,18 +28,128 @@ them as after every packet. Quaternions are Hamilton, scalar first
 
 from __future__ import annotations
 
+import bisect
 import logging
+from typing import NamedTuple
+
 import numpy as np
 
 from .. import quaternion as qt
 from ..filters import layout
 from ..hybrid.bank import EstimatorBank
+from .batch_decode import decode_one, packet_of_columns, v1_columns
 from .updates import SegmentBatch
-from .wire import counts_to_si_rows
+from .wire import DecodeError, counts_to_si_rows
 
-__all__ = ["BankRows", "FastLane", "make_bank"]
+__all__ = ["BankRows", "BatchColumns", "FastLane", "TakenBatch", "make_bank", "take_fast_rows"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
+
+
+class TakenBatch(NamedTuple):
+    """A batch after sequencing: its datagrams' bytes and arrival times, the per-datagram rest, and the fast rows.
+
+    The fast rows' readings are ``readings[rows]`` (``rows``: rows of the columns the batch was
+    sequenced from), ``chans`` their channel indices, ``us`` unwrapped sequence numbers and
+    ``arrivals``, in batch order: with ``raw`` what :meth:`.fast_path.FastLane.release` takes.
+    """
+
+    datas: list
+    nows: list
+    slow: list
+    readings: np.ndarray
+    rows: list
+    chans: list
+    us: list
+    arrivals: list
+
+    @property
+    def raw(self) -> np.ndarray:
+        """``(k, P, 9)`` int16 readings of the fast rows."""
+        return self.readings[self.rows]
+
+
+class BatchColumns(NamedTuple):
+    """:func:`~.batch_decode.v1_columns` of a wake-up's datagrams, header fields as lists (the sequencing loop reads ints).
+
+    Row ``j`` is datagram ``rows[j]`` of the joined batch; a :class:`~.receiver_group.ReceiverGroup`
+    decodes all members' datagrams at once, member after member.
+    """
+
+    cols: object
+    rows: list
+    nodes: list
+    seqs: list
+    counters: list
+    crcs: list
+
+    @classmethod
+    def of(cls, datas: list, samples_per_packet: int) -> "BatchColumns":
+        c = v1_columns(datas, samples_per_packet)
+        return cls(c, c.rows.tolist(), c.node_id.tolist(), c.seq.tolist(), c.counter.tolist(), c.crc.tolist())
+
+
+def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchColumns, offset: int) -> TakenBatch:
+    """Sequence a batch's fast rows on ``lane``'s channels (not released yet); the rest as ``slow``.
+
+    The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from. A datagram
+    is a fast row when its channel's ``take_in_order`` takes it; once one of a channel's datagrams is
+    not, the channel's later ones follow it on the per-datagram path (``slow``: ``(position, packet or
+    DecodeError)``), so each node's packets keep their arrival order.
+    """
+    rows = columns.rows
+    j0 = bisect.bisect_left(rows, offset) if offset else 0
+    j1 = bisect.bisect_left(rows, offset + len(nows), j0)
+    taken = TakenBatch(datas, nows, [], columns.cols.raw, [], [], [], [])
+    if j1 - j0 == len(nows):  # the common case: every datagram of the batch is a valid v1 row, rows j0 .. j1
+        _take_rows(lane, columns, j0, j1, nows, set(), taken)
+    else:
+        _take_mixed(lane, datas, nows, columns, offset, j0, taken)
+    return taken
+
+
+def _take_rows(lane, columns, j0: int, j1: int, nows, blocked: set, taken: TakenBatch) -> None:
+    """Rows ``j0:j1`` of ``columns``, arriving at ``nows``, the batch's datagrams ``0 ..``, one by one."""
+    cols, index_of, takers = columns.cols, lane.index_of, lane.takers
+    slow, take_j, take_c, take_u, take_a = taken.slow, taken.rows, taken.chans, taken.us, taken.arrivals
+    for j, node, seq, counter, crc, now in zip(range(j0, j1), columns.nodes[j0:j1], columns.seqs[j0:j1],
+                                               columns.counters[j0:j1], columns.crcs[j0:j1], nows):
+        c = index_of.get(node)
+        if c is not None and c not in blocked:
+            u = takers[c](seq, counter, crc, now)
+            if u is not None:
+                take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
+                continue
+            blocked.add(c)
+        slow.append((j - j0, packet_of_columns(cols, j)))
+
+
+def _take_mixed(lane, datas, nows, columns: BatchColumns, offset: int, j: int, taken: TakenBatch) -> None:
+    """:func:`take_fast_rows` when some datagrams are not rows of ``columns`` (decoded here, one by one)."""
+    cols, rows, nodes, seqs, counters, crcs = columns
+    index_of, takers = lane.index_of, lane.takers
+    blocked: set[int] = set()  # channels with a datagram on the per-datagram path: their later ones follow it
+    slow, take_j, take_c, take_u, take_a = taken.slow, taken.rows, taken.chans, taken.us, taken.arrivals
+    m = len(rows)
+    for i, now in enumerate(nows, offset):
+        if j < m and rows[j] == i:
+            c = index_of.get(nodes[j])
+            if c is not None and c not in blocked:
+                u = takers[c](seqs[j], counters[j], crcs[j], now)
+                if u is not None:
+                    take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
+                    j += 1
+                    continue
+                blocked.add(c)
+            slow.append((i - offset, packet_of_columns(cols, j)))
+            j += 1
+            continue
+        packet = decode_one(datas[i - offset])
+        if not isinstance(packet, DecodeError):
+            c = index_of.get(packet.node_id)
+            if c is not None:
+                blocked.add(c)
+        slow.append((i - offset, packet))
 
 
 def make_bank(estimators):

@@ -26,23 +26,20 @@ The receiver is not thread-safe: feed it from one thread (or one event loop).
 from __future__ import annotations
 
 import asyncio
-import bisect
 import logging
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from typing import NamedTuple
 
 import numpy as np
 
 from .. import joints as jt
 from ..calibration.bodyfile import live_convention_of
 from ..hybrid import LossTolerantEstimator
-from .batch_decode import packet_of_columns, v1_columns
 from .body import BodyConfig
 from .channel import _NodeChannel
 from .counters import NodeStats, ReceiverStats
-from .fast_path import FastLane
+from .fast_path import BatchColumns, FastLane, TakenBatch, take_fast_rows
 from .joint_batch import JointBank
 from .transports import Datagram, DatagramQueue
 from .updates import SegmentBatch, SegmentUpdate
@@ -59,49 +56,6 @@ def _decode(data):
         return decode_packet(data)
     except DecodeError as exc:
         return exc
-
-
-class TakenBatch(NamedTuple):
-    """A batch after sequencing: its datagrams' bytes and arrival times, the per-datagram rest, and the fast rows.
-
-    The fast rows' readings are ``readings[rows]`` (``rows``: rows of the columns the batch was
-    sequenced from), ``chans`` their channel indices, ``us`` unwrapped sequence numbers and
-    ``arrivals``, in batch order: with ``raw`` what :meth:`.fast_path.FastLane.release` takes.
-    """
-
-    datas: list
-    nows: list
-    slow: list
-    readings: np.ndarray
-    rows: list
-    chans: list
-    us: list
-    arrivals: list
-
-    @property
-    def raw(self) -> np.ndarray:
-        """``(k, P, 9)`` int16 readings of the fast rows."""
-        return self.readings[self.rows]
-
-
-class BatchColumns(NamedTuple):
-    """:func:`~.batch_decode.v1_columns` of a wake-up's datagrams, header fields as lists (the sequencing loop reads ints).
-
-    Row ``j`` is datagram ``rows[j]`` of the joined batch; a :class:`~.receiver_group.ReceiverGroup`
-    decodes all members' datagrams at once, member after member.
-    """
-
-    cols: object
-    rows: list
-    nodes: list
-    seqs: list
-    counters: list
-    crcs: list
-
-    @classmethod
-    def of(cls, datas: list, samples_per_packet: int) -> "BatchColumns":
-        c = v1_columns(datas, samples_per_packet)
-        return cls(c, c.rows.tolist(), c.node_id.tolist(), c.seq.tolist(), c.counter.tolist(), c.crc.tolist())
 
 
 class _JointState:
@@ -348,37 +302,12 @@ class Receiver:
             for d in taps:
                 self._call(self._on_datagram_each, d)
 
-    def _take_fast(self, datas: list, nows: list[float], columns: BatchColumns, offset: int) -> "TakenBatch":
+    def _take_fast(self, datas: list, nows: list[float], columns: BatchColumns, offset: int) -> TakenBatch:
         """Sequence the batch's fast rows (not released yet); ``slow`` lists ``(position, packet or DecodeError)`` of the rest.
 
         The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from.
         """
-        lane = self._lane
-        cols, rows, nodes, seqs, counters, crcs = columns
-        index_of, takers = lane.index_of, lane.takers
-        blocked: set[int] = set()  # channels with a datagram on the per-datagram path: their later ones follow it
-        slow, take_j, take_c, take_u, take_a = [], [], [], [], []
-        j, m = bisect.bisect_left(rows, offset) if offset else 0, len(rows)
-        for i, now in enumerate(nows, offset):
-            if j < m and rows[j] == i:
-                c = index_of.get(nodes[j])
-                if c is not None and c not in blocked:
-                    u = takers[c](seqs[j], counters[j], crcs[j], now)
-                    if u is not None:
-                        take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
-                        j += 1
-                        continue
-                    blocked.add(c)
-                slow.append((i - offset, packet_of_columns(cols, j)))
-                j += 1
-                continue
-            packet = _decode(datas[i - offset])
-            if not isinstance(packet, DecodeError):
-                c = index_of.get(packet.node_id)
-                if c is not None:
-                    blocked.add(c)
-            slow.append((i - offset, packet))
-        return TakenBatch(datas, nows, slow, cols.raw, take_j, take_c, take_u, take_a)
+        return take_fast_rows(self._lane, datas, nows, columns, offset)
 
     def feed_slow(self, datas: list, nows: list[float], slow: list) -> None:
         """The per-datagram path for ``slow``, with the timeouts checked at every datagram's arrival, in order.
