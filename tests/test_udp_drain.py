@@ -227,3 +227,4 @@ def test_the_wall_clock_offset_skips_preempted_readings_and_follows_steps(monkey
     assert reading(102.0, 102.00001, 5002.0005) == pytest.approx(4900.0, abs=1e-5)  # 0.5 ms off: noise, kept
     assert reading(103.0, 103.2, 5013.0) == pytest.approx(4900.0, abs=1e-5)  # preempted: not taken
     assert reading(104.0, 104.00001, 5014.0) == pytest.approx(4910.0, abs=1e-5)  # a clean 10 s step: followed
+

@@ -345,6 +345,7 @@ class Session:
     async def _tick(self, consumer, live) -> None:
         c = self.config
         last_progress = time.monotonic()
+        live_frozen = False
         while not self._stop.is_set():
             try:
                 await asyncio.wait_for(self._stop.wait(), c.status_interval)
@@ -353,6 +354,9 @@ class Session:
             if consumer.done():
                 consumer.result()  # raises what ended the receive loop
                 return
+            if not live_frozen and self.receiver.stats.datagrams:
+                live_frozen = True
+                _freeze_live_objects()
             now = time.monotonic()
             if c.duration is not None and now - self._t_start >= c.duration:
                 self._stop.set()
@@ -473,6 +477,19 @@ def _freeze_start_up_objects() -> None:
     before. :meth:`Session._shutdown` unfreezes them.
     """
     gc.collect()
+    gc.freeze()
+
+
+def _freeze_live_objects() -> None:
+    """Once datagrams flow, move what the first wake-ups built out of the GC's view too (no collection: O(1)).
+
+    A shared receive loop builds its group (every member's channels and
+    banks) at its first wake-up, after :func:`_freeze_start_up_objects`;
+    left in the collector's view, each full collection walked it
+    (``benchmarks/realtime.py --trace`` at 2,000 nodes: gen2 pauses up to
+    0.1 s on a loaded machine). Garbage alive at this moment stays (refcounts
+    still free it; only cycles among it are kept).
+    """
     gc.freeze()
 
 
