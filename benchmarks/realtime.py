@@ -818,14 +818,19 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load0[0]:.2f} "
           "(other processes compete for the cores; numbers scale with what is left)")
-    rows, spread = [], []
+    rows, spread, failed = [], [], []
     for n in counts:
         print(f"loopback: {n} nodes ({n * RATE / P:.0f} packets/s) for {args.seconds:g} s, {args.runs} run(s) ...", flush=True)
         mine = []
         for k in range(args.runs):
-            r = run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate,
-                             trace=args.trace or args.trace_out is not None,
-                             raw_trace=None if args.trace_out is None else args.trace_out / f"trace-{n}-run{k + 1}.npz")
+            try:
+                r = run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate,
+                                 trace=args.trace or args.trace_out is not None,
+                                 raw_trace=None if args.trace_out is None else args.trace_out / f"trace-{n}-run{k + 1}.npz")
+            except RuntimeError as exc:  # one run that did not report (e.g. starved) does not end the others
+                print(f"  run {k + 1}: FAILED: {exc}", flush=True)
+                failed.append({"nodes": n, "run": k + 1, "error": str(exc)})
+                continue
             r["run"] = k + 1
             mine.append(r)
             print(f"  run {k + 1}: processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
@@ -836,12 +841,14 @@ def main(argv=None) -> int:
             if r["trace"] is not None:
                 _print_trace(r["trace"])
         rows += mine
+        if not mine:
+            continue
         spread.append(_spread(mine))
         if args.runs > 1:
             print(f"  {n} nodes over {args.runs} runs: {_spread_text(spread[-1])}", flush=True)
     print()
     print(_table(rows))
-    out = {"loopback": rows, "loopback_spread": spread, "runs": args.runs}
+    out = {"loopback": rows, "loopback_spread": spread, "runs": args.runs, "failed_runs": failed}
     if not args.no_profile:
         out["profile"] = {}
         for loss in ("none", "ge:p=0.028,r=0.25"):

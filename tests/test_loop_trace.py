@@ -7,6 +7,7 @@ over several runs (single runs of the same code gave 14.6 and 99.5 ms).
 import asyncio
 import gc
 import importlib.util
+import json
 import sys
 import time
 from pathlib import Path
@@ -144,3 +145,25 @@ def test_the_trace_summary_attributes_late_packets_only():
     assert out["late"]["wait_share_by_callback"] == {"feed": pytest.approx(0.2), "elsewhere": 0.0}
     assert out["feeds"]["count"] == 2 and out["feeds"]["datagrams_max"] == 30
     assert "slow_callbacks" not in out and "calls" not in out
+
+
+def test_a_run_that_fails_is_reported_and_the_others_still_count(monkeypatch, tmp_path, capsys):
+    keys = ("lat_p99_ms", "e2e_p99_ms", "sender_late_p99_ms", "kernel_dropped", "queue_dropped", "receiver_cpu", "load_average",
+            "lat_p50_ms", "lat_max_ms", "e2e_p50_ms", "offered_pps", "processed_pps", "datagrams_per_read")
+    calls = []
+
+    def fake(n, *a, **k):
+        calls.append(n)
+        if len(calls) == 1:
+            raise RuntimeError("receiver process did not report")
+        return {"nodes": n, "record": True, "receivers": 1, "grouped": True, "sent": 10, "trace": None,
+                **{key: float(len(calls)) for key in keys}}
+
+    monkeypatch.setattr(rt, "run_loopback", fake)
+    monkeypatch.setattr(rt, "RESULTS", tmp_path / "realtime.json")
+    assert rt.main(["--nodes", "20", "--runs", "3", "--no-profile"]) == 0
+    out = json.loads((tmp_path / "realtime.json").read_text())
+    assert len(calls) == 3 and [r["run"] for r in out["loopback"]] == [2, 3]
+    assert out["failed_runs"] == [{"nodes": 20, "run": 1, "error": "receiver process did not report"}]
+    assert out["loopback_spread"][0]["lat_p99_ms"]["runs"] == [2.0, 3.0]
+    assert "run 1: FAILED" in capsys.readouterr().out
