@@ -14,8 +14,7 @@ Run:  .venv/bin/python examples/03_loopback_session.py
 import asyncio
 import threading
 
-from wsnmocap.streaming import Emulator, ServeConfig, Session, arm_body, load_source, parse_loss_options
-from wsnmocap.streaming.transports import UdpSender
+from wsnmocap.streaming import Emulator, ServeConfig, Session, UdpSender, arm_body, load_source, parse_loss_options
 
 body = arm_body()
 session = Session(ServeConfig(body=body, udp_ports=(0,), status=False), install_signals=False)
