@@ -34,6 +34,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -217,8 +218,7 @@ class SharedReceiveLoop:
     def __init__(self, poll_interval: float = 0.05):
         _check_poll_interval(poll_interval)
         self.poll_interval = float(poll_interval)
-        self._members: list = []  # (queue, pins), attach order
-        self._active: list[bool] = []
+        self._members: list[_Member] = []  # attach order; the left ones go at the next rebuild
         self._group: ReceiverGroup | None = None
         self._ready: asyncio.Event | None = None
         self._task: asyncio.Future | None = None
@@ -230,10 +230,10 @@ class SharedReceiveLoop:
         """
         if self._ready is None:
             self._ready = asyncio.Event()
-        check_members([p for _, p in self._members] + [pins])  # a member that cannot join fails its own session only
-        self._members.append((queue, pins))
-        self._active.append(True)
-        me = len(self._members) - 1
+        # A member that cannot join fails its own session only; members that left are not asked.
+        check_members([m.pins for m in self._members if m.active] + [pins])
+        me = _Member(queue, pins)
+        self._members.append(me)
         # Built by the task at its next wake-up: sessions attaching together cost one build of the shared banks
         # (2,000 segments' tracks are ~100 MB), not one per session.
         self._group = None
@@ -245,7 +245,7 @@ class SharedReceiveLoop:
             await asyncio.wait({stopped, self._task}, return_when=asyncio.FIRST_COMPLETED)
         finally:
             stopped.cancel()
-            self._active[me] = False
+            me.active = False
         if self._task.done() and not self._task.cancelled() and self._task.exception() is not None:
             raise self._task.exception()
         rest = queue.take_all()
@@ -254,15 +254,26 @@ class SharedReceiveLoop:
         pins.flush()
 
     async def _run(self) -> None:
-        while any(self._active):
+        while any(m.active for m in self._members):
             # Only the members still served wake the task: a left member's queue may go on filling (its socket
             # closes later) and would make every wait return at once, the task never yielding the event loop.
-            woken = await _wake_up([q for (q, _), on in zip(self._members, self._active) if on], self._ready,
-                                   self.poll_interval)
-            # The members as they are now: a session may have attached during the wait (the group was rebuilt).
-            # A member that left gets nothing: its session drains its own queue.
+            woken = await _wake_up([m.queue for m in self._members if m.active], self._ready, self.poll_interval)
+            # The members as they are now: a session may have attached during the wait (the group is rebuilt).
+            # A rebuild leaves out the members that left, so their estimators and tracks are not copied into the
+            # new banks again; until then a left member gets nothing: its session drains its own queue.
             if self._group is None:
-                self._group = ReceiverGroup([p for _, p in self._members])
+                self._members = [m for m in self._members if m.active]
+                self._group = ReceiverGroup([m.pins for m in self._members])
             if woken:
-                self._group.feed([q.take_all() if on else [] for (q, _), on in zip(self._members, self._active)])
+                self._group.feed([m.queue.take_all() if m.active else [] for m in self._members])
             self._group.poll()
+        # Every member left: the next session to attach starts a new task with a new group of its own.
+        self._members, self._group = [], None
+
+
+@dataclass(eq=False)
+class _Member:
+    """One session attached to a :class:`SharedReceiveLoop`: its queue, its receiver (or pinning), still served."""
+    queue: DatagramQueue
+    pins: SourcePinning | Receiver
+    active: bool = True
