@@ -11,11 +11,12 @@ from wsnmocap import frames
 from wsnmocap import quaternion as qt
 from wsnmocap.evaluation.synthetic import constant_rotation_trial
 from wsnmocap.filters import EKF, Madgwick, Mahony, layout
-from wsnmocap.hybrid import ALL_STRATEGIES, STRATEGIES, LossTolerantEstimator, RecoveryResult, RecoverySettings, parse_strategy
+from wsnmocap.hybrid import ALL_STRATEGIES, STRATEGIES, LossTolerantEstimator, RecoverySettings, parse_strategy
 from wsnmocap.hybrid import kernel as K
 from wsnmocap.metrics import orientation_error
 
 from rotation_scenes import smooth_turn  # tests/rotation_scenes.py, one home for the turn
+from packet_stream import stream_by_packet  # tests/packet_stream.py
 
 DT = 0.02
 P = 6
@@ -72,15 +73,7 @@ def test_batch_equals_streaming_packet_by_packet(strategy, gap_output):
     kind = "ekf" if "ekf" in strategy else "madgwick"
     batch = make(strategy, kind, gap_output=gap_output).run(gyr, acc, mag, dt=DT, received=rec)
     stream = make(strategy, kind, gap_output=gap_output)
-    parts, lost = [], 0
-    for i, good in enumerate(ok):
-        if not good:
-            lost += P
-            continue
-        sl = slice(i * P, (i + 1) * P)
-        parts.append(stream.push_packet(gyr[sl], acc[sl], mag[sl], dt=DT, lost_before=lost))
-        lost = 0
-    joined = RecoveryResult.concatenate(parts)
+    joined = stream_by_packet(stream, gyr, acc, mag, ok, P, DT)
     np.testing.assert_array_equal(joined.q, batch.q[: len(joined.q)])
 
 

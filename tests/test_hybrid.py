@@ -5,10 +5,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from packet_stream import stream_by_packet  # tests/packet_stream.py
+
 from wsnmocap import frames
 from wsnmocap import quaternion as qt
 from wsnmocap.filters import EKF, Madgwick, Mahony
-from wsnmocap.hybrid import STRATEGIES, LossTolerantEstimator, RecoveryResult, RecoverySettings, mu_lambda, parse_strategy
+from wsnmocap.hybrid import STRATEGIES, LossTolerantEstimator, RecoverySettings, mu_lambda, parse_strategy
 from wsnmocap.metrics import LossEvent, event_recovery, orientation_error
 
 DT = 0.02  # 50 Hz, the paper's node rate
@@ -113,15 +115,7 @@ def test_batch_equals_streaming_packet_by_packet(strategy, gap_output):
     strategy = strategy.removeprefix("mahony:")
     batch = LossTolerantEstimator(make(), strategy, settings=s).run(gyr, acc, mag, dt=DT, received=rec)
     stream = LossTolerantEstimator(make(), strategy, settings=s)
-    parts, lost = [], 0
-    for i, ok in enumerate(packet_ok):
-        if not ok:
-            lost += P
-            continue
-        sl = slice(i * P, (i + 1) * P)
-        parts.append(stream.push_packet(gyr[sl], acc[sl], mag[sl], dt=DT, lost_before=lost))
-        lost = 0
-    joined = RecoveryResult.concatenate(parts)
+    joined = stream_by_packet(stream, gyr, acc, mag, packet_ok, P, DT)
     m = len(joined.q)  # trailing lost packets never reach the stream
     np.testing.assert_array_equal(joined.q, batch.q[:m])
     np.testing.assert_array_equal(joined.in_gap, batch.in_gap[:m])

@@ -7,11 +7,12 @@ from wsnmocap import frames
 from wsnmocap import quaternion as qt
 from wsnmocap.evaluation.synthetic import constant_rotation_trial
 from wsnmocap.filters import EKF, Madgwick, Mahony
-from wsnmocap.hybrid import LossTolerantEstimator, RecoveryResult, RecoverySettings, parse_strategy
+from wsnmocap.hybrid import LossTolerantEstimator, RecoverySettings, parse_strategy
 from wsnmocap.hybrid import window as W
 from wsnmocap.metrics import orientation_error
 
 from rotation_scenes import smooth_turn  # tests/rotation_scenes.py, one home for the turn
+from packet_stream import stream_by_packet  # tests/packet_stream.py
 
 DT = 0.02
 P = 6
@@ -74,15 +75,7 @@ def test_batch_equals_streaming_packet_by_packet(strategy):
     rec = np.repeat(ok, P)
     batch = make(strategy).run(gyr, acc, mag, dt=DT, received=rec)
     stream = make(strategy)
-    parts, lost = [], 0
-    for i, good in enumerate(ok):
-        if not good:
-            lost += P
-            continue
-        sl = slice(i * P, (i + 1) * P)
-        parts.append(stream.push_packet(gyr[sl], acc[sl], mag[sl], dt=DT, lost_before=lost))
-        lost = 0
-    joined = RecoveryResult.concatenate(parts)
+    joined = stream_by_packet(stream, gyr, acc, mag, ok, P, DT)
     np.testing.assert_array_equal(joined.q, batch.q[: len(joined.q)])
 
 
@@ -262,15 +255,7 @@ def test_window_every_keeps_batch_equal_to_streaming_and_is_checked():
     rec = np.repeat(ok, P)
     batch = make("interp+window", window_every=0.1).run(gyr, acc, mag, dt=DT, received=rec)
     stream = make("interp+window", window_every=0.1)
-    parts, lost = [], 0
-    for i, good in enumerate(ok):
-        if not good:
-            lost += P
-            continue
-        sl = slice(i * P, (i + 1) * P)
-        parts.append(stream.push_packet(gyr[sl], acc[sl], mag[sl], dt=DT, lost_before=lost))
-        lost = 0
-    joined = RecoveryResult.concatenate(parts)
+    joined = stream_by_packet(stream, gyr, acc, mag, ok, P, DT)
     np.testing.assert_array_equal(joined.q, batch.q[: len(joined.q)])
     assert np.nanmax(np.abs(batch.q - make("interp+window").run(gyr, acc, mag, dt=DT, received=rec).q)) > 1e-6
     for bad in (-0.1, float("nan")):
