@@ -152,6 +152,29 @@ def test_kernel_stamps_are_kept_between_the_last_empty_socket_and_the_read(monke
     assert y.arrival_time == pytest.approx(100.5, abs=1e-6) and z.arrival_time == pytest.approx(100.75, abs=1e-6)
 
 
+@pytest.mark.skipif(tr._SO_TIMESTAMPNS is None, reason="kernel receive stamps: Linux SO_TIMESTAMPNS")
+def test_kernel_stamps_keep_the_kernels_order_when_one_was_clamped_to_its_read(monkeypatch):
+    """A stamp the offset's error puts after its read is clamped to the read; the next datagram's stamp may then
+    fall before that: it gets the one before it (the kernel queues in arrival order), in one read and across a
+    read that stopped at the bound. (Seen in a clean-clone run: test_udp_loopback_end_to_end's arrivals went
+    back by microseconds.)"""
+    now = {"mono": 100.0, "real": 5000.0}
+    monkeypatch.setattr(tr.time, "time", lambda: now["real"])
+    sock = _FakeSocket()
+    reader = UdpBatchReader(sock, None, clock=lambda: now["mono"], batch_callback=lambda b: None, max_batch=3,
+                            kernel_timestamps=True)
+    sock.queue = [(b"a", 4999.9), (b"b", 5000.00002), (b"c", 4999.99999), (b"d", 4999.999995), (b"e", 5000.0)]
+    first = reader.read_batch()  # stops at the bound: d and e stay in the socket
+    assert [d.arrival_time for d in first] == [pytest.approx(99.9, abs=1e-6), 100.0, 100.0]
+    now.update(mono=100.5, real=5000.5)
+    second = reader.read_batch()
+    assert [d.arrival_time for d in second] == [100.0, 100.0]  # stamps before c's arrival: c's, not earlier
+    now.update(mono=101.0, real=5001.0)
+    sock.queue = [(b"f", 5000.75)]  # after the socket was found empty (mono 100.5)
+    (f,) = reader.read_batch()
+    assert f.arrival_time == pytest.approx(100.75, abs=1e-6)  # a stamp in order is kept as it is
+
+
 def test_without_kernel_stamps_datagrams_left_at_the_bound_keep_the_time_of_that_read():
     now = [1.0]
     sock = _FakeSocket()

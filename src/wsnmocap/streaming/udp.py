@@ -114,7 +114,8 @@ class UdpBatchReader:
     * with ``kernel_timestamps`` (default: on where the kernel offers them,
       Linux ``SO_TIMESTAMPNS``, and ``clock`` is ``time.monotonic``) it is the
       kernel's receive time, brought onto ``clock`` and kept between the last
-      time the socket was found empty and the read;
+      time the socket was found empty (or the datagram before it, since the
+      kernel queues in arrival order) and the read;
     * else ``clock()`` at the read, but at most the time a read stopped at the
       bound while this one has not yet emptied the socket (datagrams left
       behind then were already there).
@@ -150,6 +151,7 @@ class UdpBatchReader:
         self._empty_at = -math.inf  # when a read last found the socket empty: every datagram queued now came later
         self._offset, self._offset_clean = None, False  # CLOCK_REALTIME − clock, see _realtime_offset
         self._cut_at = math.inf  # when a read last stopped at the bound without the socket being emptied since
+        self._last_arrival = -math.inf  # the arrival time given to the last stamped datagram
 
     def _source(self, addr) -> str:
         src = self._sources.get(addr)
@@ -189,7 +191,10 @@ class UdpBatchReader:
         stamped, clock, sources, unpack = self.kernel_timestamps, self.clock, self._sources, _TIMESPEC.unpack
         recv = self.sock.recvmsg if stamped else self.sock.recvfrom
         size = (MAX_DATAGRAM, _ANCILLARY) if stamped else (MAX_DATAGRAM,)
-        lo, cut = self._empty_at, self._cut_at
+        # A stamp brought onto the clock carries the offset's error (µs): a datagram read at once may come out after
+        # its read and be clamped to it, and the next one's stamp before that. Arrival times stay in the kernel's
+        # order because each datagram's lower bound is the one before it.
+        lo, cut = max(self._empty_at, self._last_arrival), self._cut_at
         offset = self._realtime_offset() if stamped else 0.0
         batch = []
         for _ in range(self.max_batch):
@@ -210,9 +215,12 @@ class UdpBatchReader:
                     sec, ns = unpack(ancillary[0][2])
                     k = sec - offset + 1e-9 * ns
                     t = k if lo < k < t else (lo if k <= lo else t)
+                lo = t
             elif t > cut:
                 t = cut
             batch.append(Datagram(got[0], t, src))
+        if stamped:
+            self._last_arrival = lo
         return batch
 
     def drain(self, max_reads: int = 1024) -> int:
