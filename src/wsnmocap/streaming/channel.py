@@ -335,12 +335,7 @@ class _NodeChannel:
             self.last_arrival = arrival
         self.highest = u
         self.highest_arrival = arrival
-        # _remember, inline.
-        self.next = u + 1
-        history = self.history
-        history[u] = crc
-        if len(history) > self._history_limit:
-            self._prune_history()
+        self._remember(u, crc)
         return u
 
     def _remember(self, u: int, crc: int) -> None:
@@ -348,11 +343,8 @@ class _NodeChannel:
         self.next = u + 1
         self.history[u] = crc
         if len(self.history) > self._history_limit:
-            self._prune_history()
-
-    def _prune_history(self) -> None:
-        cut = self.next - self.s.history_packets
-        self.history = {k: v for k, v in self.history.items() if k >= cut}
+            cut = self.next - self.s.history_packets
+            self.history = {k: v for k, v in self.history.items() if k >= cut}
 
     # -- estimation ----------------------------------------------------------------------
 

@@ -36,6 +36,7 @@ import numpy as np
 from .. import joints as jt
 from ..calibration.bodyfile import live_convention_of
 from ..hybrid import LossTolerantEstimator
+from .batch_decode import decode_one
 from .body import BodyConfig
 from .channel import _NodeChannel
 from .counters import NodeStats, ReceiverStats
@@ -43,19 +44,11 @@ from .fast_path import BatchColumns, FastLane, TakenBatch, take_fast_rows
 from .joint_batch import JointBank
 from .transports import Datagram, DatagramQueue
 from .updates import SegmentBatch, SegmentUpdate
-from .wire import CRC_SIZE, DecodeError, decode_packet, receiver_view
+from .wire import CRC_SIZE, DecodeError, receiver_view
 
 __all__ = ["NodeStats", "ReceiverStats", "Receiver", "consume"]
 
 log = logging.getLogger(__name__)
-
-
-def _decode(data):
-    """The packet in ``data``, or the :class:`~.wire.DecodeError` saying why there is none."""
-    try:
-        return decode_packet(data)
-    except DecodeError as exc:
-        return exc
 
 
 class _JointState:
@@ -333,7 +326,7 @@ class Receiver:
                 log.exception("receiver failed on a datagram; it was dropped")
 
     def _feed(self, data, now: float) -> None:
-        self._dispatch(_decode(data), data, now)
+        self._dispatch(decode_one(data), data, now)
 
     def _dispatch(self, packet, data, now: float) -> None:
         """Count a decode error, or hand the packet to its node's channel."""
