@@ -419,8 +419,8 @@ def feed_stages() -> list[tuple[object, str, str]]:
     Kept apart so a test can check each still exists: a renamed method would
     otherwise stop the benchmark at its profile step (``channel._Track`` did).
     """
+    import wsnmocap.streaming.batch_decode as dmod
     import wsnmocap.streaming.channel as cmod
-    import wsnmocap.streaming.receiver as rmod
     from wsnmocap.hybrid import LossTolerantEstimator
     from wsnmocap.streaming import Receiver
     from wsnmocap.streaming.joint_batch import BankTrack
@@ -428,7 +428,7 @@ def feed_stages() -> list[tuple[object, str, str]]:
 
     return [
         (Receiver, "feed", "receiver.feed (rest)"),
-        (rmod, "decode_packet", "decode"),
+        (dmod, "decode_packet", "decode"),  # what the receiver's decode_one calls
         (cmod._NodeChannel, "accept", "sequencing (accept, jitter buffer)"),
         (cmod._NodeChannel, "_release", "release (bookkeeping, SegmentUpdate)"),
         (SensorConfig, "to_si", "to_si"),
