@@ -1,8 +1,9 @@
 """The window's TRIAD restart skips work by two lower bounds on TRIAD's cost; its choice must stay the full rule's.
 
 ``_restart_from_triad`` moves δ to TRIAD of the two mean directions when TRIAD's MAP cost is lower. It
-skips TRIAD altogether when δ costs less than half of ``|ua_xy|²/max(P)`` (TRIAD turns ua onto up, so by
-at least the angle between them), and skips rotating by TRIAD when δ costs no more than TRIAD's prior
+skips TRIAD altogether when δ costs less than a lower bound of TRIAD's prior term (``_triad_prior_bound``:
+TRIAD turns ua onto up, so its rotation vector's tilt part is at least 2 sin(α/2), α the angle between them),
+and skips rotating by TRIAD when δ costs no more than TRIAD's prior
 term. Here every case is also decided by the full rule (TRIAD, both costs, the lower one wins), computed
 with the module's own cost and rotation, and the two must agree exactly, on cases built so that both
 shortcuts are taken many times (δ near TRIAD, strong and weak priors and weights).
@@ -57,11 +58,34 @@ def test_the_shortcuts_choose_what_the_full_rule_chooses():
         # Which path was taken (the same tests as the kernel's), so the check above is not vacuous.
         da, dm = W._rotated(*d, ua, use_m, um)
         j_d = W._cost(*d, p_t, p_h, da, wa, use_m, dm, north, wm)
-        s2 = ua[0] ** 2 + ua[1] ** 2
         t = W._log_s(*W._triad_s(ua, use_m, um))
-        if s2 > 1e-20 and j_d < 0.5 * s2 / max(p_t, p_h):
+        if j_d < W._triad_prior_bound(ua, p_t, p_h):
             skipped_triad += 1
         elif not ((t[0] ** 2 + t[1] ** 2) / p_t + t[2] ** 2 / p_h < j_d):
             skipped_rotation += 1
         moved += tuple(want_d) != tuple(d)
     assert skipped_triad > 50 and skipped_rotation > 300 and moved > 300, (skipped_triad, skipped_rotation, moved)
+
+
+def _triad_prior(ua, um, use_m, p_t, p_h):
+    t = W._log_s(*W._triad_s(ua, use_m, um))
+    return (t[0] ** 2 + t[1] ** 2) / p_t + t[2] ** 2 / p_h
+
+
+def test_the_triad_bound_is_below_triads_prior_and_tight_without_a_heading_turn():
+    rng = np.random.default_rng(11)
+    ratios = []
+    for _ in range(4000):
+        # Tilts from 1e-12 rad to upside down, both branches of the bound and the half-turn fallback.
+        tilt = 10.0 ** rng.uniform(-12, np.log10(np.pi))
+        axis = _unit(np.array([*rng.normal(size=2), 0.0]))
+        ua = tuple(np.cos(tilt) * np.array([0.0, 0.0, 1.0]) + np.sin(tilt) * np.cross(axis, [0.0, 0.0, 1.0]))
+        um = tuple(_unit(rng.normal(size=3)))
+        use_m = bool(rng.random() < 0.7)
+        p_t, p_h = 10.0 ** rng.uniform(-12, 2, 2)
+        bound = W._triad_prior_bound(ua, p_t, p_h)
+        assert 0.0 <= bound <= _triad_prior(ua, um, use_m, p_t, p_h), (tilt, use_m, p_t, p_h)
+        if not use_m and 1e-6 < tilt < 0.1:
+            # No heading turn: TRIAD's prior is |t_xy|²/p_t with |t_xy| = α, and the bound 4 sin²(α/2)/p_t.
+            ratios.append(bound / _triad_prior(ua, um, use_m, p_t, p_h))
+    assert len(ratios) > 300 and min(ratios) > 0.997, (len(ratios), min(ratios))

@@ -366,6 +366,26 @@ def _triad_s(ua, use_m, um):
 
 
 @njit(cache=True, inline="always")
+def _triad_prior_bound(ua, p_t, p_h):
+    """A lower bound (with room for rounding) of TRIAD's prior term ``(t_x² + t_y²)/p_t + t_z²/p_h``, t = log of
+    :func:`_triad_s` (rad); 0 when ``ua`` (unit) is within 1e-10 rad of up.
+
+    A turn by |t| about the unit axis n moves a unit vector v by the angle φ with sin(φ/2) = sin(|t|/2)·|n × v|.
+    TRIAD moves ua onto up (φ = α, the angle between them) and |n × ua| = |n × up| = |t_xy|/|t|, so
+    |t_xy| = 2 sin(α/2)·(|t|/2)/sin(|t|/2) >= 2 sin(α/2): the prior term is at least
+    4 sin²(α/2)/p_t = 2(1 − cos α)/p_t = 2|ua_xy|²/((1 + ua_z)·p_t). Rounding moves TRIAD's rotation by
+    ~1e-15 rad, a relative 1e-7 of |t_xy| at α > 1e-8 rad; 1e-5 is left. Beyond 120° (1 + ua_z near 0) and
+    below 1e-8 rad the looser α >= sin α bound |ua_xy|²/max(P) is used, halved.
+    """
+    s2 = ua[0] * ua[0] + ua[1] * ua[1]
+    if not s2 > 1e-20:
+        return 0.0
+    if s2 > 1e-16 and ua[2] > -0.5:
+        return (1.0 - 1e-5) * 2.0 * s2 / ((1.0 + ua[2]) * p_t)
+    return 0.5 * s2 / max(p_t, p_h)
+
+
+@njit(cache=True, inline="always")
 def _cost(d0, d1, d2, p_t, p_h, ra, wa, use_m, rm, north, wm):
     """The MAP cost of δ (see :func:`_solve`), ``ra``, ``rm`` the mean directions rotated by exp(δ)."""
     j = (d0 * d0 + d1 * d1) / p_t + d2 * d2 / p_h
@@ -389,11 +409,7 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
     da, dm = _rotated(d0, d1, d2, ua, use_m, um)
     j_d = _cost(d0, d1, d2, p_t, p_h, da, wa, use_m, dm, north, wm)
-    # TRIAD takes ua onto up, so it turns by at least the angle α between them, and α >= sin α = |ua_xy|:
-    # its prior term is at least |ua_xy|²/max(P). Half of that bound leaves room for rounding many times
-    # over (α > 1e-10 rad here, rounding moves TRIAD by ~1e-16 rad); δ below it needs no TRIAD at all.
-    s2 = ua[0] * ua[0] + ua[1] * ua[1]
-    if s2 > 1e-20 and j_d < 0.5 * s2 / max(p_t, p_h):
+    if j_d < _triad_prior_bound(ua, p_t, p_h):
         return da, dm
     tw, tx, ty, tz = _triad_s(ua, use_m, um)
     t0, t1, t2 = _log_s(tw, tx, ty, tz)
