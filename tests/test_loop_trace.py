@@ -85,8 +85,9 @@ def test_the_callback_timer_times_every_callback_by_name_and_keeps_the_slow_ones
     totals = timer.totals
     name_quick = f"{__name__}.test_the_callback_timer_times_every_callback_by_name_and_keeps_the_slow_ones.<locals>.quick"
     assert totals[name_quick]["count"] == 5
-    (slow,) = [s for s in timer.slow if s[1] >= 0.02]
-    start, wall, cpu, name = slow
+    # The step that ran the busy code is the first kept one to start after t0: on a loaded machine the
+    # step before it (which started the task) can be preempted past keep_over too, so it may be kept as well.
+    start, wall, cpu, name = next(s for s in timer.slow if s[0] >= t0 - 0.001)
     assert name.endswith("main")  # the task whose step ran the busy code
     assert 0.03 <= wall < 1.0 and t0 - 0.001 <= start <= t0 + 0.5 and 0 < cpu <= wall + 0.01
     assert totals[name]["max_ms"] == pytest.approx(1e3 * wall)
