@@ -195,16 +195,21 @@ def test_gated_step_matches_the_plain_numpy_statement(overrides):
 
 
 def test_small_angle_forms_equal_libm_to_the_last_bit():
-    """Below their thresholds the Taylor forms of the turn's sin/cos and of the innovation's atan2 are libm's
-    values to one unit in the last place (the terms left out are 1e-20 of the result); beyond, libm itself."""
-    from wsnmocap.hybrid.gated_kernel import _SMALL_HALF_ANGLE, _angle, _sin_cos
+    """Below their thresholds the series of the turn's sin/cos (the one home shared with the EKF's step,
+    quaternion.kernels.cos_sinc_series_s) and the Taylor form of the innovation's atan2 are libm's values to one
+    unit in the last place (the terms left out are under 1e-16 of the result); beyond, libm itself."""
+    from wsnmocap.hybrid.gated_kernel import _ATAN_SERIES_RATIO, _angle, _sin_cos
+    from wsnmocap.quaternion.kernels import SERIES_H2
 
     rng = np.random.default_rng(3)
-    for x in np.concatenate([rng.uniform(-_SMALL_HALF_ANGLE, _SMALL_HALF_ANGLE, 3000), [0.0, _SMALL_HALF_ANGLE]]):
+    h = np.sqrt(SERIES_H2)
+    for x in np.concatenate([rng.uniform(-h, h, 3000), [0.0, np.nextafter(h, 0.0), -np.nextafter(h, 0.0)]]):
         sn, c = _sin_cos(x)
         assert abs(sn - np.sin(x)) <= 2.3e-16 * abs(np.sin(x)) and abs(c - np.cos(x)) <= 1.2e-16
+    for x in np.concatenate([rng.uniform(-_ATAN_SERIES_RATIO, _ATAN_SERIES_RATIO, 3000), [0.0, _ATAN_SERIES_RATIO]]):
         for r in (1.0, 7.5, 1e-3):
             assert abs(_angle(x * r, r) - np.arctan2(x * r, r)) <= 2.3e-16 * abs(np.arctan2(x * r, r))
     for y, x in ((0.3, 1.0), (1.0, -2.0), (-0.5, 0.0), (2.0, 1.0)):
         assert _angle(y, x) == np.arctan2(y, x)
-    assert _sin_cos(0.5) == (np.sin(0.5), np.cos(0.5))
+    for x in (0.5, h, -h, 1.5):
+        assert _sin_cos(x) == (np.sin(x), np.cos(x))

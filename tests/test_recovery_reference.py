@@ -53,20 +53,26 @@ CASES = [
     # as ``*-s7g`` (``--record``; the older ones are still in the file but no longer run). Their independent checks:
     # tests/test_gated_step_reference.py and tests/test_gated_learn_reference.py (NumPy statements of the step and
     # of the learning).
-    ("madgwick-gated-s7g", "madgwick", "gated", {}),
-    ("madgwick-interp+gated-s7g", "madgwick", "interp+gated", {}),
+    # Re-recorded again in session 8 as ``*-s8g`` (issue 15): gated's two turns are composed and applied once (one
+    # normalisation instead of two), the field's innovation is turned by the tilt turn instead of re-rotated by the
+    # tilted state, and the small-angle sin/cos is the EKF's series (quaternion.kernels.cos_sinc_series_s). The same
+    # formulas: outputs move at round-off only (BROAD, README's raw-sample command: every per-run figure within
+    # 1e-13 deg; max |Δq| against *-s7g 1.6e-15; docs/evaluation.md "gated at filter speed"); test_gated_step_reference
+    # holds them to the NumPy form.
+    ("madgwick-gated-s8g", "madgwick", "gated", {}),
+    ("madgwick-interp+gated-s8g", "madgwick", "interp+gated", {}),
     # "madgwick-dt-stretch+gated-wmin" ({"gate_wmin": 0.2, "gate_sigma": 0.0}) is still in the record but no longer
     # run: gate_wmin was removed (issue 12: switched on it only made BROAD worse).
     ("mahony-adaptive-gain+slerp", "mahony", "adaptive-gain+slerp", {"rho": 1, "tau": 2}),
-    ("mahony-interp+gated-s7g", "mahony", "interp+gated", {"gap_output": "predict"}),
+    ("mahony-interp+gated-s8g", "mahony", "interp+gated", {"gap_output": "predict"}),
     ("ekf-hold-s7", "ekf", "hold", {}),
     ("ekf-ekf-s7", "ekf", "ekf", {}),
     ("ekf-ekf+interp+slerp-s7", "ekf", "ekf+interp+slerp", {}),
-    ("ekf-gated-s7g", "ekf", "gated", {}),
+    ("ekf-gated-s8g", "ekf", "gated", {}),
     # The window's estimate changed on purpose in session 4 (mean of acc vectors, TRIAD start, the carried
     # magnet's field; issue 12): this case was re-recorded then, alone (every other case's bytes kept); again in
-    # session 7 with gated's change (above).
-    ("madgwick-window-s7g", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
+    # session 7 and 8 with gated's changes (above).
+    ("madgwick-window-s8g", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 
 
@@ -138,7 +144,7 @@ def test_batch_run_matches_recorded_output(reference, inputs, name, filt, strate
     assert_identical(run_case(inputs, filt, strategy, overrides), reference, name)
 
 
-@pytest.mark.parametrize("name", ["madgwick-interp+gated-s7g", "ekf-ekf+interp+slerp-s7", "mahony-adaptive-gain+slerp"])
+@pytest.mark.parametrize("name", ["madgwick-interp+gated-s8g", "ekf-ekf+interp+slerp-s7", "mahony-adaptive-gain+slerp"])
 def test_chunked_run_matches_recorded_output(reference, inputs, name):
     """The carry vector makes 3 chunks (gaps cut in the middle) give the recorded batch output."""
     _, filt, strategy, overrides = next(c for c in CASES if c[0] == name)
@@ -163,7 +169,7 @@ def test_reference_cases_exercise_every_branch(reference):
     assert np.any((mu > 0) & (mu < 1))
     # Each strategy changes the output after a gap, so each of its branches is in the record.
     for name in ("madgwick-hold-predict", "madgwick-slerp", "madgwick-dt-stretch", "madgwick-interp",
-                 "madgwick-interp-accmag", "madgwick-adaptive-gain", "madgwick-gated-s7g", "ekf-ekf-s7", "ekf-gated-s7g"):
+                 "madgwick-interp-accmag", "madgwick-adaptive-gain", "madgwick-gated-s8g", "ekf-ekf-s7", "ekf-gated-s8g"):
         hold = reference["ekf-hold-s7/q" if name.startswith("ekf") else "madgwick-hold/q"]
         assert not np.array_equal(reference[f"{name}/q"], hold, equal_nan=True), name
 

@@ -46,12 +46,10 @@ tests/test_filters_ekf.py holds the kernel against a plain numpy matrix form.
 import numpy as np
 from numba import njit
 
+from ..quaternion.kernels import SERIES_H2, cos_sinc_series_s
+
 # Multiply-adds may fuse (one rounding instead of two); NaN/inf handling unchanged.
 _FAST = {"contract"}
-
-# Below this squared half-angle (rad²) exp's series to h⁸ is exact to float64's
-# rounding: the first omitted terms are h¹⁰/10! ≤ 3e-17 (cos) and h¹⁰/11! (sin(h)/h).
-_SERIES_H2 = 0.01
 
 
 @njit(cache=True)
@@ -76,10 +74,8 @@ def _rotation_step(gx, gy, gz, dt):
     """``exp(ω·dt/2)``: the unit quaternion of a rotation by the vector ``ω·dt``."""
     hx, hy, hz = 0.5 * gx * dt, 0.5 * gy * dt, 0.5 * gz * dt
     h2 = hx * hx + hy * hy + hz * hz
-    if h2 < _SERIES_H2:
-        # cos h and sin(h)/h by Horner in h²: exact to rounding here (see _SERIES_H2).
-        c = 1.0 + h2 * (-1.0 / 2 + h2 * (1.0 / 24 + h2 * (-1.0 / 720 + h2 * (1.0 / 40320))))
-        s = 1.0 + h2 * (-1.0 / 6 + h2 * (1.0 / 120 + h2 * (-1.0 / 5040 + h2 * (1.0 / 362880))))
+    if h2 < SERIES_H2:
+        c, s = cos_sinc_series_s(h2)  # exact to rounding here
         return c, hx * s, hy * s, hz * s
     if h2 <= 1e300:
         h = np.sqrt(h2)

@@ -16,15 +16,19 @@ Speed (issue 15, session 7; these change the outputs, re-validated on BROAD: doc
 received sample; a correction ends once the filter's own is faster (:func:`own_correction`), which
 at 10 % loss ends most of them within a few samples instead of never; the loop calls
 :func:`gated_update` only when it has something to do (:func:`gated_due`); without P_t the up
-direction is not tracked; sin/cos of the turns and the innovations' atan2 use Taylor forms below
-:data:`_SMALL_HALF_ANGLE` (libm's values to one unit in the last place).
+direction is not tracked; sin/cos of the turns and the innovations' atan2 use Taylor forms (libm's values to
+one unit in the last place; the sin/cos series is the EKF step's, :func:`~wsnmocap.quaternion.kernels.cos_sinc_series_s`).
+Session 8 (the same formulas, outputs at round-off: docs/evaluation.md): both innovations are measured on the
+state as it came, the field's turned by the tilt turn (Rodrigues on three numbers instead of a rotation by the
+tilted state), and the two turns are composed and applied in one product with one normalisation; the hand-over
+test and the field's horizontal-norm test compare squares (no square root).
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
 import numpy as np
 from numba import njit
 
-from ..quaternion.kernels import rotate_s
+from ..quaternion.kernels import SERIES_H2, cos_sinc_series_s, rotate_s
 from ..filters import layout
 from .carry import (
     C_ABAR, C_ACNT, C_AVAR, C_DREF, C_GREF, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS, C_RUN, C_TREF, C_VN,
@@ -43,27 +47,26 @@ _MIN_SPREAD_SAMPLES = 3
 _P_END = 1e-4
 
 
-# Below this half angle (rad) sin and cos come from their Taylor polynomials: the first term left out is under
-# x^11/11! ≈ 2e-20·x relative, far below one unit in the last place, so the turn is libm's to round-off.
-_SMALL_HALF_ANGLE = 0.0625
+# Below this ratio |y|/x the innovations' atan2(y, x) comes from its Taylor polynomial (see _angle).
+_ATAN_SERIES_RATIO = 0.0625
 
 
 @njit(cache=True, inline="always")
 def _sin_cos(x):
-    """(sin x, cos x); Taylor polynomials (to x^9, x^10) for |x| <= _SMALL_HALF_ANGLE, libm beyond."""
-    if abs(x) > _SMALL_HALF_ANGLE:
-        return np.sin(x), np.cos(x)
+    """(sin x, cos x); the Taylor series of :func:`~wsnmocap.quaternion.kernels.cos_sinc_series_s` (libm's values
+    to rounding) for x² < SERIES_H2, libm beyond."""
     x2 = x * x
-    sn = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0))))
-    c = 1.0 - x2 / 2.0 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0 * (1.0 - x2 / 90.0))))
-    return sn, c
+    if not x2 < SERIES_H2:
+        return np.sin(x), np.cos(x)
+    c, sinc = cos_sinc_series_s(x2)
+    return x * sinc, c
 
 
 @njit(cache=True, inline="always")
 def _angle(y, x):
-    """atan2(y, x) (rad); for |y| <= x·_SMALL_HALF_ANGLE its Taylor polynomial in t = y/x (to t^17: the first term
+    """atan2(y, x) (rad); for |y| <= x·_ATAN_SERIES_RATIO its Taylor polynomial in t = y/x (to t^17: the first term
     left out is under t^19/19, far below one unit in the last place), libm beyond."""
-    if not (x > 0.0 and abs(y) <= _SMALL_HALF_ANGLE * x):
+    if not (x > 0.0 and abs(y) <= _ATAN_SERIES_RATIO * x):
         return np.arctan2(y, x)
     t = y / x
     t2 = t * t
@@ -79,29 +82,49 @@ def _angle(y, x):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _turn(state, carry, ang, ax, ay, az):
-    """Earth-frame turn by ``ang`` rad about the unit axis a: ``q ← exp(ang·a) ⊗ q`` (normalised) and the same turn
-    of the running mean up direction ``carry[C_ABAR:+3]`` (Rodrigues, with the full angle's sin and cos from the half's)."""
-    sn, c = _sin_cos(0.5 * ang)
-    pw, px, py, pz = c, sn * ax, sn * ay, sn * az
+def _turn_up_mean(carry, ux, uy, st, ct, sh, ch):
+    """Turn the running mean up direction ``carry[C_ABAR:+3]`` as the state: by the tilt turn about the
+    horizontal unit axis u (half angle's sin, cos ``st``, ``ct``), then the heading turn about z (``sh``, ``ch``)."""
+    s2 = 2.0 * st * ct  # sin of the full tilt angle
+    c1 = 2.0 * st * st  # 1 - its cos
+    v = C_ABAR
+    a0, a1, a2 = carry[v], carry[v + 1], carry[v + 2]
+    d = ux * a0 + uy * a1
+    b0 = a0 * (1.0 - c1) + uy * a2 * s2 + ux * d * c1
+    b1 = a1 * (1.0 - c1) - ux * a2 * s2 + uy * d * c1
+    carry[v + 2] = a2 * (1.0 - c1) + (ux * a1 - uy * a0) * s2
+    s2 = 2.0 * sh * ch
+    c = 1.0 - 2.0 * sh * sh
+    carry[v], carry[v + 1] = b0 * c - b1 * s2, b1 * c + b0 * s2
+
+
+@njit(cache=True, inline="always")
+def _turn_field(e0, e1, e2, ux, uy, st, ct):
+    """Horizontal part of the earth-frame vector e after the tilt turn about the horizontal unit axis u
+    (half angle's sin, cos ``st``, ``ct``; Rodrigues)."""
+    s2 = 2.0 * st * ct
+    c1 = 2.0 * st * st
+    d = (ux * e0 + uy * e1) * c1
+    return e0 * (1.0 - c1) + uy * e2 * s2 + ux * d, e1 * (1.0 - c1) - ux * e2 * s2 + uy * d
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _apply_turns(state, carry, ux, uy, st, ct, heading):
+    """``q ← exp(heading·z) ⊗ exp(tilt·u) ⊗ q`` (earth-frame turns; u the horizontal unit axis, ``st``, ``ct`` the sin
+    and cos of tilt/2, ``heading`` rad), normalised once, and the same turns of the running mean up direction.
+    The two half-angle quaternions are composed first (the same rotation as one after the other); the norm
+    comes from the factors', alongside the product."""
+    sh, ch = _sin_cos(0.5 * heading)
+    pw, px, py, pz = ch * ct, st * (ch * ux - sh * uy), st * (ch * uy + sh * ux), sh * ct
     w, x, y, z = state[0], state[1], state[2], state[3]
+    n2 = (w * w + x * x + y * y + z * z) * ((st * st + ct * ct) * (sh * sh + ch * ch))
     nw = pw * w - px * x - py * y - pz * z
     nx = pw * x + px * w + py * z - pz * y
     ny = pw * y - px * z + py * w + pz * x
     nz = pw * z + px * y - py * x + pz * w
-    inv = 1.0 / np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    inv = 1.0 / np.sqrt(n2)
     state[0], state[1], state[2], state[3] = nw * inv, nx * inv, ny * inv, nz * inv
-    s2 = 2.0 * sn * c  # sin(ang)
-    c1 = 2.0 * sn * sn  # 1 - cos(ang)
-    v = C_ABAR
-    d = ax * carry[v] + ay * carry[v + 1] + az * carry[v + 2]
-    cx = ay * carry[v + 2] - az * carry[v + 1]
-    cy = az * carry[v] - ax * carry[v + 2]
-    cz = ax * carry[v + 1] - ay * carry[v]
-    v0 = carry[v] * (1.0 - c1) + cx * s2 + ax * d * c1
-    v1 = carry[v + 1] * (1.0 - c1) + cy * s2 + ay * d * c1
-    v2 = carry[v + 2] * (1.0 - c1) + cz * s2 + az * d * c1
-    carry[v], carry[v + 1], carry[v + 2] = v0, v1, v2
+    _turn_up_mean(carry, ux, uy, st, ct, sh, ch)
 
 
 @njit(cache=True, inline="always")
@@ -139,8 +162,9 @@ def _track_up(state, carry, ax, ay, az, an, dt, s):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _correct_tilt(state, carry, v0, v1, v2, dev, spread, wn, s):
-    """Turn the measured up ``v`` toward the earth's up by the Kalman weight of P_t; True when ``state`` moved.
+def _tilt_turn(carry, v0, v1, v2, dev, spread, wn, s):
+    """The turn of the measured up ``v`` toward the earth's up by the Kalman weight of P_t (P_t updated):
+    (angle rad, horizontal unit axis x, y, True when it turns).
 
     ``dev`` = | |acc|/g_ref − 1 |, ``spread`` of v and ``wn`` = |ω| raise the noise.
     """
@@ -158,21 +182,20 @@ def _correct_tilt(state, carry, v0, v1, v2, dev, spread, wn, s):
     theta = _angle(sn, v2)
     p = carry[C_PT]
     w = p / (p + r_t) if np.isfinite(sd) else 0.0
-    changed = False
     if w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
+        carry[C_PT] = (1.0 - w) * p
         if sn > 1e-12:
             inv = 1.0 / sn
-            _turn(state, carry, w * theta, ax * inv, ay * inv, 0.0)
-            changed = True
-        carry[C_PT] = (1.0 - w) * p
-    return changed
+            return w * theta, ax * inv, ay * inv, True
+    return 0.0, 0.0, 0.0, False
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
-    """Turn the horizontal field toward north by the Kalman weight of P_h; True when ``state`` moved.
+def _heading_turn(carry, e0, e1, mn, dev, tan_d, acc_ok, s):
+    """The turn of the horizontal field ``(e0, e1)`` (earth frame, after the tilt turn) toward north by the Kalman
+    weight of P_h (P_h updated): (angle rad about the earth's z, True when it turns).
 
-    ``dev`` = | |mag|/m_ref − 1 | (+ the dip's deviation), ``tan_d`` = |tan δ_ref| (capped).
+    ``mn`` = |mag|, ``dev`` = | |mag|/m_ref − 1 | (+ the dip's deviation), ``tan_d`` = |tan δ_ref| (capped).
     """
     noise = s[S_GATE_NOISE]
     sig2 = s[S_GATE_SIGMA] * s[S_GATE_SIGMA]
@@ -181,18 +204,15 @@ def _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s):
     # the same from sample to sample, so while it exceeds the heading uncertainty, wait for the tilt.
     tilt_h = tan_d * tan_d * (carry[C_PT] if acc_ok else max(carry[C_PT], noise * noise))
     r_h = sd * sd + tilt_h
-    e0, e1, _ = rotate_s(state[0], state[1], state[2], state[3], mx, my, mz)
-    hn = np.sqrt(e0 * e0 + e1 * e1)
-    changed = False
-    if hn > 1e-9 * mn and tilt_h <= carry[C_PH]:
+    # |e_xy| > 1e-9·|m|, squared.
+    if e0 * e0 + e1 * e1 > 1e-18 * (mn * mn) and tilt_h <= carry[C_PH]:
         psi = _angle(e0, e1)
         p = carry[C_PH]
         w = p / (p + r_h)
         if not (sig2 > 0.0 and psi * psi > sig2 * (p + r_h)):
-            _turn(state, carry, w * psi, 0.0, 0.0, 1.0)
-            changed = True
             carry[C_PH] = (1.0 - w) * p
-    return changed
+            return w * psi, True
+    return 0.0, False
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -228,9 +248,11 @@ def _filter_takes_over(p, angle, frac, n2):
 
     ``gated``'s best step (the floor noise ``n2`` rad², nothing disturbed) removes the fraction
     ``p / (p + n2)`` of the error; the filter's removes ``angle / √p`` (Madgwick: a fixed turn of 2β·Δt rad)
-    or ``frac`` (Mahony: Kp·Δt). From then on the filter closes the rest faster on its own.
+    or ``frac`` (Mahony: Kp·Δt). From then on the filter closes the rest faster on its own. The first test is
+    ``p·√p <= angle·(p + n2)`` squared (both sides are >= 0), so no square root is taken.
     """
-    return p * np.sqrt(p) <= angle * (p + n2) or p <= frac * (p + n2)
+    lim = angle * (p + n2)
+    return p * p * p <= lim * lim or p <= frac * (p + n2)
 
 
 @njit(cache=True)
@@ -284,13 +306,20 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
     heading = mag_ok and carry[C_PH] > 0.0
     # The heading's disturbance test and the references both want the dip: one arcsin, only when one of them runs.
     dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok and (tick or (heading and ref)) else np.nan
-    changed = False
+    # Both innovations are measured on the state as it came (the two rotations run side by side); the field is
+    # then turned by the tilt turn, which is what rotating it by the tilted state would give.
+    e0, e1, e2 = rotate_s(state[0], state[1], state[2], state[3], mx, my, mz) if heading else (0.0, 0.0, 0.0)
+    tilt, ux, uy, tilted = 0.0, 0.0, 0.0, False
     # Without P_t the up direction's spread is not needed: it restarts at the next gap (C_ACNT = 0).
     if acc_ok and carry[C_PT] > 0.0:
         v0, v1, v2, spread = _track_up(state, carry, ax, ay, az, an, dt, s)
         dev = abs(an / carry[C_GREF] - 1.0) if ref else 0.0
-        changed = _correct_tilt(state, carry, v0, v1, v2, dev, spread, np.sqrt(gx * gx + gy * gy + gz * gz), s)
+        tilt, ux, uy, tilted = _tilt_turn(carry, v0, v1, v2, dev, spread, np.sqrt(gx * gx + gy * gy + gz * gz), s)
+    st, ct = _sin_cos(0.5 * tilt) if tilted else (0.0, 1.0)
+    psi, headed = 0.0, False
     if heading:
+        if tilted:
+            e0, e1 = _turn_field(e0, e1, e2, ux, uy, st, ct)
         dev = 0.0
         tan_d = 0.0
         if ref:
@@ -298,7 +327,9 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
             if acc_ok:
                 dev += abs(dip - carry[C_DREF])
             tan_d = carry[C_TREF]
-        changed |= _correct_heading(state, carry, mx, my, mz, mn, dev, tan_d, acc_ok, s)
+        psi, headed = _heading_turn(carry, e0, e1, mn, dev, tan_d, acc_ok, s)
+    if tilted or headed:
+        _apply_turns(state, carry, ux, uy, st, ct, psi)
     n2 = s[S_GATE_NOISE] * s[S_GATE_NOISE]
     p = carry[C_PT]
     if p > 0.0 and (p < _P_END or _filter_takes_over(p, own[0] * dt, own[1] * dt, n2)):
@@ -308,7 +339,7 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
         carry[C_PH] = 0.0
     if acc_ok and mag_ok and tick:
         _follow_references(carry, an, mn, dip, ref, LEARN_STRIDE * dt, s)
-    return changed
+    return tilted or headed
 
 
 @njit(cache=True, _nrt=False)

@@ -14,6 +14,22 @@ from numba import njit
 # O(Ω³) ≈ 1e-18, while the sine ratios would divide by a vanishing sin Ω.
 SLERP_NLERP_ANGLE = 1e-6
 
+# Below this squared angle (rad²) the series of :func:`cos_sinc_series_s` (to h⁸) are exact to float64's
+# rounding: the first terms left out are h¹⁰/10! ≤ 3e-17 (cos) and h¹⁰/11! (sin(h)/h).
+SERIES_H2 = 0.01
+
+
+@njit(cache=True, inline="always")
+def cos_sinc_series_s(h2):
+    """``(cos h, sin(h)/h)`` from ``h2`` = h² (rad²) by their Taylor series to h⁸, Horner in h².
+
+    For ``h2 < SERIES_H2`` this is libm's cos and sin(h)/h to rounding, with no square root and no
+    libm call (the small turns of a filter step and of ``gated``'s corrections); callers use libm beyond.
+    """
+    c = 1.0 + h2 * (-1.0 / 2 + h2 * (1.0 / 24 + h2 * (-1.0 / 720 + h2 * (1.0 / 40320))))
+    s = 1.0 + h2 * (-1.0 / 6 + h2 * (1.0 / 120 + h2 * (-1.0 / 5040 + h2 * (1.0 / 362880))))
+    return c, s
+
 
 @njit(cache=True, inline="always")
 def mul_s(pw, px, py, pz, qw, qx, qy, qz):
