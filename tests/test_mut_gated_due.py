@@ -105,3 +105,19 @@ def test_the_references_are_taken_at_the_first_usable_sample_wherever_it_falls_i
     assert carry[C.C_MREF] == pytest.approx(np.linalg.norm(m), rel=1e-14)
     dip = np.arcsin(-(a @ m) / (np.linalg.norm(a) * np.linalg.norm(m)))  # the field below the horizon: positive
     assert carry[C.C_DREF] == pytest.approx(dip, rel=1e-12)
+
+
+@pytest.mark.parametrize("dip_deg", [60.0, 79.0, 85.0, 89.0])
+def test_the_kept_tangent_of_the_dip_reference_is_capped_at_5_for_steep_fields(dip_deg):
+    """The heading's tilt term uses min(5, |tan δ_ref|) (carry C_TREF, kept beside the dip reference C_DREF): a
+    near-vertical field (high latitudes) must not make it explode."""
+    s = RecoverySettings().as_vector()
+    dip = np.radians(dip_deg)
+    carry = np.zeros(C.CARRY_SIZE)
+    state = np.zeros(layout.STATE_SIZE)
+    state[0] = 1.0
+    a = np.array([0.0, 0.0, 9.81])
+    m = 48.0 * np.array([0.0, np.cos(dip), -np.sin(dip)])
+    gated_update(state, carry, s, 0.0, 0.0, 0.0, *a, *m, 0.01, np.zeros(4))
+    assert carry[C.C_REFOK] != 0.0 and carry[C.C_DREF] == pytest.approx(dip, rel=1e-12)
+    assert carry[C.C_TREF] == pytest.approx(min(5.0, abs(np.tan(dip))), rel=1e-12)

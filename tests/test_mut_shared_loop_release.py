@@ -58,3 +58,41 @@ def test_the_loop_keeps_no_session_after_the_last_one_left():
 
     released, served_again = asyncio.run(main())
     assert released and served_again
+
+
+def test_a_member_whose_tracks_are_another_length_fails_alone():
+    """Shared banks need one track length: a session keeping another number of rows is refused when it attaches
+    (its own serve raises), not when the shared task rebuilds the group, which would fail every session."""
+    import dataclasses
+
+    import pytest
+
+    from wsnmocap.streaming import ReceiverSettings
+
+    bodies, items = bodies_and_items([{}], seconds=1.0)
+    grams = [d for _, _b, d in items]
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        clock = VirtualClock()
+        clock.advance_to(items[-1][0] + 10.0)
+        rx = Receiver(bodies[0], clock=clock)
+        short = Receiver(dataclasses.replace(bodies[0], receiver=ReceiverSettings(track_seconds=0.5)), clock=clock)
+        queues = [DatagramQueue(100000, loop=loop) for _ in range(2)]
+        shared = SharedReceiveLoop(poll_interval=0.01)
+        stop = asyncio.Event()
+        first = asyncio.ensure_future(shared.serve(queues[0], SourcePinning(rx), stop=stop))
+        await asyncio.sleep(0.02)
+        with pytest.raises(ValueError, match="rows"):
+            await shared.serve(queues[1], SourcePinning(short), stop=stop)
+        for d in grams:
+            queues[0].put(d)
+        deadline = loop.time() + 30.0
+        while rx.stats.datagrams < len(grams) and not first.done() and loop.time() < deadline:
+            await asyncio.sleep(0.005)
+        stop.set()
+        await first  # the session already served is not failed by the refused one
+        return rx
+
+    rx = asyncio.run(main())
+    assert rx.stats.datagrams == len(grams) and rx.stats.segment_updates > 0
