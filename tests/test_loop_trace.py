@@ -90,7 +90,7 @@ def test_the_callback_timer_times_every_callback_by_name_and_keeps_the_slow_ones
     start, wall, cpu, name = next(s for s in timer.slow if s[0] >= t0 - 0.001)
     assert name.endswith("main")  # the task whose step ran the busy code
     assert 0.03 <= wall < 1.0 and t0 - 0.001 <= start <= t0 + 0.5 and 0 < cpu <= wall + 0.01
-    assert totals[name]["max_ms"] == pytest.approx(1e3 * wall)
+    assert totals[name]["max_ms"] == pytest.approx(1e3 * max(s[1] for s in timer.slow if s[3] == name))
     assert all(s[1] >= 0.02 for s in timer.slow)
     with pytest.raises(RuntimeError):
         timer.start().start()
