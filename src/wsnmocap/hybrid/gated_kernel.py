@@ -21,7 +21,8 @@ one unit in the last place; the sin/cos series is the EKF step's, :func:`~wsnmoc
 Session 8 (the same formulas, outputs at round-off: docs/evaluation.md): both innovations are measured on the
 state as it came, the field's turned by the tilt turn (Rodrigues on three numbers instead of a rotation by the
 tilted state), and the two turns are composed and applied in one product with one normalisation; the hand-over
-test and the field's horizontal-norm test compare squares (no square root).
+test and the field's horizontal-norm test compare squares (no square root); while the heading waits for the
+tilt (:func:`_tilt_share`) none of its innovation is computed, nor the tilt's before its spread is trusted (bit for bit).
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
@@ -173,15 +174,15 @@ def _tilt_turn(carry, v0, v1, v2, dev, spread, wn, s):
     # Body acceleration tilts the measured "up": it shows in |acc| - g, in the spread, and grows
     # with the rotation rate.
     sd = noise + s[S_GATE_ACC] * dev + s[S_GATE_DISP] * spread + (s[S_GATE_GYR] * wn if np.isfinite(wn) else 0.0)
-    if carry[C_ACNT] < _MIN_SPREAD_SAMPLES and s[S_GATE_DISP] > 0.0:
-        sd = np.inf
-    r_t = sd * sd if np.isfinite(sd) else noise * noise
+    if not np.isfinite(sd) or (carry[C_ACNT] < _MIN_SPREAD_SAMPLES and s[S_GATE_DISP] > 0.0):
+        return 0.0, 0.0, 0.0, False  # weight 0 (the spread is not trusted yet): no turn, P_t kept
+    r_t = sd * sd
     # Axis v × z takes the measured up direction onto the earth's up.
     ax, ay = v1, -v0
     sn = np.sqrt(ax * ax + ay * ay)
     theta = _angle(sn, v2)
     p = carry[C_PT]
-    w = p / (p + r_t) if np.isfinite(sd) else 0.0
+    w = p / (p + r_t)
     if w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
         carry[C_PT] = (1.0 - w) * p
         if sn > 1e-12:
@@ -190,22 +191,27 @@ def _tilt_turn(carry, v0, v1, v2, dev, spread, wn, s):
     return 0.0, 0.0, 0.0, False
 
 
+@njit(cache=True, inline="always")
+def _tilt_share(carry, tan_d, acc_ok, noise):
+    """The tilt's share of the heading noise (rad²): a tilt error ε turns the field's horizontal projection by
+    about ε·tan(dip), the same error from sample to sample, so while it exceeds P_h the heading waits for the tilt.
+    ``tan_d`` = |tan δ_ref| (capped; 0 without references); without acc at least the floor noise."""
+    return tan_d * tan_d * (carry[C_PT] if acc_ok else max(carry[C_PT], noise * noise))
+
+
 @njit(cache=True, _nrt=False, inline="always")
-def _heading_turn(carry, e0, e1, mn, dev, tan_d, acc_ok, s):
+def _heading_turn(carry, e0, e1, mn, dev, tilt_h, s):
     """The turn of the horizontal field ``(e0, e1)`` (earth frame, after the tilt turn) toward north by the Kalman
     weight of P_h (P_h updated): (angle rad about the earth's z, True when it turns).
 
-    ``mn`` = |mag|, ``dev`` = | |mag|/m_ref − 1 | (+ the dip's deviation), ``tan_d`` = |tan δ_ref| (capped).
+    ``mn`` = |mag|, ``dev`` = | |mag|/m_ref − 1 | (+ the dip's deviation), ``tilt_h`` the tilt's share of the
+    heading noise (:func:`_tilt_share`).
     """
-    noise = s[S_GATE_NOISE]
     sig2 = s[S_GATE_SIGMA] * s[S_GATE_SIGMA]
-    sd = noise + s[S_GATE_MAG] * dev
-    # A tilt error ε turns the field's horizontal projection by about ε·tan(dip); that error is
-    # the same from sample to sample, so while it exceeds the heading uncertainty, wait for the tilt.
-    tilt_h = tan_d * tan_d * (carry[C_PT] if acc_ok else max(carry[C_PT], noise * noise))
+    sd = s[S_GATE_NOISE] + s[S_GATE_MAG] * dev
     r_h = sd * sd + tilt_h
     # |e_xy| > 1e-9·|m|, squared.
-    if e0 * e0 + e1 * e1 > 1e-18 * (mn * mn) and tilt_h <= carry[C_PH]:
+    if e0 * e0 + e1 * e1 > 1e-18 * (mn * mn):
         psi = _angle(e0, e1)
         p = carry[C_PH]
         w = p / (p + r_h)
@@ -303,12 +309,6 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
     ref = carry[C_REFOK] != 0.0
     # The references move every LEARN_STRIDE-th sample of a run (the first after a gap included).
     tick = int(carry[C_RUN]) % LEARN_STRIDE == 0 or not ref
-    heading = mag_ok and carry[C_PH] > 0.0
-    # The heading's disturbance test and the references both want the dip: one arcsin, only when one of them runs.
-    dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok and (tick or (heading and ref)) else np.nan
-    # Both innovations are measured on the state as it came (the two rotations run side by side); the field is
-    # then turned by the tilt turn, which is what rotating it by the tilted state would give.
-    e0, e1, e2 = rotate_s(state[0], state[1], state[2], state[3], mx, my, mz) if heading else (0.0, 0.0, 0.0)
     tilt, ux, uy, tilted = 0.0, 0.0, 0.0, False
     # Without P_t the up direction's spread is not needed: it restarts at the next gap (C_ACNT = 0).
     if acc_ok and carry[C_PT] > 0.0:
@@ -316,18 +316,25 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
         dev = abs(an / carry[C_GREF] - 1.0) if ref else 0.0
         tilt, ux, uy, tilted = _tilt_turn(carry, v0, v1, v2, dev, spread, np.sqrt(gx * gx + gy * gy + gz * gz), s)
     st, ct = _sin_cos(0.5 * tilt) if tilted else (0.0, 1.0)
+    # While the heading waits for the tilt (4 in 5 of its samples on make bench's sequence), nothing of it is
+    # computed: the test comes first.
+    tilt_h = _tilt_share(carry, carry[C_TREF] if ref else 0.0, acc_ok, s[S_GATE_NOISE])
+    heading = mag_ok and carry[C_PH] > 0.0 and tilt_h <= carry[C_PH]
+    # The heading's disturbance test and the references both want the dip: one arcsin, only when one of them runs.
+    dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok and (tick or (heading and ref)) else np.nan
     psi, headed = 0.0, False
     if heading:
+        # Measured on the state as it came (no turn is applied yet), then turned by the tilt turn: what rotating
+        # the field by the tilted state would give.
+        e0, e1, e2 = rotate_s(state[0], state[1], state[2], state[3], mx, my, mz)
         if tilted:
             e0, e1 = _turn_field(e0, e1, e2, ux, uy, st, ct)
         dev = 0.0
-        tan_d = 0.0
         if ref:
             dev = abs(mn / carry[C_MREF] - 1.0)
             if acc_ok:
                 dev += abs(dip - carry[C_DREF])
-            tan_d = carry[C_TREF]
-        psi, headed = _heading_turn(carry, e0, e1, mn, dev, tan_d, acc_ok, s)
+        psi, headed = _heading_turn(carry, e0, e1, mn, dev, tilt_h, s)
     if tilted or headed:
         _apply_turns(state, carry, ux, uy, st, ct, psi)
     n2 = s[S_GATE_NOISE] * s[S_GATE_NOISE]
