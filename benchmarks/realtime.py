@@ -154,6 +154,20 @@ def _reader_counts(sessions) -> dict:
     return {k: sum(getattr(r, k, 0) for r in readers) for k in ("datagrams", "batches", "full_batches")}
 
 
+def _children_cpu(sessions) -> float:
+    """CPU seconds so far of the sessions' recording processes (Linux ``/proc``; 0 where unknown)."""
+    total = 0.0
+    for s in sessions:
+        proc = getattr(getattr(s.recorder, "_writing", None), "_proc", None)
+        try:
+            with open(f"/proc/{proc.pid}/stat", "rb") as f:
+                fields = f.read().rsplit(b")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+        except (AttributeError, OSError, ValueError, IndexError):
+            pass
+    return total
+
+
 def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = False) -> None:
     """Run one session per body on one event loop (recording into ``folder`` unless None) and report to ``conn``.
 
@@ -182,10 +196,12 @@ def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = Fal
         tracer = _start_trace() if trace else None
         ru0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
         dg0, reads0 = sum(s.receiver.stats.datagrams for s in sessions), _reader_counts(sessions)
+        children0 = _children_cpu(sessions)
         while time.monotonic() < t_end:
             await asyncio.sleep(0.01)
         ru1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
         dg1, reads1 = sum(s.receiver.stats.datagrams for s in sessions), _reader_counts(sessions)
+        children1 = _children_cpu(sessions)
         if tracer is not None:
             await tracer.stop()
         # Let the receiver drain what is queued (bounded), then stop.
@@ -201,12 +217,15 @@ def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = Fal
         cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
         rows = np.array([r for t in taps for r in t.rows], dtype=np.float64).reshape(-1, 5)
         conn.send({
-            "t0": t0, "window": (w0, w1), "datagrams_in_window": dg1 - dg0, "cpu_s": cpu,
+            "t0": t0, "window": (w0, w1), "datagrams_in_window": dg1 - dg0, "cpu_s": cpu, "recording_cpu_s": children1 - children0,
             "datagrams": sum(r.statistics["datagrams"] for r in results),
             "queue_dropped": sum(r.queue_dropped for r in results),
             "received": sum(n["received"] for r in results for n in r.statistics["nodes"].values()),
             "lost": sum(n["lost"] for r in results for n in r.statistics["nodes"].values()),
             "errors": [e for r in results for e in r.errors],
+            # A recording that fell behind drops whole batches (counted, never packets): recording is part of the job.
+            "recorded_datagrams": sum(r.recorded_datagrams for r in results),
+            "recording_dropped_datagrams": sum(r.recorder.get("dropped_datagrams", 0) for r in results),
             "reads_in_window": {k: reads1[k] - reads0[k] for k in reads0},
             "rows": rows,
             "trace": tracer.result() if tracer is not None else None,
@@ -220,7 +239,7 @@ def _sender_main(n_nodes: int, seconds: float, conn) -> None:
     from wsnmocap.streaming import Emulator, load_source
 
     bodies = make_bodies(n_nodes)
-    offsets, dest, payload = [], [], []
+    offsets, dest, payload, slot = [], [], [], []
     ports = conn.recv()
     for b, body in enumerate(bodies):
         emu = Emulator(body, load_source("sim", body, duration=seconds, seed=1))
@@ -230,6 +249,7 @@ def _sender_main(n_nodes: int, seconds: float, conn) -> None:
                 offsets.append(ph + (k + 1) * PERIOD)
                 dest.append(ports[b])
                 payload.append(data)
+                slot.append((b * MAX_NODES_PER_BODY + j, k))
     order = np.argsort(offsets, kind="stable")
     off = np.asarray(offsets)[order]
     dest = [dest[i] for i in order]
@@ -252,12 +272,35 @@ def _sender_main(n_nodes: int, seconds: float, conn) -> None:
             late[i] = now - (t0 + off[i])
             i += 1
     sock.close()
+    # Each packet's lateness at (its node's global index, its sequence number): the receiver's rows name both.
+    slots = np.asarray(slot, dtype=np.int64)[order]
+    by_slot = np.full((len(bodies) * MAX_NODES_PER_BODY, int(slots[:, 1].max()) + 1), np.nan)
+    by_slot[slots[:, 0], slots[:, 1]] = late
     conn.send({"sent": n, "late_p50": float(np.percentile(late, 50)), "late_p99": float(np.percentile(late, 99)),
-               "late_max": float(late.max())})
+               "late_max": float(late.max()), "late_by_slot": by_slot})
 
 
 #: Packets later than this (arrival → published) are the ones ``--trace`` attributes to the callbacks that ran meanwhile.
 LATE_S = 0.005
+#: A packet the sender sent more than this after its deadline was sent late (its own process was preempted).
+SENT_LATE_S = 0.001
+
+
+def split_by_sender(latency: np.ndarray, sender_late: np.ndarray, sent_late: float = SENT_LATE_S) -> dict:
+    """arrival → published of the packets the sender sent on time, apart from the rest (the sender's own lateness).
+
+    A sender that was preempted sends what it owed in one burst: the burst's
+    packets reach the receiver together and queue behind each other, a wait
+    that is the sender's, not the receiver's. Packets sent within
+    ``sent_late`` s of their deadline are "on time"; their p99 is the
+    receiver's figure without the bursts' own packets (they may still queue
+    behind a burst). ``sender_late`` is NaN where unknown (counted as late).
+    """
+    on_time = sender_late <= sent_late
+    pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
+    return {"sent_late_share": float(1.0 - on_time.mean()) if len(on_time) else math.nan,
+            "lat_p99_sent_on_time_ms": 1e3 * pct(latency[on_time], 99),
+            "lat_p99_sent_late_ms": 1e3 * pct(latency[~on_time], 99)}
 
 
 def _trace_summary(trace: dict, arrival, published) -> dict:
@@ -337,6 +380,12 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
     in_win = (arrival >= w0) & (arrival < w1)
     lat = (published - arrival)[in_win]
     e2e = (published - deadline)[in_win]
+    late_by_slot = sender.get("late_by_slot")
+    slot, k = (body_i * MAX_NODES_PER_BODY + node).astype(np.int64)[in_win], seq.astype(np.int64)[in_win]
+    known = (late_by_slot is not None) & (k < (0 if late_by_slot is None else late_by_slot.shape[1]))
+    sender_late = np.full(len(lat), np.nan)
+    if late_by_slot is not None:
+        sender_late[known] = late_by_slot[slot[known], k[known]]
     pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else math.nan)
     window = w1 - w0
     reads = res["reads_in_window"]
@@ -355,11 +404,17 @@ def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = Tru
         "kernel_dropped": sender.get("sent", n_packets) - res["datagrams"],
         "queue_dropped": res["queue_dropped"],
         "receiver_cpu": res["cpu_s"] / window,
+        "recording_cpu": res["recording_cpu_s"] / window,  # cores the recording processes used meanwhile
         "lat_p50_ms": 1e3 * pct(lat, 50), "lat_p99_ms": 1e3 * pct(lat, 99), "lat_max_ms": 1e3 * (lat.max() if len(lat) else math.nan),
         "e2e_p50_ms": 1e3 * pct(e2e, 50), "e2e_p99_ms": 1e3 * pct(e2e, 99),
         "sender_late_p99_ms": 1e3 * sender.get("late_p99", math.nan),
+        **split_by_sender(lat, sender_late),
+        # The kernel's own part, sent → kernel stamp (µs, ≥ 0 and small on loopback): a check that each packet's
+        # sender lateness was matched to the right packet (a wrong match would spread this by ms either way).
+        "send_to_stamp_us": {q: 1e6 * pct((e2e - lat - sender_late)[np.isfinite(sender_late)], q) for q in (1, 50, 99)},
         "datagrams_per_read": reads["datagrams"] / max(reads["batches"], 1), "reads_at_bound": reads["full_batches"],
         "errors": res["errors"],
+        "recorded_datagrams": res["recorded_datagrams"], "recording_dropped_datagrams": res["recording_dropped_datagrams"],
         "trace": None if res["trace"] is None else _trace_summary(res["trace"], arrival[in_win], published[in_win]),
     }
 
@@ -768,7 +823,8 @@ def _table(rows) -> str:
 def _spread(rows) -> dict:
     """Median and range over runs of the figures a single run gets wrong (tails and drops)."""
     out = {"nodes": rows[0]["nodes"], "runs": len(rows)}
-    for k in ("lat_p99_ms", "e2e_p99_ms", "sender_late_p99_ms", "kernel_dropped", "queue_dropped", "receiver_cpu", "load_average"):
+    for k in ("lat_p99_ms", "lat_p99_sent_on_time_ms", "e2e_p99_ms", "sender_late_p99_ms", "sent_late_share", "kernel_dropped",
+              "queue_dropped", "receiver_cpu", "load_average"):
         v = np.array([r[k] for r in rows], dtype=np.float64)
         out[k] = {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()), "runs": v.tolist()}
     return out
@@ -776,7 +832,8 @@ def _spread(rows) -> dict:
 
 def _spread_text(sp: dict) -> str:
     f = (lambda k, d=1: f"median {sp[k]['median']:.{d}f} (range {sp[k]['min']:.{d}f}–{sp[k]['max']:.{d}f})")
-    return (f"arrival→published p99 {f('lat_p99_ms')} ms; sent→published p99 {f('e2e_p99_ms')} ms; "
+    return (f"arrival→published p99 {f('lat_p99_ms')} ms, of the packets sent on time {f('lat_p99_sent_on_time_ms')} ms; "
+            f"sent→published p99 {f('e2e_p99_ms')} ms; "
             f"sender late p99 {f('sender_late_p99_ms')} ms; kernel dropped {f('kernel_dropped', 0)}; "
             f"queue dropped {f('queue_dropped', 0)}; load {f('load_average', 2)}")
 
@@ -835,8 +892,12 @@ def main(argv=None) -> int:
             mine.append(r)
             print(f"  run {k + 1}: processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
                   f"{r['queue_dropped']}, arrival→published p50 {r['lat_p50_ms']:.2f} ms p99 {r['lat_p99_ms']:.2f} ms, "
+                  f"(sent on time: {r['lat_p99_sent_on_time_ms']:.2f} ms; {100 * r['sent_late_share']:.1f}% sent over "
+                  f"{1e3 * SENT_LATE_S:g} ms late), "
                   f"sent→published p99 {r['e2e_p99_ms']:.1f} ms, sender late p99 {r['sender_late_p99_ms']:.2f} ms, "
-                  f"receiver CPU {100 * r['receiver_cpu']:.0f}%, {r['datagrams_per_read']:.1f} datagrams/read, "
+                  f"receiver CPU {100 * r['receiver_cpu']:.0f}%, recording processes {100 * r.get('recording_cpu', 0):.0f}% "
+                  f"({r.get('recording_dropped_datagrams', 0)} datagrams not recorded), "
+                  f"{r['datagrams_per_read']:.1f} datagrams/read, "
                   f"load {r['load_average']:.2f}", flush=True)
             if r["trace"] is not None:
                 _print_trace(r["trace"])

@@ -127,7 +127,8 @@ rt = _load("realtime")
 
 
 def test_spread_gives_the_median_and_range_over_runs():
-    keys = ("lat_p99_ms", "e2e_p99_ms", "sender_late_p99_ms", "kernel_dropped", "queue_dropped", "receiver_cpu", "load_average")
+    keys = ("lat_p99_ms", "lat_p99_sent_on_time_ms", "e2e_p99_ms", "sender_late_p99_ms", "sent_late_share", "kernel_dropped",
+            "queue_dropped", "receiver_cpu", "load_average")
     rows = [{"nodes": 2000, **{k: v for k in keys}} for v in (5.0, 1.0, 30.0)]
     sp = rt._spread(rows)
     assert sp["nodes"] == 2000 and sp["runs"] == 3
@@ -149,7 +150,8 @@ def test_the_trace_summary_attributes_late_packets_only():
 
 
 def test_a_run_that_fails_is_reported_and_the_others_still_count(monkeypatch, tmp_path, capsys):
-    keys = ("lat_p99_ms", "e2e_p99_ms", "sender_late_p99_ms", "kernel_dropped", "queue_dropped", "receiver_cpu", "load_average",
+    keys = ("lat_p99_ms", "lat_p99_sent_on_time_ms", "e2e_p99_ms", "sender_late_p99_ms", "sent_late_share", "kernel_dropped",
+            "queue_dropped", "receiver_cpu", "load_average",
             "lat_p50_ms", "lat_max_ms", "e2e_p50_ms", "offered_pps", "processed_pps", "datagrams_per_read")
     calls = []
 
@@ -168,3 +170,16 @@ def test_a_run_that_fails_is_reported_and_the_others_still_count(monkeypatch, tm
     assert out["failed_runs"] == [{"nodes": 20, "run": 1, "error": "receiver process did not report"}]
     assert out["loopback_spread"][0]["lat_p99_ms"]["runs"] == [2.0, 3.0]
     assert "run 1: FAILED" in capsys.readouterr().out
+
+
+def test_the_sender_split_keeps_the_packets_sent_late_apart():
+    """Packets the sender sent over 1 ms late (or of unknown lateness) are left out of the on-time p99, and counted."""
+    latency = np.array([0.001] * 98 + [0.050, 0.040])  # the two slow ones came in a late sender's burst
+    sender_late = np.array([0.0002] * 97 + [np.nan, 0.004, 0.0011])
+    out = rt.split_by_sender(latency, sender_late)
+    assert out["sent_late_share"] == pytest.approx(0.03)
+    assert out["lat_p99_sent_on_time_ms"] == pytest.approx(1.0)
+    assert out["lat_p99_sent_late_ms"] == pytest.approx(1e3 * np.percentile([0.001, 0.050, 0.040], 99))
+    everything = rt.split_by_sender(latency, np.zeros(100))
+    assert everything["sent_late_share"] == 0.0
+    assert everything["lat_p99_sent_on_time_ms"] == pytest.approx(1e3 * np.percentile(latency, 99))
