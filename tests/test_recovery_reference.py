@@ -71,8 +71,11 @@ CASES = [
     ("ekf-gated-s8g", "ekf", "gated", {}),
     # The window's estimate changed on purpose in session 4 (mean of acc vectors, TRIAD start, the carried
     # magnet's field; issue 12): this case was re-recorded then, alone (every other case's bytes kept); again in
-    # session 7 and 8 with gated's changes (above).
-    ("madgwick-window-s8g", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
+    # session 7 and 8 with gated's changes (above); again in session 8 (issue 15, for speed; wspeed): the window's
+    # small turns by quaternion.kernels.cos_sinc_series_s instead of libm's sin/cos, the second Gauss–Newton step
+    # only after a first of more than 1e-4 rad, the dip deviation without arcsin near its reference, normalisations
+    # by one division (BROAD re-validated, docs/evaluation.md "interp+window at less cost").
+    ("madgwick-window-s8w", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 
 

@@ -127,12 +127,15 @@ def iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, fade):
     else:
         w, x, y, z = mul_s(hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3], dw, dx, dy, dz)
         nn = np.sqrt(w * w + x * x + y * y + z * z)
-        hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = w / nn, x / nn, y / nn, z / nn
+        inv = 1.0 / nn
+        hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = w * inv, x * inv, y * inv, z * inv
     for c in range(I_N, I_V + 3):
         hc[o + c] *= fade
     w, x, y, z = hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3]
     g = _matrix(w, x, y, z)
-    e0, e1, e2 = rotate_s(w, x, y, z, mx, my, mz)
+    e0 = g[0] * mx + g[1] * my + g[2] * mz
+    e1 = g[3] * mx + g[4] * my + g[5] * mz
+    e2 = g[6] * mx + g[7] * my + g[8] * mz
     hc[o + I_N] += dt
     for c in range(9):
         hc[o + I_SR + c] += dt * g[c]

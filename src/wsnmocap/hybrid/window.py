@@ -52,6 +52,7 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
+from ..quaternion.kernels import SERIES_H2, cos_sinc_series_s
 from .hard_iron import I_SIZE, solve_symmetric3
 
 # Layout of the window carry vector.
@@ -83,7 +84,12 @@ W_FSM = 37  # smooth (s) they are for
 W_FIRON = 38  # exp(-dt/iron_tau)
 W_FSMOOTH = 39  # 1 - exp(-2 dt/smooth) (the low-pass step), 1.0 when smooth <= 0
 W_TSOLVE = 40  # W_T (s) from which the next sample solves for δ again (window_every)
-W_IRON = 41  # 41:41 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
+# cos and sin of the last dip reference (computed again only when it changes: gated moves it every 6th sample).
+W_NOK = 41  # 1.0 once W_NDIP holds a reference
+W_NDIP = 42  # the dip reference (rad) W_NCOS and W_NSIN are for
+W_NCOS = 43  # cos(dip reference)
+W_NSIN = 44  # sin(dip reference)
+W_IRON = 45  # 45:45 + I_SIZE: what :mod:`.hard_iron` learns, across windows and gaps
 W_SIZE = W_IRON + I_SIZE
 
 # Order of the window parameters (RecoverySettings.window_params()).
@@ -166,7 +172,8 @@ def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     cn = np.sqrt(cx * cx + cy * cy + cz * cz)
     if m_ref > 0.0 and np.isfinite(m_ref) and cn > 0.0 and abs(cn - m_ref) < abs(mn - m_ref):
         mx, my, mz, mn = cx, cy, cz, cn
-    ex, ey, ez = rotate_s(qw, qx, qy, qz, mx / mn, my / mn, mz / mn)
+    inv = 1.0 / mn
+    ex, ey, ez = rotate_s(qw, qx, qy, qz, mx * inv, my * inv, mz * inv)
     wc[W_SM] += ex
     wc[W_SM + 1] += ey
     wc[W_SM + 2] += ez
@@ -208,7 +215,7 @@ def window_fades(wc, dt, wp):
 @njit(cache=True, _nrt=False)
 def window_update_s(wc, gx, gy, gz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
     """:func:`window_update` on a sample given as nine scalars; returns the window's orientation as a 4-tuple."""
-    dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
+    dw, dx, dy, dz = exp_s(gx * dt, gy * dt, gz * dt)
     if np.isfinite(dt) and dt > 0.0:
         window_fades(wc, dt, wp)
     return window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first)
@@ -221,7 +228,8 @@ def window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref
     if not first and np.isfinite(dt) and dt > 0.0:
         nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
         nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw / nn, nx / nn, ny / nn, nz / nn
+        inv = 1.0 / nn
+        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw * inv, nx * inv, ny * inv, nz * inv
         wc[W_T] += dt
     _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref)
     if wc[W_T] >= wc[W_TSOLVE]:
@@ -257,6 +265,32 @@ def _direction_terms(u0, u1, u2, t0, t1, t2, wgt):
             wgt * (0.0 - u0 * u1), wgt * (0.0 - u0 * u2), wgt * (0.0 - u1 * u2))
 
 
+@njit(cache=True, inline="always")
+def _dip_deviation(cd, dip_ref, cos_ref, sin_ref):
+    """``|asin(cd) − dip_ref|`` (rad), ``cd`` the sine of the means' dip, given cos and sin of ``dip_ref``.
+
+    Near the reference (the usual case) without libm's arcsin: the difference's sine
+    ``cd·cos_ref − √(1 − cd²)·sin_ref`` and its arcsine series to y¹³ (the first term left out is under
+    1e-18 of the result at |y| = 1/16); a difference with a negative cosine or a larger sine takes arcsin.
+    """
+    c = min(1.0, max(-1.0, cd))
+    cc = np.sqrt(max(0.0, 1.0 - c * c))
+    y = abs(c * cos_ref - cc * sin_ref)
+    if not (y <= 0.0625 and cc * cos_ref + c * sin_ref > 0.0):
+        return abs(np.arcsin(c) - dip_ref)
+    y2 = y * y
+    return y * (1.0 + y2 * (1.0 / 6.0 + y2 * (3.0 / 40.0 + y2 * (5.0 / 112.0 + y2 * (35.0 / 1152.0
+                + y2 * (63.0 / 2816.0 + y2 * (231.0 / 13312.0)))))))
+
+
+@njit(cache=True, _nrt=False)
+def _north(wc, dip_ref):
+    """cos and sin of ``dip_ref`` (rad), kept in ``wc`` and computed again only when it changed (bit for bit)."""
+    if wc[W_NOK] == 0.0 or dip_ref != wc[W_NDIP]:
+        wc[W_NOK], wc[W_NDIP], wc[W_NCOS], wc[W_NSIN] = 1.0, dip_ref, np.cos(dip_ref), np.sin(dip_ref)
+    return wc[W_NCOS], wc[W_NSIN]
+
+
 @njit(cache=True, _nrt=False)
 def _noises(wc, wp, dip_ref):
     """Noise variances (rad²) of the mean up and north directions, and whether each can be used."""
@@ -280,7 +314,7 @@ def _noises(wc, wp, dip_ref):
         mx, my, mz = wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]
         nmm = np.sqrt(mx * mx + my * my + mz * mz)
         cd = -(sx * mx + sy * my + sz * mz) / (na * nmm) if nmm > 0.0 else 0.0
-        dip_dev = abs(np.arcsin(min(1.0, max(-1.0, cd))) - dip_ref) if np.isfinite(dip_ref) else 0.0
+        dip_dev = _dip_deviation(cd, dip_ref, wc[W_NCOS], wc[W_NSIN]) if np.isfinite(dip_ref) else 0.0
         # A dip off by no more than the mean up direction's own uncertainty says nothing about the field.
         dip_dev = max(0.0, dip_dev - 2.0 * np.sqrt(r_a))
         dm = wp[WP_MAG] * (wc[W_DEV] / nm + dip_dev)
@@ -290,9 +324,25 @@ def _noises(wc, wp, dip_ref):
 
 
 @njit(cache=True, inline="always")
+def exp_s(rx, ry, rz):
+    """Scalar-first quaternion of the rotation vector ``(rx, ry, rz)`` (rad), as a 4-tuple: :func:`from_rotvec_s`
+    without its square root, sine and cosine for turns under 0.2 rad (the window's steps and corrections).
+
+    cos(θ/2) and sin(θ/2)/(θ/2) by :func:`cos_sinc_series_s` in (θ/2)², exact to rounding below
+    ``SERIES_H2``: the square root and libm's sin and cos were most of a Gauss–Newton step's dependent chain.
+    """
+    h2 = 0.25 * (rx * rx + ry * ry + rz * rz)
+    if not h2 < SERIES_H2:
+        return from_rotvec_s(rx, ry, rz)
+    c, s = cos_sinc_series_s(h2)
+    s *= 0.5
+    return c, rx * s, ry * s, rz * s
+
+
+@njit(cache=True, inline="always")
 def _rotated(d0, d1, d2, ua, use_m, um):
     """The mean directions ``ua`` and (if ``use_m``) ``um`` rotated by exp(δ), as two 3-tuples."""
-    dw, dx, dy, dz = from_rotvec_s(d0, d1, d2)
+    dw, dx, dy, dz = exp_s(d0, d1, d2)
     ra = rotate_s(dw, dx, dy, dz, ua[0], ua[1], ua[2])
     rm = rotate_s(dw, dx, dy, dz, um[0], um[1], um[2]) if use_m else (0.0, 0.0, 0.0)
     return ra, rm
@@ -326,13 +376,15 @@ def _gauss_newton(wc, p_t, p_h, ra, wa, use_m, rm, north, wm):
     wc[W_D + 2] = d2 + s2
     wc[W_POST_T] = 0.5 * (v0 + v1)
     wc[W_POST_H] = v2
+    return s0 * s0 + s1 * s1 + s2 * s2
 
 
 @njit(cache=True, inline="always")
 def _unit3(x, y, z):
     """The unit vector of a nonzero (x, y, z), as a 3-tuple."""
     n = np.sqrt(x * x + y * y + z * z)
-    return x / n, y / n, z / n
+    inv = 1.0 / n
+    return x * inv, y * inv, z * inv
 
 
 @njit(cache=True, inline="always")
@@ -425,6 +477,9 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
     return da, dm
 
 
+_GN_CONVERGED2 = 1e-8  # rad²: after a first step under 1e-4 rad the second is skipped; the next sample's step takes up what is left
+
+
 @njit(cache=True, _nrt=False)
 def _solve(wc, wp, dip_ref):
     """δ (``wc[W_D:+3]``), the MAP correction from the prior P and the two mean directions, and its posterior.
@@ -432,6 +487,7 @@ def _solve(wc, wp, dip_ref):
     Gauss–Newton on ``|δ|²_P⁻¹ + |exp(δ)·u_a − up|²/R_a + |exp(δ)·u_m − north|²/R_m``
     (``north`` = (0, cos δ_ref, −sin δ_ref)), warm-started from the previous solution's δ.
     """
+    cos_ref, sin_ref = _north(wc, dip_ref)
     r_a, r_m, use_a, use_m = _noises(wc, wp, dip_ref)
     if use_a:
         # What the two iterations share, computed once.
@@ -439,11 +495,11 @@ def _solve(wc, wp, dip_ref):
         p_h = max(wc[W_PH], 1e-12)
         ua = _unit3(wc[W_SA], wc[W_SA + 1], wc[W_SA + 2])
         um = _unit3(wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]) if use_m else (0.0, 0.0, 0.0)  # use_m: |sum| > 0
-        north = (0.0, np.cos(dip_ref), -np.sin(dip_ref))
+        north = (0.0, cos_ref, -sin_ref)
         ra, rm = _restart_from_triad(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
-        _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
-        ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
-        _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
+        if _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m) > _GN_CONVERGED2:
+            ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
+            _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
 
 
 @njit(cache=True, _nrt=False)
@@ -464,7 +520,8 @@ def _apply(wc, wp, dt):
         else:
             wc[W_DS1 + c] += a * (wc[W_D + c] - wc[W_DS1 + c])
             wc[W_DS + c] += a * (wc[W_DS1 + c] - wc[W_DS + c])
-    dw, dx, dy, dz = from_rotvec_s(wc[W_DS], wc[W_DS + 1], wc[W_DS + 2])
+    dw, dx, dy, dz = exp_s(wc[W_DS], wc[W_DS + 1], wc[W_DS + 2])
     ow, ox, oy, oz = mul_s(dw, dx, dy, dz, wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
     nn = np.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
-    return ow / nn, ox / nn, oy / nn, oz / nn
+    inv = 1.0 / nn
+    return ow * inv, ox * inv, oy * inv, oz * inv

@@ -15,7 +15,6 @@ import numpy as np
 from numba import njit
 
 from . import window as W
-from ..quaternion import from_rotvec_s
 from .hard_iron import iron_add_step, iron_gap, iron_normal, solve_symmetric3
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
@@ -25,7 +24,7 @@ def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap
     """After the loop handled received row ``k`` (``gap_closed``: it ended a gap): open, feed and apply the window."""
     # The gyro step and the fades of dt, shared by the magnet's and the window's gyro-only orientations
     # (a received row has a finite gyro and 0 < dt <= MAX_DT).
-    dw, dx, dy, dz = from_rotvec_s(gyr[k, 0] * dt, gyr[k, 1] * dt, gyr[k, 2] * dt)
+    dw, dx, dy, dz = W.exp_s(gyr[k, 0] * dt, gyr[k, 1] * dt, gyr[k, 2] * dt)
     W.window_fades(wcarry, dt, wparams)
     if gap_closed:
         iron_gap(wcarry, W.W_IRON)
