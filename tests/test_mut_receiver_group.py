@@ -173,7 +173,7 @@ def test_a_failure_of_the_shared_task_is_raised_by_every_serve():
         queues = [DatagramQueue(1000, loop=loop) for _ in bodies]
         stops = [asyncio.Event() for _ in bodies]
         tasks = [asyncio.ensure_future(_serve(shared, q, rx, s)) for q, rx, s in zip(queues, rxs, stops)]
-        await asyncio.sleep(0.02)
+        await _wait(lambda: shared._group is not None)  # built by the shared task's first wake-up, later under load
 
         def broken(batches):
             raise RuntimeError("group failure (test)")
