@@ -114,7 +114,13 @@ def test_the_loop_trace_times_the_calls_it_was_given_and_restores_them():
         return lt.result()
 
     orig, callbacks = Thing.feed, list(gc.callbacks)
-    res = asyncio.run(main())
+    # The worker's own heap out of the collector's view: in a full suite run the traced gc.collect() walked every
+    # earlier test's objects for over 0.5 s inside main's step (the callback the last assertion checks).
+    gc.freeze()
+    try:
+        res = asyncio.run(main())
+    finally:
+        gc.unfreeze()
     assert Thing.feed is orig
     calls = res["calls"]["feed"]
     assert calls[:, 2].tolist() == [1, 3] and np.all(calls[:, 1] >= [0.001, 0.003])
