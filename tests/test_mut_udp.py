@@ -7,13 +7,13 @@
 * A read that empties the socket one datagram short of the bound is not a read that stopped at the bound.
 """
 
-import socket
-import struct
 
 import pytest
 
 from wsnmocap.streaming import udp as tr
 from wsnmocap.streaming.udp import UdpBatchReader
+
+from test_udp_drain import _FakeSocket as _Socket  # tests/test_udp_drain.py: the one fake stamped socket
 
 OFFSET = 4900.0  # CLOCK_REALTIME − monotonic, s
 
@@ -32,29 +32,6 @@ class _Clocks:
         real = self.mono + OFFSET
         self.mono += self.stall  # preempted right after reading the wall clock
         return real
-
-
-class _Socket:
-    """recvmsg/recvfrom over queued (bytes, realtime stamp or None); then EAGAIN."""
-
-    def __init__(self):
-        self.queue = []
-
-    def setsockopt(self, level, name, value):
-        pass
-
-    def recvmsg(self, size, ancsize):
-        if not self.queue:
-            raise BlockingIOError
-        data, stamp = self.queue.pop(0)
-        anc = [] if stamp is None else [(socket.SOL_SOCKET, tr._SO_TIMESTAMPNS,
-                                         struct.pack("@ll", int(stamp // 1), int(round(stamp % 1 * 1e9))))]
-        return data, anc, 0, ("10.0.0.9", 4000)
-
-    def recvfrom(self, size):
-        if not self.queue:
-            raise BlockingIOError
-        return self.queue.pop(0)[0], ("10.0.0.9", 4000)
 
 
 def _stamped_reader(monkeypatch, clocks):
