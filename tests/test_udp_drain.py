@@ -54,14 +54,20 @@ def test_a_backlog_comes_out_in_bounded_reads_in_order_and_complete(kernel):
         tx.close()
 
 
+async def _receiver_sent_to(pattern: bytes, n: int):
+    """An event-loop UDP receiver read at most 16 datagrams at a time, and n datagrams (pattern % i) sent to it."""
+    got = []
+    udp = await open_udp_receiver(None, batch_callback=got.append, max_batch=16)
+    udp.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for i in range(n):
+        tx.sendto(pattern % i, udp.address)
+    return udp, got, tx
+
+
 def test_the_event_loop_reader_counts_reads_and_reads_at_the_bound():
     async def main():
-        got = []
-        udp = await open_udp_receiver(None, batch_callback=got.append, max_batch=16)
-        udp.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for i in range(100):
-            tx.sendto(b"x%03d" % i, udp.address)
+        udp, got, tx = await _receiver_sent_to(b"x%03d", 100)
         deadline = time.monotonic() + 5
         while sum(map(len, got)) < 100 and time.monotonic() < deadline:
             await asyncio.sleep(0.005)
@@ -209,12 +215,7 @@ def test_closing_hands_on_what_the_bound_left_in_the_socket():
     """Nothing lost across the bound at the end either: a session closes its sockets, then processes its queue."""
 
     async def main():
-        got = []
-        udp = await open_udp_receiver(None, batch_callback=got.append, max_batch=16)
-        udp.transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for i in range(300):
-            tx.sendto(b"c%03d" % i, udp.address)
+        udp, got, tx = await _receiver_sent_to(b"c%03d", 300)
         tx.close()
         udp.close()  # before the loop read any of them
         return got, udp.protocol
