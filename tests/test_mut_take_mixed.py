@@ -18,7 +18,8 @@ from wsnmocap.node.wire_v2 import PacketV2
 from wsnmocap.simulation import RandomMotion, simulate_arm
 from wsnmocap.streaming import Receiver, UpdateCollector, VirtualClock, arm_body, encode_packet, packets_from_counts
 from wsnmocap.streaming.pinning import SourcePinning
-from wsnmocap.streaming.transports import Datagram
+
+from test_receiver_batch import feed_part  # one part fed batched or one by one, then a poll
 
 SRC = "udp:127.0.0.1:40000"
 JUNK = b"\x07not a packet"
@@ -40,9 +41,10 @@ def _packets(body, seconds=6.0):
 
 
 def _batches(body, swap_v2: bool):
-    """Batches of 8 datagrams, each with junk first (the batch cannot go through the all-rows path) and, for
-    node 1, two consecutive packets swapped: the higher first, sent as v2 when ``swap_v2`` (decoded one by one),
-    else as v1 (a row its channel refuses: not the next expected)."""
+    """Batches of 8 ``(arrival, bytes, source)`` datagrams (test_receiver_batch.feed_part's parts), each with junk
+    first (the batch cannot go through the all-rows path) and, for node 1, two consecutive packets swapped: the
+    higher first, sent as v2 when ``swap_v2`` (decoded one by one), else as v1 (a row its channel refuses: not the
+    next expected)."""
     pks = _packets(body)
     period = body.samples_per_packet / body.rate
     batches, t = [], 100.0
@@ -52,10 +54,10 @@ def _batches(body, swap_v2: bool):
         first = _v2(b) if swap_v2 else encode_packet(b)
         items = [JUNK, encode_packet(pks[2][k]), first, encode_packet(a), encode_packet(pks[2][k + 1]),
                  encode_packet(pks[1][k + 2]), encode_packet(pks[2][k + 2]), JUNK]
-        batches.append([Datagram(d, t + 1e-4 * i, SRC) for i, d in enumerate(items)])
+        batches.append([(t + 1e-4 * i, d, SRC) for i, d in enumerate(items)])
         t += 3 * period
     # Each node's first packets in order, before the pattern: the sessions start.
-    head = [Datagram(encode_packet(pks[nid][k]), 99.0 + 0.01 * (2 * k + nid), SRC) for k in range(2) for nid in (1, 2)]
+    head = [(99.0 + 0.01 * (2 * k + nid), encode_packet(pks[nid][k]), SRC) for k in range(2) for nid in (1, 2)]
     return [head] + batches
 
 
@@ -63,14 +65,8 @@ def _run(body, batches, batched: bool):
     clock = VirtualClock()
     col = UpdateCollector()
     pins = SourcePinning(Receiver(body, clock=clock, listeners=[col]))
-    for ds in batches:
-        clock.advance_to(ds[-1].arrival_time)
-        if batched:
-            pins.feed_batch(ds)
-        else:
-            for d in ds:
-                pins.feed_datagram(d)
-        pins.poll()
+    for part in batches:
+        feed_part(pins, clock, part, batched)
     pins.flush()
     stats = pins.statistics()
     stats.pop("joint_updates")
