@@ -12,7 +12,7 @@ import time
 import h5py
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from wsnmocap.io import (
@@ -448,6 +448,39 @@ def test_append_packets_writes_what_append_packet_writes_one_by_one(tmp_path, ra
     assert sorted(a) == sorted(b) and any(k.endswith("samples/index") for k in a)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@settings(max_examples=60, deadline=None)
+@example(steps=[1, 1, 40, 1], calls=[2, 3], counter=True, max_jump_s=0.5)  # a rejected jump inside a bulk call
+@example(steps=[1, 1, 1, 0, 1, 1], calls=[2], counter=True, max_jump_s=3600.0)  # a duplicate opening a call
+@example(steps=[1, 1, -1, 1], calls=[2], counter=True, max_jump_s=3600.0)  # late by a wrapped difference
+@given(steps=st.lists(st.sampled_from([1, 1, 1, 1, 2, 5, 0, -1, -3, 40, 255]), min_size=1, max_size=40),
+       calls=st.lists(st.integers(1, 6), min_size=1, max_size=8), counter=st.booleans(),
+       max_jump_s=st.sampled_from([0.5, 3600.0]))
+def test_bulk_placement_is_the_one_by_one_placement(tmp_path_factory, steps, calls, counter, max_jump_s):
+    # Runs of packets in order (placed by a cumulative sum) and every other case (late, duplicate, rejected jump,
+    # wrap of an 8-bit counter or 4-bit sequence number), cut into bulk calls of 1-6 packets.
+    cfg = {"rate": RATE, "counter_modulus": 256, "seq_modulus": 16, "samples_per_packet": 3, "max_jump_s": max_jump_s}
+    k = np.cumsum([0] + steps)
+    args = [(1.0 + 0.06 * i, int(x) % 16, (3 * int(x)) % 256 if counter else None) for i, x in enumerate(k)]
+    g = np.ones((len(k), 3, 3))
+    folder = tmp_path_factory.mktemp("place")
+    with RecordingWriter(folder / "one.h5") as w:
+        w.add_node("n", "s", cfg)
+        single = [w.append_packet("n", t, s, c, g[i], g[i], g[i]) for i, (t, s, c) in enumerate(args)]
+    bounds = [0]
+    while bounds[-1] < len(k):
+        bounds.append(min(len(k), bounds[-1] + calls[len(bounds) % len(calls)]))
+    with RecordingWriter(folder / "bulk.h5") as w:
+        w.add_node("n", "s", cfg)
+        bulk = []
+        for a, b in zip(bounds, bounds[1:]):
+            t, s, c = (list(x) for x in zip(*args[a:b]))
+            bulk += w.append_packets("n", t, s, c if counter else None, g[a:b], g[a:b], g[a:b]).tolist()
+    assert bulk == single
+    one, many = read_recording(folder / "one.h5").nodes["n"], read_recording(folder / "bulk.h5").nodes["n"]
+    np.testing.assert_array_equal(one.packets.first_index, many.packets.first_index)
+    np.testing.assert_array_equal(one.samples.index, many.samples.index)
 
 
 def test_append_packets_checks_everything_before_logging_anything(tmp_path):

@@ -77,7 +77,7 @@ def _child(spec: dict, inbox, outbox, write_every: float = 0.0) -> None:
             writer.add_node(nid, segment, config)
         bw = BatchWriter(writer, spec["node_configs"], min_free_bytes=spec["min_free_bytes"],
                          fit_statistics=spec["fit_statistics"], recent_bytes=spec["recent_bytes"],
-                         hold_horizon=spec["hold_horizon"])
+                         hold_horizon=spec["hold_horizon"], samples_per_packet=spec["samples_per_packet"])
         writing = InlineWriter(bw)
     except Exception as exc:
         outbox.put(("failed", f"{exc}"))

@@ -29,12 +29,10 @@ from __future__ import annotations
 
 import errno
 import logging
-import math
 import os
 import queue
 import threading
 import time
-from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -45,10 +43,11 @@ from .body import NodeConfig
 from .corrections import CorrectionTable
 from .datagrams import DatagramTable
 from .record_batch import PackedBatch, RecordBatch, pack  # noqa: F401 (RecordBatch, pack: re-exported)
-from .wire import Packet, receiver_view, try_decode_packet
+from .record_index import WaitingDatagrams
+from .wire import MAX_SAMPLES_PER_PACKET
 
 __all__ = ["RecordBatch", "PackedBatch", "pack", "BatchWriter", "WriterThread", "InlineWriter", "RecordingStopped", "free_bytes", "DEFAULT_MIN_FREE_BYTES",
-           "DEFAULT_RECENT_BYTES", "RecentIndex"]
+           "DEFAULT_RECENT_BYTES"]
 
 log = logging.getLogger(__name__)
 
@@ -59,55 +58,6 @@ DEFAULT_MIN_FREE_BYTES = 4 << 20
 
 #: Bytes of datagrams kept waiting for the receiver's verdict (about 30 s of 200 nodes' packets).
 DEFAULT_RECENT_BYTES = 8 << 20
-# What one entry of the index costs beyond its bytes (key tuple, list, dict slot), for the byte bound.
-_ENTRY_OVERHEAD = 200
-
-
-class RecentIndex:
-    """Datagrams naming a configured node, by (node, seq, arrival), until an update names them.
-
-    Bounded twice by :meth:`shed`: entries older than ``horizon`` s (of
-    arrival time, before the newest added) go, and the oldest go while the
-    entries hold more than ``max_bytes``; both count in ``shed_count``.
-    """
-
-    def __init__(self, horizon: float, max_bytes: int):
-        self.horizon = horizon
-        self.max_bytes = max_bytes
-        self._d: OrderedDict[tuple[int, int, float], list[bytes]] = OrderedDict()
-        self.nbytes = 0
-        self.shed_count = 0
-        self._newest = -math.inf
-
-    def __len__(self) -> int:
-        return len(self._d)
-
-    def held(self) -> int:
-        """Datagrams waiting (several may share a key)."""
-        return sum(map(len, self._d.values()))
-
-    def add(self, key: tuple[int, int, float], data: bytes) -> None:
-        entry = self._d.get(key)
-        if entry is None:
-            self._d[key] = [data]
-        else:
-            entry.append(data)
-        self.nbytes += len(data) + _ENTRY_OVERHEAD
-        self._newest = max(self._newest, key[2])
-
-    def pop(self, key: tuple[int, int, float]) -> list[bytes] | None:
-        entry = self._d.pop(key, None)
-        if entry is not None:
-            self.nbytes -= sum(len(b) + _ENTRY_OVERHEAD for b in entry)
-        return entry
-
-    def shed(self) -> None:
-        """Let the oldest entries go until both bounds hold."""
-        d, oldest = self._d, self._newest - self.horizon
-        while d and (self.nbytes > self.max_bytes or next(iter(d))[2] < oldest):
-            _, old = d.popitem(last=False)
-            self.nbytes -= sum(len(b) + _ENTRY_OVERHEAD for b in old)
-            self.shed_count += len(old)
 
 
 class RecordingStopped(OSError):
@@ -124,11 +74,12 @@ class BatchWriter:
     """Writes :class:`~.record_batch.PackedBatch` es into a :class:`~wsnmocap.io.recording.RecordingWriter` (h5py side)."""
 
     def __init__(self, writer: RecordingWriter, nodes: dict[int, NodeConfig], *, min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
-                 fit_statistics=lambda s: s, recent_bytes: int = DEFAULT_RECENT_BYTES, hold_horizon: float = 30.0):
+                 fit_statistics=lambda s: s, recent_bytes: int = DEFAULT_RECENT_BYTES, hold_horizon: float = 30.0,
+                 samples_per_packet: int = MAX_SAMPLES_PER_PACKET):
         self.writer = writer
         self.nodes = nodes
-        self._node_ids = np.array(sorted(nodes), np.int64)
-        self.recent = RecentIndex(float(hold_horizon), int(recent_bytes))
+        # The body's packet length is decoded in bulk; any other datagram one by one (same rows, more time).
+        self.recent = WaitingDatagrams(nodes, samples_per_packet, float(hold_horizon), int(recent_bytes))
         self.min_free_bytes = int(min_free_bytes)
         self.fit_statistics = fit_statistics
         self.datagrams = DatagramTable()
@@ -176,63 +127,46 @@ class BatchWriter:
             self.write_errors += 1
             log.exception("statistics not stored")
 
-    def _index_datagrams(self, batch: PackedBatch) -> None:
-        """Put the batch's datagrams that name a configured node into the waiting index (node, seq, arrival)."""
-        sizes = batch.sizes.astype(np.int64)
-        start = np.cumsum(sizes) - sizes
-        buf = np.frombuffer(batch.data, np.uint8)
-        long = np.flatnonzero(sizes >= 4)
-        head = start[long]
-        node = buf[head + 1].astype(np.int64)
-        mine = np.isin(node, self._node_ids)
-        sel, node = long[mine], node[mine]
-        seq = buf[head[mine] + 2].astype(np.int64) | buf[head[mine] + 3].astype(np.int64) << 8
-        data, times = batch.data, batch.times
-        for i, nid, s, a, n in zip(sel.tolist(), node.tolist(), seq.tolist(), start[sel].tolist(), sizes[sel].tolist()):
-            self.recent.add((nid, s, float(times[i])), data[a:a + n])
-
-    def _released_packets(self, batch: PackedBatch) -> dict[int, list[tuple[float, Packet]]]:
-        """Node id -> (arrival, packet) of each released packet, in release order.
+    def _log_packets(self, batch: PackedBatch) -> None:
+        """Log each released packet's readings in its node's tables, one call per node (packets in release order).
 
         Each published update names its datagram by (node, seq, arrival): the
         batch's datagrams join the waiting index first (a packet is released
         after its datagram was tapped, in this batch or an earlier one), then
-        every update takes its own out, then the index sheds down to its bounds.
+        the updates take theirs out (:mod:`.record_index`), then the index sheds
+        down to its bounds.
         """
-        self._index_datagrams(batch)
-        by_node: dict[int, list[tuple[float, Packet]]] = {}
-        for nid, seq, t in zip(batch.seg_node.tolist(), batch.seg_seq.tolist(), batch.seg_arrival.tolist()):
-            cands = self.recent.pop((nid, seq, t)) or ()
-            # Several datagrams can share node, sequence number and arrival time (a corrupt copy): take the valid one.
-            # A v2 packet is logged as its samples (receiver_view), as the receiver used them.
-            decoded = (receiver_view(p) for p in map(try_decode_packet, cands) if not isinstance(p, Exception))
-            pk = next((p for p in decoded if isinstance(p, Packet) and p.node_id == nid), None)
-            if pk is None:
-                self.unmatched_updates += 1
-            else:
-                by_node.setdefault(nid, []).append((t, pk))
+        self.recent.add(batch.times, batch.sizes, batch.data)
+        found = self.recent.take(batch.seg_node, batch.seg_seq, batch.seg_arrival)
         self.recent.shed()
-        return by_node
+        self.unmatched_updates += int(batch.seg_node.shape[0] - found.update.shape[0])
+        node = batch.seg_node[found.update]
+        order = np.argsort(node, kind="stable")
+        nodes, first, counts = np.unique(node[order], return_index=True, return_counts=True)
+        for nid, a, c in zip(nodes.tolist(), first.tolist(), counts.tolist()):
+            sel = order[a : a + c]
+            if isinstance(found.raw, np.ndarray):
+                groups = [(sel, found.raw[sel])]
+            else:
+                raws = [found.raw[i] for i in sel.tolist()]
+                same = all(r.shape == raws[0].shape for r in raws)
+                # One call per node and batch when its packets are of one size (a node's never changes in a session).
+                groups = [(sel, np.stack(raws))] if same else [(sel[j : j + 1], raws[j][None]) for j in range(len(raws))]
+            for rows, raw in groups:
+                self._append_packets(nid, found.update[rows], found.counter[rows], raw, batch)
 
-    def _log_packets(self, batch: PackedBatch) -> None:
-        for nid, rows in self._released_packets(batch).items():
-            sizes = {len(pk.raw) for _, pk in rows}
-            # One call per node and batch (packets of one size; a node's size never changes within a session).
-            groups = [rows] if len(sizes) == 1 else [[r] for r in rows]
-            for group in groups:
-                raw = np.concatenate([pk.raw for _, pk in group])
-                gyr, acc, mag = self.nodes[nid].sensors.to_si(raw)
-                k = len(group[0][1].raw)
-                shape = (len(group), k, 3)
-                try:
-                    self.writer.append_packets(
-                        str(nid), [t for t, _ in group], [pk.seq for _, pk in group], [pk.counter for _, pk in group],
-                        gyr.reshape(shape), acc.reshape(shape), mag.reshape(shape))
-                    self.packets_logged += len(group)
-                except ValueError:
-                    # A recording must never stop a session; the datagrams themselves are in /datagrams.
-                    self.write_errors += 1
-                    log.exception("packets of node %d not logged", nid)
+    def _append_packets(self, nid: int, update: np.ndarray, counter: np.ndarray, raw: np.ndarray, batch: PackedBatch) -> None:
+        n, k = raw.shape[:2]
+        gyr, acc, mag = self.nodes[nid].sensors.to_si(raw.reshape(n * k, 9))
+        shape = (n, k, 3)
+        try:
+            self.writer.append_packets(str(nid), batch.seg_arrival[update], batch.seg_seq[update], counter,
+                                       gyr.reshape(shape), acc.reshape(shape), mag.reshape(shape))
+            self.packets_logged += n
+        except ValueError:
+            # A recording must never stop a session; the datagrams themselves are in /datagrams.
+            self.write_errors += 1
+            log.exception("packets of node %d not logged", nid)
 
     def _log_estimates(self, batch: PackedBatch) -> None:
         row_node = np.repeat(batch.seg_node, batch.seg_len)

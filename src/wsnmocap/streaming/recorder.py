@@ -205,7 +205,8 @@ class Recorder:
         if background in (True, "process"):
             spec = {"path": str(path), "metadata": self._metadata(metadata), "overwrite": overwrite, "nodes": nodes,
                     "node_configs": self._nodes, "min_free_bytes": min_free_bytes, "fit_statistics": _fit_statistics,
-                    "recent_bytes": recent_bytes, "hold_horizon": self.hold_horizon}
+                    "recent_bytes": recent_bytes, "hold_horizon": self.hold_horizon,
+                    "samples_per_packet": self.body.samples_per_packet}
             self.writer = None  # in the child process
             self.path = Path(path)
             return WriterProcess(spec, max_pending=max_pending)
@@ -215,7 +216,8 @@ class Recorder:
         for nid, segment, config in nodes:
             writer.add_node(nid, segment, config)
         batch_writer = BatchWriter(writer, self._nodes, min_free_bytes=min_free_bytes, fit_statistics=_fit_statistics,
-                                   recent_bytes=recent_bytes, hold_horizon=self.hold_horizon)
+                                   recent_bytes=recent_bytes, hold_horizon=self.hold_horizon,
+                                   samples_per_packet=self.body.samples_per_packet)
         return WriterThread(batch_writer, max_pending=max_pending) if background == "thread" else InlineWriter(batch_writer)
 
     def _metadata(self, metadata: dict | None) -> dict:

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-from h5py import h5a, h5s
 
 from ... import __version__
 from ...arrays import check_int
+from .tables import Table, append_rows, set_row_count  # noqa: F401 (append_rows, set_row_count: re-exported)
 from .schema import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -37,90 +37,6 @@ from .schema import (
 
 
 # ------------------------------------------------------------------ writer
-def append_rows(ds_id, start: int, data: np.ndarray) -> None:
-    """Write ``data`` as rows ``start:start + len(data)`` of the (already large enough) dataset ``ds_id`` (low level).
-
-    h5py's ``ds[a:b] = data`` builds its selection in Python (shape queries,
-    broadcasting checks): for the small per-second writes of a live recording
-    of many nodes that, not the bytes, was most of a flush's time.
-    """
-    data = np.ascontiguousarray(data)
-    fspace = ds_id.get_space()
-    fspace.select_hyperslab((start,) + (0,) * (data.ndim - 1), data.shape)
-    ds_id.write(h5s.create_simple(data.shape), fspace, data)
-
-
-def set_row_count(group_id, total: int) -> None:
-    """Set the ``n_rows`` attribute (int64) of the group ``group_id`` (low level; the attribute exists)."""
-    attr = h5a.open(group_id, b"n_rows")
-    try:
-        attr.write(np.array(total, dtype=np.int64))
-    finally:
-        attr.close()
-
-
-class _Table:
-    """A group of equally long, resizable, chunked datasets, buffered in memory between flushes."""
-
-    def __init__(self, where: str, columns: dict, chunk_rows: int):
-        self.where = where
-        self.columns = columns
-        self.chunk_rows = chunk_rows
-        self.pending = {k: [] for k in columns}
-        self.n_pending = 0
-        self.n_committed = 0
-        self._group = None
-        self._datasets = None
-        self._file_id = None
-        self._capacity = 0
-
-    def add(self, **arrays) -> None:
-        n = len(next(iter(arrays.values())))
-        for k, (dtype, trail) in self.columns.items():
-            a = np.asarray(arrays[k], dtype=dtype)
-            assert a.shape == (n, *trail), (k, a.shape)
-            self.pending[k].append(a)
-        self.n_pending += n
-
-    def flush(self, f: h5py.File) -> None:
-        # Datasets are looked up once and written at the low level, the length kept here: a live recording
-        # of many nodes flushes hundreds of tables a second.
-        if self._datasets is None or self._file_id != f.id:
-            self._open(f)
-        if not self.n_pending:
-            return
-        total = self.n_committed + self.n_pending
-        grow = total > self._capacity
-        if grow:
-            # Grow by whole chunks, at least doubling: few resizes; readers trust n_rows, not the length.
-            self._capacity = max(total, 2 * self._capacity, self.chunk_rows)
-        for k, ds in self._datasets.items():
-            pending = self.pending[k]
-            data = pending[0] if len(pending) == 1 else np.concatenate(pending)
-            if grow:
-                ds.id.set_extent((self._capacity, *self.columns[k][1]))
-            append_rows(ds.id, self.n_committed, data)
-            self.pending[k] = []
-        # Written last: a reader trusts only rows below n_rows.
-        set_row_count(self._group.id, total)
-        self.n_committed = total
-        self.n_pending = 0
-
-    def _open(self, f: h5py.File) -> None:
-        g = f.require_group(self.where)
-        for k, (dtype, trail) in self.columns.items():
-            if k not in g:
-                g.create_dataset(
-                    k, shape=(0, *trail), maxshape=(None, *trail), dtype=dtype, chunks=(self.chunk_rows, *trail)
-                )
-        if "n_rows" not in g.attrs:
-            g.attrs["n_rows"] = np.int64(0)
-        self._group = g
-        self._datasets = {k: g[k] for k in self.columns}
-        self._file_id = f.id  # (group.file builds a File object each time it is read)
-        self._capacity = min(ds.shape[0] for ds in self._datasets.values())
-
-
 class _NodeState:
     def __init__(self, node_id: str, segment: str, config: dict, chunk_rows: int):
         self.node_id = node_id
@@ -129,9 +45,9 @@ class _NodeState:
         self.raw = config.get("scale") is not None
         self.has_mag = config["mag"]
         base = f"/nodes/{node_id}"
-        self.packets = _Table(f"{base}/packets", _PACKET_COLUMNS, chunk_rows)
-        self.samples = _Table(f"{base}/samples", _sample_columns(self.raw), chunk_rows)
-        self.estimates = _Table(f"{base}/estimates", _ESTIMATE_COLUMNS, chunk_rows)
+        self.packets = Table(f"{base}/packets", _PACKET_COLUMNS, chunk_rows)
+        self.samples = Table(f"{base}/samples", _sample_columns(self.raw), chunk_rows)
+        self.estimates = Table(f"{base}/estimates", _ESTIMATE_COLUMNS, chunk_rows)
         self.t0 = math.nan
         self.dirty_attrs = True
         # Counter unwrapping: raw value and unwrapped index of the newest in-order packet.
@@ -185,7 +101,7 @@ class RecordingWriter:
         self._statistics_text = "{}"
         self._stats_dirty = True
         self._nodes: dict[str, _NodeState] = {}
-        self._joints: dict[str, _Table] = {}
+        self._joints: dict[str, Table] = {}
         self._closed = False
         try:
             # No HDF5 file lock: readers (other processes, or this one) may open the file between flushes.
@@ -384,14 +300,42 @@ class RecordingWriter:
             m = np.zeros((n, k, 3), np.int16) if st.raw else np.full((n, k, 3), np.nan)
         return self._log_checked(st, arrival.astype(np.float64).tolist(), ints["seqs"], ints.get("counters"), g, a, m)
 
+    def _place_in_order(self, st: _NodeState, seq: list, counter: list | None, k: int) -> np.ndarray | None:
+        """First indices of packets that are all in order after the newest placed one (state updated), else None.
+
+        What :meth:`_place` gives packet by packet when each packet is in order: then each one's reference is the
+        one before it, so its offsets are a cumulative sum. Anything else (a late, rejected or first packet, no
+        counter and no ``samples_per_packet``) returns None, for :meth:`_place` to handle one by one.
+        """
+        cfg = st.config
+        if st.last_raw is None or (counter is None and cfg.get("samples_per_packet") is None):
+            return None
+        if counter is None:
+            raw, modulus, unit = np.asarray(seq, np.int64), cfg["seq_modulus"], cfg["samples_per_packet"]
+        else:
+            raw, modulus, unit = np.asarray(counter, np.int64), cfg["counter_modulus"], 1
+        d = np.diff(raw, prepend=st.last_raw) % modulus
+        step = np.where(d > modulus // 2, d - modulus, d) * unit
+        first = st.last_index + np.cumsum(step)
+        expected = np.concatenate([[st.expected], first[:-1] + k])
+        # (first >= expected >= 0: no packet before the first one either.)
+        if not (np.all(np.abs(step) <= cfg["max_jump_s"] * cfg["rate"]) and np.all(first >= expected)):
+            return None
+        st.last_raw, st.last_index, st.expected = int(raw[-1]), int(first[-1]), int(first[-1]) + k
+        return first
+
     def _log_checked(self, st: _NodeState, arrival: list, seq: list, counter: list | None, g, a, m) -> np.ndarray:
         """Place and buffer checked packets (``g``, ``a``, ``m`` ``(n, k, 3)``); their statuses."""
         n, k = g.shape[:2]
-        first = np.empty(n, np.int64)
-        status = np.empty(n, np.int8)
-        for i in range(n):
-            self._first_arrival = arrival[i]
-            first[i], status[i] = self._place(st, seq[i], None if counter is None else counter[i], k)
+        first = self._place_in_order(st, seq, counter, k) if n > 1 else None
+        if first is not None:
+            status = np.full(n, PACKET_IN_ORDER, np.int8)
+        else:
+            first = np.empty(n, np.int64)
+            status = np.empty(n, np.int8)
+            for i in range(n):
+                self._first_arrival = arrival[i]
+                first[i], status[i] = self._place(st, seq[i], None if counter is None else counter[i], k)
         rows = st.n_packets + np.arange(n, dtype=np.int64)
         st.packets.add(
             arrival_time=arrival, seq=seq, counter=np.full(n, -1) if counter is None else counter,
@@ -447,7 +391,7 @@ class RecordingWriter:
         trail = ang.shape[1:]
         table = self._joints.get(name)
         if table is None:
-            table = _Table(f"/joints/{name}", {"t": (np.float64, ()), "angle": (np.float64, trail)}, self._chunk_rows)
+            table = Table(f"/joints/{name}", {"t": (np.float64, ()), "angle": (np.float64, trail)}, self._chunk_rows)
             self._joints[name] = table
         elif table.columns["angle"][1] != trail:
             raise ValueError(f"angle of joint {name!r} must have shape (M, {table.columns['angle'][1]}) like before, got {ang.shape}")
