@@ -59,8 +59,9 @@ import numpy as np
 from .. import quaternion as qt
 from ..hybrid import LossTolerantEstimator
 from .body import BodyConfig, NodeConfig
-from .counters import LatencyWindow, NodeStats
+from .counters import LatencyTable, NodeStats
 from .joint_batch import JointBank
+from .seq_kernel import NO_NUMBER, take_rows
 from .updates import SegmentUpdate
 from .v2_channel import live_bridge_for, publish_fills
 from .wire import Packet
@@ -75,14 +76,73 @@ def _signed16(d: int) -> int:
     return d - 0x10000 if d >= 0x8000 else d
 
 
+class SeqTable:
+    """The sequencing state of a receiver's channels as arrays, row ``i`` channel ``i`` (configuration order).
+
+    What the batched path's compiled sequencing (:func:`~.seq_kernel.take_rows`) reads and writes, for
+    all channels in one call; a channel's sequencing attributes (``next``, ``highest``, ``anchor_u``, ...)
+    are its row of these arrays, so the per-packet path works on the same state. ``fast[i]``: channel
+    ``i`` is in the simple state (session started, a number expected, nothing held, no candidate
+    restart, no lost run open, no v2 bridge), refreshed after each step of the per-packet path.
+    The history is a ring of ``history_packets`` slots per channel: slot ``u % history_packets`` holds
+    number ``u`` (its CRC, or -1 for a slot declared lost) while ``u`` is among the last
+    ``history_packets`` numbers.
+    """
+
+    def __init__(self, n: int, history_packets: int):
+        self.next_u = np.full(n, NO_NUMBER, dtype=np.int64)
+        self.highest, self.anchor_u, self.anchor_counter, self.session = (np.zeros(n, dtype=np.int64) for _ in range(4))
+        self.highest_arrival, self.last_arrival, self.anchor_arrival = (np.zeros(n) for _ in range(3))
+        self.fast = np.zeros(n, dtype=np.bool_)
+        self.hist_key = np.full((n, int(history_packets)), NO_NUMBER, dtype=np.int64)
+        self.hist_crc = np.zeros((n, int(history_packets)), dtype=np.int64)
+        self.blocked = np.zeros(n, dtype=np.bool_)  # take_rows's scratch
+
+    def take(self, chan, is_row, seq, counter, crc, arrival, P: int, rate: float, settings) -> np.ndarray:
+        """:func:`~.seq_kernel.take_rows` on these arrays with a receiver's ``settings``: each datagram's number, or NO_NUMBER."""
+        out = np.empty(len(chan), dtype=np.int64)
+        tol = settings.jump_tolerance
+        take_rows(chan, is_row, seq, counter, crc, arrival, self.fast, self.next_u, self.highest, self.highest_arrival,
+                  self.last_arrival, self.anchor_u, self.anchor_counter, self.hist_key, self.hist_crc, int(P), float(rate),
+                  float(settings.resync_after), np.inf if tol is None else float(tol), self.blocked, out)
+        return out
+
+
+def _row_field(name: str, kind):
+    """A channel attribute stored in its row of the :class:`SeqTable` array ``name`` (read as a Python ``kind``)."""
+
+    def get(self):
+        return getattr(self.seq_table, name).item(self.row)
+
+    def put(self, value):
+        getattr(self.seq_table, name)[self.row] = value
+
+    return property(get, put, doc=f"This channel's {name} ({kind.__name__}), row of :class:`SeqTable`.")
+
+
 class _NodeChannel:
-    """Sequencer, estimator and statistics of one node."""
+    """Sequencer, estimator and statistics of one node.
+
+    Its sequencing state is row ``index`` of the receiver's :class:`SeqTable` ``seq_table``, its latency
+    window that row of the receiver's :class:`~.counters.LatencyTable` (tables of its own when none are given).
+    """
+
+    highest = _row_field("highest", int)
+    highest_arrival = _row_field("highest_arrival", float)
+    last_arrival = _row_field("last_arrival", float)
+    anchor_u = _row_field("anchor_u", int)
+    anchor_counter = _row_field("anchor_counter", int)
+    anchor_arrival = _row_field("anchor_arrival", float)
+    session = _row_field("session", int)
 
     def __init__(self, cfg: NodeConfig, body: BodyConfig, publish: Callable[["_NodeChannel", SegmentUpdate], None], clock,
-                 *, holding: set | None = None, index: int = 0, publish_correction: Callable | None = None):
+                 *, holding: set | None = None, index: int = 0, publish_correction: Callable | None = None,
+                 seq_table: SeqTable | None = None, latency_table: LatencyTable | None = None):
         # The receiver's set of channels holding packets (so it visits only those); this channel's key in it.
         self._holding = set() if holding is None else holding
         self.index = index
+        self.seq_table = SeqTable(1, body.receiver.history_packets) if seq_table is None else seq_table
+        self.row = 0 if seq_table is None else index
         self.cfg = cfg
         self.node_id = cfg.node_id
         self.segment = cfg.segment
@@ -90,10 +150,7 @@ class _NodeChannel:
         self.rate = body.rate
         self.dt = 1.0 / body.rate
         self.s = body.receiver
-        # The settings take_in_order reads for every datagram of the batched path (ReceiverSettings is frozen).
-        self._resync_after = self.s.resync_after
-        self._jump_tolerance = self.s.jump_tolerance
-        self._history_limit = 2 * self.s.history_packets
+        self._history_size = self.s.history_packets
         self.estimator: LossTolerantEstimator = cfg.estimator.build()
         # bridge / bridge+fill (wire v2): the node's own orientation carries gaps across (v2_channel).
         self.v2 = live_bridge_for(cfg.estimator.strategy, self.P, self.dt)
@@ -101,7 +158,8 @@ class _NodeChannel:
         # A body file's [calibration] turns the node's sensor orientation into its segment's: q ⊗ m⁻¹.
         cal = body.biomechanics.calibration if body.biomechanics is not None else None
         self.mounting_inverse = qt.conjugate(cal.mounting(self.segment)) if cal and self.segment in cal.segments else None
-        self.stats = NodeStats(latencies=LatencyWindow(self.s.latency_window))
+        latencies = LatencyTable(1, self.s.latency_window) if latency_table is None else latency_table
+        self.stats = NodeStats(latencies=latencies.window(self.row))
         self.session = 0
         # The segment's orientation track (the receiver swaps in its JointBank's, shared with the joints).
         self.track = JointBank([self.segment], (), int(np.ceil(self.s.track_seconds * self.rate)) + self.P).track(0)
@@ -113,16 +171,43 @@ class _NodeChannel:
         self.started = False
         self.highest = 0
         self.highest_arrival = 0.0
-        self.next: int | None = None
+        self.next = None
         self.anchor_u = 0
         self.anchor_counter = 0
         self.anchor_arrival = 0.0
         self.last_arrival = 0.0
         self.pending_lost = 0
         self.buffer: dict[int, tuple[Packet, float, int]] = {}
-        self.history: dict[int, int] = {}
+        self.seq_table.hist_key[self.row] = NO_NUMBER  # the history forgotten
         # A packet that says the node restarted, waiting for a second one to agree.
         self.candidate: tuple[Packet, float, int, str] | None = None
+        self._refresh()
+
+    @property
+    def next(self) -> int | None:
+        """The sequence number expected next (unwrapped), None before the session's first release."""
+        u = self.seq_table.next_u.item(self.row)
+        return None if u == NO_NUMBER else u
+
+    @next.setter
+    def next(self, u: int | None) -> None:
+        self.seq_table.next_u[self.row] = NO_NUMBER if u is None else u
+
+    def _refresh(self) -> None:
+        """The table's ``fast`` flag from the state the per-packet path leaves (see :class:`SeqTable`)."""
+        self.seq_table.fast[self.row] = (self.started and not self.buffer and self.candidate is None and not self.pending_lost
+                                         and self.v2 is None and self.seq_table.next_u.item(self.row) != NO_NUMBER)
+
+    def _history(self, u: int) -> int | None:
+        """The CRC remembered for number ``u`` (``_LOST`` for a slot declared lost), or None."""
+        slot = u % self._history_size
+        return self.seq_table.hist_crc.item(self.row, slot) if self.seq_table.hist_key.item(self.row, slot) == u else None
+
+    def _set_history(self, a: int, b: int, crc: int) -> None:
+        """Numbers ``a .. b - 1`` (at most ``history_packets`` of them) remembered with ``crc``."""
+        u = np.arange(a, b, dtype=np.int64)
+        self.seq_table.hist_key[self.row, u % self._history_size] = u
+        self.seq_table.hist_crc[self.row, u % self._history_size] = crc
 
     def _start(self, packet: Packet, arrival: float) -> None:
         self.started = True
@@ -175,7 +260,7 @@ class _NodeChannel:
                 return "restart"
             return "new"
         if self.next is not None and u < self.next:
-            h = self.history.get(u)
+            h = self._history(u)
             if h is not None and h != _LOST:
                 return "duplicate" if h == crc else "restart"
             if h is None and u < self.next - s.history_packets:
@@ -189,6 +274,12 @@ class _NodeChannel:
 
     def accept(self, packet: Packet, crc: int, arrival: float) -> None:
         """Take one valid packet of this node; releases what the jitter buffer lets go."""
+        try:
+            self._accept(packet, crc, arrival)
+        finally:
+            self._refresh()
+
+    def _accept(self, packet: Packet, crc: int, arrival: float) -> None:
         st = self.stats
         if packet.samples_per_packet != self.P:
             st.wrong_size += 1
@@ -264,6 +355,12 @@ class _NodeChannel:
 
     def drain(self, now: float, force: bool = False) -> None:
         """Release held packets whose turn has come (all of them with ``force``)."""
+        try:
+            self._drain(now, force)
+        finally:
+            self._refresh()
+
+    def _drain(self, now: float, force: bool) -> None:
         w = self.s.reorder_packets
         buf = self.buffer
         while buf:
@@ -291,13 +388,13 @@ class _NodeChannel:
         """Release everything held, declaring the missing packets lost; drop an unconfirmed restart."""
         self.drain(0.0, force=True)
         self._drop_candidate()
+        self._refresh()
         if self.v2 is not None:
             publish_fills(self, self.v2.finish())  # bridge+fill: the fills still waiting for packets
 
     def _declare_lost(self, u: int, m: int) -> None:
         k = m - u
-        for v in range(max(u, m - self.s.history_packets), m):
-            self.history[v] = _LOST
+        self._set_history(max(u, m - self.s.history_packets), m, _LOST)
         self.stats.lost += k
         self.pending_lost += k
         self.next = m
@@ -312,39 +409,26 @@ class _NodeChannel:
         release it at once, and the sequencing state and counters are updated
         exactly as :meth:`accept` and :meth:`_release` update them (the
         caller does the rest of the release). None otherwise, with nothing
-        changed: the packet must go through :meth:`accept`.
+        changed: the packet must go through :meth:`accept`. One datagram of
+        :func:`~.seq_kernel.take_rows` (the batched path takes a wake-up's datagrams in one call).
         """
-        # Called for every datagram of the batched path: each attribute read once, the common case first.
-        u = self.next
-        if (u is None or self.buffer or self.candidate is not None or self.pending_lost or self.v2 is not None
-                or not self.started or arrival - self.last_arrival > self._resync_after):
+        self._refresh()
+        one = np.array([self.row], dtype=np.int64)
+        u = self.seq_table.take(one, np.ones(1, dtype=np.bool_), np.array([seq], dtype=np.int64),
+                                np.array([counter], dtype=np.int64), np.array([crc], dtype=np.int64),
+                                np.array([arrival], dtype=np.float64), self.P, self.rate, self.s).item(0)
+        if u == NO_NUMBER:
             return None
-        h = self.highest
-        # accept's u = h + _signed16(seq - h) is the expected u > h exactly when seq is u's low 16 bits and
-        # u - h < 2**15 (which resync_after <= 3600 s already implies; kept so the two read the same).
-        if (seq - u) & 0xFFFF or not 0 < u - h < 0x8000 or counter != (self.anchor_counter + self.P * (u - self.anchor_u)) & 0xFFFF:
-            return None
-        jump = (u - h) * self.P / self.rate
-        tol = self._jump_tolerance
-        if jump > self._resync_after or (tol is not None and jump > (arrival - self.highest_arrival) + tol):
-            return None
-        st = self.stats
-        st.packets += 1
-        st.received += 1
-        if arrival > self.last_arrival:
-            self.last_arrival = arrival
-        self.highest = u
-        self.highest_arrival = arrival
-        self._remember(u, crc)
+        self.stats.packets += 1
+        self.stats.received += 1
         return u
 
     def _remember(self, u: int, crc: int) -> None:
         """Packet ``u`` (CRC ``crc``) released: the next one expected is ``u + 1``; the history keeps its CRC."""
         self.next = u + 1
-        self.history[u] = crc
-        if len(self.history) > self._history_limit:
-            cut = self.next - self.s.history_packets
-            self.history = {k: v for k, v in self.history.items() if k >= cut}
+        slot = u % self._history_size
+        self.seq_table.hist_key[self.row, slot] = u
+        self.seq_table.hist_crc[self.row, slot] = crc
 
     # -- estimation ----------------------------------------------------------------------
 

@@ -6,46 +6,80 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .wire import DECODE_REASONS
 
-__all__ = ["NodeStats", "ReceiverStats", "LatencyWindow"]
+__all__ = ["NodeStats", "ReceiverStats", "LatencyTable", "LatencyWindow"]
+
+
+class LatencyTable:
+    """The latency windows of many nodes: row ``i`` holds node ``i``'s most recent ``size`` latencies (s), a float64 ring.
+
+    A deque of Python floats costs ~32 bytes a value; a ring row costs 8. The rows are one
+    ``np.empty`` block, whose pages the system commits only as values are written, so memory
+    grows with the values held, as a growing buffer's would, and settles once the windows are
+    full (the soak benchmark's RSS goal). The batched path appends a batch's latencies, each to
+    its node's row, in one compiled call (:meth:`append_rows`).
+    """
+
+    def __init__(self, n: int, size: int = 10000):
+        self.size = int(size)
+        self._a = np.empty((int(n), self.size))
+        self._n = np.zeros(int(n), dtype=np.int64)  # values held per row
+        self._i = np.zeros(int(n), dtype=np.int64)  # next slot once the row is full
+
+    def append_rows(self, rows: np.ndarray, values: np.ndarray) -> None:
+        """``values[j]`` appended to row ``rows[j]``, in order."""
+        _append_rows(self._a, self._n, self._i, np.ascontiguousarray(rows, dtype=np.int64),
+                     np.ascontiguousarray(values, dtype=np.float64))
+
+    def window(self, row: int) -> "LatencyWindow":
+        """Row ``row`` as a :class:`LatencyWindow`."""
+        return LatencyWindow(self.size, table=self, row=row)
+
+
+@njit(cache=True, _nrt=False)
+def _append_rows(a, held, nxt, rows, values):
+    size = a.shape[1]
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        if held[r] < size:
+            a[r, held[r]] = values[j]
+            held[r] += 1
+        else:
+            a[r, nxt[r]] = values[j]
+            nxt[r] = (nxt[r] + 1) % size
 
 
 class LatencyWindow:
-    """The most recent ``size`` latencies (s), in a float64 ring.
+    """The most recent ``size`` latencies (s) of one node: a row of a :class:`LatencyTable` (a table of its own by default).
 
-    A deque of Python floats costs ~32 bytes a value and grows for the whole
-    window (10,000 packets: 20 minutes at 8.3 packets/s); the ring costs 8
-    bytes a value and grows by doubling, so a long session's memory settles
-    early (the soak benchmark's RSS goal). ``append``, ``len`` and
-    :meth:`values` (unordered) are all the statistics need.
+    ``append``, ``len`` and :meth:`values` (unordered) are all the statistics need.
     """
 
-    def __init__(self, size: int = 10000):
-        self.size = int(size)
-        self._a = np.empty(min(self.size, 64))
-        self._n = 0  # values held
-        self._i = 0  # next slot once full
+    def __init__(self, size: int = 10000, *, table: LatencyTable | None = None, row: int = 0):
+        self.table = LatencyTable(1, size) if table is None else table
+        self.row = int(row)
+        self.size = self.table.size
 
     def append(self, x: float) -> None:
-        if self._n < self.size:
-            if self._n == len(self._a):
-                grown = np.empty(min(self.size, 2 * len(self._a)))
-                grown[: self._n] = self._a
-                self._a = grown
-            self._a[self._n] = x
-            self._n += 1
+        t, r = self.table, self.row
+        n = t._n[r]
+        if n < self.size:
+            t._a[r, n] = x
+            t._n[r] = n + 1
         else:
-            self._a[self._i] = x
-            self._i = (self._i + 1) % self.size
+            i = t._i[r]
+            t._a[r, i] = x
+            t._i[r] = (i + 1) % self.size
 
     def __len__(self) -> int:
-        return self._n
+        return int(self.table._n[self.row])
 
     def values(self) -> np.ndarray:
         """The values held (a view, in no particular order)."""
-        return self._a[: self._n]
+        return self.table._a[self.row, : len(self)]
 
 
 @dataclass

@@ -38,6 +38,7 @@ from .. import quaternion as qt
 from ..filters import layout
 from ..hybrid.bank import EstimatorBank
 from .batch_decode import decode_one, packet_of_columns, v1_columns
+from .seq_kernel import NO_NUMBER
 from .updates import SegmentBatch
 from .wire import DecodeError, counts_to_si_rows
 
@@ -70,7 +71,7 @@ class TakenBatch(NamedTuple):
 
 
 class BatchColumns(NamedTuple):
-    """:func:`~.batch_decode.v1_columns` of a wake-up's datagrams, header fields as lists (the sequencing loop reads ints).
+    """:func:`~.batch_decode.v1_columns` of a wake-up's datagrams, with their positions as a list (for the batch cuts).
 
     Row ``j`` is datagram ``rows[j]`` of the joined batch; a :class:`~.receiver_group.ReceiverGroup`
     decodes all members' datagrams at once, member after member.
@@ -78,78 +79,65 @@ class BatchColumns(NamedTuple):
 
     cols: object
     rows: list
-    nodes: list
-    seqs: list
-    counters: list
-    crcs: list
 
     @classmethod
     def of(cls, datas: list, samples_per_packet: int) -> "BatchColumns":
         c = v1_columns(datas, samples_per_packet)
-        return cls(c, c.rows.tolist(), c.node_id.tolist(), c.seq.tolist(), c.counter.tolist(), c.crc.tolist())
+        return cls(c, c.rows.tolist())
 
 
 def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchColumns, offset: int) -> TakenBatch:
     """Sequence a batch's fast rows on ``lane``'s channels (not released yet); the rest as ``slow``.
 
     The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from. A datagram
-    is a fast row when its channel's ``take_in_order`` takes it; once one of a channel's datagrams is
-    not, the channel's later ones follow it on the per-datagram path (``slow``: ``(position, packet or
-    DecodeError)``), so each node's packets keep their arrival order.
+    is a fast row when its channel would release it at once and alone (:func:`~.seq_kernel.take_rows`,
+    one compiled call for the batch); once one of a channel's datagrams is not, the channel's later ones
+    follow it on the per-datagram path (``slow``: ``(position, packet or DecodeError)``), so each node's
+    packets keep their arrival order.
     """
-    rows = columns.rows
+    cols, rows = columns.cols, columns.rows
     j0 = bisect.bisect_left(rows, offset) if offset else 0
     j1 = bisect.bisect_left(rows, offset + len(nows), j0)
-    taken = TakenBatch(datas, nows, [], columns.cols.raw, [], [], [], [])
     if j1 - j0 == len(nows):  # the common case: every datagram of the batch is a valid v1 row, rows j0 .. j1
-        _take_rows(lane, columns, j0, j1, nows, set(), taken)
+        j, is_row, packets = np.arange(j0, j1, dtype=np.int64), np.ones(j1 - j0, dtype=np.bool_), None
+        chan, seq, counter, crc = lane.chan_of_node[cols.node_id[j0:j1]], cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
     else:
-        _take_mixed(lane, datas, nows, columns, offset, j0, taken)
+        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(lane, datas, cols, rows, offset, j0, j1)
+    u = lane.seq_table.take(chan, is_row, seq, counter, crc, np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
+    took = u != NO_NUMBER
+    fast = np.flatnonzero(took)
+    taken = TakenBatch(datas, nows, [], cols.raw, j[fast].tolist(), chan[fast].tolist(), u[fast].tolist(),
+                       [nows[i] for i in fast.tolist()])
+    lane.count_taken(taken.chans)
+    if len(fast) < len(nows):
+        for i in np.flatnonzero(~took).tolist():
+            taken.slow.append((i, packet_of_columns(cols, int(j[i])) if is_row[i] else packets[i]))
     return taken
 
 
-def _take_rows(lane, columns, j0: int, j1: int, nows, blocked: set, taken: TakenBatch) -> None:
-    """Rows ``j0:j1`` of ``columns``, arriving at ``nows``, the batch's datagrams ``0 ..``, one by one."""
-    cols, index_of, takers = columns.cols, lane.index_of, lane.takers
-    slow, take_j, take_c, take_u, take_a = taken.slow, taken.rows, taken.chans, taken.us, taken.arrivals
-    for j, node, seq, counter, crc, now in zip(range(j0, j1), columns.nodes[j0:j1], columns.seqs[j0:j1],
-                                               columns.counters[j0:j1], columns.crcs[j0:j1], nows):
-        c = index_of.get(node)
-        if c is not None and c not in blocked:
-            u = takers[c](seq, counter, crc, now)
-            if u is not None:
-                take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
-                continue
-            blocked.add(c)
-        slow.append((j - j0, packet_of_columns(cols, j)))
+def _mixed_batch(lane, datas, cols, rows: list, offset: int, j0: int, j1: int) -> tuple:
+    """:func:`take_fast_rows`'s inputs when some datagrams are not rows ``j0:j1`` of the columns (decoded here, one by one).
 
-
-def _take_mixed(lane, datas, nows, columns: BatchColumns, offset: int, j: int, taken: TakenBatch) -> None:
-    """:func:`take_fast_rows` when some datagrams are not rows of ``columns`` (decoded here, one by one)."""
-    cols, rows, nodes, seqs, counters, crcs = columns
-    index_of, takers = lane.index_of, lane.takers
-    blocked: set[int] = set()  # channels with a datagram on the per-datagram path: their later ones follow it
-    slow, take_j, take_c, take_u, take_a = taken.slow, taken.rows, taken.chans, taken.us, taken.arrivals
-    m = len(rows)
-    for i, now in enumerate(nows, offset):
-        if j < m and rows[j] == i:
-            c = index_of.get(nodes[j])
-            if c is not None and c not in blocked:
-                u = takers[c](seqs[j], counters[j], crcs[j], now)
-                if u is not None:
-                    take_j.append(j), take_c.append(c), take_u.append(u), take_a.append(now)
-                    j += 1
-                    continue
-                blocked.add(c)
-            slow.append((i - offset, packet_of_columns(cols, j)))
-            j += 1
-            continue
-        packet = decode_one(datas[i - offset])
+    ``(j, is_row, chan, seq, counter, crc, packets)``, one entry per datagram: its column row (0 if none), whether it
+    is one, its channel (-1: none; a decoded packet's node, -1 for a DecodeError or an unknown node), header fields
+    (0 for the others), and ``packets``: datagram position → packet or DecodeError of the decoded ones.
+    """
+    k = len(datas)
+    j = np.zeros(k, dtype=np.int64)
+    is_row = np.zeros(k, dtype=np.bool_)
+    at = np.array(rows[j0:j1], dtype=np.int64) - offset
+    j[at], is_row[at] = np.arange(j0, j1, dtype=np.int64), True
+    chan, seq, counter, crc = (np.zeros(k, dtype=np.int64) for _ in range(4))
+    chan[:] = -1
+    if j1 > j0:
+        chan[at], seq[at], counter[at], crc[at] = (lane.chan_of_node[cols.node_id[j0:j1]], cols.seq[j0:j1],
+                                                   cols.counter[j0:j1], cols.crc[j0:j1])
+    packets = {}
+    for i in np.flatnonzero(~is_row).tolist():
+        packet = packets[i] = decode_one(datas[i])
         if not isinstance(packet, DecodeError):
-            c = index_of.get(packet.node_id)
-            if c is not None:
-                blocked.add(c)
-        slow.append((i - offset, packet))
+            chan[i] = lane.index_of.get(packet.node_id, -1)
+    return j, is_row, chan, seq, counter, crc, packets
 
 
 def make_bank(estimators):
@@ -198,17 +186,32 @@ class FastLane:
         self.P = body.samples_per_packet
         self.rate = body.rate
         self.index_of = {ch.node_id: ch.index for ch in self.channels}
-        # Channel c's take_in_order (sequencing a fast row), bound once: the batched path calls it for every datagram.
-        self.takers = [ch.take_in_order for ch in self.channels]
+        self.settings = body.receiver
+        # The channel of each node-id byte (-1: not configured), and the channels' sequencing state (a receiver's lane
+        # has one table; a group's lane spans its members' and only releases).
+        self.chan_of_node = np.full(256, -1, dtype=np.int64)
+        for ch in self.channels:
+            if 0 <= ch.node_id < 256:
+                self.chan_of_node[ch.node_id] = ch.index
+        self.seq_table = self.channels[0].seq_table if self.channels else None
+        self._stats = [ch.stats for ch in self.channels]
         self._node_ids = np.array([ch.node_id for ch in self.channels], dtype=np.int64)
         self._segments = [ch.segment for ch in self.channels]
         self.scale = np.array([ch.cfg.sensors.scale for ch in self.channels]).reshape(-1, 9)
         self.limit = np.array([ch.cfg.sensors.limit for ch in self.channels]).reshape(-1, 9)
         self._dt = np.array([ch.dt for ch in self.channels], dtype=np.float64)
         self.bank = make_bank([ch.estimator for ch in self.channels])
-        # A channel's mounting and latency window are fixed when it is built: looked up once, not per row.
+        # A channel's mounting is fixed when it is built: looked up once, not per row.
         self._any_mounted = any(ch.mounting_inverse is not None for ch in self.channels)
-        self._latency_appenders = [ch.stats.latencies.append for ch in self.channels]
+        self._state_runs = _table_runs(self.channels)
+
+    def count_taken(self, chans: list[int]) -> None:
+        """The counters :meth:`~.channel._NodeChannel.accept` and ``_release`` move for packets the sequencing took."""
+        stats = self._stats
+        for c in chans:
+            st = stats[c]
+            st.packets += 1
+            st.received += 1
 
     # -- release ------------------------------------------------------------------------------
 
@@ -219,21 +222,16 @@ class FastLane:
         q, in_gap = self._estimate(chans, ci, v)
         if self._any_mounted:
             self._mount(q, chans)
-        chs = [self.channels[c] for c in chans]
-        idx, t = self._times(chs, us)
+        idx, t, session = self._times(ci, us)
         k, P = len(chans), self.P
         n_sat = np.count_nonzero(sat, axis=1)
         if n_sat.any():
             for r in np.flatnonzero(n_sat).tolist():
-                chs[r].stats.saturated_samples += int(n_sat[r])
+                self._stats[chans[r]].saturated_samples += int(n_sat[r])
         arrival = np.array(arrivals, dtype=np.float64)
-        # now - arrivals[r] for each row (the same float64 subtraction), appended row by row in release order.
-        appenders = self._latency_appenders
-        for c, latency in zip(chans, (now - arrival).tolist()):
-            appenders[c](latency)
         return SegmentBatch(
             node_id=self._node_ids[ci], segment=tuple([self._segments[c] for c in chans]),
-            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=np.array([ch.session for ch in chs], dtype=np.int64),
+            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=session,
             lam=np.zeros(k, dtype=np.int64), arrival_time=arrival, published_time=now,
             start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=q.reshape(k * P, 4),
             in_gap=in_gap.reshape(-1), saturated=sat.reshape(-1))
@@ -303,11 +301,34 @@ class FastLane:
             m = np.repeat(np.array([self.channels[chans[r]].mounting_inverse for r in rows]), self.P, axis=0)
             q[rows] = qt.multiply(q[rows].reshape(-1, 4), m).reshape(len(rows), self.P, 4)
 
-    def _times(self, chs: list, us: list[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Sample indices ``(k, P)`` int64 and times ``(k, P)`` s of rows of channels ``chs``, as ``_release`` computes them (λ = 0)."""
+    def _state(self, name: str, ci: np.ndarray) -> np.ndarray:
+        """The sequencing state ``name`` (a :class:`~.channel.SeqTable` array) of channels ``ci``."""
+        runs = self._state_runs
+        if len(runs) == 1:
+            return getattr(runs[0][0], name)[ci]
+        return np.concatenate([getattr(t, name)[:n] for t, n in runs])[ci]
+
+    def _times(self, ci: np.ndarray, us: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample indices ``(k, P)`` int64, times ``(k, P)`` s and sessions ``(k,)`` of rows of channels ``ci``, as ``_release`` (λ = 0)."""
         P = self.P
-        c0 = np.array([ch.anchor_counter + (u - ch.anchor_u) * P for ch, u in zip(chs, us)], dtype=np.int64)
-        ref = np.array([ch.anchor_counter for ch in chs], dtype=np.int64) + (P - 1)
-        a0 = np.array([ch.anchor_arrival for ch in chs], dtype=np.float64)
+        counter, a0 = self._state("anchor_counter", ci), self._state("anchor_arrival", ci)
+        c0 = counter + (np.array(us, dtype=np.int64) - self._state("anchor_u", ci)) * P
         idx = c0[:, None] + np.arange(P, dtype=np.int64)
-        return idx, a0[:, None] + (idx - ref[:, None]) / self.rate
+        return idx, a0[:, None] + (idx - (counter + (P - 1))[:, None]) / self.rate, self._state("session", ci)
+
+
+def _table_runs(channels) -> list:
+    """``[(table, n), ...]``: channels ``0 ..`` are rows ``0 .. n - 1`` of the first table, then of the next, ...
+
+    (a receiver's channels, or a group's: its members' one after the other); ValueError otherwise.
+    """
+    runs: list = []
+    for c, ch in enumerate(channels):
+        if runs and runs[-1][0] is ch.seq_table and ch.row == runs[-1][1]:
+            runs[-1][1] += 1
+        elif ch.row == 0 and all(t is not ch.seq_table for t, _ in runs):
+            runs.append([ch.seq_table, 1])
+        else:
+            raise ValueError(f"channel {c} (node {ch.node_id}) is row {ch.row} of its sequencing table: a lane's channels "
+                             "must be whole receivers' channels, in order")
+    return [tuple(r) for r in runs]

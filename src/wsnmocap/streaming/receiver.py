@@ -38,8 +38,8 @@ from ..calibration.bodyfile import live_convention_of
 from ..hybrid import LossTolerantEstimator
 from .batch_decode import decode_one
 from .body import BodyConfig
-from .channel import _NodeChannel
-from .counters import NodeStats, ReceiverStats
+from .channel import SeqTable, _NodeChannel
+from .counters import LatencyTable, NodeStats, ReceiverStats
 from .fast_path import BatchColumns, FastLane, TakenBatch, take_fast_rows
 from .joint_batch import JointBank
 from .transports import Datagram, DatagramQueue
@@ -102,8 +102,12 @@ class Receiver:
         # Indices (configuration order) of the channels whose jitter buffer holds packets.
         self._holding: set[int] = set()
         self._on_correction: list = []
+        # Every channel's sequencing state as rows of arrays: the batched path sequences a wake-up in one compiled call.
+        self._seq_table = SeqTable(len(body.nodes), body.receiver.history_packets)
+        self._latencies = LatencyTable(len(body.nodes), body.receiver.latency_window)
         self._ordered = [_NodeChannel(n, body, self._publish_segment, clock, holding=self._holding, index=i,
-                                      publish_correction=self._publish_correction)
+                                      publish_correction=self._publish_correction, seq_table=self._seq_table,
+                                      latency_table=self._latencies)
                          for i, n in enumerate(body.nodes)]
         self._channels = {ch.node_id: ch for ch in self._ordered}
         self._by_segment = {ch.segment: ch for ch in self._channels.values()}
@@ -398,6 +402,8 @@ class Receiver:
         self._publish_joints(self._joint_bank.update_batch(batch))
 
     def _publish_segments(self, batch: SegmentBatch) -> None:
+        # Each packet's published - arrival time in its node's latency window (the one float64 subtraction _release makes).
+        self._latencies.append_rows(self._lane.chan_of_node[batch.node_id], batch.published_time - batch.arrival_time)
         self.stats.segment_updates += len(batch)
         self._deliver(batch, self._on_segment_batch, self._on_segment_each)
 
