@@ -10,11 +10,15 @@ batch = one-by-one runs:
 * the compiled take's history slot for a negative unwrapped number is Python's ``u % H`` (numba's ``%`` on
   signed integers), so the two paths' slots agree;
 * ``LatencyTable.append_rows`` holds per row what a bounded deque holds, and what ``LatencyWindow.append``
-  one value at a time leaves.
+  one value at a time leaves;
+* the tables' memory is written when they are built: the live loop's first write to a row costs no page fault
+  (left to the system, each row's first value cost the serve process a fault, ~1 ms on a 2-core VM: 2,000
+  nodes' first packets stalled it ~2 s, session 8's loopback tail of 454-835 ms).
 """
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 
 import numpy as np
@@ -112,3 +116,35 @@ def test_latency_rows_hold_what_a_bounded_deque_holds(size, rows):
         assert len(w) == len(refs[r]) == len(one)
         assert sorted(w.values().tolist()) == sorted(refs[r])
         assert np.array_equal(w.values(), one.values())  # the same slots, not only the same values
+
+
+# Tables of over 32 MB: glibc maps a block that big afresh (its largest heap threshold), so memory the table
+# did not write itself is never reused from the heap already written.
+_BIG_ROWS, _BIG_SIZE = 16, 320_000  # 16 rows of 2.56 MB: each row on huge pages of its own where numpy asks for them
+
+
+def _page_faults(write) -> int:
+    resource = pytest.importorskip("resource")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    write()
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="page-fault counts as Linux's getrusage gives them")
+def test_a_latency_tables_first_value_in_each_row_costs_no_page_fault():
+    rows, values = np.arange(_BIG_ROWS, dtype=np.int64), np.full(_BIG_ROWS, 0.25)
+    LatencyTable(1, 4).append_rows(np.zeros(1, np.int64), np.ones(1))  # the compiled call loaded
+    table = LatencyTable(_BIG_ROWS, _BIG_SIZE)
+    assert _page_faults(lambda: table.append_rows(rows, values)) < _BIG_ROWS // 4, "faults"  # one a row if left to the system
+    assert [len(table.window(r)) for r in range(_BIG_ROWS)] == [1] * _BIG_ROWS
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="page-fault counts as Linux's getrusage gives them")
+def test_a_seq_tables_history_rows_cost_no_page_fault_when_first_written():
+    table = SeqTable(_BIG_ROWS, _BIG_SIZE)
+
+    def remember_one_number_per_row():
+        table.hist_key[:, 0] = 0
+        table.hist_crc[:, 0] = 77
+
+    assert _page_faults(remember_one_number_per_row) < _BIG_ROWS // 4, "faults"

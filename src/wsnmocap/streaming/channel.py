@@ -95,7 +95,8 @@ class SeqTable:
         self.highest_arrival, self.last_arrival, self.anchor_arrival = (np.zeros(n) for _ in range(3))
         self.fast = np.zeros(n, dtype=np.bool_)
         self.hist_key = np.full((n, int(history_packets)), NO_NUMBER, dtype=np.int64)
-        self.hist_crc = np.zeros((n, int(history_packets)), dtype=np.int64)
+        # np.full writes every page now: np.zeros would leave them to be committed in the live loop (counters.LatencyTable).
+        self.hist_crc = np.full((n, int(history_packets)), 0, dtype=np.int64)
         self.blocked = np.zeros(n, dtype=np.bool_)  # take_rows's scratch
 
     def take(self, chan, is_row, seq, counter, crc, arrival, P: int, rate: float, settings) -> np.ndarray:
@@ -356,33 +357,43 @@ class _NodeChannel:
     def drain(self, now: float, force: bool = False) -> None:
         """Release held packets whose turn has come (all of them with ``force``)."""
         try:
-            self._drain(now, force)
-        finally:
+            changed = self._drain(now, force)
+        except BaseException:
+            self._refresh()
+            raise
+        # A drain that released nothing left a non-empty buffer as it was, and so the fast flag (False).
+        if changed or not self.buffer:
             self._refresh()
 
-    def _drain(self, now: float, force: bool) -> None:
+    def _drain(self, now: float, force: bool) -> bool:
+        """:meth:`drain`'s work; whether it released or declared lost anything."""
+        changed = False
         w = self.s.reorder_packets
         buf = self.buffer
+        # next and highest read from the table's rows directly: a receiver's timeout check drains every holding
+        # channel at every datagram, so at a session's start (all channels hold) this runs ~10^5 times a second.
+        next_u, highest, r = self.seq_table.next_u, self.seq_table.highest, self.row
         while buf:
-            if self.next is None:
+            u = next_u.item(r)
+            if u == NO_NUMBER:
                 m = min(buf)
-                if force or self.highest - m >= w or self._timed_out(now):
-                    self.next = m
+                if force or highest.item(r) - m >= w or self._timed_out(now):
+                    next_u[r] = u = m
+                    changed = True
                 else:
-                    return
-            u = self.next
+                    return changed
             item = buf.pop(u, None)
             if item is not None:
                 self._release(u, *item)
-                continue
-            m = min(buf)
-            if force or self._timed_out(now):
-                self._declare_lost(u, m)
-            elif self.highest - u > w:
+            elif force or self._timed_out(now):
+                self._declare_lost(u, min(buf))
+            elif highest.item(r) - u > w:
                 # Only the slots more than the window behind the newest packet are given up.
-                self._declare_lost(u, min(m, self.highest - w))
+                self._declare_lost(u, min(min(buf), highest.item(r) - w))
             else:
-                return
+                return changed
+            changed = True
+        return True
 
     def flush(self) -> None:
         """Release everything held, declaring the missing packets lost; drop an unconfirmed restart."""

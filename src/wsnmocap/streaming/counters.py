@@ -17,15 +17,22 @@ class LatencyTable:
     """The latency windows of many nodes: row ``i`` holds node ``i``'s most recent ``size`` latencies (s), a float64 ring.
 
     A deque of Python floats costs ~32 bytes a value; a ring row costs 8. The rows are one
-    ``np.empty`` block, whose pages the system commits only as values are written, so memory
-    grows with the values held, as a growing buffer's would, and settles once the windows are
-    full (the soak benchmark's RSS goal). The batched path appends a batch's latencies, each to
-    its node's row, in one compiled call (:meth:`append_rows`).
+    block, written through when the table is built (``n × size × 8`` bytes: 80 KB a node at the
+    default window, what a full window holds anyway), so memory is flat from the start (the soak
+    benchmark's RSS goal) and no page of it is first written in the live loop. Left to the
+    system to commit as values arrive (an ``np.empty`` block), the rows' first values faulted in
+    the block's pages from the live loop, 2 MB at a time (numpy asks for huge pages for big
+    blocks): on this project's 2-core VM, where fresh memory comes from the host, ~25 ms each,
+    10 per 250-node table, so 2,000 nodes' first packets stalled a serve process ~2 s (session
+    8's compiled sequencing: a 454–835 ms p99 on loopback; ``tests/test_seq_table.py`` counts
+    the faults).
+    The batched path appends a batch's latencies, each to its node's row, in one compiled call
+    (:meth:`append_rows`).
     """
 
     def __init__(self, n: int, size: int = 10000):
         self.size = int(size)
-        self._a = np.empty((int(n), self.size))
+        self._a = np.full((int(n), self.size), 0.0)  # np.full writes every page now (see above), np.zeros would not
         self._n = np.zeros(int(n), dtype=np.int64)  # values held per row
         self._i = np.zeros(int(n), dtype=np.int64)  # next slot once the row is full
 

@@ -28,7 +28,9 @@ def _take_one(c, seq, counter, crc, arrival, fast, next_u, highest, highest_arri
         return NO_NUMBER
     u = next_u[c]
     h = highest[c]
-    # accept's u = h + signed16(seq - h) is the expected u > h exactly when seq is u's low 16 bits and 0 < u - h < 2**15.
+    # accept unwraps seq to h + signed16(seq - h), within [h - 2**15, h + 2**15): that is the expected u, and a new
+    # highest, exactly when seq is u's low 16 bits and 0 < u - h < 2**15. The bound is that range itself, not implied by
+    # resync_after (P = 1 at 1 kHz: 2**15 packets are 32.8 s); in the fast state u is normally h + 1.
     if (seq - u) & 0xFFFF or not (0 < u - h < 0x8000) or counter != (anchor_counter[c] + P * (u - anchor_u[c])) & 0xFFFF:
         return NO_NUMBER
     jump = (u - h) * P / rate
