@@ -179,6 +179,7 @@ class _NodeChannel:
         self.last_arrival = 0.0
         self.pending_lost = 0
         self.buffer: dict[int, tuple[Packet, float, int]] = {}
+        self.waiting_since: float | None = None  # see drain
         self.seq_table.hist_key[self.row] = NO_NUMBER  # the history forgotten
         # A packet that says the node restarted, waiting for a second one to agree.
         self.candidate: tuple[Packet, float, int, str] | None = None
@@ -275,6 +276,7 @@ class _NodeChannel:
 
     def accept(self, packet: Packet, crc: int, arrival: float) -> None:
         """Take one valid packet of this node; releases what the jitter buffer lets go."""
+        self.waiting_since = None
         try:
             self._accept(packet, crc, arrival)
         finally:
@@ -355,7 +357,14 @@ class _NodeChannel:
         return tmo is not None and now - min(item[1] for item in self.buffer.values()) >= tmo
 
     def drain(self, now: float, force: bool = False) -> None:
-        """Release held packets whose turn has come (all of them with ``force``)."""
+        """Release held packets whose turn has come (all of them with ``force``).
+
+        When it leaves packets held that only a timeout can release (nothing else changes them until
+        the next :meth:`accept`, drain or :meth:`flush`), ``waiting_since`` is the oldest one's arrival;
+        else None. A drain at ``now`` with ``now - waiting_since < reorder_timeout`` then releases
+        nothing (the same test as the timeout's), so a receiver's timeout check skips the channel.
+        """
+        self.waiting_since = None
         try:
             changed = self._drain(now, force)
         except BaseException:
@@ -381,6 +390,7 @@ class _NodeChannel:
                     next_u[r] = u = m
                     changed = True
                 else:
+                    self.waiting_since = min(item[1] for item in buf.values())
                     return changed
             item = buf.pop(u, None)
             if item is not None:
@@ -391,6 +401,7 @@ class _NodeChannel:
                 # Only the slots more than the window behind the newest packet are given up.
                 self._declare_lost(u, min(min(buf), highest.item(r) - w))
             else:
+                self.waiting_since = min(item[1] for item in buf.values())
                 return changed
             changed = True
         return True

@@ -353,12 +353,18 @@ class Receiver:
         ch.accept(packet, crc, now)
 
     def _expire(self, now: float) -> None:
-        # Only channels that hold packets can release any: visited in configuration order, as all were before.
+        # Only channels that hold packets can release any: visited in configuration order, as all were before. A
+        # channel waiting for a timeout that has not come is skipped (_NodeChannel.drain): at a session's start every
+        # node holds its first packet for the timeout, and this runs at every datagram.
         holding = self._holding
         if not holding:
             return
+        tmo = self.body.receiver.reorder_timeout
         for i in sorted(holding):
             ch = self._ordered[i]
+            since = ch.waiting_since
+            if since is not None and (tmo is None or now - since < tmo):
+                continue
             if ch.buffer:
                 ch.drain(now)
             if not ch.buffer:

@@ -28,6 +28,7 @@ sees no new signature).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 
@@ -56,7 +57,7 @@ def warm_up(body: BodyConfig) -> float:
     t0 = time.perf_counter()
     _warm_estimators(body)
     try:
-        rx = Receiver(body, clock=(clock := VirtualClock()))
+        rx = Receiver(_small_windows(body), clock=(clock := VirtualClock()))
         for batch in warm_up_traffic(body):
             clock.advance_to(batch[-1].arrival_time)
             if len(batch) == 1:
@@ -76,6 +77,17 @@ def warm_up(body: BodyConfig) -> float:
     jt.pitch(q)
     jt.relative_rotation_angle(q, q)
     return time.perf_counter() - t0
+
+
+def _small_windows(body: BodyConfig) -> BodyConfig:
+    """``body`` with short latency windows: the throwaway receiver runs the same kernels on the same types.
+
+    A full-size table (80 KB a node, written when built) freed after the warm-up would raise glibc's
+    threshold for mapping big blocks afresh; the session's big arrays (≥ 4 MB, which numpy asks huge
+    pages for) then came from the heap, each one's first write faulting a fresh 2 MB page in the
+    live loop (~15 ms each on the 2-core VM, the joint bank's first release: 55-60 ms instead of 20).
+    """
+    return dataclasses.replace(body, receiver=dataclasses.replace(body.receiver, latency_window=min(64, body.receiver.latency_window)))
 
 
 def _warm_estimators(body: BodyConfig) -> None:
