@@ -13,8 +13,9 @@ them: held ``WRITE_EVERY`` s, merged, written by a
 :class:`~wsnmocap.streaming.record_writer.BatchWriter` into a fresh file, and
 closed. Reported: CPU seconds (``time.process_time``) per packet of that
 child's work, in rounds alternating ``--base`` (a git commit's ``src``,
-imported from a temporary worktree in a fresh interpreter) and this tree when
-``--base`` is given, with the load average at each round. ``--profile``
+imported from a temporary worktree in a fresh interpreter) and this tree (or
+``--new``, another commit) when ``--base`` is given, with the load average at each round; "after the first
+write" leaves out the file's creation and its first write (the tables made). ``--profile``
 prints a cProfile top list of one round.
 
 At 2,000 nodes (16,667 packets/s) ``x`` µs/packet is ``x / 60`` of a core.
@@ -186,6 +187,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--write-every", type=int, default=4, help="batches (s) held and written at once")
     ap.add_argument("--base", help="a git commit to alternate with (its src from a temporary worktree)")
+    ap.add_argument("--new", help="a git commit to measure instead of this tree (from a temporary worktree too)")
     ap.add_argument("--captured", type=Path, help="reuse (or write) the captured batches here")
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args(argv)
@@ -198,13 +200,15 @@ def main(argv=None) -> int:
         print(r.pop("profile"))
         print(r)
         return 0
-    variants = [("this tree", repo / "src")]
-    base_dir = None
-    if args.base:
-        base_dir = Path(tempfile.mkdtemp(prefix="wsnmocap-record-base-"))
-        subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", str(base_dir), args.base], check=True,
-                       capture_output=True)
-        variants.insert(0, (args.base, base_dir / "src"))
+    variants, made = [], []
+    for commit in (args.base, args.new):
+        if commit:
+            made.append(Path(tempfile.mkdtemp(prefix="wsnmocap-record-ab-")))
+            subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", str(made[-1]), commit], check=True,
+                           capture_output=True)
+            variants.append((commit, made[-1] / "src"))
+    if not args.new:
+        variants.append(("this tree", repo / "src"))
     try:
         results = {name: [] for name, _ in variants}
         for k in range(args.rounds):
@@ -217,11 +221,12 @@ def main(argv=None) -> int:
                       f"{r['packets_logged']} of {r['packets']} logged, {r['file_bytes'] / 1e6:.1f} MB, load {r['load']:.2f}",
                       flush=True)
         for name, rs in results.items():
-            v = sorted(r["cpu_us_per_packet"] for r in rs)
-            print(f"{name:>12}: CPU us/packet median {v[len(v) // 2]:.1f} (range {v[0]:.1f}-{v[-1]:.1f})")
+            for key, what in (("cpu_us_per_packet", "all"), ("steady_cpu_us_per_packet", "after the first write")):
+                v = sorted(r[key] for r in rs)
+                print(f"{name:>12}: CPU us/packet ({what}) median {v[len(v) // 2]:.1f} (range {v[0]:.1f}-{v[-1]:.1f})")
     finally:
-        if base_dir is not None:
-            subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(base_dir)], capture_output=True)
+        for folder in made:
+            subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(folder)], capture_output=True)
     return 0
 
 

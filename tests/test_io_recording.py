@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -26,7 +28,7 @@ from wsnmocap.io import (
     write_recording,
 )
 from wsnmocap.io.recording import writer as recording_writer
-from wsnmocap.io.recording import PACKET_IN_ORDER, PACKET_LATE, PACKET_REJECTED
+from wsnmocap.io.recording import FORMAT_VERSION, PACKET_IN_ORDER, PACKET_LATE, PACKET_REJECTED
 
 RATE = 50.0
 
@@ -66,7 +68,7 @@ def test_write_read_round_trip(tmp_path):
     path = tmp_path / "r.h5"
     write_recording(path, rec)
     back = read_recording(path)
-    assert back.complete and back.format_version == 1 and back.path == path
+    assert back.complete and back.format_version == FORMAT_VERSION == 2 and back.path == path
     assert back.metadata == rec.metadata
     assert back.statistics == {"loss_rate": pytest.approx(18 / 120), "n": 120}
     assert set(back.nodes) == {"h1", "f1"} and set(back.joints) == {"elbow", "elbow_euler"}
@@ -180,7 +182,7 @@ def test_raw_counts_are_stored_as_int16_and_scaled_on_read(tmp_path):
         with pytest.raises(ValueError, match="integer counts"):
             w.append_packet("n", 1.1, 1, 6, counts + 0.5, counts, counts)
     with h5py.File(path, "r") as f:
-        assert f["nodes/n/samples/gyr_raw"].dtype == np.int16 and "gyr" not in f["nodes/n/samples"]
+        assert f["samples_raw/gyr_raw"].dtype == np.int16 and "gyr" not in f["samples_raw"] and f["samples"].attrs["n_rows"] == 0
     node = read_recording(path).nodes["n"]
     np.testing.assert_array_equal(node.samples.raw["acc"], counts // 2)
     np.testing.assert_allclose(node.samples.gyr, counts * scale["gyr"])
@@ -342,16 +344,22 @@ def _damage(path, fn):
         (lambda f: f.attrs.__setitem__("format", "other"), "attribute 'format' is 'other'"),
         (lambda f: f.attrs.__setitem__("format_version", 99), "format_version 99 is not supported"),
         (lambda f: f.attrs.__setitem__("metadata", "{not json"), "'metadata' is not valid JSON"),
-        (lambda f: f["nodes/h1/samples"].__delitem__("gyr"), "missing dataset /nodes/h1/samples/gyr"),
-        (lambda f: f["nodes/h1"].__delitem__("estimates"), "missing group '/nodes/h1/estimates'"),
+        (lambda f: f["samples"].__delitem__("gyr"), "missing dataset /samples/gyr"),
+        (lambda f: f.__delitem__("estimates"), "missing group '/estimates'"),
         (lambda f: f["nodes/h1"].attrs.__delitem__("rate"), "node 'h1': missing attribute 'rate'"),
         (lambda f: f["nodes/h1"].attrs.__setitem__("rate", "fast"), "attribute 'rate' must be a number"),
-        (lambda f: f["nodes/h1/samples"].attrs.__setitem__("n_rows", 10**6), "fewer than n_rows"),
-        (lambda f: f["nodes/h1/packets"].attrs.__setitem__("n_rows", 1), "samples/packet refers to packets beyond"),
-        (lambda f: (f["nodes/h1/samples"].__delitem__("acc"),
-                    f["nodes/h1/samples"].create_dataset("acc", data=np.zeros((30, 4)))), r"samples/acc must have shape \(n, 3\)"),
-        (lambda f: (f["nodes/h1/estimates"].__delitem__("lam"),
-                    f["nodes/h1/estimates"].create_dataset("lam", data=np.zeros(36))), "estimates/lam has dtype float64"),
+        (lambda f: f["samples"].attrs.__setitem__("n_rows", 10**6), "fewer than n_rows"),
+        (lambda f: f["packets"].attrs.__setitem__("n_rows", 1), "samples/packet refers to packets beyond"),
+        (lambda f: (f["samples"].__delitem__("acc"),
+                    f["samples"].create_dataset("acc", data=np.zeros((66, 4)))), r"samples/acc must have shape \(n, 3\)"),
+        (lambda f: (f["estimates"].__delitem__("lam"),
+                    f["estimates"].create_dataset("lam", data=np.zeros(36))), "estimates/lam has dtype float64"),
+        (lambda f: f["nodes/h1"].attrs.__delitem__("index"), "node 'h1': missing attribute 'index'"),
+        (lambda f: f["nodes/h1"].attrs.__setitem__("index", f["nodes/f1"].attrs["index"]), "that no other node has"),
+        (lambda f: f["estimates/node"].__setitem__(0, 7), "/estimates/node has rows of node index 7, which no node has"),
+        (lambda f: f["nodes/h1"].attrs.__setitem__("raw", True), "samples are raw counts but sensor_config has no 'scale'"),
+        (lambda f: (f["nodes/h1"].attrs.__setitem__("raw", True), f["nodes/h1"].attrs.__setitem__(
+            "sensor_config", '{"rate": 50.0, "scale": {"gyr": 1, "acc": 1, "mag": 1}}')), "node 'h1': has samples in /samples,"),
         (lambda f: f["nodes/h1"].attrs.__setitem__("sensor_config", '{"rate": -1}'), "sensor_config\\['rate'\\]"),
         (lambda f: f.__delitem__("joints"), "missing group 'joints'"),
     ],
@@ -360,6 +368,59 @@ def test_malformed_files_are_rejected(good_file, damage, message):
     _damage(good_file, damage)
     with pytest.raises(ValueError, match=message):
         read_recording(good_file)
+
+
+# ------------------------------------------------------------------ format 1 (three tables per node), still read
+V1_FILE = Path(__file__).parent / "data" / "recording_v1.h5"  # written by format 1's writer: data/make_recording_v1.py
+
+
+def test_a_format_1_file_reads_as_it_was_written(tmp_path):
+    back = read_recording(V1_FILE)
+    want, (g, _, _, _) = _sample_recording(36)
+    assert back.format_version == 1 and back.complete and back.metadata == want.metadata
+    assert back.created == "2026-12-16T20:00:00+00:00" and back.statistics == {"loss_rate": pytest.approx(1 / 6), "n": 36}
+    for nid in ("h1", "f1"):
+        got, exp = back.nodes[nid], want.nodes[nid]
+        assert got.segment == exp.segment and got.t0 == exp.t0 and got.has_mag == exp.has_mag
+        for part in ("packets", "samples", "estimates"):
+            for name in {"packets": ("arrival_time", "seq", "counter", "first_index", "n_samples", "status"),
+                         "samples": ("index", "packet", "gyr", "acc", "mag"), "estimates": ("t", "q", "in_gap", "lam")}[part]:
+                np.testing.assert_array_equal(getattr(getattr(got, part), name), getattr(getattr(exp, part), name),
+                                              err_msg=f"{nid} {part}.{name}")
+    gyr, _, _, rcv, _ = recording_to_node_data(back, "h1")  # up to the newest sample received (the last packet lost)
+    assert len(rcv) == 30
+    np.testing.assert_array_equal(gyr, g[:30])
+    np.testing.assert_array_equal(back.joints["elbow_euler"].angle, np.arange(9.0).reshape(3, 3))
+    r = back.nodes["r"]  # raw counts appended one by one: in order, in order, late, rejected
+    counts = np.arange(18).reshape(6, 3)
+    assert r.packets.status.tolist() == [PACKET_IN_ORDER, PACKET_IN_ORDER, PACKET_LATE, PACKET_REJECTED]
+    assert r.packets.first_index.tolist() == [0, 12, 6, -1] and r.t0 == pytest.approx(10.0 - 5 / RATE)
+    np.testing.assert_array_equal(r.samples.raw["gyr"][:6], counts)
+    np.testing.assert_allclose(r.samples.acc[:6], -counts * 0.01)
+    np.testing.assert_array_equal(r.estimates.lam, [0, 6])
+    # Written again by today's writer, it reads back the same (in format 2).
+    write_recording(tmp_path / "v2.h5", back)
+    again = read_recording(tmp_path / "v2.h5")
+    assert again.format_version == FORMAT_VERSION and sorted(again.nodes) == sorted(back.nodes)
+    for nid in back.nodes:
+        for q in ("gyr", "acc", "mag", "index", "packet"):
+            np.testing.assert_array_equal(getattr(again.nodes[nid].samples, q), getattr(back.nodes[nid].samples, q))
+
+
+@pytest.mark.parametrize(
+    "damage,message",
+    [
+        (lambda f: f["nodes/h1/samples"].__delitem__("gyr"), "missing dataset /nodes/h1/samples/gyr"),
+        (lambda f: f["nodes/h1"].__delitem__("estimates"), "missing group '/nodes/h1/estimates'"),
+        (lambda f: f["nodes/h1/packets"].attrs.__setitem__("n_rows", 1), "samples/packet refers to packets beyond"),
+    ],
+)
+def test_a_damaged_format_1_file_is_rejected(tmp_path, damage, message):
+    path = tmp_path / "v1.h5"
+    shutil.copyfile(V1_FILE, path)
+    _damage(path, damage)
+    with pytest.raises(ValueError, match=message):
+        read_recording(path)
 
 
 def test_not_hdf5_and_absent(tmp_path):

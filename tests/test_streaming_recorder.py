@@ -307,12 +307,25 @@ def test_the_recording_process_runs_below_the_session_and_writes_everything(rec,
 
 
 def _row_tables(path):
+    """Every table's committed rows by name; a recording's node tables (a node column) split by node, named
+    ``nodes/<id>/<table>/<column>``: the rows of one node keep their order, those of different nodes interleave as
+    the writes went."""
     with h5py.File(path, "r") as f:
         out = {}
+        node_id = {int(g.attrs["index"]): name for name, g in f["nodes"].items()}
 
         def visit(name, obj):
-            if isinstance(obj, h5py.Dataset):
-                out[name] = obj[: int(obj.parent.attrs["n_rows"])]
+            if not isinstance(obj, h5py.Dataset):
+                return
+            rows = obj[: int(obj.parent.attrs["n_rows"])]
+            if "node" not in obj.parent:
+                out[name] = rows
+                return
+            if name.endswith("/node"):
+                return  # the split says it
+            node = obj.parent["node"][: len(rows)]
+            for i, nid in node_id.items():
+                out[f"nodes/{nid}/{name}"] = rows[node == i]
         f.visititems(visit)
         return out
 
@@ -497,7 +510,7 @@ def test_batched_listener_calls_record_the_same_file_as_per_packet_calls(rec, tm
     assert one.packets_logged == batched.packets_logged == n_segments > 150
     assert batched.datagrams == one.datagrams == len(items) and batched.unmatched_updates == 0
     a, b = _all_datasets(tmp_path / "one.h5"), _all_datasets(tmp_path / "batched.h5")
-    assert sorted(a) == sorted(b) and {"datagrams/data", "nodes/1/estimates/q"} <= set(a)
+    assert sorted(a) == sorted(b) and {"datagrams/data", "estimates/q", "estimates/node"} <= set(a)
     assert any(k.startswith("joints/") for k in a)
     for k in a:
         assert a[k] == b[k], k

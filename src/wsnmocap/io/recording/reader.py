@@ -13,7 +13,9 @@ from .schema import (
     FORMAT_NAME,
     FORMAT_VERSION,
     _ESTIMATE_COLUMNS,
+    _NODE_COLUMN,
     _PACKET_COLUMNS,
+    _SAMPLE_TABLES,
     _QUANTITIES,
     Estimates,
     JointTrack,
@@ -87,25 +89,23 @@ def _read_table(f: h5py.File, where: str, columns: dict, label: str) -> dict:
     return out
 
 
-def _read_node(f: h5py.File, node_id: str, path: Path) -> NodeData:
-    base = f"/nodes/{node_id}"
-    label = f"recording {path}, node {node_id!r}"
-    g = f[base]
+def _node_header(g, node_id: str, label: str) -> dict:
+    """A node group's attributes, checked: segment, sensor_config, rate, t0, raw, has_mag."""
     if not isinstance(g, h5py.Group):
-        raise ValueError(f"{label}: {base} must be a group")
-    segment = _attr(g, "segment", label)
-    config = _check_sensor_config(_json_attr(g, "sensor_config", label), node_id)
-    rate = _num_attr(g, "rate", label)
-    t0 = _num_attr(g, "t0", label)
-    if not (math.isfinite(rate) and rate > 0):
-        raise ValueError(f"{label}: attribute 'rate' must be a positive number of Hz, got {rate!r}")
-    raw = bool(_attr(g, "raw", label))
-    has_mag = bool(_attr(g, "has_mag", label))
-    if raw and config.get("scale") is None:
+        raise ValueError(f"{label}: /nodes/{node_id} must be a group")
+    h = {"segment": str(_attr(g, "segment", label)), "config": _check_sensor_config(_json_attr(g, "sensor_config", label), node_id),
+         "rate": _num_attr(g, "rate", label), "t0": _num_attr(g, "t0", label), "raw": bool(_attr(g, "raw", label)),
+         "has_mag": bool(_attr(g, "has_mag", label))}
+    if not (math.isfinite(h["rate"]) and h["rate"] > 0):
+        raise ValueError(f"{label}: attribute 'rate' must be a positive number of Hz, got {h['rate']!r}")
+    if h["raw"] and h["config"].get("scale") is None:
         raise ValueError(f"{label}: samples are raw counts but sensor_config has no 'scale'")
-    pk = _read_table(f, f"{base}/packets", _PACKET_COLUMNS, label)
-    sm = _read_table(f, f"{base}/samples", _sample_columns(raw), label)
-    es = _read_table(f, f"{base}/estimates", _ESTIMATE_COLUMNS, label)
+    return h
+
+
+def _node_data(node_id: str, h: dict, pk: dict, sm: dict, es: dict, label: str) -> NodeData:
+    """One node's :class:`NodeData` from its header and its rows of the three tables (checked)."""
+    config, t0, raw, has_mag = h["config"], h["t0"], h["raw"], h["has_mag"]
     npk, ns = len(pk["arrival_time"]), len(sm["index"])
     if ns and (sm["packet"].min() < 0 or sm["packet"].max() >= npk):
         raise ValueError(f"{label}: samples/packet refers to packets beyond the {npk} recorded")
@@ -123,15 +123,63 @@ def _read_node(f: h5py.File, node_id: str, path: Path) -> NodeData:
         si["mag"] = np.full((ns, 3), np.nan)
     return NodeData(
         node_id=node_id,
-        segment=str(segment),
+        segment=h["segment"],
         sensor_config=config,
-        rate=rate,
+        rate=h["rate"],
         t0=t0,
         has_mag=has_mag,
         packets=PacketLog(**pk),
         samples=SampleLog(index=sm["index"], packet=sm["packet"], gyr=si["gyr"], acc=si["acc"], mag=si["mag"], raw=rawd),
         estimates=Estimates(**es),
     )
+
+
+def _read_node_v1(f: h5py.File, node_id: str, path: Path) -> NodeData:
+    """Format 1: the node's own three tables under ``/nodes/<id>``."""
+    base = f"/nodes/{node_id}"
+    label = f"recording {path}, node {node_id!r}"
+    h = _node_header(f[base], node_id, label)
+    pk = _read_table(f, f"{base}/packets", _PACKET_COLUMNS, label)
+    sm = _read_table(f, f"{base}/samples", _sample_columns(h["raw"]), label)
+    es = _read_table(f, f"{base}/estimates", _ESTIMATE_COLUMNS, label)
+    return _node_data(node_id, h, pk, sm, es, label)
+
+
+def _rows_by_node(table: dict, where: str, indices: list[int], label: str) -> dict[int, dict]:
+    """The rows of a format-2 table split by its node column (each node's in file order); unknown nodes raise."""
+    node = table["node"]
+    known = np.array(sorted(indices), np.int64)
+    unknown = ~np.isin(node, known)
+    if unknown.any():
+        raise ValueError(f"{label}: {where}/node has rows of node index {int(node[unknown][0])}, which no node has")
+    order = np.argsort(node, kind="stable")
+    lo, hi = np.searchsorted(node[order], known, "left"), np.searchsorted(node[order], known, "right")
+    return {int(i): {k: v[order[a:b]] for k, v in table.items() if k != "node"} for i, a, b in zip(known, lo, hi)}
+
+
+def _read_nodes_v2(f: h5py.File, path: Path) -> dict[str, NodeData]:
+    """Format 2: the recording's tables (a node column each) split by the node groups' ``index``."""
+    label = f"recording {path}"
+    headers, index = {}, {}
+    for nid in f["nodes"]:
+        node_label = f"{label}, node {nid!r}"
+        headers[nid] = _node_header(f[f"/nodes/{nid}"], nid, node_label)
+        i = _attr(f[f"/nodes/{nid}"], "index", node_label)
+        if isinstance(i, bool) or not isinstance(i, int) or i < 0 or i in index.values():
+            raise ValueError(f"{node_label}: attribute 'index' must be an integer >= 0 that no other node has, got {i!r}")
+        index[nid] = i
+    split = {}
+    for where, columns in (("/packets", _PACKET_COLUMNS), ("/estimates", _ESTIMATE_COLUMNS),
+                           *((w, _sample_columns(raw)) for raw, w in _SAMPLE_TABLES.items())):
+        split[where] = _rows_by_node(_read_table(f, where, {**_NODE_COLUMN, **columns}, label), where, list(index.values()), label)
+    nodes = {}
+    for nid, h in headers.items():
+        i, node_label = index[nid], f"{label}, node {nid!r}"
+        other = _SAMPLE_TABLES[not h["raw"]]
+        if len(split[other][i]["index"]):
+            raise ValueError(f"{node_label}: has samples in {other}, which holds those of nodes {'with' if h['raw'] else 'without'} a scale")
+        nodes[nid] = _node_data(nid, h, split["/packets"][i], split[_SAMPLE_TABLES[h["raw"]]][i], split["/estimates"][i], node_label)
+    return nodes
 
 
 def open_recording_file(path) -> h5py.File:
@@ -176,7 +224,7 @@ def read_recording(path, *, require_complete: bool = False) -> Recording:
             for grp in ("nodes", "joints"):
                 if grp not in f or not isinstance(f[grp], h5py.Group):
                     raise ValueError(f"{label}: missing group {grp!r}")
-            nodes = {nid: _read_node(f, nid, p) for nid in f["nodes"]}
+            nodes = {nid: _read_node_v1(f, nid, p) for nid in f["nodes"]} if version == 1 else _read_nodes_v2(f, p)
             joints = {}
             for name in f["joints"]:
                 ds = f[f"joints/{name}/angle"] if f"joints/{name}/angle" in f else None

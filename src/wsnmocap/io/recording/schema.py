@@ -15,7 +15,8 @@ from ... import __version__
 from ...arrays import as_rows, check_int, check_real, json_default
 
 FORMAT_NAME = "wsnmocap-recording"
-FORMAT_VERSION = 1
+#: 1: three tables per node (``/nodes/<id>/packets`` ...); 2: three tables per recording with a ``node`` column.
+FORMAT_VERSION = 2
 
 #: Packet status: its first sample is at or after every sample seen before.
 PACKET_IN_ORDER = 0
@@ -48,6 +49,12 @@ _ESTIMATE_COLUMNS = {
     "in_gap": (np.bool_, ()),
     "lam": (np.int64, ()),
 }
+
+
+#: Format 2: the column naming each row's node (the node group's ``index`` attribute), first in every node table.
+_NODE_COLUMN = {"node": (np.int32, ())}
+#: Format 2: where the samples of nodes without and with a ``scale`` (SI floats, int16 counts) are.
+_SAMPLE_TABLES = {False: "/samples", True: "/samples_raw"}
 
 
 def _sample_columns(raw: bool) -> dict:

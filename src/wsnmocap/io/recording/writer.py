@@ -24,6 +24,8 @@ from .schema import (
     PACKET_REJECTED,
     _ESTIMATE_COLUMNS,
     _INT16,
+    _NODE_COLUMN,
+    _SAMPLE_TABLES,
     _MAX_PACKET_SAMPLES,
     _PACKET_COLUMNS,
     _QUANTITIES,
@@ -38,16 +40,13 @@ from .schema import (
 
 # ------------------------------------------------------------------ writer
 class _NodeState:
-    def __init__(self, node_id: str, segment: str, config: dict, chunk_rows: int):
+    def __init__(self, node_id: str, segment: str, config: dict, index: int):
         self.node_id = node_id
         self.segment = segment
         self.config = config
         self.raw = config.get("scale") is not None
         self.has_mag = config["mag"]
-        base = f"/nodes/{node_id}"
-        self.packets = Table(f"{base}/packets", _PACKET_COLUMNS, chunk_rows)
-        self.samples = Table(f"{base}/samples", _sample_columns(self.raw), chunk_rows)
-        self.estimates = Table(f"{base}/estimates", _ESTIMATE_COLUMNS, chunk_rows)
+        self.index = index  # the node's number in the recording's tables (their node column)
         self.t0 = math.nan
         self.dirty_attrs = True
         # Counter unwrapping: raw value and unwrapped index of the newest in-order packet.
@@ -55,6 +54,7 @@ class _NodeState:
         self.last_index = 0
         self.expected = 0  # index after the newest sample placed in order
         self.n_packets = 0
+        self.n_flushed = 0  # of them in the file
 
     def write_attrs(self, f: h5py.File) -> None:
         g = f.require_group(f"/nodes/{self.node_id}")
@@ -64,6 +64,7 @@ class _NodeState:
         g.attrs["t0"] = float(self.t0)
         g.attrs["raw"] = bool(self.raw)
         g.attrs["has_mag"] = bool(self.has_mag)
+        g.attrs["index"] = np.int64(self.index)
         self.dirty_attrs = False
 
 
@@ -102,6 +103,12 @@ class RecordingWriter:
         self._stats_dirty = True
         self._nodes: dict[str, _NodeState] = {}
         self._joints: dict[str, Table] = {}
+        # One table of each kind for all nodes (a node column): HDF5's cost is per dataset and write, and a live
+        # recording of 250 nodes had 3,750 datasets written every few seconds.
+        self._packets = Table("/packets", {**_NODE_COLUMN, **_PACKET_COLUMNS}, self._chunk_rows)
+        self._samples = {raw: Table(where, {**_NODE_COLUMN, **_sample_columns(raw)}, self._chunk_rows)
+                         for raw, where in _SAMPLE_TABLES.items()}
+        self._estimates = Table("/estimates", {**_NODE_COLUMN, **_ESTIMATE_COLUMNS}, self._chunk_rows)
         self._closed = False
         try:
             # No HDF5 file lock: readers (other processes, or this one) may open the file between flushes.
@@ -140,7 +147,7 @@ class RecordingWriter:
 
     def flushed_packets(self, node_id: str) -> int:
         """Packets of ``node_id`` already in the file (written by a flush); the rest are buffered."""
-        return self._node(node_id).packets.n_committed
+        return self._node(node_id).n_flushed
 
     def _check_open(self) -> None:
         if self._closed:
@@ -175,7 +182,7 @@ class RecordingWriter:
             raise ValueError(f"node {node_id!r} was already added")
         config = _check_sensor_config(sensor_config, node_id)
         _json_text(config, f"sensor_config of node {node_id!r}")
-        self._nodes[node_id] = _NodeState(node_id, segment, config, self._chunk_rows)
+        self._nodes[node_id] = _NodeState(node_id, segment, config, len(self._nodes))
         self._maybe_flush()
 
     # -- data ----------------------------------------------------------------
@@ -337,15 +344,15 @@ class RecordingWriter:
                 self._first_arrival = arrival[i]
                 first[i], status[i] = self._place(st, seq[i], None if counter is None else counter[i], k)
         rows = st.n_packets + np.arange(n, dtype=np.int64)
-        st.packets.add(
-            arrival_time=arrival, seq=seq, counter=np.full(n, -1) if counter is None else counter,
+        self._packets.add(
+            node=np.full(n, st.index), arrival_time=arrival, seq=seq, counter=np.full(n, -1) if counter is None else counter,
             first_index=first, n_samples=np.full(n, k), status=status,
         )
         index = np.where(first[:, None] < 0, -1, first[:, None] + np.arange(k, dtype=np.int64)).reshape(-1)
-        cols = {"index": index, "packet": np.repeat(rows, k)}
+        cols = {"node": np.full(n * k, st.index), "index": index, "packet": np.repeat(rows, k)}
         for q, arr in zip(_QUANTITIES, (g, a, m)):
             cols[f"{q}_raw" if st.raw else q] = arr.reshape(n * k, 3)
-        st.samples.add(**cols)
+        self._samples[st.raw].add(**cols)
         st.n_packets += n
         self._maybe_flush()
         return status
@@ -372,7 +379,7 @@ class RecordingWriter:
         la = np.atleast_1d(np.asarray(lam))
         if la.shape != (m,) or la.dtype.kind not in "iu" or np.any(la < 0):
             raise ValueError(f"lam must be {m} non-negative integers to match t")
-        st.estimates.add(t=t, q=qa, in_gap=gap.astype(bool), lam=la.astype(np.int64))
+        self._estimates.add(node=np.full(m, st.index), t=t, q=qa, in_gap=gap.astype(bool), lam=la.astype(np.int64))
         self._maybe_flush()
 
     def append_joint(self, name: str, t, angle) -> None:
@@ -409,19 +416,19 @@ class RecordingWriter:
     def _add_logged(self, node: NodeData) -> None:
         st = self._node(node.node_id)
         p, s = node.packets, node.samples
-        st.packets.add(
-            arrival_time=p.arrival_time, seq=p.seq, counter=p.counter,
+        self._packets.add(
+            node=np.full(len(p), st.index), arrival_time=p.arrival_time, seq=p.seq, counter=p.counter,
             first_index=p.first_index, n_samples=p.n_samples, status=p.status,
         )
-        cols = {"index": s.index, "packet": s.packet}
+        cols = {"node": np.full(len(s), st.index), "index": s.index, "packet": s.packet}
         for q in _QUANTITIES:
             if st.raw:
                 cols[f"{q}_raw"] = s.raw[q] if q in s.raw else np.zeros((len(s), 3), np.int16)
             else:
                 cols[q] = getattr(s, q)
-        st.samples.add(**cols)
+        self._samples[st.raw].add(**cols)
         e = node.estimates
-        st.estimates.add(t=e.t, q=e.q, in_gap=e.in_gap, lam=e.lam)
+        self._estimates.add(node=np.full(len(e), st.index), t=e.t, q=e.q, in_gap=e.in_gap, lam=e.lam)
         st.t0 = float(node.t0)
         st.n_packets = len(p)
         st.dirty_attrs = True
@@ -435,10 +442,11 @@ class RecordingWriter:
         for st in self._nodes.values():
             if st.dirty_attrs:
                 st.write_attrs(f)
-            st.packets.flush(f)
-            st.samples.flush(f)
-            st.estimates.flush(f)
-        for table in self._joints.values():
+        # Packets first: a samples row names its packet's row, so a reader never finds one beyond n_rows.
+        self._packets.flush(f)
+        for st in self._nodes.values():
+            st.n_flushed = st.n_packets
+        for table in (*self._samples.values(), self._estimates, *self._joints.values()):
             table.flush(f)
         if self._stats_dirty:
             f.attrs["statistics"] = self._statistics_text
