@@ -370,6 +370,32 @@ def test_malformed_files_are_rejected(good_file, damage, message):
         read_recording(good_file)
 
 
+def test_rows_of_many_nodes_interleaved_read_back_per_node_in_the_order_written(tmp_path):
+    # One table per kind holds every node's rows: each node's come back in the order they were appended.
+    path = tmp_path / "many.h5"
+    rng = np.random.default_rng(7)
+    order = rng.integers(0, 5, size=3000)
+    with RecordingWriter(path, flush_interval=3600) as w:
+        for n in range(5):
+            w.add_node(f"n{n}", "s", {"rate": RATE, "samples_per_packet": 1})
+        count = np.zeros(5, int)
+        for j, n in enumerate(order.tolist()):
+            k = int(count[n])
+            w.append_packet(f"n{n}", 0.02 * j, k, None, np.full((1, 3), float(j)), np.ones((1, 3)), np.ones((1, 3)))
+            w.append_estimates(f"n{n}", 0.02 * j, [1.0, 0, 0, 0], False, j)
+            count[n] += 1
+            if j % 700 == 0:
+                w.flush()
+    back = read_recording(path)
+    for n in range(5):
+        mine = np.flatnonzero(order == n)
+        node = back.nodes[f"n{n}"]
+        np.testing.assert_array_equal(node.samples.gyr[:, 0], mine)
+        np.testing.assert_array_equal(node.estimates.lam, mine)
+        np.testing.assert_array_equal(node.packets.seq, np.arange(len(mine)))
+        assert node.timeline().received.all()
+
+
 # ------------------------------------------------------------------ format 1 (three tables per node), still read
 V1_FILE = Path(__file__).parent / "data" / "recording_v1.h5"  # written by format 1's writer: data/make_recording_v1.py
 

@@ -148,7 +148,7 @@ def _read_node_v1(f: h5py.File, node_id: str, path: Path) -> NodeData:
 def _rows_by_node(table: dict, where: str, indices: list[int], label: str) -> dict[int, dict]:
     """The rows of a format-2 table split by its node column (each node's in file order); unknown nodes raise."""
     node = table["node"]
-    known = np.array(sorted(indices), np.int64)
+    known = np.array(indices, np.int64)
     unknown = ~np.isin(node, known)
     if unknown.any():
         raise ValueError(f"{label}: {where}/node has rows of node index {int(node[unknown][0])}, which no node has")
