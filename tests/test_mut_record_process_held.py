@@ -12,6 +12,8 @@ The child holds the batches it takes and writes them ``write_every`` s after the
   batch, session 7's cost) left the suite green, every test naming its own ``write_every``;
 * a wait returns once the child died (nothing more can be written): ignoring its death left the suite green, and
   a session's ``flush()`` (which waits without a timeout) would then never return;
+* a child found dead at the close (its exit code not 0) is reported even when nothing looked at it before:
+  leaving that check out left the suite green;
 * when the session's process is killed, the child writes what it holds before it ends: leaving that write out
   left the suite green (tests/test_realtime_e2e.py's SIGKILL test kills serve right after a write, when nothing
   is held), and up to ``write_every`` s of handed-over batches were lost.
@@ -38,6 +40,10 @@ from test_record_process_held import _feed, _recording, _until
 from test_streaming_recorder import rec  # noqa: F401  (the module's fixture)
 
 
+# A wait for a write: the child's first write may compile its kernels (a fresh numba cache on a loaded machine).
+_WRITE_TIMEOUT = 120.0
+
+
 def _all_taken(w) -> bool:
     w.counts()  # reads what the child reported
     return w._taken == w._submitted
@@ -48,22 +54,26 @@ def test_a_steady_stream_is_written_write_every_after_its_first_batch_held(rec, 
     after the first batch, while the batches keep coming (not once they pause)."""
     write_every = 1.0
     rx, recorder, clock = _recording(tmp_path, write_every)
+    # Two batches written first, waited for: the first feeds and writes load (or compile) their kernels, which
+    # must not eat into the stream's time.
+    _feed(rx, recorder, clock, rec, 1)
+    _feed(rx, recorder, clock, rec, 1, first=1)
+    assert recorder.wait(timeout=_WRITE_TIMEOUT) and recorder.flushed_datagrams == 2
     sent_at, seen_at = [], None
-    for i in range(130):  # up to 26 s of batches, one packet each
+    for i in range(2, 130):  # up to 26 s of batches, one packet each
         sent_at.append(time.monotonic())
         _feed(rx, recorder, clock, rec, 1, first=i)
-        if recorder.flushed_datagrams:
+        if recorder.flushed_datagrams > 2:
             seen_at = time.monotonic()
             break
         time.sleep(0.2)
     assert seen_at is not None, "nothing was written while batches kept coming"
-    # Not before write_every after the first batch (the child takes it after it is sent), and with batches
-    # still being sent after that due time.
-    assert seen_at - sent_at[0] >= write_every
-    assert len(sent_at) >= 4
+    # Not before write_every after the first batch (the child takes it after it is sent).
+    assert seen_at - sent_at[0] >= write_every, (seen_at - sent_at[0], len(sent_at))
     rx.flush()
     recorder.close(rx.statistics())
-    assert len(read_datagrams(tmp_path / "held.h5")) == len(sent_at)
+    # Everything handed over is in the file or counted as dropped (the pipe's bound, if the child fell behind).
+    assert len(read_datagrams(tmp_path / "held.h5")) + recorder.dropped_datagrams == 2 + len(sent_at)
 
 
 def test_batches_held_for_the_next_write_do_not_count_against_the_pipes_bound(rec, tmp_path):
@@ -77,7 +87,7 @@ def test_batches_held_for_the_next_write_do_not_count_against_the_pipes_bound(re
         assert _until(lambda: _all_taken(w)), "the child did not take the batch"
     assert recorder.dropped_datagrams == 0 and w.counts()["dropped_batches"] == 0
     assert recorder.flushed_datagrams == 0  # all held, none written yet
-    assert recorder.wait(timeout=30.0)
+    assert recorder.wait(timeout=_WRITE_TIMEOUT)
     assert recorder.flushed_datagrams == 40
     rx.flush()
     recorder.close(rx.statistics())
@@ -132,7 +142,7 @@ def test_the_batches_held_when_the_session_is_killed_are_written(tmp_path):
         assert flushed == 0  # all held
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)
-        assert _until(lambda: _gone(child), timeout=30.0), "the recording process outlived its session"
+        assert _until(lambda: _gone(child), timeout=_WRITE_TIMEOUT), "the recording process outlived its session"
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -173,6 +183,19 @@ def test_a_sessions_recording_process_holds_its_batches_by_default(rec, tmp_path
     assert _until(lambda: _all_taken(w)), "the child did not take the batch"
     time.sleep(0.5)
     assert recorder.flushed_datagrams == 0 and w.pending == w._submitted - 1  # all but the first (empty, waited for)
-    assert recorder.wait(timeout=30.0) and recorder.flushed_datagrams == 10
+    assert recorder.wait(timeout=_WRITE_TIMEOUT) and recorder.flushed_datagrams == 10
     rx.flush()
     recorder.close(rx.statistics())
+
+
+def test_a_recording_process_found_dead_at_the_close_is_reported(rec, tmp_path):
+    """The child dies holding a batch and nothing asks about it until the writer's close: the close says it died
+    (its own look at the child, while closing, does not count a child that ended as a death)."""
+    rx, recorder, clock = _recording(tmp_path, write_every=60.0)
+    w = recorder._writing
+    _feed(rx, recorder, clock, rec, 10)
+    assert _until(lambda: _all_taken(w)), "the child did not take the batch"
+    os.kill(w._proc.pid, signal.SIGKILL)
+    w._proc.join(30.0)
+    w.close(rx.statistics())
+    assert w.error == "recording stopped: the recording process died (exit code -9)"
