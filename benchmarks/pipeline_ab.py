@@ -58,6 +58,32 @@ def calls(strategies, ekf_batch, seq, received):
     return out
 
 
+def alternating_rounds(fns: dict, n: int, rounds: int, time_round_robin) -> dict:
+    """``time_round_robin`` one round at a time, each row's ``base`` and ``new`` swapped every other round.
+
+    The order within a round is otherwise fixed, and the call that follows another of the same code runs on
+    warmer caches: alternating cancels that bias from the per-round pairs. Returns ``name -> Timing`` over all rounds.
+    """
+    swapped = {}
+    for name in fns:
+        if name.endswith(" base"):
+            row = name[:-len(" base")]
+            swapped[f"{row} new"], swapped[name] = fns[f"{row} new"], fns[name]
+        elif not name.endswith(" new"):
+            swapped[name] = fns[name]
+    out = None
+    for r in range(rounds):
+        t = time_round_robin(swapped if r % 2 else fns, n, 1)
+        if out is None:
+            out = t
+        else:
+            for name, timing in t.items():
+                out[name].times += timing.times
+                out[name].cpu_times += timing.cpu_times
+                out[name].result = timing.result
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", default="main", help="git revision to compare against [main]")
@@ -79,7 +105,7 @@ def main(argv=None) -> int:
     for fn in fns.values():
         fn()  # compile before timing
     load = os.getloadavg()[0]
-    t = time_round_robin(fns, len(seq), args.rounds)
+    t = alternating_rounds(fns, len(seq), args.rounds, time_round_robin)
     vqf_cpu = min(t["BasicVQF"].cpu_times)
     print(f"base {args.base} vs this checkout; {len(seq):,} samples, loss {bench.PIPELINE_LOSS} (seed {bench.PIPELINE_LOSS_SEED}), "
           f"{args.rounds} interleaved rounds, nice {os.nice(0)}; load {load:.2f} → {os.getloadavg()[0]:.2f}")
@@ -87,8 +113,11 @@ def main(argv=None) -> int:
     for row in strategies + (["EKF batch"] if args.ekf_batch else []):
         b, n = t[f"{row} base"], t[f"{row} new"]
         cb, cn = min(b.cpu_times), min(n.cpu_times)
+        lo, paired, hi = np.percentile(np.array(n.cpu_times) / np.array(b.cpu_times), [25, 50, 75])
+        mb, mn = np.median(b.cpu_times), np.median(n.cpu_times)
         print(f"  {row:16s} base {cb * 1e3:6.2f} ms {vqf_cpu / cb:5.2f}x   new {cn * 1e3:6.2f} ms {vqf_cpu / cn:5.2f}x   "
-              f"max |Δq| {np.nanmax(np.abs(b.result - n.result)):.1e}")
+              f"(medians {mb * 1e3:.2f} / {mn * 1e3:.2f} ms)   "
+              f"new/base per round {paired:.3f} [{lo:.3f}, {hi:.3f}]   max |Δq| {np.nanmax(np.abs(b.result - n.result)):.1e}")
     return 0
 
 

@@ -59,23 +59,30 @@ CASES = [
     # formulas: outputs move at round-off only (BROAD, README's raw-sample command: every per-run figure within
     # 1e-13 deg; max |Δq| against *-s7g 1.6e-15; docs/evaluation.md "gated at filter speed"); test_gated_step_reference
     # holds them to the NumPy form.
-    ("madgwick-gated-s8g", "madgwick", "gated", {}),
-    ("madgwick-interp+gated-s8g", "madgwick", "interp+gated", {}),
+    # Re-recorded again in session 9 as ``*-s9g`` (issue 15, gspeed): the tilt angle by the arcsine series of
+    # |v × z| (no division), the dip's offset from its reference by the arcsine series of the difference's sine (no
+    # arcsin), the reference's sine, cosine and |tan| carried through its small steps (no tan), the turns'
+    # normalisation without square root near 1, atan2's series to t^13. The same formulas at round-off: max |Δq|
+    # against *-s8g 5.6e-16 (the window's case 5.4e-15); tests/test_gated_cheaper_steps.py checks each step
+    # against the exact one; BROAD re-run (docs/evaluation.md, "Session 9").
+    ("madgwick-gated-s9g", "madgwick", "gated", {}),
+    ("madgwick-interp+gated-s9g", "madgwick", "interp+gated", {}),
     # "madgwick-dt-stretch+gated-wmin" ({"gate_wmin": 0.2, "gate_sigma": 0.0}) is still in the record but no longer
     # run: gate_wmin was removed (issue 12: switched on it only made BROAD worse).
     ("mahony-adaptive-gain+slerp", "mahony", "adaptive-gain+slerp", {"rho": 1, "tau": 2}),
-    ("mahony-interp+gated-s8g", "mahony", "interp+gated", {"gap_output": "predict"}),
+    ("mahony-interp+gated-s9g", "mahony", "interp+gated", {"gap_output": "predict"}),
     ("ekf-hold-s7", "ekf", "hold", {}),
     ("ekf-ekf-s7", "ekf", "ekf", {}),
     ("ekf-ekf+interp+slerp-s7", "ekf", "ekf+interp+slerp", {}),
-    ("ekf-gated-s8g", "ekf", "gated", {}),
+    ("ekf-gated-s9g", "ekf", "gated", {}),
     # The window's estimate changed on purpose in session 4 (mean of acc vectors, TRIAD start, the carried
     # magnet's field; issue 12): this case was re-recorded then, alone (every other case's bytes kept); again in
     # session 7 and 8 with gated's changes (above); again in session 8 (issue 15, for speed; wspeed): the window's
     # small turns by quaternion.kernels.cos_sinc_series_s instead of libm's sin/cos, the second Gauss–Newton step
     # only after a first of more than 1e-4 rad, the dip deviation without arcsin near its reference, normalisations
-    # by one division (BROAD re-validated, docs/evaluation.md "interp+window at less cost").
-    ("madgwick-window-s8w", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
+    # by one division (BROAD re-validated, docs/evaluation.md "interp+window at less cost"); again in session 9
+    # (``-s9g``) with gated's cheaper steps (above; the window's own code unchanged).
+    ("madgwick-window-s9g", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 
 
@@ -147,7 +154,7 @@ def test_batch_run_matches_recorded_output(reference, inputs, name, filt, strate
     assert_identical(run_case(inputs, filt, strategy, overrides), reference, name)
 
 
-@pytest.mark.parametrize("name", ["madgwick-interp+gated-s8g", "ekf-ekf+interp+slerp-s7", "mahony-adaptive-gain+slerp"])
+@pytest.mark.parametrize("name", ["madgwick-interp+gated-s9g", "ekf-ekf+interp+slerp-s7", "mahony-adaptive-gain+slerp"])
 def test_chunked_run_matches_recorded_output(reference, inputs, name):
     """The carry vector makes 3 chunks (gaps cut in the middle) give the recorded batch output."""
     _, filt, strategy, overrides = next(c for c in CASES if c[0] == name)
@@ -172,7 +179,7 @@ def test_reference_cases_exercise_every_branch(reference):
     assert np.any((mu > 0) & (mu < 1))
     # Each strategy changes the output after a gap, so each of its branches is in the record.
     for name in ("madgwick-hold-predict", "madgwick-slerp", "madgwick-dt-stretch", "madgwick-interp",
-                 "madgwick-interp-accmag", "madgwick-adaptive-gain", "madgwick-gated-s8g", "ekf-ekf-s7", "ekf-gated-s8g"):
+                 "madgwick-interp-accmag", "madgwick-adaptive-gain", "madgwick-gated-s9g", "ekf-ekf-s7", "ekf-gated-s9g"):
         hold = reference["ekf-hold-s7/q" if name.startswith("ekf") else "madgwick-hold/q"]
         assert not np.array_equal(reference[f"{name}/q"], hold, equal_nan=True), name
 

@@ -23,16 +23,23 @@ state as it came, the field's turned by the tilt turn (Rodrigues on three number
 tilted state), and the two turns are composed and applied in one product with one normalisation; the hand-over
 test and the field's horizontal-norm test compare squares (no square root); while the heading waits for the
 tilt (:func:`_tilt_share`) none of its innovation is computed, nor the tilt's before its spread is trusted (bit for bit).
+Session 9 (the same formulas, outputs at round-off; docs/evaluation.md "Session 9"): the path from one sample's
+state to the next is shorter and calls no libm in the usual case: the tilt angle by the arcsine series of |v × z|
+(:func:`_tilt_angle`: no division, started from the square before its root), the dip's offset from its reference by
+the arcsine series of the difference's sine (:func:`_dip_offset`: no arcsin), the reference's sine, cosine and |tan|
+carried through its small steps (:func:`_move_dip_reference`: no tan), the turns' normalisation without square root
+near 1 (:func:`_apply_turns`). tests/test_gated_cheaper_steps.py checks each against the exact form.
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
 import numpy as np
 from numba import njit
 
-from ..quaternion.kernels import SERIES_H2, cos_sinc_series_s, rotate_s
+from ..quaternion.kernels import ARCSIN_SERIES_Y, SERIES_H2, arcsin_series_s, cos_sinc_series_s, rotate_s
 from ..filters import layout
 from .carry import (
-    C_ABAR, C_ACNT, C_AVAR, C_DREF, C_GREF, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS, C_RUN, C_TREF, C_VN,
+    C_ABAR, C_ACNT, C_AVAR, C_DCOS, C_DREF, C_DSIN, C_DTURNS, C_GREF, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS,
+    C_RUN, C_TREF, C_VN,
     C_VUU, C_VUY, C_VYY, LEARN_STRIDE, N_VG, RING, VGAPS,
 )
 from .strategy import (
@@ -47,6 +54,13 @@ _MIN_SPREAD_SAMPLES = 3
 # BROAD post-gap RMSE by under 0.15° (issue 12; it was the setting gate_min).
 _P_END = 1e-4
 
+
+# |n² − 1| below which a product of unit quaternions is normalised by 1 − (n² − 1)/2 (see _apply_turns).
+_UNIT_NORM2 = 1e-8
+
+# The dip reference's sine and cosine are carried through this many of its small steps, then computed afresh
+# (rounding of the carried pair grows like the square root of the steps: ~1e-15 at 64).
+_DIP_TURNS_EXACT = 64.0
 
 # Below this ratio |y|/x the innovations' atan2(y, x) comes from its Taylor polynomial (see _angle).
 _ATAN_SERIES_RATIO = 0.0625
@@ -65,15 +79,13 @@ def _sin_cos(x):
 
 @njit(cache=True, inline="always")
 def _angle(y, x):
-    """atan2(y, x) (rad); for |y| <= x·_ATAN_SERIES_RATIO its Taylor polynomial in t = y/x (to t^17: the first term
-    left out is under t^19/19, far below one unit in the last place), libm beyond."""
+    """atan2(y, x) (rad); for |y| <= x·_ATAN_SERIES_RATIO its Taylor polynomial in t = y/x (to t^13: the first term
+    left out, t^15/15, is under 1e-18 of the result at t = 1/16, far below one unit in the last place), libm beyond."""
     if not (x > 0.0 and abs(y) <= _ATAN_SERIES_RATIO * x):
         return np.arctan2(y, x)
     t = y / x
     t2 = t * t
-    p = 1.0 / 17.0
-    p = 1.0 / 15.0 - t2 * p
-    p = 1.0 / 13.0 - t2 * p
+    p = 1.0 / 13.0
     p = 1.0 / 11.0 - t2 * p
     p = 1.0 / 9.0 - t2 * p
     p = 1.0 / 7.0 - t2 * p
@@ -114,7 +126,9 @@ def _apply_turns(state, carry, ux, uy, st, ct, heading):
     """``q ← exp(heading·z) ⊗ exp(tilt·u) ⊗ q`` (earth-frame turns; u the horizontal unit axis, ``st``, ``ct`` the sin
     and cos of tilt/2, ``heading`` rad), normalised once, and the same turns of the running mean up direction.
     The two half-angle quaternions are composed first (the same rotation as one after the other); the norm
-    comes from the factors', alongside the product."""
+    comes from the factors', alongside the product. Unit factors give n² = 1 + e with |e| of a few units in the
+    last place: then 1/√n² = 1 − e/2 to rounding (the next term, 3e²/8, is under 1e-16·|e|), without the square
+    root and division that otherwise sit between this sample's turn and the next sample's step."""
     sh, ch = _sin_cos(0.5 * heading)
     pw, px, py, pz = ch * ct, st * (ch * ux - sh * uy), st * (ch * uy + sh * ux), sh * ct
     w, x, y, z = state[0], state[1], state[2], state[3]
@@ -123,17 +137,49 @@ def _apply_turns(state, carry, ux, uy, st, ct, heading):
     nx = pw * x + px * w + py * z - pz * y
     ny = pw * y - px * z + py * w + pz * x
     nz = pw * z + px * y - py * x + pz * w
-    inv = 1.0 / np.sqrt(n2)
+    e = n2 - 1.0
+    inv = 1.0 - 0.5 * e if abs(e) < _UNIT_NORM2 else 1.0 / np.sqrt(n2)
     state[0], state[1], state[2], state[3] = nw * inv, nx * inv, ny * inv, nz * inv
     _turn_up_mean(carry, ux, uy, st, ct, sh, ch)
 
 
 @njit(cache=True, inline="always")
-def _dip(ax, ay, az, an, mx, my, mz, mn):
-    """Dip angle (rad, positive when the field points below the horizon) from acc (up) and mag."""
+def _dip_sin_cos(ax, ay, az, an, mx, my, mz, mn):
+    """Sine and cosine of the dip angle (positive when the field points below the horizon) from acc (up) and mag."""
     c = (ax * mx + ay * my + az * mz) / (an * mn)
     c = min(1.0, max(-1.0, -c))
-    return np.arcsin(c)
+    return c, np.sqrt(max(0.0, 1.0 - c * c))
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _reference_sin_cos(carry):
+    """sin and cos of the dip reference ``carry[C_DREF]``, kept beside it (both 0 in a carry that has none yet:
+    then computed here)."""
+    sr, cr = carry[C_DSIN], carry[C_DCOS]
+    if sr == 0.0 and cr == 0.0:
+        sr, cr = np.sin(carry[C_DREF]), np.cos(carry[C_DREF])
+        carry[C_DSIN], carry[C_DCOS], carry[C_DTURNS] = sr, cr, 0.0
+    return sr, cr
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _dip_terms(carry, ax, ay, az, an, mx, my, mz, mn, ref):
+    """The dip's sine and cosine (:func:`_dip_sin_cos`) and, with the references set (``ref``), its offset from
+    the reference (:func:`_dip_offset`; NaN without)."""
+    sd, cd = _dip_sin_cos(ax, ay, az, an, mx, my, mz, mn)
+    return sd, cd, _dip_offset(carry, sd, cd) if ref else np.nan
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _dip_offset(carry, sd, cd):
+    """dip − δ_ref (rad) from the dip's sine ``sd`` and cosine ``cd`` (>= 0): near the reference (the usual case)
+    without libm's arcsin, by the arcsine series of the difference's sine ``sd·cos δ_ref − cd·sin δ_ref``; a
+    difference with a negative cosine or a sine over ARCSIN_SERIES_Y takes arcsin."""
+    sr, cr = _reference_sin_cos(carry)
+    y = sd * cr - cd * sr
+    if cd * cr + sd * sr > 0.0 and abs(y) <= ARCSIN_SERIES_Y:
+        return arcsin_series_s(y, y * y)
+    return np.arcsin(sd) - carry[C_DREF]
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -162,6 +208,17 @@ def _track_up(state, carry, ax, ay, az, an, dt, s):
     return v0, v1, v2, np.sqrt(max(carry[C_AVAR], 0.0))
 
 
+@njit(cache=True, inline="always")
+def _tilt_angle(sn, sn2, c):
+    """The angle (rad) between the unit vector v and z, from ``sn`` = |v × z| (``sn2`` its square) and ``c`` = v_z:
+    within ARCSIN_SERIES_Y of z by the arcsine series of ``sn``, which needs no division and starts from ``sn2``
+    before its square root is taken (the usual case: this is on the path from one sample's state to the next);
+    atan2 beyond. |v| = 1 to rounding, so the two agree to rounding."""
+    if c > 0.0 and sn2 <= ARCSIN_SERIES_Y * ARCSIN_SERIES_Y:
+        return arcsin_series_s(sn, sn2)
+    return _angle(sn, c)
+
+
 @njit(cache=True, _nrt=False, inline="always")
 def _tilt_turn(carry, v0, v1, v2, dev, spread, wn, s):
     """The turn of the measured up ``v`` toward the earth's up by the Kalman weight of P_t (P_t updated):
@@ -179,8 +236,9 @@ def _tilt_turn(carry, v0, v1, v2, dev, spread, wn, s):
     r_t = sd * sd
     # Axis v × z takes the measured up direction onto the earth's up.
     ax, ay = v1, -v0
-    sn = np.sqrt(ax * ax + ay * ay)
-    theta = _angle(sn, v2)
+    sn2 = ax * ax + ay * ay
+    sn = np.sqrt(sn2)
+    theta = _tilt_angle(sn, sn2, v2)
     p = carry[C_PT]
     w = p / (p + r_t)
     if w > 0.0 and not (sig2 > 0.0 and theta * theta > sig2 * (p + r_t)):
@@ -222,22 +280,40 @@ def _heading_turn(carry, e0, e1, mn, dev, tilt_h, s):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _set_dip_reference(carry, dip):
-    """``carry[C_DREF] = dip`` (rad) and its capped |tan| beside it, so no sample computes the tangent."""
-    carry[C_DREF] = dip
-    carry[C_TREF] = min(5.0, abs(np.tan(dip)))
+def _set_dip_reference(carry, dip, sr, cr, turns):
+    """``carry[C_DREF] = dip`` (rad) with its sine ``sr`` and cosine ``cr`` and the capped |tan| beside it (one
+    division, no libm); ``turns``: how many increments the sine and cosine were carried through since computed."""
+    carry[C_DREF], carry[C_DSIN], carry[C_DCOS], carry[C_DTURNS] = dip, sr, cr, turns
+    carry[C_TREF] = 5.0 if abs(sr) >= 5.0 * abs(cr) else abs(sr / cr)
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _follow_references(carry, an, mn, dip, ref, dt, s):
+def _move_dip_reference(carry, delta):
+    """δ_ref += ``delta`` (rad), its sine and cosine turned by the same angle (the series for the small turns
+    every reference step makes), computed afresh every _DIP_TURNS_EXACT-th step so rounding does not pile up."""
+    dip = carry[C_DREF] + delta
+    turns = carry[C_DTURNS] + 1.0
+    d2 = delta * delta
+    if turns < _DIP_TURNS_EXACT and d2 < SERIES_H2:
+        sr, cr = _reference_sin_cos(carry)
+        c, sinc = cos_sinc_series_s(d2)
+        sn = delta * sinc
+        _set_dip_reference(carry, dip, sr * c + cr * sn, cr * c - sr * sn, turns)
+    else:
+        _set_dip_reference(carry, dip, np.sin(dip), np.cos(dip), 0.0)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _follow_references(carry, an, mn, sd, cd, offset, ref, dt, s):
     """Running references of |acc|, |mag| and the dip (rad), from samples that agree with them (so transients do not drag them).
 
-    Called every LEARN_STRIDE-th sample with ``dt`` the time since the last call.
+    Called every LEARN_STRIDE-th sample with ``dt`` the time since the last call; ``sd``, ``cd`` the sample's dip's
+    sine and cosine, ``offset`` its difference from the reference (:func:`_dip_offset`; with the references set).
     """
     if not ref:
         carry[C_GREF] = an
         carry[C_MREF] = mn
-        _set_dip_reference(carry, dip)
+        _set_dip_reference(carry, np.arcsin(sd), sd, cd, 0.0)
         carry[C_REFOK] = 1.0
         return
     alpha = min(1.0, dt / s[S_GATE_REF_TAU]) if np.isfinite(dt) and dt > 0.0 else 0.0
@@ -245,7 +321,7 @@ def _follow_references(carry, an, mn, dip, ref, dt, s):
         carry[C_GREF] += alpha * (an - carry[C_GREF])
         if abs(mn / carry[C_MREF] - 1.0) < 0.1:
             carry[C_MREF] += alpha * (mn - carry[C_MREF])
-            _set_dip_reference(carry, carry[C_DREF] + alpha * (dip - carry[C_DREF]))
+            _move_dip_reference(carry, alpha * offset)
 
 
 @njit(cache=True, inline="always")
@@ -318,10 +394,15 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
     st, ct = _sin_cos(0.5 * tilt) if tilted else (0.0, 1.0)
     # While the heading waits for the tilt (4 in 5 of its samples on make bench's sequence), nothing of it is
     # computed: the test comes first.
-    tilt_h = _tilt_share(carry, carry[C_TREF] if ref else 0.0, acc_ok, s[S_GATE_NOISE])
-    heading = mag_ok and carry[C_PH] > 0.0 and tilt_h <= carry[C_PH]
-    # The heading's disturbance test and the references both want the dip: one arcsin, only when one of them runs.
-    dip = _dip(ax, ay, az, an, mx, my, mz, mn) if acc_ok and mag_ok and (tick or (heading and ref)) else np.nan
+    tilt_h = 0.0
+    heading = mag_ok and carry[C_PH] > 0.0
+    if heading:
+        tilt_h = _tilt_share(carry, carry[C_TREF] if ref else 0.0, acc_ok, s[S_GATE_NOISE])
+        heading = tilt_h <= carry[C_PH]
+    # The heading's disturbance test and the references both want the dip's offset from its reference: computed
+    # once, only when one of them runs.
+    sd, cd, offset = (_dip_terms(carry, ax, ay, az, an, mx, my, mz, mn, ref) if acc_ok and mag_ok and (tick or heading)
+                      else (np.nan, np.nan, np.nan))
     psi, headed = 0.0, False
     if heading:
         # Measured on the state as it came (no turn is applied yet), then turned by the tilt turn: what rotating
@@ -333,7 +414,7 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
         if ref:
             dev = abs(mn / carry[C_MREF] - 1.0)
             if acc_ok:
-                dev += abs(dip - carry[C_DREF])
+                dev += abs(offset)
         psi, headed = _heading_turn(carry, e0, e1, mn, dev, tilt_h, s)
     if tilted or headed:
         _apply_turns(state, carry, ux, uy, st, ct, psi)
@@ -345,7 +426,7 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
     if p > 0.0 and (p < _P_END or _filter_takes_over(p, own[2] * dt, own[3] * dt, n2)):
         carry[C_PH] = 0.0
     if acc_ok and mag_ok and tick:
-        _follow_references(carry, an, mn, dip, ref, LEARN_STRIDE * dt, s)
+        _follow_references(carry, an, mn, sd, cd, offset, ref, LEARN_STRIDE * dt, s)
     return tilted or headed
 
 

@@ -31,6 +31,19 @@ def cos_sinc_series_s(h2):
     return c, s
 
 
+# Below this |y| the arcsine series of :func:`arcsin_series_s` (to y¹³) is exact to float64's rounding: the first
+# term left out is under 1e-18 of the result at |y| = 1/16.
+ARCSIN_SERIES_Y = 0.0625
+
+
+@njit(cache=True, inline="always")
+def arcsin_series_s(y, y2):
+    """``arcsin y`` (rad) by its Taylor series to y¹³, Horner in ``y2`` = y² (given: a caller may have the square
+    without the root, and the polynomial then need not wait for it). Exact to rounding for |y| <= ARCSIN_SERIES_Y."""
+    return y * (1.0 + y2 * (1.0 / 6.0 + y2 * (3.0 / 40.0 + y2 * (5.0 / 112.0 + y2 * (35.0 / 1152.0
+                + y2 * (63.0 / 2816.0 + y2 * (231.0 / 13312.0)))))))
+
+
 @njit(cache=True, inline="always")
 def mul_s(pw, px, py, pz, qw, qx, qy, qz):
     """Hamilton product of two scalar-first quaternions given as scalars; returns a 4-tuple."""
