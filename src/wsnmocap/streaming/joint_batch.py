@@ -446,15 +446,19 @@ class JointSlice:
         a, b = np.searchsorted(group_owners, [self.member, self.member + 1]).tolist()  # groups come ordered by owner
         return self.part(joints, a, b)
 
-    def part(self, joints: JointBatch, a: int, b: int) -> JointBatch | None:
-        """Groups ``a:b`` of the shared bank's ``joints`` (this member's), renamed; None when there are none."""
+    def part(self, joints: JointBatch, a: int, b: int, published_time: float | None = None) -> JointBatch | None:
+        """Groups ``a:b`` of the shared bank's ``joints`` (this member's), renamed; None when there are none.
+
+        ``published_time`` (s) stamps the part (None: that of ``joints``).
+        """
         if a == b:
             return None
         start = joints.start
         r0, r1, j0 = int(start[a]), int(start[b]), self.joint0
+        when = joints.published_time if published_time is None else float(published_time)
         return _built(JointBatch, joint=joints.joint[a:b] - j0, start=joints.start[a:b + 1] - r0, t=joints.t[r0:r1],
                           angle_rad=joints.angle_rad[r0:r1], pitch_difference_rad=joints.pitch_difference_rad[r0:r1],
-                          in_gap=joints.in_gap[r0:r1], isb_rad=joints.isb_rad[r0:r1], published_time=joints.published_time,
+                          in_gap=joints.in_gap[r0:r1], isb_rad=joints.isb_rad[r0:r1], published_time=when,
                           names=self.names, parents=self.parents, children=self.children, isb_angles=self.isb_angles)
 
 

@@ -137,7 +137,13 @@ class ReceiverGroup:
         return sum(rx.stats.segment_updates for rx in self.receivers) - before
 
     def _release(self, fast: list) -> None:
-        """The fast rows of every member in ``fast``: one estimator call, one joint call, then each member's share published."""
+        """The fast rows of every member in ``fast``: one estimator call, one joint call, then each member's share published.
+
+        Each member's share is stamped (``published_time`` of its segments and joints) when it is
+        handed to the member's listeners: after the estimators, the joints and the listeners of the
+        members before it. The wake-up's clock reading before that work is the arrival→release
+        latency the nodes' statistics keep.
+        """
         chans = [self._offsets[i] + c for i, t in fast for c in t.chans]
         now = self.clock()
         try:
@@ -153,10 +159,14 @@ class ReceiverGroup:
             for i, t in fast:
                 self.receivers[i].fast_rows_failed(len(t.chans))
             return
-        k = 0
+        k, clock = 0, self.clock
         for i, t in fast:
             rx, n = self.receivers[i], len(t.chans)
-            rx.publish_released(batch.packets(k, k + n), None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1]))
+            # Stamped now, not at the wake-up's start: a big wake-up's estimator and joint work (and the members
+            # before this one) is part of the wait its packets see, so arrival→published must include it.
+            when = clock()
+            rx.publish_released(batch.packets(k, k + n, when),
+                                None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1], when))
             k += n
 
     def poll(self, now: float | None = None) -> int:

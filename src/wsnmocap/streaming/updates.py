@@ -108,11 +108,16 @@ class SegmentBatch:
     def __len__(self) -> int:
         return int(self.node_id.shape[0])
 
-    def packets(self, a: int, b: int) -> "SegmentBatch":
-        """Packets ``a:b`` as a batch of their own (views into this batch's arrays; row offsets from 0)."""
+    def packets(self, a: int, b: int, published_time: float | None = None) -> "SegmentBatch":
+        """Packets ``a:b`` as a batch of their own (views into this batch's arrays; row offsets from 0).
+
+        ``published_time`` (s) stamps the part when it is handed to its listeners later than the
+        whole was (a group's member after the others' work); None keeps this batch's.
+        """
         r0, r1 = int(self.start[a]), int(self.start[b])
+        when = self.published_time if published_time is None else float(published_time)
         return _built(SegmentBatch, node_id=self.node_id[a:b], segment=self.segment[a:b], seq=self.seq[a:b], session=self.session[a:b],
-                            lam=self.lam[a:b], arrival_time=self.arrival_time[a:b], published_time=self.published_time,
+                            lam=self.lam[a:b], arrival_time=self.arrival_time[a:b], published_time=when,
                             start=self.start[a:b + 1] - r0, sample_index=self.sample_index[r0:r1], t=self.t[r0:r1],
                             q=self.q[r0:r1], in_gap=self.in_gap[r0:r1], saturated=self.saturated[r0:r1])
 
