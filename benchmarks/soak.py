@@ -47,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import machine_info  # noqa: E402
 from realtime import PERIOD, global_phase, make_bodies  # noqa: E402
-from stall_trace import StallTracer, summarize as summarize_stalls  # noqa: E402
+from stall_trace import CallbackTimer, StallTracer, summarize as summarize_stalls  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "soak.json"
 TICK = 0.005  # s, the stall probe's requested sleep
@@ -143,6 +143,7 @@ def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
         stop, stalls, rss = asyncio.Event(), _Rows(int(1.5 * (seconds + 10) / TICK), 2), []
         gc.callbacks.append(gc_timer)
         tracer = StallTracer(TICK, threshold=TRACE_OVER).start()
+        callbacks = CallbackTimer(keep_over=0.002).start()  # which callback (if any) held the loop in each stall
         probe = asyncio.ensure_future(_probe(stop, stalls, tracer))
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         while time.monotonic() < t_end:
@@ -153,12 +154,13 @@ def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
         stop.set()
         await probe
         tracer.stop()
+        callbacks.stop()
         gc.callbacks.remove(gc_timer)
         session.request_stop()
         result = await task
         rc = resource.getrusage(resource.RUSAGE_CHILDREN)  # the recording process, ended by now
         conn.send({"result": result.as_dict(), "stalls": stalls.rows(), "rss": np.array(rss), "tap": tap.rows.rows(),
-                   "gc": gc_timer.rows.rows(), "traced_stalls": tracer.stalls,
+                   "gc": gc_timer.rows.rows(), "traced_stalls": tracer.stalls, "slow_callbacks": callbacks.slow,
                    "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
                    "recorder_cpu_s": rc.ru_utime + rc.ru_stime})
 
@@ -290,7 +292,28 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
         # What the long stalls were (stacks sampled during each, the kernel's view of the loop thread).
         "stall_trace": summarize_stalls(res["traced_stalls"], since=warm, over=GOALS["stall_max_ms"] / 1e3),
         "stall_trace_over_10ms": summarize_stalls(res["traced_stalls"], since=warm, over=TRACE_OVER, top=4),
+        "callbacks_in_stalls": callbacks_in_stalls(res["traced_stalls"], res.get("slow_callbacks", []), since=warm,
+                                                   over=GOALS["stall_max_ms"] / 1e3),
     }
+
+
+def callbacks_in_stalls(stalls: list[dict], slow: list, since: float, over: float, top: int = 5) -> dict:
+    """The loop callbacks of 2 ms or more that ran in each stall over ``over`` s: inside a callback or not.
+
+    A stall is ``inside`` a callback when callbacks cover at least half of it (that code held the loop; the stack
+    samples say where), else ``outside`` (the loop was between callbacks: select, the GIL, the kernel).
+    """
+    kept = sorted((s for s in stalls if s["t"] >= since and s["wall_s"] > over), key=lambda s: -s["wall_s"])
+    rows, inside = [], 0
+    for s in kept:
+        a, b = s["t"], s["t"] + s["wall_s"] + TICK
+        hits = [(name, t, w, c) for t, w, c, name in slow if t < b and t + w > a]
+        covered = sum(min(b, t + w) - max(a, t) for _, t, w, _ in hits)
+        inside += covered >= 0.5 * (b - a)
+        if len(rows) < top:
+            rows.append({"wall_ms": round(1e3 * s["wall_s"], 2), "covered_ms": round(1e3 * covered, 2),
+                         "callbacks": [{"name": n, "wall_ms": round(1e3 * w, 2), "cpu_ms": round(1e3 * c, 2)} for n, _, w, c in hits]})
+    return {"stalls": len(kept), "inside_a_callback": int(inside), "outside": len(kept) - int(inside), "longest": rows}
 
 
 def main(argv=None) -> int:

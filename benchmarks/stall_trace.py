@@ -66,6 +66,17 @@ def _schedstat(tid: int) -> tuple[float, float]:
         return math.nan, math.nan
 
 
+def _faults(tid: int) -> tuple[int, int]:
+    """(minor, major) page faults of thread ``tid`` so far (-1 where /proc has no stat): a thread blocked on memory
+    (a fault served from disk, or reclaim) is neither on a CPU nor runnable, as one waiting in ``select``."""
+    try:
+        with open(f"/proc/self/task/{tid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return int(fields[7]), int(fields[9])  # minflt, majflt (fields 10 and 12 of proc(5))
+    except (OSError, ValueError, IndexError):
+        return -1, -1
+
+
 def _thread_cpu() -> dict[int, float]:
     """On-CPU seconds of every thread of this process, by native thread id."""
     out = {}
@@ -129,14 +140,14 @@ class StallTracer:
     def _watch(self) -> None:
         limit = self.tick + self.threshold
         own = threading.get_native_id()
-        last = (self._beat, _schedstat(self._tid), time.perf_counter())
+        last = (self._beat, _schedstat(self._tid), time.perf_counter(), _faults(self._tid))
         while not self._stop.wait(self.poll):
             beat, now = self._beat, time.perf_counter()
             if now - beat <= limit:
-                last = (beat, _schedstat(self._tid), now)
+                last = (beat, _schedstat(self._tid), now, _faults(self._tid))
                 continue
             self._trace(beat, last, own)
-            last = (self._beat, _schedstat(self._tid), time.perf_counter())
+            last = (self._beat, _schedstat(self._tid), time.perf_counter(), _faults(self._tid))
 
     def _trace(self, beat: float, before, own: int) -> None:
         """Sample the loop thread until it beats again; keep the stall."""
@@ -154,7 +165,8 @@ class StallTracer:
             del frame, frames
             time.sleep(self.poll)
         end = self._beat
-        sched1, others1 = _schedstat(self._tid), _thread_cpu()
+        sched1, others1, faults1 = _schedstat(self._tid), _thread_cpu(), _faults(self._tid)
+        faults0 = before[3] if len(before) > 3 else (-1, -1)
         names = {t.native_id: t.name for t in threading.enumerate()}
         other = {names.get(t, f"tid{t}"): others1[t] - others0.get(t, others1[t])
                  for t in others1 if t not in (self._tid, own)}
@@ -165,6 +177,8 @@ class StallTracer:
                 "on_cpu_s": sched1[0] - sched0[0], "runqueue_s": sched1[1] - sched0[1],
                 "gc_s": gc_s, "other_threads_s": {k: v for k, v in other.items() if v > 0},
                 "samples": samples, "other_frames": dict(elsewhere.most_common(3)),
+                # The loop thread's page faults meanwhile (-1: unknown), minor and major (served from disk).
+                "faults": tuple(b - a if a >= 0 <= b else -1 for a, b in zip(faults0, faults1)),
             })
 
 
@@ -248,6 +262,7 @@ def summarize(stalls: list[dict], since: float = -math.inf, over: float = 0.0, t
             "longest": [{"wall_ms": round(1e3 * s["wall_s"], 2), "on_cpu_ms": round(1e3 * s["on_cpu_s"], 2),
                          "runqueue_ms": round(1e3 * s["runqueue_s"], 2), "gc_ms": round(1e3 * s["gc_s"], 2),
                          "other_threads_ms": {k: round(1e3 * v, 2) for k, v in s["other_threads_s"].items()},
+                         "page_faults_minor_major": list(s.get("faults", (-1, -1))),
                          "cause": classify(s)[0], "stack": list(_innermost(s["samples"])[1][:8]),
                          "other_frames": s.get("other_frames", {})} for s in longest]}
 
