@@ -98,17 +98,21 @@ class _Tap:
 
 
 class _GcTimer:
-    """gc.callbacks: (time, generation, pause s) of every collection of the receiver process."""
+    """gc.callbacks: (time, generation, pause s, objects freed) of every collection of the receiver process.
+
+    Objects freed by a collection are cyclic garbage (refcounting frees the rest): many of them say the live path
+    makes cycles (e.g. an exception kept with its traceback), which is what fills gen 2 and brings full collections.
+    """
 
     def __init__(self, n: int):
-        self.rows = _Rows(n, 3)
+        self.rows = _Rows(n, 4)
         self._t0 = 0.0
 
     def __call__(self, phase: str, info: dict) -> None:
         if phase == "start":
             self._t0 = time.perf_counter()
         else:
-            self.rows.add(time.monotonic(), info["generation"], time.perf_counter() - self._t0)
+            self.rows.add(time.monotonic(), info["generation"], time.perf_counter() - self._t0, info.get("collected", 0))
 
 
 async def _probe(stop: asyncio.Event, out: _Rows, tracer: StallTracer) -> None:
@@ -287,7 +291,9 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
         # Why the loop stalls (issue 9): collections after warm-up, per generation; CPU of the measured window.
         "gc_after_warmup": {f"gen{g}": {"count": int((gcs[:, 1] == g).sum()),
                                         "max_ms": 1e3 * float(gcs[gcs[:, 1] == g, 2].max()) if (gcs[:, 1] == g).any() else 0.0,
-                                        "total_s": float(gcs[gcs[:, 1] == g, 2].sum())} for g in range(3)},
+                                        "total_s": float(gcs[gcs[:, 1] == g, 2].sum()),
+                                        "objects_freed": int(np.nansum(gcs[gcs[:, 1] == g, 3])) if gcs.shape[1] > 3 else -1}
+                           for g in range(3)},
         "receiver_cpu_s": res["cpu_s"], "recorder_process_cpu_s": res["recorder_cpu_s"],
         # What the long stalls were (stacks sampled during each, the kernel's view of the loop thread).
         "stall_trace": summarize_stalls(res["traced_stalls"], since=warm, over=GOALS["stall_max_ms"] / 1e3),

@@ -74,3 +74,21 @@ def test_the_faults_of_a_thread_count_the_pages_it_first_touched():
 
 def test_an_unknown_thread_has_no_fault_counts():
     assert st._faults(2**31 - 1) == (-1, -1)
+
+
+def test_the_gc_timer_counts_the_cyclic_garbage_each_collection_frees():
+    import gc
+
+    timer = soak._GcTimer(16)
+    gc.collect()
+    gc.callbacks.append(timer)
+    try:
+        for _ in range(50):
+            a, b = [], []
+            a.append(b), b.append(a)  # a cycle refcounting cannot free
+        del a, b
+        gc.collect(0)
+    finally:
+        gc.callbacks.remove(timer)
+    rows = timer.rows.rows()
+    assert rows.shape == (1, 4) and rows[0, 1] == 0 and rows[0, 3] >= 100
