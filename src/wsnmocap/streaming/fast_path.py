@@ -105,6 +105,10 @@ def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: Ba
         j, is_row, chan, seq, counter, crc, packets = _mixed_batch(lane, datas, cols, rows, offset, j0, j1)
     u = lane.seq_table.take(chan, is_row, seq, counter, crc, np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
     took = u != NO_NUMBER
+    if took.all():  # the common case again: every datagram taken, in order (no selection to make)
+        taken = TakenBatch(datas, nows, [], cols.raw, j.tolist(), chan.tolist(), u.tolist(), list(nows))
+        lane.count_taken(taken.chans)
+        return taken
     fast = np.flatnonzero(took)
     taken = TakenBatch(datas, nows, [], cols.raw, j[fast].tolist(), chan[fast].tolist(), u[fast].tolist(),
                        [nows[i] for i in fast.tolist()])
