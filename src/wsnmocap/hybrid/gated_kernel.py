@@ -29,6 +29,8 @@ state to the next is shorter and calls no libm in the usual case: the tilt angle
 the arcsine series of the difference's sine (:func:`_dip_offset`: no arcsin), the reference's sine, cosine and |tan|
 carried through its small steps (:func:`_move_dip_reference`: no tan), the turns' normalisation without square root
 near 1 (:func:`_apply_turns`). tests/test_gated_cheaper_steps.py checks each against the exact form.
+:func:`learn` keeps the run's gyro sum in three slots and only the samples its windows start at in the ring (1 in
+LEARN_STRIDE; 9 rows instead of 50), bit for bit the same.
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
@@ -38,7 +40,7 @@ from numba import njit
 from ..quaternion.kernels import ARCSIN_SERIES_Y, SERIES_H2, arcsin_series_s, cos_sinc_series_s, rotate_s
 from ..filters import layout
 from .carry import (
-    C_ABAR, C_ACNT, C_AVAR, C_DCOS, C_DREF, C_DSIN, C_DTURNS, C_GREF, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS,
+    C_ABAR, C_ACNT, C_AVAR, C_DCOS, C_DREF, C_DSIN, C_DTURNS, C_GREF, C_GSUM, C_HEAD, C_MREF, C_PH, C_PT, C_REFOK, C_RINGS,
     C_RUN, C_TREF, C_VN,
     C_VUU, C_VUY, C_VYY, LEARN_STRIDE, N_VG, RING, VGAPS,
 )
@@ -432,7 +434,8 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
 
 @njit(cache=True, _nrt=False)
 def learn(carry, gx, gy, gz, dt, tau):
-    """Add a received gyro sample ``g`` (rad/s, step ``dt`` s) to the ring and update the virtual-gap statistics.
+    """Add a received gyro sample ``g`` (rad/s, step ``dt`` s) to the run's gyro sum (and every LEARN_STRIDE-th
+    one to the ring) and update the virtual-gap statistics.
 
     For each length L of :data:`VGAPS` whose window lies in the current run of
     received samples, the window's last sample plays the first one after a
@@ -444,31 +447,35 @@ def learn(carry, gx, gy, gz, dt, tau):
     """
     if not (np.isfinite(dt) and dt > 0.0):
         return
-    head = int(carry[C_HEAD])
     run = carry[C_RUN]
-    prev = C_RINGS + 6 * head
-    # The ring index wraps by a compare, not ``%`` (whose sign fix-up numba emits on every use).
-    head = head + 1 if head + 1 < RING else 0
-    base = C_RINGS + 6 * head
     if run > 0.0:
-        s0, s1, s2 = carry[prev + 3], carry[prev + 4], carry[prev + 5]
+        s0, s1, s2 = carry[C_GSUM], carry[C_GSUM + 1], carry[C_GSUM + 2]
     else:
         s0, s1, s2 = 0.0, 0.0, 0.0
-    carry[base], carry[base + 1], carry[base + 2] = gx, gy, gz
     t0, t1, t2 = s0 + gx * dt, s1 + gy * dt, s2 + gz * dt
-    carry[base + 3], carry[base + 4], carry[base + 5] = t0, t1, t2
-    carry[C_HEAD] = head
+    carry[C_GSUM], carry[C_GSUM + 1], carry[C_GSUM + 2] = t0, t1, t2
     run = run + 1.0
     carry[C_RUN] = run
-    # Every LEARN_STRIDE-th sample, in the phase where each window length is first measured as soon as it fits.
-    if (int(run) - 2) % LEARN_STRIDE != 0:
+    phase = (int(run) - 1) % LEARN_STRIDE
+    head = int(carry[C_HEAD])
+    if phase == 0:
+        # The 1st, 7th, ... sample of the run starts the windows the learning below reads: kept. The ring index
+        # wraps by a compare, not ``%`` (whose sign fix-up numba emits on every use).
+        head = head + 1 if head + 1 < RING else 0
+        base = C_RINGS + 6 * head
+        carry[base], carry[base + 1], carry[base + 2] = gx, gy, gz
+        carry[base + 3], carry[base + 4], carry[base + 5] = t0, t1, t2
+        carry[C_HEAD] = head
+    # Every LEARN_STRIDE-th sample, in the phase where each window length is first measured as soon as it fits
+    # (the sample after a kept one, so a window of L samples starts at the kept sample L/LEARN_STRIDE rows back).
+    if phase != 1:
         return
     beta = min(1.0, LEARN_STRIDE * dt / tau)
     for j in range(N_VG):
         lv = VGAPS[j]
         if run < lv + 2.0:
             break  # VGAPS ascend: no longer window fits either
-        ia = head - int(lv) - 1
+        ia = head - int(lv) // LEARN_STRIDE
         ia = C_RINGS + 6 * (ia + RING if ia < 0 else ia)
         y0 = t0 - carry[ia + 3] - gx * dt
         y1 = t1 - carry[ia + 4] - gy * dt
