@@ -5,6 +5,10 @@ Its fields are never close to vertical, so the field's horizontal-norm test (ses
 ``|e_xy|² > 1e-18·|m|²`` for ``|e_xy| > 1e-9·|m|``) was never near its threshold: squaring only one side
 (``1e-9·|m|²``, a threshold of 3e-5·|m|) left the suite green. Here the field is steep, its horizontal part
 from 1e-10 to 1e-3 of it, and the step must still be the statement's.
+
+The spread of the measured up direction is trusted only after 3 samples of a run, so the tilt waits for them;
+but only when the spread counts (``gate_disp`` > 0). The reference test runs the defaults (gate_disp > 0), so
+waiting regardless of gate_disp left the suite green; here gate_disp is 0 and the first samples correct.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import numpy as np
 from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import RecoverySettings
 
-from test_gated_step_reference import TOL, UP, kernel_update, reference_update
+from test_gated_step_reference import TOL, UP, kernel_update, random_case, random_own, reference_update
 
 
 def _steep_field_case(rng):
@@ -52,3 +56,21 @@ def test_a_steep_fields_heading_is_corrected_down_to_a_horizontal_part_of_1e_9_o
         turned["below" if eps < 3e-5 else "above"] += changed
     # Fields with a horizontal part between 1e-9 and 3e-5 of them are turned too, not only the flatter ones.
     assert turned["below"] > 100 and turned["above"] > 50, turned
+
+
+def test_without_gate_disp_the_first_samples_of_a_run_correct_the_tilt_too():
+    s = RecoverySettings(gate_disp=0.0).as_vector()
+    rng = np.random.default_rng(21)
+    early_tilts = 0
+    for case in range(600):
+        q, c, g, a, m, dt = random_case(rng)
+        c["cnt"] = float(rng.integers(0, 3))  # before the spread is trusted
+        own = random_own(rng)
+        c_ref = dict(c)
+        q_ref, changed_ref = reference_update(q.copy(), c_ref, g, a, m, dt, s, own)
+        q_k, c_k, changed = kernel_update(q, c, g, a, m, dt, s, own)
+        assert changed == changed_ref, f"case {case}"
+        np.testing.assert_allclose(q_k, q_ref, rtol=0, atol=TOL, err_msg=f"q, case {case}")
+        np.testing.assert_allclose(c_k["pt"], c_ref["pt"], rtol=TOL, atol=TOL * 1e-3, err_msg=f"pt, case {case}")
+        early_tilts += c["pt"] > 0.0 and c_k["pt"] < c["pt"]
+    assert early_tilts > 200, early_tilts  # P_t shrinks: the tilt was corrected, not kept waiting
