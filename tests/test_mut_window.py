@@ -51,7 +51,8 @@ def test_the_noise_of_the_mean_up_direction_is_the_stated_formula():
     d_a = np.abs(np.linalg.norm(acc, axis=1) / G - 1.0).mean()
     ev = (1.0 + (n - 1) * DT / wp[W.WP_TAU]) ** 2
     expect = (wp[W.WP_NOISE] ** 2 + wp[W.WP_SPREAD] ** 2 * s_a2 + (wp[W.WP_ACC] * d_a) ** 2) / ev
-    r_a, r_m, use_a, use_m = W._noises(wc, wp, DIP)
+    w_a, w_m, use_a, use_m, _, _ = W._noises(wc, wp, DIP)
+    r_a = 1.0 / w_a
     assert use_a and use_m
     assert s_a2 > 0.01  # the spread term matters here
     assert r_a == pytest.approx(expect, rel=1e-9)

@@ -81,8 +81,13 @@ CASES = [
     # small turns by quaternion.kernels.cos_sinc_series_s instead of libm's sin/cos, the second Gauss–Newton step
     # only after a first of more than 1e-4 rad, the dip deviation without arcsin near its reference, normalisations
     # by one division (BROAD re-validated, docs/evaluation.md "interp+window at less cost"); again in session 9
-    # (``-s9g``) with gated's cheaper steps (above; the window's own code unchanged).
-    ("madgwick-window-s9g", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
+    # (``-s9g``) with gated's cheaper steps (above; the window's own code unchanged); and on top of those as ``-s9w``
+    # (issue 15, for speed; wspeed): the window's noise terms share their norms and reciprocals, the dip's cosine
+    # comes from the cross product of the sums, the prior enters by its precisions, and the products of unit
+    # quaternions (q_base, the magnet's gyro orientation, the output) are renormalised by one Newton step
+    # (quaternion.kernels.renormalize_s). The same formulas: outputs move at round-off (BROAD re-validated,
+    # docs/evaluation.md "interp+window: shorter chains").
+    ("madgwick-window-s9w", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 
 

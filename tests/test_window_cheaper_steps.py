@@ -1,8 +1,9 @@
 """The window's cheaper steps (issue 15): each equals the exact computation it replaces, to rounding or to a bound.
 
 * ``exp_s``: the exponential map by series in θ² below 0.2 rad, libm's ``from_rotvec_s`` beyond;
-* ``_dip_deviation``: |asin(cd) − dip_ref| from the difference's sine near the reference;
+* ``_dip_deviation``: |asin(sd) − dip_ref| from the difference's sine near the reference;
 * ``_north``: cos and sin of the dip reference, kept until it changes;
+* ``renormalize_s``: a product of unit quaternions renormalised by one Newton step instead of a square root;
 * ``_solve``: the second Gauss–Newton step only after a first of more than 1e-4 rad, checked sample by
   sample against the restart and two steps from the same sums (bit for bit where both steps are taken).
 """
@@ -13,7 +14,8 @@ from wsnmocap import frames
 from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import RecoverySettings
 from wsnmocap.hybrid import window as W
-from wsnmocap.quaternion import from_rotvec_s
+from wsnmocap.quaternion import from_rotvec_s, mul_s
+from wsnmocap.quaternion.kernels import RENORM_EPS, normalize_s, renormalize_s
 
 from rotation_scenes import smooth_turn  # tests/rotation_scenes.py
 
@@ -34,6 +36,27 @@ def test_exp_s_is_the_exponential_map_to_rounding():
     assert worst < 4e-16, worst  # (the series through h⁸ is exact to rounding at the cut)
 
 
+def test_renormalize_s_is_the_normalisation_to_rounding_and_exact_beyond_its_range():
+    rng = np.random.default_rng(7)
+    q = qt.from_rotvec(rng.normal(0.0, 1.5, (3000, 3)))
+    worst = 0.0
+    for k in range(len(q) - 1):
+        p = mul_s(*q[k], *q[k + 1])  # a product of unit quaternions: unit up to rounding
+        got, want = np.array(renormalize_s(*p)), np.array(normalize_s(*p))
+        worst = max(worst, np.abs(got - want).max())
+    assert worst <= 2.3e-16, worst
+    # Chained, as q_base is: the norm stays 1 to rounding over many steps instead of drifting.
+    c = (1.0, 0.0, 0.0, 0.0)
+    for k in range(len(q)):
+        c = renormalize_s(*mul_s(*c, *q[k]))
+    assert abs(np.dot(c, c) - 1.0) < 1e-15
+    # Far from unit (|n² − 1| >= RENORM_EPS) it is normalize_s itself, and a zero quaternion gives NaNs.
+    for scale in (1.0 + 2 * RENORM_EPS, 0.5, 3.0, 1e-30):
+        p = tuple(scale * x for x in q[0])
+        assert renormalize_s(*p) == normalize_s(*p)
+    assert np.all(np.isnan(renormalize_s(0.0, 0.0, 0.0, 0.0)))
+
+
 def test_dip_deviation_is_the_arcsine_difference_to_rounding():
     rng = np.random.default_rng(6)
     near = 0
@@ -41,7 +64,7 @@ def test_dip_deviation_is_the_arcsine_difference_to_rounding():
         ref = rng.uniform(-1.5, 1.5)
         dip = ref + rng.normal(0.0, rng.choice([1e-9, 1e-4, 0.01, 0.05, 0.5, 2.0]))
         cd = np.sin(np.clip(dip, -np.pi / 2, np.pi / 2)) if rng.random() < 0.9 else rng.uniform(-1.2, 1.2)
-        got = W._dip_deviation(cd, ref, np.cos(ref), np.sin(ref))
+        got = W._dip_deviation(cd, np.sqrt(max(0.0, 1.0 - min(1.0, cd * cd))), ref, np.cos(ref), np.sin(ref))
         want = abs(np.arcsin(min(1.0, max(-1.0, cd))) - ref)
         assert abs(got - want) <= 2e-15 + 1e-12 * want, (cd, ref)
         near += want < 0.06
@@ -59,16 +82,14 @@ def _two_steps(wc, wp, dip_ref):
     """δ after the restart and two Gauss–Newton steps on ``wc``'s sums (the rule before the skip), from its δ."""
     c = wc.copy()
     cos_ref, sin_ref = W._north(c, dip_ref)
-    r_a, r_m, use_a, use_m = W._noises(c, wp, dip_ref)
+    wa, wm, use_a, use_m, ua, um = W._noises(c, wp, dip_ref)
     assert use_a
-    p_t, p_h = max(c[W.W_PT], 1e-12), max(c[W.W_PH], 1e-12)
-    ua = W._unit3(*c[W.W_SA:W.W_SA + 3])
-    um = W._unit3(*c[W.W_SM:W.W_SM + 3]) if use_m else (0.0, 0.0, 0.0)
+    i_t, i_h = 1.0 / max(c[W.W_PT], 1e-12), 1.0 / max(c[W.W_PH], 1e-12)
     north = (0.0, cos_ref, -sin_ref)
-    ra, rm = W._restart_from_triad(c, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
-    first = np.sqrt(W._gauss_newton(c, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m))
+    ra, rm = W._restart_from_triad(c, i_t, i_h, ua, wa, use_m, um, north, wm)
+    first = np.sqrt(W._gauss_newton(c, i_t, i_h, ra, wa, use_m, rm, north, wm))
     ra, rm = W._rotated(*c[W.W_D:W.W_D + 3], ua, use_m, um)
-    W._gauss_newton(c, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
+    W._gauss_newton(c, i_t, i_h, ra, wa, use_m, rm, north, wm)
     return c[W.W_D:W.W_D + 3], first
 
 

@@ -18,12 +18,12 @@ def _unit(v):
     return v / np.linalg.norm(v)
 
 
-def _full_rule(d, p_t, p_h, ua, wa, use_m, um, north, wm):
+def _full_rule(d, i_t, i_h, ua, wa, use_m, um, north, wm):
     """TRIAD, both costs, the cheaper start: (δ, mean directions rotated by it)."""
     t = W._log_s(*W._triad_s(ua, use_m, um))
     ta, tm = W._rotated(*t, ua, use_m, um)
     da, dm = W._rotated(*d, ua, use_m, um)
-    if W._cost(*t, p_t, p_h, ta, wa, use_m, tm, north, wm) < W._cost(*d, p_t, p_h, da, wa, use_m, dm, north, wm):
+    if W._cost(*t, i_t, i_h, ta, wa, use_m, tm, north, wm) < W._cost(*d, i_t, i_h, da, wa, use_m, dm, north, wm):
         return t, ta, tm
     return d, da, dm
 
@@ -43,25 +43,25 @@ def _cases(n, seed):
         t = np.array(W._log_s(*W._triad_s(tuple(ua), use_m, tuple(um))))
         # δ near TRIAD (where the bounds decide) or anywhere.
         d = t * rng.uniform(0.0, 1.2) + rng.normal(0.0, rng.choice([0.0, 1e-6, 1e-3, 0.1, 1.0]), 3)
-        yield tuple(d), p_t, p_h, tuple(ua), wa, use_m, tuple(um), north, wm
+        yield tuple(d), 1.0 / p_t, 1.0 / p_h, tuple(ua), wa, use_m, tuple(um), north, wm  # the prior's precisions
 
 
 def test_the_shortcuts_choose_what_the_full_rule_chooses():
     skipped_triad = skipped_rotation = moved = 0
-    for d, p_t, p_h, ua, wa, use_m, um, north, wm in _cases(4000, seed=3):
+    for d, i_t, i_h, ua, wa, use_m, um, north, wm in _cases(4000, seed=3):
         wc = np.zeros(W.W_SIZE)
         wc[W.W_D:W.W_D + 3] = d
-        ra, rm = W._restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm)
-        want_d, want_a, want_m = _full_rule(d, p_t, p_h, ua, wa, use_m, um, north, wm)
+        ra, rm = W._restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm)
+        want_d, want_a, want_m = _full_rule(d, i_t, i_h, ua, wa, use_m, um, north, wm)
         assert tuple(wc[W.W_D:W.W_D + 3]) == tuple(want_d)
         assert ra == want_a and rm == want_m
         # Which path was taken (the same tests as the kernel's), so the check above is not vacuous.
         da, dm = W._rotated(*d, ua, use_m, um)
-        j_d = W._cost(*d, p_t, p_h, da, wa, use_m, dm, north, wm)
+        j_d = W._cost(*d, i_t, i_h, da, wa, use_m, dm, north, wm)
         t = W._log_s(*W._triad_s(ua, use_m, um))
-        if j_d < W._triad_prior_bound(ua, p_t, p_h):
+        if j_d < W._triad_prior_bound(ua, i_t, i_h):
             skipped_triad += 1
-        elif not ((t[0] ** 2 + t[1] ** 2) / p_t + t[2] ** 2 / p_h < j_d):
+        elif not ((t[0] ** 2 + t[1] ** 2) * i_t + t[2] ** 2 * i_h < j_d):
             skipped_rotation += 1
         moved += tuple(want_d) != tuple(d)
     assert skipped_triad > 50 and skipped_rotation > 300 and moved > 300, (skipped_triad, skipped_rotation, moved)
@@ -83,7 +83,7 @@ def test_the_triad_bound_is_below_triads_prior_and_tight_without_a_heading_turn(
         um = tuple(_unit(rng.normal(size=3)))
         use_m = bool(rng.random() < 0.7)
         p_t, p_h = 10.0 ** rng.uniform(-12, 2, 2)
-        bound = W._triad_prior_bound(ua, p_t, p_h)
+        bound = W._triad_prior_bound(ua, 1.0 / p_t, 1.0 / p_h)
         assert 0.0 <= bound <= _triad_prior(ua, um, use_m, p_t, p_h), (tilt, use_m, p_t, p_h)
         if not use_m and 1e-6 < tilt < 0.1:
             # No heading turn: TRIAD's prior is |t_xy|²/p_t with |t_xy| = α, and the bound 4 sin²(α/2)/p_t.

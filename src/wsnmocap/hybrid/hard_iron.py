@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
+from ..quaternion.kernels import renormalize_s
 
 I_ON = 0  # 1.0 once the current run has a sample
 I_Q = 1  # 1:5 gyro-only orientation G since the run began
@@ -112,7 +113,7 @@ def iron_add(hc, o, gx, gy, gz, mx, my, mz, dt, tau):
     iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, np.exp(-dt / tau))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, fade):
     """:func:`iron_add` given the gyro's step as the quaternion ``d`` = exp(gyro·dt) and the fade ``exp(-dt/tau)``.
 
@@ -126,9 +127,7 @@ def iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, fade):
         hc[o + I_ON] = 1.0
     else:
         w, x, y, z = mul_s(hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3], dw, dx, dy, dz)
-        nn = np.sqrt(w * w + x * x + y * y + z * z)
-        inv = 1.0 / nn
-        hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = w * inv, x * inv, y * inv, z * inv
+        hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = renormalize_s(w, x, y, z)
     for c in range(I_N, I_V + 3):
         hc[o + c] *= fade
     w, x, y, z = hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3]

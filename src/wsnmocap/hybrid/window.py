@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
-from ..quaternion.kernels import SERIES_H2, cos_sinc_series_s
+from ..quaternion.kernels import ARCSIN_SERIES_Y, SERIES_H2, arcsin_series_s, cos_sinc_series_s, renormalize_s
 from .hard_iron import I_SIZE, solve_symmetric3
 
 # Layout of the window carry vector.
@@ -147,7 +147,7 @@ def window_stop(wc):
     wc[W_ON] = 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     qw, qx, qy, qz = wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3]
     an = np.sqrt(ax * ax + ay * ay + az * az)
@@ -183,21 +183,7 @@ def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     wc[W_DEV] += dev
 
 
-@njit(cache=True, _nrt=False)
-def _spread2(sx, sy, sz, n):
-    """Mean squared angle (rad², small-angle) of n unit vectors about their mean, from their sum."""
-    r = np.sqrt(sx * sx + sy * sy + sz * sz) / n
-    return max(0.0, 2.0 * (1.0 - min(r, 1.0)))
-
-
-@njit(cache=True, inline="always")
-def _rel_var(sx, sy, sz, s2, n):
-    """Variance of n vectors about their mean over the mean's square norm (rad², small-angle), from their sums."""
-    m2 = (sx * sx + sy * sy + sz * sz) / (n * n)
-    return max(0.0, s2 / n - m2) / m2 if m2 > 0.0 else 0.0
-
-
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def window_fades(wc, dt, wp):
     """Keep exp(-dt/iron_tau) and the low-pass step 1 - exp(-2 dt/smooth) of this ``dt`` (s) in ``wc``.
 
@@ -221,15 +207,13 @@ def window_update_s(wc, gx, gy, gz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref
     return window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
     """:func:`window_update_s` given the gyro's step as the quaternion ``d`` = exp(gyro·dt), after
     :func:`window_fades` of this ``dt`` (the loop integrates the same step for :mod:`.hard_iron`)."""
     if not first and np.isfinite(dt) and dt > 0.0:
         nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
-        nn = np.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        inv = 1.0 / nn
-        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = nw * inv, nx * inv, ny * inv, nz * inv
+        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = renormalize_s(nw, nx, ny, nz)
         wc[W_T] += dt
     _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref)
     if wc[W_T] >= wc[W_TSOLVE]:
@@ -266,24 +250,23 @@ def _direction_terms(u0, u1, u2, t0, t1, t2, wgt):
 
 
 @njit(cache=True, inline="always")
-def _dip_deviation(cd, dip_ref, cos_ref, sin_ref):
-    """``|asin(cd) − dip_ref|`` (rad), ``cd`` the sine of the means' dip, given cos and sin of ``dip_ref``.
+def _dip_deviation(sd, cd, dip_ref, cos_ref, sin_ref):
+    """``|asin(sd) − dip_ref|`` (rad): ``sd`` and ``cd`` the sine and cosine (≥ 0) of the means' dip, given cos and
+    sin of ``dip_ref``.
 
     Near the reference (the usual case) without libm's arcsin: the difference's sine
-    ``cd·cos_ref − √(1 − cd²)·sin_ref`` and its arcsine series to y¹³ (the first term left out is under
-    1e-18 of the result at |y| = 1/16); a difference with a negative cosine or a larger sine takes arcsin.
+    ``sd·cos_ref − cd·sin_ref`` and :func:`~wsnmocap.quaternion.kernels.arcsin_series_s` (exact to rounding up to
+    ``ARCSIN_SERIES_Y``); a difference with a negative cosine or a larger sine takes arcsin.
     """
-    c = min(1.0, max(-1.0, cd))
-    cc = np.sqrt(max(0.0, 1.0 - c * c))
+    c = min(1.0, max(-1.0, sd))
+    cc = min(1.0, cd)
     y = abs(c * cos_ref - cc * sin_ref)
-    if not (y <= 0.0625 and cc * cos_ref + c * sin_ref > 0.0):
+    if not (y <= ARCSIN_SERIES_Y and cc * cos_ref + c * sin_ref > 0.0):
         return abs(np.arcsin(c) - dip_ref)
-    y2 = y * y
-    return y * (1.0 + y2 * (1.0 / 6.0 + y2 * (3.0 / 40.0 + y2 * (5.0 / 112.0 + y2 * (35.0 / 1152.0
-                + y2 * (63.0 / 2816.0 + y2 * (231.0 / 13312.0)))))))
+    return arcsin_series_s(y, y * y)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _north(wc, dip_ref):
     """cos and sin of ``dip_ref`` (rad), kept in ``wc`` and computed again only when it changed (bit for bit)."""
     if wc[W_NOK] == 0.0 or dip_ref != wc[W_NDIP]:
@@ -291,36 +274,63 @@ def _north(wc, dip_ref):
     return wc[W_NCOS], wc[W_NSIN]
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always")
+def _acc_noise(wc, wp, n, s2):
+    """``R_a``'s numerator (rad², before the evidence time): noise, the acc vectors' relative spread and the mean
+    ``| |acc|/g_ref − 1 |``; ``s2`` = |Σacc|²."""
+    # Variance of the n vectors about their mean over the mean's square norm: Σ|a|²·n/|Σa|² − 1 (divided by
+    # |Σa|² itself, not by the square of 1/|Σa|: no square root on the way).
+    rel = max(0.0, wc[W_SAA] * n / s2 - 1.0) if s2 > 0.0 else 0.0
+    da = wp[WP_ACC] * wc[W_DEVA] / n
+    return wp[WP_NOISE] * wp[WP_NOISE] + wp[WP_SPREAD] * wp[WP_SPREAD] * rel + da * da
+
+
+@njit(cache=True, _nrt=False, inline="always")
 def _noises(wc, wp, dip_ref):
-    """Noise variances (rad²) of the mean up and north directions, and whether each can be used."""
+    """Weights 1/R (rad⁻²) of the mean up and north directions, whether each can be used, and the two mean unit
+    directions (q_base's frame; (0, 0, 0) where unusable), from the window's sums.
+
+    Each norm and reciprocal is computed once and shared (the mean directions, the spread terms, the dip).
+    """
     n = wc[W_N]
     nm = wc[W_NM]
-    # Body acceleration integrates to a bounded change of velocity, so its mean falls as 1/T.
-    ev = (1.0 + wc[W_T] / wp[WP_TAU]) ** 2
-    noise2 = wp[WP_NOISE] * wp[WP_NOISE]
-    k2 = wp[WP_SPREAD] * wp[WP_SPREAD]
+    # Body acceleration integrates to a bounded change of velocity, so its mean falls as 1/T: R/(1 + T/tau)².
+    inv_e = 1.0 / (1.0 + wc[W_T] / wp[WP_TAU])
+    inv_ev = inv_e * inv_e
     use_a = n > 0.0 and wc[W_PT] + wc[W_PH] > 0.0
     use_m = nm > 0.0 and use_a
-    r_a = 1.0
-    r_m = 1.0
+    wa = wm = 1.0
+    ua = um = (0.0, 0.0, 0.0)
     sx, sy, sz = wc[W_SA], wc[W_SA + 1], wc[W_SA + 2]
-    na = np.sqrt(sx * sx + sy * sy + sz * sz)
+    s2 = sx * sx + sy * sy + sz * sz
+    na = np.sqrt(s2)
+    inv_na = 1.0 / na if na > 0.0 else 0.0
+    num_a = 0.0
     if use_a:
-        da = wp[WP_ACC] * wc[W_DEVA] / n
-        r_a = (noise2 + k2 * _rel_var(sx, sy, sz, wc[W_SAA], n) + da * da) / ev
+        num_a = _acc_noise(wc, wp, n, s2)
+        wa = 1.0 / (num_a * inv_ev)
+        ua = (sx * inv_na, sy * inv_na, sz * inv_na)
         use_a = na > 0.0
     if use_m:
         mx, my, mz = wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]
         nmm = np.sqrt(mx * mx + my * my + mz * mz)
-        cd = -(sx * mx + sy * my + sz * mz) / (na * nmm) if nmm > 0.0 else 0.0
-        dip_dev = _dip_deviation(cd, dip_ref, wc[W_NCOS], wc[W_NSIN]) if np.isfinite(dip_ref) else 0.0
-        # A dip off by no more than the mean up direction's own uncertainty says nothing about the field.
-        dip_dev = max(0.0, dip_dev - 2.0 * np.sqrt(r_a))
-        dm = wp[WP_MAG] * (wc[W_DEV] / nm + dip_dev)
-        r_m = (noise2 + k2 * _spread2(mx, my, mz, nm) + dm * dm) / ev
+        inv_nmm = 1.0 / nmm if nmm > 0.0 else 0.0
+        inv_nm = 1.0 / nm
+        # The dip's sine and cosine from the dot and cross products of the sums (no √(1 − sin²) after the sine).
+        inv_am = inv_na * inv_nmm
+        cx, cy, cz = sy * mz - sz * my, sz * mx - sx * mz, sx * my - sy * mx
+        sd = -(sx * mx + sy * my + sz * mz) * inv_am
+        cd = np.sqrt(cx * cx + cy * cy + cz * cz) * inv_am
+        dip_dev = _dip_deviation(sd, cd, dip_ref, wc[W_NCOS], wc[W_NSIN]) if np.isfinite(dip_ref) else 0.0
+        # A dip off by no more than the mean up direction's own uncertainty (√R_a) says nothing about the field.
+        dip_dev = max(0.0, dip_dev - 2.0 * np.sqrt(num_a) * inv_e)
+        dm = wp[WP_MAG] * (wc[W_DEV] * inv_nm + dip_dev)
+        # The unit mag directions' mean squared angle about their mean (small-angle): 2(1 − |Σu|/n).
+        spread2 = max(0.0, 2.0 * (1.0 - min(nmm * inv_nm, 1.0)))
+        wm = 1.0 / ((wp[WP_NOISE] * wp[WP_NOISE] + wp[WP_SPREAD] * wp[WP_SPREAD] * spread2 + dm * dm) * inv_ev)
+        um = (mx * inv_nmm, my * inv_nmm, mz * inv_nmm)
         use_m = nmm > 0.0 and np.isfinite(dip_ref)
-    return r_a, r_m, use_a, use_m
+    return wa, wm, use_a, use_m, ua, um
 
 
 @njit(cache=True, inline="always")
@@ -348,19 +358,19 @@ def _rotated(d0, d1, d2, ua, use_m, um):
     return ra, rm
 
 
-@njit(cache=True, _nrt=False)
-def _gauss_newton(wc, p_t, p_h, ra, wa, use_m, rm, north, wm):
+@njit(cache=True, _nrt=False, inline="always")
+def _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm):
     """One Gauss–Newton step of δ (``wc[W_D:+3]``, rad) and the posterior variances it leaves (rad²).
 
     ``ra``, ``rm``: the mean unit up and north directions (q_base frame) rotated by the current exp(δ)
     (:func:`_rotated`), with weights ``wa`` = 1/R_a, ``wm`` = 1/R_m; ``north`` the reference
-    (0, cos δ_ref, −sin δ_ref); prior P: tilt ``p_t``, heading ``p_h``.
+    (0, cos δ_ref, −sin δ_ref); the prior's precisions P⁻¹ (rad⁻²): tilt ``i_t``, heading ``i_h``.
     """
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
     # Normal equations: the prior P⁻¹ (tilt on x and y, heading on z), then each direction.
-    a00, a11, a22 = 1.0 / p_t, 1.0 / p_t, 1.0 / p_h
+    a00, a11, a22 = i_t, i_t, i_h
     a01 = a02 = a12 = 0.0
-    b0, b1, b2 = -d0 / p_t, -d1 / p_t, -d2 / p_h
+    b0, b1, b2 = -d0 * i_t, -d1 * i_t, -d2 * i_h
     u0, u1, u2 = ra
     e = _direction_terms(u0, u1, u2, 0.0, 0.0, 1.0, wa)  # toward up
     b0, b1, b2, a00, a11, a22 = b0 + e[0], b1 + e[1], b2 + e[2], a00 + e[3], a11 + e[4], a22 + e[5]
@@ -377,14 +387,6 @@ def _gauss_newton(wc, p_t, p_h, ra, wa, use_m, rm, north, wm):
     wc[W_POST_T] = 0.5 * (v0 + v1)
     wc[W_POST_H] = v2
     return s0 * s0 + s1 * s1 + s2 * s2
-
-
-@njit(cache=True, inline="always")
-def _unit3(x, y, z):
-    """The unit vector of a nonzero (x, y, z), as a 3-tuple."""
-    n = np.sqrt(x * x + y * y + z * z)
-    inv = 1.0 / n
-    return x * inv, y * inv, z * inv
 
 
 @njit(cache=True, inline="always")
@@ -418,9 +420,10 @@ def _triad_s(ua, use_m, um):
 
 
 @njit(cache=True, inline="always")
-def _triad_prior_bound(ua, p_t, p_h):
-    """A lower bound (with room for rounding) of TRIAD's prior term ``(t_x² + t_y²)/p_t + t_z²/p_h``, t = log of
-    :func:`_triad_s` (rad); 0 when ``ua`` (unit) is within 1e-10 rad of up.
+def _triad_prior_bound(ua, i_t, i_h):
+    """A lower bound (with room for rounding) of TRIAD's prior term ``(t_x² + t_y²)·i_t + t_z²·i_h``, t = log of
+    :func:`_triad_s` (rad), ``i_t``, ``i_h`` the prior's precisions 1/p_t, 1/p_h (rad⁻²); 0 when ``ua`` (unit) is
+    within 1e-10 rad of up.
 
     A turn by |t| about the unit axis n moves a unit vector v by the angle φ with sin(φ/2) = sin(|t|/2)·|n × v|.
     TRIAD moves ua onto up (φ = α, the angle between them) and |n × ua| = |n × up| = |t_xy|/|t|, so
@@ -433,14 +436,15 @@ def _triad_prior_bound(ua, p_t, p_h):
     if not s2 > 1e-20:
         return 0.0
     if s2 > 1e-16 and ua[2] > -0.5:
-        return (1.0 - 1e-5) * 2.0 * s2 / ((1.0 + ua[2]) * p_t)
-    return 0.5 * s2 / max(p_t, p_h)
+        return (1.0 - 1e-5) * 2.0 * s2 * i_t / (1.0 + ua[2])
+    return 0.5 * s2 * min(i_t, i_h)
 
 
 @njit(cache=True, inline="always")
-def _cost(d0, d1, d2, p_t, p_h, ra, wa, use_m, rm, north, wm):
-    """The MAP cost of δ (see :func:`_solve`), ``ra``, ``rm`` the mean directions rotated by exp(δ)."""
-    j = (d0 * d0 + d1 * d1) / p_t + d2 * d2 / p_h
+def _cost(d0, d1, d2, i_t, i_h, ra, wa, use_m, rm, north, wm):
+    """The MAP cost of δ (see :func:`_solve`), ``ra``, ``rm`` the mean directions rotated by exp(δ), ``i_t``, ``i_h``
+    the prior's precisions (rad⁻²)."""
+    j = (d0 * d0 + d1 * d1) * i_t + d2 * d2 * i_h
     u0, u1, u2 = ra
     j += wa * (u0 * u0 + u1 * u1 + (u2 - 1.0) ** 2)
     if use_m:
@@ -449,8 +453,8 @@ def _cost(d0, d1, d2, p_t, p_h, ra, wa, use_m, rm, north, wm):
     return j
 
 
-@njit(cache=True, _nrt=False)
-def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
+@njit(cache=True, _nrt=False, inline="always")
+def _restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm):
     """Move δ to the TRIAD solution of the two means when that costs less than the current δ.
 
     Gauss–Newton from the previous sample's δ cannot leave a wrong basin of the cost: after a gap that
@@ -460,18 +464,18 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
     """
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
     da, dm = _rotated(d0, d1, d2, ua, use_m, um)
-    j_d = _cost(d0, d1, d2, p_t, p_h, da, wa, use_m, dm, north, wm)
-    if j_d < _triad_prior_bound(ua, p_t, p_h):
+    j_d = _cost(d0, d1, d2, i_t, i_h, da, wa, use_m, dm, north, wm)
+    if j_d < _triad_prior_bound(ua, i_t, i_h):
         return da, dm
     tw, tx, ty, tz = _triad_s(ua, use_m, um)
     t0, t1, t2 = _log_s(tw, tx, ty, tz)
     # TRIAD's cost is its prior term (computed as here) plus non-negative data terms, and a rounded sum
     # never falls below a term it adds a non-negative one to: when δ costs no more than that prior term,
     # TRIAD cannot win, and rotating by it is not needed (the same choice, bit for bit).
-    if not ((t0 * t0 + t1 * t1) / p_t + t2 * t2 / p_h < j_d):
+    if not ((t0 * t0 + t1 * t1) * i_t + t2 * t2 * i_h < j_d):
         return da, dm
     ta, tm = _rotated(t0, t1, t2, ua, use_m, um)
-    if _cost(t0, t1, t2, p_t, p_h, ta, wa, use_m, tm, north, wm) < j_d:
+    if _cost(t0, t1, t2, i_t, i_h, ta, wa, use_m, tm, north, wm) < j_d:
         wc[W_D], wc[W_D + 1], wc[W_D + 2] = t0, t1, t2
         return ta, tm
     return da, dm
@@ -480,7 +484,7 @@ def _restart_from_triad(wc, p_t, p_h, ua, wa, use_m, um, north, wm):
 _GN_CONVERGED2 = 1e-8  # rad²: after a first step under 1e-4 rad the second is skipped; the next sample's step takes up what is left
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _solve(wc, wp, dip_ref):
     """δ (``wc[W_D:+3]``), the MAP correction from the prior P and the two mean directions, and its posterior.
 
@@ -488,21 +492,19 @@ def _solve(wc, wp, dip_ref):
     (``north`` = (0, cos δ_ref, −sin δ_ref)), warm-started from the previous solution's δ.
     """
     cos_ref, sin_ref = _north(wc, dip_ref)
-    r_a, r_m, use_a, use_m = _noises(wc, wp, dip_ref)
+    wa, wm, use_a, use_m, ua, um = _noises(wc, wp, dip_ref)
     if use_a:
-        # What the two iterations share, computed once.
-        p_t = max(wc[W_PT], 1e-12)
-        p_h = max(wc[W_PH], 1e-12)
-        ua = _unit3(wc[W_SA], wc[W_SA + 1], wc[W_SA + 2])
-        um = _unit3(wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]) if use_m else (0.0, 0.0, 0.0)  # use_m: |sum| > 0
+        # The prior's precisions, once per solve (the cost, the bound and each step multiply by them).
+        i_t = 1.0 / max(wc[W_PT], 1e-12)
+        i_h = 1.0 / max(wc[W_PH], 1e-12)
         north = (0.0, cos_ref, -sin_ref)
-        ra, rm = _restart_from_triad(wc, p_t, p_h, ua, 1.0 / r_a, use_m, um, north, 1.0 / r_m)
-        if _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m) > _GN_CONVERGED2:
+        ra, rm = _restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm)
+        if _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm) > _GN_CONVERGED2:
             ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
-            _gauss_newton(wc, p_t, p_h, ra, 1.0 / r_a, use_m, rm, north, 1.0 / r_m)
+            _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def _apply(wc, wp, dt):
     """``exp(δ_s) ⊗ q_base`` as a 4-tuple, δ_s the low-passed δ (:func:`_solve`)."""
     # The estimate's trust jumps when a tap or a magnet changes R; applying δ through a low-pass keeps the
@@ -522,6 +524,4 @@ def _apply(wc, wp, dt):
             wc[W_DS + c] += a * (wc[W_DS1 + c] - wc[W_DS + c])
     dw, dx, dy, dz = exp_s(wc[W_DS], wc[W_DS + 1], wc[W_DS + 2])
     ow, ox, oy, oz = mul_s(dw, dx, dy, dz, wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
-    nn = np.sqrt(ow * ow + ox * ox + oy * oy + oz * oz)
-    inv = 1.0 / nn
-    return ow * inv, ox * inv, oy * inv, oz * inv
+    return renormalize_s(ow, ox, oy, oz)

@@ -79,6 +79,22 @@ def normalize_s(w, x, y, z):
     return w * inv, x * inv, y * inv, z * inv
 
 
+# Below this |n² − 1| one Newton step of 1/√n² from 1 is exact to rounding: its error (3/8)(n² − 1)² ≤ 4e-17.
+RENORM_EPS = 1e-8
+
+
+@njit(cache=True, inline="always")
+def renormalize_s(w, x, y, z):
+    """:func:`normalize_s` of a quaternion that is unit up to rounding (a product of unit quaternions), without
+    a square root or a division: the factor ``(3 − n²)/2``, one Newton step of 1/√n² from 1, for
+    |n² − 1| < ``RENORM_EPS``; :func:`normalize_s` beyond."""
+    n2 = w * w + x * x + y * y + z * z
+    if not abs(n2 - 1.0) < RENORM_EPS:
+        return normalize_s(w, x, y, z)
+    f = 1.5 - 0.5 * n2
+    return w * f, x * f, y * f, z * f
+
+
 @njit(cache=True, inline="always")
 def rotate_s(w, x, y, z, vx, vy, vz):
     """Rotate vector ``v`` by the unit scalar-first quaternion ``q``: ``q ⊗ v ⊗ q*``."""
