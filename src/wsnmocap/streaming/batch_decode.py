@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .wire import BYTES_PER_SAMPLE, packet_size, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, decode_packet
+from .wire import BYTES_PER_SAMPLE, packet_size, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, try_decode_packet
 
 __all__ = ["BATCH_DECODERS", "V1Columns", "crc_matches", "decode_many", "decode_one", "packet_of_columns", "v1_columns", "v1_dtype"]
 
@@ -69,11 +69,8 @@ BATCH_DECODERS: dict[int, Callable[[bytes, int, int], list | None]] = {WIRE_VERS
 
 
 def decode_one(data) -> Packet | DecodeError:
-    """:func:`~.wire.decode_packet` of ``data``, or the :class:`~.wire.DecodeError` it raises (as a value)."""
-    try:
-        return decode_packet(data)
-    except DecodeError as exc:
-        return exc
+    """:func:`~.wire.decode_packet` of ``data``, or the :class:`~.wire.DecodeError` it raises (as a value, freed by refcount: :func:`~.wire.try_decode_packet`)."""
+    return try_decode_packet(data)
 
 
 def _crc_ok(b: bytes) -> bool:

@@ -251,7 +251,9 @@ class Receiver:
         if taken is not None:
             if taken.chans:
                 try:
-                    self._publish_batch(self._lane.release(taken.raw, taken.chans, taken.us, taken.arrivals, self.clock()))
+                    batch = self._lane.release(taken.raw, taken.chans, taken.us, taken.arrivals, self.clock())
+                    # Stamped again when handed to the listeners: arrival -> published includes the estimators' work.
+                    self._publish_batch(batch.packets(0, len(batch), self.clock()))
                 except Exception:
                     self.fast_rows_failed(len(taken.chans))
             self.feed_slow(taken.datas, taken.nows, taken.slow)

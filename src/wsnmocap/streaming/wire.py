@@ -223,7 +223,9 @@ def try_decode_packet(data) -> Packet | PacketV2 | DecodeError:
     try:
         return decode_packet(data)
     except DecodeError as exc:
-        return exc
+        # Without its traceback: that holds this frame, whose local ``exc`` holds the error, a cycle only the
+        # garbage collector frees. One per corrupt datagram filled gen 2 on a lossy radio: full collections in the loop.
+        return exc.with_traceback(None)
 
 
 def packets_from_counts(node_id: int, counts, samples_per_packet: int = MAX_SAMPLES_PER_PACKET, *, seq0: int = 0, counter0: int = 0) -> list[Packet]:
