@@ -3,11 +3,16 @@
 A stop requested before :meth:`Session.run` starts (a signal or a caller's ``request_stop`` while the session is
 still being built) must end the session as soon as it runs: ``run`` sets its fresh stop event when a stop was
 already asked for. Dropping that left the suite green, and such a session ran until its ``duration`` (or for ever).
+
+:func:`with_strategy` (``serve --strategy/--filter``) resets a node's filter options only when its filter changes:
+options of a filter named again are kept. Resetting them regardless left the suite green.
 """
 
 import asyncio
+import dataclasses
 
 from wsnmocap.streaming import ServeConfig, Session, arm_body
+from wsnmocap.streaming.session import with_strategy
 
 
 def test_a_stop_requested_before_the_session_runs_ends_it_as_it_starts():
@@ -19,3 +24,14 @@ def test_a_stop_requested_before_the_session_runs_ends_it_as_it_starts():
     result = asyncio.run(session.run())
     assert result.started and result.errors == [] and session.finished.is_set()
     assert result.elapsed < 10.0  # stopped at its first look at the stop, not by its duration
+
+
+def test_with_strategy_keeps_the_options_of_a_filter_named_again_and_drops_those_of_one_replaced():
+    body = arm_body()
+    tuned = dataclasses.replace(body.nodes[0].estimator, filter="madgwick", filter_options={"beta": 0.2})
+    body = dataclasses.replace(body, nodes=(dataclasses.replace(body.nodes[0], estimator=tuned), *body.nodes[1:]))
+    same = with_strategy(body, strategy="hold", filter="madgwick")
+    assert same.nodes[0].estimator.filter_options == {"beta": 0.2} and same.nodes[0].estimator.strategy == "hold"
+    other = with_strategy(body, filter="mahony")
+    assert other.nodes[0].estimator.filter == "mahony" and other.nodes[0].estimator.filter_options == {}
+    assert with_strategy(body) is body
