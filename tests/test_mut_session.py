@@ -4,12 +4,17 @@ A stop requested before :meth:`Session.run` starts (a signal or a caller's ``req
 still being built) must end the session as soon as it runs: ``run`` sets its fresh stop event when a stop was
 already asked for. Dropping that left the suite green, and such a session ran until its ``duration`` (or for ever).
 
+A session that cannot start (a UDP port in use) still sets :attr:`Session.ready`, so a caller waiting for it
+learns at once that it failed; leaving that to the success path left the suite green (the caller waited out
+its timeout).
+
 :func:`with_strategy` (``serve --strategy/--filter``) resets a node's filter options only when its filter changes:
 options of a filter named again are kept. Resetting them regardless left the suite green.
 """
 
 import asyncio
 import dataclasses
+import socket
 
 from wsnmocap.streaming import ServeConfig, Session, arm_body
 from wsnmocap.streaming.session import with_strategy
@@ -35,3 +40,16 @@ def test_with_strategy_keeps_the_options_of_a_filter_named_again_and_drops_those
     other = with_strategy(body, filter="mahony")
     assert other.nodes[0].estimator.filter == "mahony" and other.nodes[0].estimator.filter_options == {}
     assert with_strategy(body) is body
+
+
+def test_a_session_that_cannot_open_its_port_is_ready_at_once_and_says_why():
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    try:
+        session = Session(ServeConfig(body=arm_body(), udp_ports=(taken.getsockname()[1],), status=False),
+                          install_signals=False)
+        result = asyncio.run(session.run())
+    finally:
+        taken.close()
+    assert session.ready.is_set() and session.finished.is_set()
+    assert not result.started and len(result.errors) == 1 and result.errors[0].startswith("session failed: ")
