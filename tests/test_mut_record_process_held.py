@@ -40,7 +40,8 @@ from test_record_process_held import _feed, _recording, _until
 from test_streaming_recorder import rec  # noqa: F401  (the module's fixture)
 
 
-# A wait for a write: the child's first write may compile its kernels (a fresh numba cache on a loaded machine).
+# A wait for the child (taking or writing): its first write may compile its kernels (a fresh numba cache), and a
+# loaded machine starves it (it runs niced).
 _WRITE_TIMEOUT = 120.0
 
 
@@ -50,9 +51,10 @@ def _all_taken(w) -> bool:
 
 
 def test_a_steady_stream_is_written_write_every_after_its_first_batch_held(rec, tmp_path):
-    """A batch every 0.2 s, each before the last one's write would be due: the first write comes ``write_every``
-    after the first batch, while the batches keep coming (not once they pause)."""
-    write_every = 1.0
+    """A batch every 0.5 s, each before the last one's write would be due: the first write comes ``write_every``
+    after the first batch, while the batches keep coming (not once they pause). 4 s and up to 64 s of batches:
+    a starved child on a loaded machine still writes while they come."""
+    write_every = 4.0
     rx, recorder, clock = _recording(tmp_path, write_every)
     # Two batches written first, waited for: the first feeds and writes load (or compile) their kernels, which
     # must not eat into the stream's time.
@@ -60,13 +62,13 @@ def test_a_steady_stream_is_written_write_every_after_its_first_batch_held(rec, 
     _feed(rx, recorder, clock, rec, 1, first=1)
     assert recorder.wait(timeout=_WRITE_TIMEOUT) and recorder.flushed_datagrams == 2
     sent_at, seen_at = [], None
-    for i in range(2, 130):  # up to 26 s of batches, one packet each
+    for i in range(2, 130):  # up to 64 s of batches, one packet each
         sent_at.append(time.monotonic())
         _feed(rx, recorder, clock, rec, 1, first=i)
         if recorder.flushed_datagrams > 2:
             seen_at = time.monotonic()
             break
-        time.sleep(0.2)
+        time.sleep(0.5)
     assert seen_at is not None, "nothing was written while batches kept coming"
     # Not before write_every after the first batch (the child takes it after it is sent).
     assert seen_at - sent_at[0] >= write_every, (seen_at - sent_at[0], len(sent_at))
@@ -84,7 +86,7 @@ def test_batches_held_for_the_next_write_do_not_count_against_the_pipes_bound(re
     assert w.max_pending == 8
     for i in range(20):
         _feed(rx, recorder, clock, rec, 2, first=2 * i)
-        assert _until(lambda: _all_taken(w)), "the child did not take the batch"
+        assert _until(lambda: _all_taken(w), _WRITE_TIMEOUT), "the child did not take the batch"
     assert recorder.dropped_datagrams == 0 and w.counts()["dropped_batches"] == 0
     assert recorder.flushed_datagrams == 0  # all held, none written yet
     assert recorder.wait(timeout=_WRITE_TIMEOUT)
@@ -160,7 +162,7 @@ def test_a_wait_returns_at_once_when_the_recording_process_died(rec, tmp_path):
     rx, recorder, clock = _recording(tmp_path, write_every=60.0)
     w = recorder._writing
     _feed(rx, recorder, clock, rec, 10)
-    assert _until(lambda: _all_taken(w)), "the child did not take the batch"
+    assert _until(lambda: _all_taken(w), _WRITE_TIMEOUT), "the child did not take the batch"
     os.kill(w._proc.pid, signal.SIGKILL)
     w._proc.join(30.0)
     t0 = time.monotonic()
@@ -180,7 +182,7 @@ def test_a_sessions_recording_process_holds_its_batches_by_default(rec, tmp_path
     rx = Receiver(body, clock=clock, listeners=[recorder])
     w = recorder._writing
     _feed(rx, recorder, clock, rec, 10)
-    assert _until(lambda: _all_taken(w)), "the child did not take the batch"
+    assert _until(lambda: _all_taken(w), _WRITE_TIMEOUT), "the child did not take the batch"
     time.sleep(0.5)
     assert recorder.flushed_datagrams == 0 and w.pending == w._submitted - 1  # all but the first (empty, waited for)
     assert recorder.wait(timeout=_WRITE_TIMEOUT) and recorder.flushed_datagrams == 10
@@ -194,7 +196,7 @@ def test_a_recording_process_found_dead_at_the_close_is_reported(rec, tmp_path):
     rx, recorder, clock = _recording(tmp_path, write_every=60.0)
     w = recorder._writing
     _feed(rx, recorder, clock, rec, 10)
-    assert _until(lambda: _all_taken(w)), "the child did not take the batch"
+    assert _until(lambda: _all_taken(w), _WRITE_TIMEOUT), "the child did not take the batch"
     os.kill(w._proc.pid, signal.SIGKILL)
     w._proc.join(30.0)
     w.close(rx.statistics())
