@@ -483,7 +483,7 @@ def feed_stages() -> list[tuple[object, str, str]]:
 
     return [
         (Receiver, "feed", "receiver.feed (rest)"),
-        (dmod, "decode_packet", "decode"),  # what the receiver's decode_one calls
+        (dmod, "try_decode_packet", "decode"),  # what the receiver's decode_one calls
         (cmod._NodeChannel, "accept", "sequencing (accept, jitter buffer)"),
         (cmod._NodeChannel, "_release", "release (bookkeeping, SegmentUpdate)"),
         (SensorConfig, "to_si", "to_si"),
