@@ -44,6 +44,7 @@ from __future__ import annotations
 import asyncio
 import asyncio.events
 import collections
+import functools
 import gc
 import math
 import os
@@ -268,16 +269,28 @@ def summarize(stalls: list[dict], since: float = -math.inf, over: float = 0.0, t
 
 
 def _callback_key(cb):
-    """What a loop callback runs: the coroutine's code for a task's step or wake-up, else the function."""
+    """What a loop callback runs, as a key that keeps no callback alive: a code object, a type or a name.
+
+    The coroutine's code for a task's step or wake-up, else the function's ``module.qualname`` as a
+    string (a closure, a ``functools.partial``, a bound method or builtin made per call all name
+    their ``def``). Keying by the callback object itself kept every fresh closure, partial or bound
+    builtin (and what it holds) in the totals for the whole trace: in session 9's quiet soak, RSS
+    +100 MB and full collections of up to 133 ms, none with the timer not started.
+    """
     owner = getattr(cb, "__self__", None)
     if isinstance(owner, asyncio.Task):
         coro = owner.get_coro()
         return getattr(coro, "cr_code", None) or type(coro)
-    return getattr(cb, "__func__", cb)
+    while isinstance(cb, functools.partial):
+        cb = cb.func
+    f = getattr(cb, "__func__", cb)
+    return f"{getattr(f, '__module__', None) or '?'}.{getattr(f, '__qualname__', None) or type(f).__qualname__}"
 
 
 def callback_key_name(key) -> str:
-    """``module.qualname`` of a :func:`_callback_key` (a code object, a function or a type)."""
+    """``module.qualname`` of a :func:`_callback_key` (a code object, a type or already a name)."""
+    if isinstance(key, str):
+        return key
     if hasattr(key, "co_qualname"):
         parts = key.co_filename.replace("\\", "/").rsplit("/", 2)
         return f"{'/'.join(parts[-2:])} {key.co_qualname}"
