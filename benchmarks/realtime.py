@@ -610,6 +610,14 @@ def profile_batches(seconds: float = 8.0, sizes=(1, 16, 64)) -> dict:
     return out
 
 
+def split_by_body(part, n_bodies: int) -> list[list]:
+    """A wake-up's ``(time, body, datagram)`` rows as one list of datagrams per body, in arrival order."""
+    per_body = [[] for _ in range(n_bodies)]
+    for _, b, d in part:
+        per_body[b].append(d)
+    return per_body
+
+
 def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, record: bool = True, grouped: bool = True,
                   profiler: "cProfile.Profile | None" = None) -> dict:
     """The in-process figure at ``n_nodes``: CPU µs of this process per packet, as one serve process runs them.
@@ -661,9 +669,7 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
             for i in range(0, len(rows), batch):
                 part = rows[i : i + batch]
                 clock.advance_to(part[-1][0])
-                per_body = [[] for _ in pins]
-                for _, b, d in part:
-                    per_body[b].append(d)
+                per_body = split_by_body(part, len(pins))
                 if group is not None:
                     group.feed(per_body)
                     group.poll()

@@ -48,9 +48,7 @@ def feed_times(n_nodes: int, seconds: float, batch: int) -> np.ndarray:
     for i in range(0, len(merged), batch):
         part = merged[i:i + batch]
         clock.advance_to(part[-1][0])
-        per_body = [[] for _ in pins]
-        for _, b, d in part:
-            per_body[b].append(d)
+        per_body = realtime.split_by_body(part, len(pins))
         c = time.process_time()
         group.feed(per_body)
         group.poll()
