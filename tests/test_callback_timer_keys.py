@@ -10,7 +10,9 @@ import functools
 import gc
 import weakref
 
-from test_loop_trace import st
+from bench_modules import load_benchmark
+
+st = load_benchmark("stall_trace", "timer_keys_test")
 
 
 class _Payload:

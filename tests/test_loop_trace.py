@@ -6,24 +6,17 @@ over several runs (single runs of the same code gave 14.6 and 99.5 ms).
 
 import asyncio
 import gc
-import importlib.util
 import json
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-_BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+from bench_modules import load_benchmark
 
 
 def _load(name):
-    spec = importlib.util.spec_from_file_location(f"{name}_loop_trace_test", _BENCH / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark(name, "loop_trace_test")
 
 
 st = _load("stall_trace")

@@ -4,19 +4,14 @@ The soak's verdict on issue 9 (what held the loop) rests on :func:`classify` and
 gets a stall built to be it (the module docstring's rules), and a real watchdog traces a loop thread held busy.
 """
 
-import importlib.util
 import math
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "stall_trace.py"
-_spec = importlib.util.spec_from_file_location("stall_trace_under_test", _PATH)
-st = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = st
-_spec.loader.exec_module(st)
+from bench_modules import load_benchmark
+
+st = load_benchmark("stall_trace", "under_test")
 
 CODE = ("wsnmocap/recorder.py:120 pack", "streaming/recorder.py:300 flush", "asyncio/events.py:80 _run",
         "asyncio/base_events.py:1900 _run_once")

@@ -7,15 +7,10 @@ quiet-window run found. This keeps that list honest at the cost of an import.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
-_PATH = Path(__file__).resolve().parent.parent / "benchmarks" / "realtime.py"
-_spec = importlib.util.spec_from_file_location("realtime_bench_under_test", _PATH)
-rt = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = rt
-_spec.loader.exec_module(rt)
+from bench_modules import load_benchmark
+
+rt = load_benchmark("realtime", "bench_under_test")
 
 
 def test_every_stage_the_profile_times_exists_and_is_callable():

@@ -9,28 +9,15 @@ blocked on memory is neither on a CPU nor runnable, like one in ``select``).
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
-_BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+from bench_modules import load_benchmark
 
-
-def _load(name):
-    sys.path.insert(0, str(_BENCH))
-    spec = importlib.util.spec_from_file_location(f"{name}_attribution_test", _BENCH / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-soak = _load("soak")
-st = _load("stall_trace")
+soak = load_benchmark("soak", "attribution_test")
+st = load_benchmark("stall_trace", "attribution_test")
 
 
 def _stall(t, wall):
