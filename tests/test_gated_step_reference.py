@@ -166,6 +166,20 @@ def kernel_update(q, c, g, a, m, dt, s, own=(0.0, 0.0, 0.0, 0.0)):
     return state[:4].copy(), out, changed
 
 
+def assert_kernel_matches_reference(q, c, g, a, m, dt, s, own, case):
+    """The compiled step and the plain statement from one state agree (1e-12): the turn, whether it turned, every
+    carried field; the kernel's (carry, changed)."""
+    c_ref = dict(c)
+    q_ref, changed_ref = reference_update(q.copy(), c_ref, g, a, m, dt, s, own)
+    q_k, c_k, changed = kernel_update(q, c, g, a, m, dt, s, own)
+    assert changed == changed_ref, f"case {case}"
+    np.testing.assert_allclose(q_k, q_ref, rtol=0, atol=TOL, err_msg=f"q, case {case}")
+    for k in FIELDS:
+        np.testing.assert_allclose(c_k[k], c_ref[k], rtol=TOL, atol=TOL * 1e-3, err_msg=f"{k}, case {case}")
+    np.testing.assert_allclose(c_k["abar"], c_ref["abar"], rtol=0, atol=TOL, err_msg=f"abar, case {case}")
+    return c_k, changed
+
+
 # ----------------------------------------------------------------------------- tests
 @pytest.mark.parametrize("overrides", [{}, {"gate_sigma": 0.0}], ids=["defaults", "nosigma"])
 def test_gated_step_matches_the_plain_numpy_statement(overrides):
@@ -176,14 +190,7 @@ def test_gated_step_matches_the_plain_numpy_statement(overrides):
     for case in range(2000):
         q, c, g, a, m, dt = random_case(rng)
         own = random_own(rng)
-        c_ref = dict(c)
-        q_ref, changed_ref = reference_update(q.copy(), c_ref, g, a, m, dt, s, own)
-        q_k, c_k, changed = kernel_update(q, c, g, a, m, dt, s, own)
-        assert changed == changed_ref, f"case {case}"
-        np.testing.assert_allclose(q_k, q_ref, rtol=0, atol=TOL, err_msg=f"q, case {case}")
-        for k in FIELDS:
-            np.testing.assert_allclose(c_k[k], c_ref[k], rtol=TOL, atol=TOL * 1e-3, err_msg=f"{k}, case {case}")
-        np.testing.assert_allclose(c_k["abar"], c_ref["abar"], rtol=0, atol=TOL, err_msg=f"abar, case {case}")
+        c_k, changed = assert_kernel_matches_reference(q, c, g, a, m, dt, s, own, case)
         moved += changed
         # P above the fixed cut before, gone after: the filter took over.
         handed_over += (c["pt"] >= 1e-4 and c_k["pt"] == 0.0) + (c["ph"] >= 1e-4 and c_k["ph"] == 0.0)

@@ -18,7 +18,8 @@ import numpy as np
 from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import RecoverySettings
 
-from test_gated_step_reference import TOL, UP, kernel_update, random_case, random_own, reference_update
+from test_gated_step_reference import (TOL, UP, assert_kernel_matches_reference, kernel_update, random_case, random_own,
+                                      reference_update)
 
 
 def _steep_field_case(rng):
@@ -66,11 +67,6 @@ def test_without_gate_disp_the_first_samples_of_a_run_correct_the_tilt_too():
         q, c, g, a, m, dt = random_case(rng)
         c["cnt"] = float(rng.integers(0, 3))  # before the spread is trusted
         own = random_own(rng)
-        c_ref = dict(c)
-        q_ref, changed_ref = reference_update(q.copy(), c_ref, g, a, m, dt, s, own)
-        q_k, c_k, changed = kernel_update(q, c, g, a, m, dt, s, own)
-        assert changed == changed_ref, f"case {case}"
-        np.testing.assert_allclose(q_k, q_ref, rtol=0, atol=TOL, err_msg=f"q, case {case}")
-        np.testing.assert_allclose(c_k["pt"], c_ref["pt"], rtol=TOL, atol=TOL * 1e-3, err_msg=f"pt, case {case}")
+        c_k, _ = assert_kernel_matches_reference(q, c, g, a, m, dt, s, own, case)
         early_tilts += c["pt"] > 0.0 and c_k["pt"] < c["pt"]
     assert early_tilts > 200, early_tilts  # P_t shrinks: the tilt was corrected, not kept waiting

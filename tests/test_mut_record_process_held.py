@@ -156,15 +156,22 @@ def test_the_batches_held_when_the_session_is_killed_are_written(tmp_path):
     assert len(r.nodes["1"].packets) == 30 and not r.complete
 
 
-def test_a_wait_returns_at_once_when_the_recording_process_died(rec, tmp_path):
-    """The child is killed holding a batch: the wait cannot be met, so it returns (True: nothing is pending that
-    could still be written) instead of waiting out its timeout, and the error says the process died."""
+def _child_killed_holding_a_batch(rec, tmp_path):
+    """A recorder whose recording process took one batch of 10 datagrams (held: write_every 60 s) and was then
+    SIGKILLed; (receiver, recorder, its writer)."""
     rx, recorder, clock = _recording(tmp_path, write_every=60.0)
     w = recorder._writing
     _feed(rx, recorder, clock, rec, 10)
     assert _until(lambda: _all_taken(w), _WRITE_TIMEOUT), "the child did not take the batch"
     os.kill(w._proc.pid, signal.SIGKILL)
     w._proc.join(30.0)
+    return rx, recorder, w
+
+
+def test_a_wait_returns_at_once_when_the_recording_process_died(rec, tmp_path):
+    """The child is killed holding a batch: the wait cannot be met, so it returns (True: nothing is pending that
+    could still be written) instead of waiting out its timeout, and the error says the process died."""
+    rx, recorder, w = _child_killed_holding_a_batch(rec, tmp_path)
     t0 = time.monotonic()
     assert recorder.wait(timeout=20.0)
     assert time.monotonic() - t0 < 10.0
@@ -193,11 +200,6 @@ def test_a_sessions_recording_process_holds_its_batches_by_default(rec, tmp_path
 def test_a_recording_process_found_dead_at_the_close_is_reported(rec, tmp_path):
     """The child dies holding a batch and nothing asks about it until the writer's close: the close says it died
     (its own look at the child, while closing, does not count a child that ended as a death)."""
-    rx, recorder, clock = _recording(tmp_path, write_every=60.0)
-    w = recorder._writing
-    _feed(rx, recorder, clock, rec, 10)
-    assert _until(lambda: _all_taken(w), _WRITE_TIMEOUT), "the child did not take the batch"
-    os.kill(w._proc.pid, signal.SIGKILL)
-    w._proc.join(30.0)
+    rx, recorder, w = _child_killed_holding_a_batch(rec, tmp_path)
     w.close(rx.statistics())
     assert w.error == "recording stopped: the recording process died (exit code -9)"
