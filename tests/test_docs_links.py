@@ -1,5 +1,6 @@
-"""The README and docs say only what is there: every relative link and anchor resolves, and every
-``wsnmocap`` subcommand and option they show exists in the command line.
+"""The README and docs say only what is there: every relative link and anchor resolves, every
+``wsnmocap`` subcommand and option they show exists in the command line, every repository path
+they name exists and every option they give a benchmark script is one it declares.
 
 Anchors are GitHub's: the heading's text, lower-cased, punctuation removed, spaces made hyphens,
 ``-1``, ``-2`` ... appended to repeats. Links and commands inside fenced code blocks and code spans
@@ -161,6 +162,43 @@ def cli_problems(text: str) -> list[str]:
     return problems
 
 
+REPO_PATH = re.compile(r"(?<![\w/.-])((?:benchmarks|tests|examples|docs)/[\w./-]*\w)")
+PLACEHOLDER = re.compile(r"[A-Z]{2,}_")  # `examples/NN_name.py` names a pattern, not a file
+
+
+def missing_paths(text: str) -> list[str]:
+    """Repository paths (benchmarks/, tests/, examples/, docs/) named in a page's code that do not exist."""
+    found = {m.group(1) for code in command_texts(text) for m in REPO_PATH.finditer(code)}
+    return sorted(p for p in found if not PLACEHOLDER.search(p) and not (ROOT / p).exists())
+
+
+def benchmark_option_problems(text: str) -> list[str]:
+    """Options given to a `benchmarks/NAME.py` script in a page's commands that the script never declares."""
+    problems = []
+    for code in command_texts(text):
+        for words in shell_commands(code):
+            for i, w in enumerate(words):
+                script = ROOT / w.removeprefix("./")
+                if not (re.fullmatch(r"benchmarks/\w+\.py", w.removeprefix("./")) and script.exists()):
+                    continue
+                source = script.read_text()
+                for opt in words[i + 1 :]:
+                    opt = opt.strip("[]").split("=")[0]
+                    if re.fullmatch(r"--[A-Za-z][\w-]*", opt) and f'"{opt}"' not in source and f"'{opt}'" not in source:
+                        problems.append(f"{w}: no option {opt}")
+    return problems
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_repository_path_shown_exists(page):
+    assert missing_paths(page.read_text()) == []
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_benchmark_option_shown_exists(page):
+    assert benchmark_option_problems(page.read_text()) == []
+
+
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_relative_link_and_anchor_resolves(page):
     assert broken_links(page) == []
@@ -224,6 +262,15 @@ def test_checker_finds_a_broken_file_and_anchor(tmp_path):
         f"#nope: no heading #nope in page.md",
         f"fig.png: no file {tmp_path / 'fig.png'}",
     ]
+
+
+def test_checker_finds_missing_paths_and_benchmark_options():
+    text = (
+        "Run `benchmarks/soak.py` and `benchmarks/no_such.py`, see `tests/test_docs_links.py`, "
+        "`examples/NN_name.py`.\n```sh\n.venv/bin/python benchmarks/soak.py --seconds 30 --no-such-flag 1\n```\n"
+    )
+    assert missing_paths(text) == ["benchmarks/no_such.py"]
+    assert benchmark_option_problems(text) == ["benchmarks/soak.py: no option --no-such-flag"]
 
 
 def test_architecture_table_reader():
