@@ -355,7 +355,7 @@ def _spawn_serve(tmp_path, *args):
         lines.put(None)
 
     threading.Thread(target=pump, daemon=True).start()
-    deadline = time.monotonic() + WAIT
+    deadline = time.monotonic() + START  # serve warms up (compiles) before it listens: slow on a loaded machine
     while True:
         try:
             line = lines.get(timeout=max(0.01, deadline - time.monotonic()))
@@ -426,6 +426,34 @@ def test_emulate_into_serve_then_a_signal_shuts_serve_down_cleanly(tmp_path, sig
     assert sum(len(n.packets) for n in rec.nodes.values()) == res.sent
 
 
+def _descendants(pid: int) -> list[int]:
+    """The processes below ``pid`` (children, theirs, ...), from /proc's parent links (Linux)."""
+    parent = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    parent[int(entry)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass  # ended meanwhile
+    out, todo = [], [pid]
+    while todo:
+        above = todo.pop()
+        kids = [c for c, p in parent.items() if p == above]
+        out += kids
+        todo += kids
+    return out
+
+
+def _ended(pid: int) -> bool:
+    """``pid`` is gone or a zombie (a reparented child nobody has reaped yet)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in "ZX"
+    except OSError:
+        return True
+
+
 def test_sigkill_leaves_a_readable_recording_with_what_was_flushed(tmp_path):
     path = tmp_path / "killed.h5"
     proc, port, lines = _spawn_serve(tmp_path, "--record", str(path), "--progress")
@@ -438,10 +466,17 @@ def test_sigkill_leaves_a_readable_recording_with_what_was_flushed(tmp_path):
                           kwargs={"stop": stop, "on_send": lambda *_: sent_at.append(time.monotonic())})
     th.start()
     try:
-        last = _progress(lines, lambda f: f["flushed"] > 0 and f["t"] >= 3.5)
+        # The first write comes write_every (4 s) after the first batch, from a niced process: bound it by START.
+        last = _progress(lines, lambda f: f["flushed"] > 0 and f["t"] >= 3.5, timeout=START)
+        below = _descendants(proc.pid)  # the recording process (and multiprocessing's helper), found before the kill
+        assert below, "serve runs no recording process"
         t_kill = time.monotonic()
         proc.send_signal(signal.SIGKILL)
         proc.wait(WAIT)
+        # The recording process outlives serve: it sees the death (within 1 s), writes the batches it holds
+        # (up to write_every, 4 s, of them) and exits. Read the file once it has: a read before that misses them,
+        # or overlaps the write. Niced and on a loaded machine that write can take long: a bound, not a sleep.
+        wait_for(lambda: all(_ended(p) for p in below), timeout=START, what="the recording process to end")
     finally:
         stop.set()
         th.join(WAIT)
