@@ -217,6 +217,15 @@ def test_readme_shows_the_two_commands_and_the_subcommands():
     assert {"demo", "eval", "sweep", "serve", "emulate", "view", "data"} <= shown
 
 
+def test_readme_module_table_names_every_module():
+    """README's "What is inside" names every top-level module tests/test_architecture.py gives a layer."""
+    readme = (ROOT / "README.md").read_text()
+    inside = readme[readme.index("## What is inside") :]
+    inside = inside[: inside.index("\n## ", 1)]
+    named = set(re.findall(r"`wsnmocap\.(\w+)`", inside))
+    assert sorted(set(LAYERS) - {"__init__"} - named) == []
+
+
 def architecture_table(text: str) -> dict[str, float]:
     """Module -> layer, read from docs/architecture.md's layer table (`| −1 | `arrays`, ... |`)."""
     table = {}
