@@ -7,7 +7,8 @@ datagram of exactly 4 bytes. Two mutations kept it green:
   16-bit number, so from sequence number 256 on no released packet found its datagram, and the recording would
   have logged none of them;
 * the index taking datagrams of more than 4 bytes instead of 4 or more (the rule: a datagram naming a configured
-  node, its node id and sequence number in bytes 1-3, waits; a 4-byte one waits too, is shed and counted).
+  node, its node id and sequence number in bytes 1-3, waits; a 4-byte one waits too, is shed and counted);
+* the byte bound shedding at ``>=`` instead of ``>``: no batch ever summed to the bound exactly.
 """
 
 from __future__ import annotations
@@ -74,3 +75,15 @@ def test_a_four_byte_datagram_naming_a_node_waits_and_is_shed_and_counted():
     index.shed()
     ref.shed()
     assert index.held() == len(ref.rows) == 1 and index.shed_count == ref.shed_count == 1
+
+
+def test_an_index_holding_exactly_its_byte_bound_keeps_everything():
+    """The bound: the oldest go while the index holds MORE than max_bytes (exactly max_bytes stays)."""
+    blobs = [_packet(1, 1), _packet(2, 1), _packet(3, 1)]
+    charged = sum(len(b) + ENTRY_OVERHEAD for b in blobs)
+    for max_bytes, kept in ((charged, 3), (charged - 1, 2), (charged - len(blobs[0]) - ENTRY_OVERHEAD, 2)):
+        index = WaitingDatagrams(NODES, P, 30.0, max_bytes)
+        index.add(np.array([1.0, 1.1, 1.2]), np.array([len(b) for b in blobs]), b"".join(blobs))
+        index.shed()
+        assert index.held() == kept and index.shed_count == 3 - kept, max_bytes
+        assert index.nbytes <= max_bytes
