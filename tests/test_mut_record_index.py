@@ -8,7 +8,9 @@ datagram of exactly 4 bytes. Two mutations kept it green:
   have logged none of them;
 * the index taking datagrams of more than 4 bytes instead of 4 or more (the rule: a datagram naming a configured
   node, its node id and sequence number in bytes 1-3, waits; a 4-byte one waits too, is shed and counted);
-* the byte bound shedding at ``>=`` instead of ``>``: no batch ever summed to the bound exactly.
+* the byte bound shedding at ``>=`` instead of ``>``: no batch ever summed to the bound exactly;
+* packets found both ways (a key with several datagrams) returned as a list even when all carry the body's P
+  samples: the test iterated over ``raw`` either way, so the documented (r, P, 9) array was never checked.
 """
 
 from __future__ import annotations
@@ -87,3 +89,26 @@ def test_an_index_holding_exactly_its_byte_bound_keeps_everything():
         index.shed()
         assert index.held() == kept and index.shed_count == 3 - kept, max_bytes
         assert index.nbytes <= max_bytes
+
+
+def test_packets_found_both_ways_come_back_as_one_array_when_all_carry_the_bodys_samples():
+    """``Matched.raw`` is (r, P, 9) when every packet found carries P samples, the slow way (a key with two
+    datagrams: a corrupt copy, then the packet) included; a list only when the sample counts differ."""
+    good, other = _packet(1, 5), _packet(2, 6)
+    corrupt = good[:10] + bytes([good[10] ^ 0xFF]) + good[11:]  # same key, bad CRC
+    short = encode_packet(Packet(3, 7, 42, np.arange(18).reshape(2, 9).astype(np.int16)))  # 2 samples: decoded alone
+    for blobs, want_shapes in (([corrupt, good, other], None), ([corrupt, good, other, short], [(P, 9), (P, 9), (2, 9)])):
+        index, ref = WaitingDatagrams(NODES, P, 30.0, 1 << 20), ReferenceIndex(30.0, 1 << 20)
+        times = [2.0] * len(blobs)
+        _add(index, ref, times, blobs)
+        keys = [(1, 5), (2, 6), (3, 7)][: 2 + (len(blobs) == 4)]
+        node, seq = (np.array(c, np.int64) for c in zip(*keys))
+        got = index.take(node, seq, np.full(len(keys), 2.0))
+        want = ref.take(node.tolist(), seq.tolist(), [2.0] * len(keys))
+        assert got.update.tolist() == [u for u, _, _ in want] == list(range(len(keys)))
+        if want_shapes is None:
+            assert isinstance(got.raw, np.ndarray) and got.raw.shape == (2, P, 9) and got.raw.dtype == np.int16
+        else:
+            assert isinstance(got.raw, list) and [r.shape for r in got.raw] == want_shapes
+        for r, (_, _, raw) in zip(got.raw, want):
+            np.testing.assert_array_equal(r, raw)
