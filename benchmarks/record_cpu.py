@@ -18,6 +18,12 @@ imported from a temporary worktree in a fresh interpreter) and this tree (or
 write" leaves out the file's creation and its first write (the tables made). ``--profile``
 prints a cProfile top list of one round.
 
+``--session`` measures the other side instead, the session process's share: the recorder's listener calls of a
+250-node body (wake-ups of ``--wakeup`` datagrams, 8 being one body's share of the 64-datagram wake-ups of 2,000
+nodes) are captured once, then replayed into a fresh recorder whose writer pickles what it is handed as the
+recording process's queue does (``multiprocessing.reduction.ForkingPickler``): CPU µs per packet of the listener
+calls, the flushes and the pickling, in rounds alternating ``--base`` and this tree as above.
+
 At 2,000 nodes (16,667 packets/s) ``x`` µs/packet is ``x / 60`` of a core.
 """
 
@@ -100,6 +106,104 @@ def capture(seconds: float, path: Path) -> None:
     path.write_bytes(pickle.dumps({"spec": spec, "blobs": blobs}, protocol=pickle.HIGHEST_PROTOCOL))
 
 
+class _Pickle(_Keep):
+    """A recorder's writer that pickles what it is handed, as the recording process's queue does, and keeps the size."""
+
+    def submit(self, batch) -> bool:
+        from multiprocessing.reduction import ForkingPickler
+
+        self.batches.append(len(ForkingPickler.dumps(batch)))
+        return True
+
+
+class _Calls:
+    """A listener keeping the recorder's calls (method name, argument), in order."""
+
+    def __init__(self):
+        self.calls = []
+
+    def on_datagram_batch(self, datagrams) -> None:
+        self.calls.append(("on_datagram_batch", list(datagrams)))
+
+    def on_segment_batch(self, batch) -> None:
+        self.calls.append(("on_segment_batch", batch))
+
+    def on_joint_batch(self, batch) -> None:
+        self.calls.append(("on_joint_batch", batch))
+
+
+def capture_calls(seconds: float, wakeup: int, path: Path) -> None:
+    """Pickle to ``path`` a 250-node body's listener calls (wake-ups of ``wakeup`` datagrams), with their clock times."""
+    from realtime import START_PACKETS, _stream, make_bodies
+    from wsnmocap.streaming import Receiver, VirtualClock
+    from wsnmocap.streaming.pinning import SourcePinning
+    from wsnmocap.streaming.transports import Datagram
+
+    body = make_bodies(250)[0]
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    pin = SourcePinning(rx)
+    calls = _Calls()
+    rx.add_listener(calls)
+    rows = [Datagram(d, t, "udp:127.0.0.1:40000") for t, d in _stream(body, seconds)]
+    warm = START_PACKETS * 250
+    timed = []
+    for i in range(0, len(rows), wakeup):
+        part = rows[i : i + wakeup]
+        clock.advance_to(part[-1].arrival_time)
+        n0 = len(calls.calls)
+        pin.feed_batch(part)
+        pin.poll()
+        if i >= warm:
+            timed.append((part[-1].arrival_time, calls.calls[n0:]))
+    path.write_bytes(pickle.dumps({"body": body, "wakeups": timed, "packets": len(rows) - warm},
+                                  protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def replay_calls(captured: dict, folder: Path, profiler=None) -> dict:
+    """Replay the captured calls into a fresh recorder (writer: :class:`_Pickle`); CPU µs per packet."""
+    import functools
+    import operator
+
+    from wsnmocap.streaming.recorder import Recorder
+
+    # The session's clock is time.monotonic, a builtin: so is this one (a Python clock would be timed too).
+    now = [captured["wakeups"][0][0]]
+    clock = functools.partial(operator.getitem, now, 0)
+    rec = Recorder(folder / f"s-{time.monotonic_ns()}.h5", captured["body"], clock=clock)
+    rec.close()
+    writer = _Pickle()
+    rec._closed, rec._writing = False, writer
+    rec._last_flush = clock()
+    if profiler is not None:
+        profiler.enable()
+    c0 = time.process_time()
+    for t, calls in captured["wakeups"]:
+        now[0] = t
+        for name, arg in calls:
+            getattr(rec, name)(arg)
+        rec.maybe_flush()
+    rec.flush(wait=False)
+    cpu = time.process_time() - c0
+    if profiler is not None:
+        profiler.disable()
+    return {"packets": captured["packets"], "cpu_us_per_packet": 1e6 * cpu / captured["packets"],
+            "flushes": len(writer.batches), "pickled_bytes": sum(writer.batches)}
+
+
+def _one_session_round(captured_path: Path, profile: bool = False) -> dict:
+    captured = pickle.loads(captured_path.read_bytes())
+    with tempfile.TemporaryDirectory() as tmp:
+        replay_calls(captured, Path(tmp))  # warm
+        prof = cProfile.Profile() if profile else None
+        out = replay_calls(captured, Path(tmp), prof)
+        if prof is not None:
+            s = io.StringIO()
+            pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(25)
+            out["profile"] = s.getvalue()
+    return out
+
+
 def write_all(captured: dict, folder: Path, write_every: int, profiler=None) -> dict:
     """Unpickle and write the captured batches as the recording process does; CPU and wall of it, per packet."""
     from wsnmocap.io.recording import RecordingWriter
@@ -171,11 +275,12 @@ def _one_round(captured_path: Path, write_every: int, profile: bool) -> dict:
     return out
 
 
-def _run_in(src: Path, captured_path: Path, write_every: int) -> dict:
+def _run_in(src: Path, captured_path: Path, write_every: int, session: bool = False) -> dict:
     """One round in a fresh interpreter importing ``src`` (the package of a commit)."""
+    call = (f"_one_session_round(Path({str(captured_path)!r}))" if session
+            else f"_one_round(Path({str(captured_path)!r}), {write_every}, False)")
     code = (f"import sys, json; sys.path[:0] = [{str(src)!r}, {str(HERE)!r}]; import record_cpu; "
-            f"from pathlib import Path; r = record_cpu._one_round(Path({str(captured_path)!r}), {write_every}, False); "
-            "print(json.dumps(r))")
+            f"from pathlib import Path; r = record_cpu.{call}; print(json.dumps(r))")
     env = dict(os.environ, PYTHONPATH=str(src))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     return __import__("json").loads(out.stdout.strip().splitlines()[-1])
@@ -190,13 +295,16 @@ def main(argv=None) -> int:
     ap.add_argument("--new", help="a git commit to measure instead of this tree (from a temporary worktree too)")
     ap.add_argument("--captured", type=Path, help="reuse (or write) the captured batches here")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--session", action="store_true", help="the session process's share (module docstring)")
+    ap.add_argument("--wakeup", type=int, default=8, help="--session: datagrams per wake-up of the body")
     args = ap.parse_args(argv)
     repo = HERE.parent
-    captured = args.captured or Path(tempfile.gettempdir()) / f"wsnmocap-record-cpu-{args.seconds:g}s.pickle"
+    kind = f"session-{args.wakeup}-" if args.session else ""
+    captured = args.captured or Path(tempfile.gettempdir()) / f"wsnmocap-record-cpu-{kind}{args.seconds:g}s.pickle"
     if not captured.exists():
-        capture(args.seconds, captured)
+        (capture_calls(args.seconds, args.wakeup, captured) if args.session else capture(args.seconds, captured))
     if args.profile:
-        r = _one_round(captured, args.write_every, True)
+        r = _one_session_round(captured, True) if args.session else _one_round(captured, args.write_every, True)
         print(r.pop("profile"))
         print(r)
         return 0
@@ -213,15 +321,21 @@ def main(argv=None) -> int:
         results = {name: [] for name, _ in variants}
         for k in range(args.rounds):
             for name, src in (variants if k % 2 == 0 else variants[::-1]):
-                r = _run_in(src, captured, args.write_every)
+                r = _run_in(src, captured, args.write_every, args.session)
                 r["load"] = os.getloadavg()[0]
                 results[name].append(r)
+                if args.session:
+                    print(f"round {k} {name:>12}: {r['cpu_us_per_packet']:6.2f} us/packet CPU in the session, "
+                          f"{r['flushes']} flushes, {r['pickled_bytes'] / 1e6:.1f} MB pickled, load {r['load']:.2f}", flush=True)
+                    continue
                 print(f"round {k} {name:>12}: {r['cpu_us_per_packet']:6.1f} us/packet CPU (after the first write "
                       f"{r['steady_cpu_us_per_packet']:5.1f}), {r['wall_us_per_packet']:6.1f} wall, "
                       f"{r['packets_logged']} of {r['packets']} logged, {r['file_bytes'] / 1e6:.1f} MB, load {r['load']:.2f}",
                       flush=True)
         for name, rs in results.items():
             for key, what in (("cpu_us_per_packet", "all"), ("steady_cpu_us_per_packet", "after the first write")):
+                if key not in rs[0]:
+                    continue
                 v = sorted(r[key] for r in rs)
                 print(f"{name:>12}: CPU us/packet ({what}) median {v[len(v) // 2]:.1f} (range {v[0]:.1f}-{v[-1]:.1f})")
     finally:

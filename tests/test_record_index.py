@@ -113,3 +113,20 @@ def test_a_release_a_batch_later_finds_its_datagram_and_the_key_leaves():
     later = idx.take(np.array([1, 1]), np.array([7, 7]), np.array([5.0, 5.0]))  # named twice: the first takes it
     assert later.update.tolist() == [0] and idx.held() == 0
     np.testing.assert_array_equal(later.raw[0], try_decode_packet(blobs[0]).raw)
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data(), n_sizes=st.sampled_from([1, 3, 12]))
+def test_gathered_rows_are_the_rows_sliced_one_by_one(data, n_sizes):
+    # _gather copies rows of one size as rows of a window view (up to 8 sizes), else by an index of every byte:
+    # both must give each row's bytes, in row order, whatever the sizes (0 included) and overlaps.
+    from wsnmocap.streaming.record_index import _gather
+
+    buf = np.frombuffer(data.draw(st.binary(min_size=40, max_size=200)), np.uint8)
+    sizes = data.draw(st.lists(st.integers(0, 30), min_size=n_sizes, max_size=n_sizes, unique=True))
+    rows = data.draw(st.lists(st.tuples(st.sampled_from(sizes), st.floats(0, 1)), max_size=30))
+    size = np.array([s for s, _ in rows], np.int64)
+    start = np.array([int(f * (buf.shape[0] - s)) for s, f in rows], np.int64)
+    got = _gather(buf, start, size)
+    want = b"".join(buf[a : a + s].tobytes() for a, s in zip(start.tolist(), size.tolist()))
+    assert got.dtype == np.uint8 and got.tobytes() == want

@@ -590,3 +590,65 @@ def test_rows_packed_as_they_come_write_the_file_one_pack_per_flush_writes(rec, 
     assert sorted(a) == sorted(b) and any(k.startswith("joints/") for k in a)
     for k in a:
         assert a[k] == b[k], k
+
+
+def _bank_batches():
+    """Joint batches of one bank (one ``names`` tuple), joints first having rows in another order than the bank's."""
+    from wsnmocap.joints import Joint
+    from wsnmocap.streaming.joint_batch import JointBank
+
+    rng = np.random.default_rng(5)
+    bank = JointBank(["a", "b", "c", "d"], [Joint("ab", "a", "b"), Joint("bc", "b", "c"), Joint("cd", "c", "d")], 60)
+    out = []
+    for k, nodes in enumerate(([2, 3], [0, 1, 2, 3], [3, 2, 1], [1, 0], [0, 1, 2, 3])):
+        q = rng.normal(size=(6 * len(nodes), 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        t = np.concatenate([np.arange(6.0) + 6 * k] * len(nodes))
+        jb = bank.update(nodes, [0] * len(nodes), 6 * np.arange(len(nodes) + 1), t, q, np.zeros(len(t), bool), 1.0 + k)
+        if jb is not None:
+            out.append(jb)
+    return out
+
+
+def test_joint_batches_of_one_bank_pack_as_each_group_numbered_by_name():
+    # One bank's batches are packed by whole arrays (record_batch._bank_joint_columns); the reference is the
+    # group-by-group numbering, which a batch whose names are another (equal) tuple takes.
+    from wsnmocap.streaming.record_batch import _joint_columns
+
+    batches = _bank_batches()
+    assert len(batches) >= 3 and len({b.joint.tolist()[0] for b in batches}) > 1
+    assert all(b.names is batches[0].names for b in batches)
+    fast = _joint_columns(batches)
+    slow = _joint_columns([dataclasses.replace(b, names=tuple(list(b.names))) for b in batches])
+    assert fast["joint_names"] == slow["joint_names"] and fast["joint_names"][0] != "ab"  # first rows: not the bank's order
+    for name in ("joint_index", "joint_len", "joint_t", "joint_angle", "joint_pitch"):
+        assert fast[name].dtype == slow[name].dtype and np.array_equal(fast[name], slow[name]), name
+    assert int(fast["joint_len"].sum()) == fast["joint_t"].shape[0]
+
+
+@pytest.mark.parametrize("pattern", ["batches", "mixed"])
+def test_segment_batches_in_runs_pack_as_their_updates(rec, pattern):
+    # Runs of SegmentBatch es are packed by one concatenation per column (record_batch._batch_columns); updates
+    # between them split the runs. Every column must be what the same packets' per-packet updates pack to.
+    from wsnmocap.streaming import SegmentBatch
+    from wsnmocap.streaming.record_batch import RecordBatch, pack
+
+    items, _ = lossy_stream(rec)
+    body = arm_body()
+    clock, events = VirtualClock(), _Events()
+    rx = Receiver(body, clock=clock, listeners=[events])
+    for t, b in items[:400]:
+        clock.advance_to(t)
+        rx.feed(b, t)
+    ups = [x for kind, x in events.calls if kind == "segment"]
+    parts, k = [], 0
+    for n in (1, 5, 0, 3, 7, 2, 9, 4, 6):
+        chunk = ups[k : k + n]
+        k += n
+        parts += chunk[:1] if pattern == "mixed" and n % 2 else []
+        parts.append(SegmentBatch.from_updates(chunk[1:] if pattern == "mixed" and n % 2 else chunk))
+    assert k < len(ups)
+    a, b = pack(RecordBatch(segments=parts)), pack(RecordBatch(segments=ups[:k]))
+    for f in ("seg_node", "seg_seq", "seg_arrival", "seg_len", "seg_lam", "t", "q", "in_gap"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f

@@ -127,30 +127,51 @@ def _update_columns(ups: list[SegmentUpdate]) -> tuple:
             _cat([u.in_gap for u in ups], np.bool_))
 
 
-def _batch_columns(b: SegmentBatch) -> tuple:
-    """The packed columns of a :class:`~.updates.SegmentBatch` (its own arrays: no object per packet)."""
-    return (b.node_id, b.seq, b.arrival_time, np.diff(b.start), b.lam, b.t, b.q, b.in_gap)
+def _lengths(starts: list) -> np.ndarray:
+    """Rows per entry of several ``start`` offset arrays ((k_i + 1,) each, from 0), in order: one diff for all."""
+    ends = np.cumsum([a.shape[0] for a in starts[:-1]], dtype=np.int64) - 1  # each array's last offset
+    return np.delete(np.diff(np.concatenate(starts)), ends)
+
+
+def _batch_columns(run: list) -> tuple:
+    """The packed columns of a run of :class:`~.updates.SegmentBatch` es (their own arrays: no object per packet).
+
+    One concatenation per column for the whole run: per batch (a wake-up's ~8 packets of a 250-node body at 2,000
+    nodes) the few numpy calls each cost more than the packets' rows.
+    """
+    return (*(np.concatenate([getattr(b, name) for b in run]) for name in ("node_id", "seq", "arrival_time")),
+            _lengths([b.start for b in run]), np.concatenate([b.lam for b in run]),
+            *(np.concatenate([getattr(b, name) for b in run]) for name in ("t", "q", "in_gap")))
 
 
 def _segment_columns(parts: list) -> dict[str, np.ndarray]:
     """Per-packet and per-row columns of ``parts`` (updates and batches, in order), concatenated."""
-    chunks, run = [], []
+    chunks, updates, batches = [], [], []
     for part in parts:
         if isinstance(part, SegmentBatch):
-            if run:
-                chunks.append(_update_columns(run))
-                run = []
-            chunks.append(_batch_columns(part))
+            if updates:
+                chunks.append(_update_columns(updates))
+                updates = []
+            batches.append(part)
         else:
-            run.append(part)
-    if run:
-        chunks.append(_update_columns(run))
+            if batches:
+                chunks.append(_batch_columns(batches))
+                batches = []
+            updates.append(part)
+    if updates:
+        chunks.append(_update_columns(updates))
+    if batches:
+        chunks.append(_batch_columns(batches))
     specs = [(name, dtype, ()) for name, dtype in _PACKET_COLUMNS] + list(_ROW_COLUMNS)
     return {name: _cat([c[k] for c in chunks], dtype, trail) for k, (name, dtype, trail) in enumerate(specs)}
 
 
 def _joint_columns(parts: list) -> dict:
     """Joint columns of ``parts`` (:class:`~.updates.JointUpdate` and :class:`~.joint_batch.JointBatch`, in order)."""
+    # (A JointBatch is what is not a JointUpdate: importing joint_batch would bring its kernels into the child.)
+    bank = parts[0].names if parts and not isinstance(parts[0], JointUpdate) else None
+    if bank is not None and len(set(bank)) == len(bank) and all(getattr(u, "names", None) is bank for u in parts):
+        return _bank_joint_columns(parts)
     names: dict[str, int] = {}
     index, lens, t, angle, pitch = [], [], [], [], []
     for u in parts:
@@ -166,6 +187,23 @@ def _joint_columns(parts: list) -> dict:
     return {"joint_names": list(names), "joint_index": _cat(index, np.int64), "joint_len": _cat(lens, np.int64),
             "joint_t": _cat(t, np.float64), "joint_angle": _cat(angle, np.float64),
             "joint_pitch": _cat(pitch, np.float64)}
+
+
+def _bank_joint_columns(parts: list) -> dict:
+    """:func:`_joint_columns` of joint batches of one bank (one ``names``), by whole arrays, not per group.
+
+    The names are numbered in the order they first have rows, as the per-group numbering does.
+    """
+    bank_index = np.concatenate([u.joint for u in parts]).astype(np.int64, copy=False)
+    seen, first = np.unique(bank_index, return_index=True)
+    order = seen[np.argsort(first, kind="stable")]  # bank indices in order of first rows
+    number = np.zeros(len(parts[0].names), np.int64)
+    number[order] = np.arange(order.shape[0])
+    names = parts[0].names
+    return {"joint_names": [names[j] for j in order.tolist()], "joint_index": number[bank_index],
+            "joint_len": _lengths([u.start for u in parts]).astype(np.int64, copy=False),
+            **{key: np.concatenate([getattr(u, name) for u in parts]).astype(np.float64, copy=False)
+               for key, name in (("joint_t", "t"), ("joint_angle", "angle_rad"), ("joint_pitch", "pitch_difference_rad"))}}
 
 
 def pack(batch: RecordBatch) -> PackedBatch:

@@ -54,13 +54,31 @@ class Matched:
     raw: np.ndarray | list
 
 
+#: Above this many different datagram sizes in one gather, the rows are copied by one index per byte instead.
+_MAX_SIZE_GROUPS = 8
+
+
 def _gather(buf: np.ndarray, start: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """The bytes of rows (``start``, ``size``) of ``buf``, joined, in row order."""
+    """The bytes of rows (``start``, ``size``) of ``buf``, joined, in row order.
+
+    Rows of one size are copied as rows of a strided window view, a few memory copies; an index of every byte
+    (8 bytes of index per byte of data: ~8 MB per 4 s of a 250-node session) made the recording process page in
+    and fill fresh memory at each write, about a third of its CPU on loopback.
+    """
     total = int(size.sum())
     if not total:
         return np.empty(0, np.uint8)
-    offset = np.repeat(start - (np.cumsum(size) - size), size)
-    return buf[offset + np.arange(total)]
+    sizes = np.unique(size)
+    dest = np.cumsum(size) - size
+    if sizes.shape[0] > _MAX_SIZE_GROUPS:
+        return buf[np.repeat(start - dest, size) + np.arange(total)]
+    out = np.empty(total, np.uint8)
+    for s in sizes.tolist():
+        if s:
+            rows = size == s
+            window = np.lib.stride_tricks.sliding_window_view
+            window(out, s, writeable=True)[dest[rows]] = window(buf, s)[start[rows]]
+    return out
 
 
 class WaitingDatagrams:
@@ -81,6 +99,10 @@ class WaitingDatagrams:
 
     def __len__(self) -> int:
         return int(self._key.shape[0])
+
+    def warm_up(self) -> None:
+        """Load the compiled CRC check now (numba's cache, or a compile), not at the first write of live traffic."""
+        crc_matches(np.zeros((1, packet_size(self.samples_per_packet)), np.uint8))
 
     def held(self) -> int:
         """Datagrams waiting."""

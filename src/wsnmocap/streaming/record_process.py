@@ -79,6 +79,8 @@ def _child(spec: dict, inbox, outbox, write_every: float = 0.0) -> None:
                          fit_statistics=spec["fit_statistics"], recent_bytes=spec["recent_bytes"],
                          hold_horizon=spec["hold_horizon"], samples_per_packet=spec["samples_per_packet"])
         writing = InlineWriter(bw)
+        # Before the session listens: in the first write, with traffic, this cost ~0.1 s of CPU per child.
+        bw.recent.warm_up()
     except Exception as exc:
         outbox.put(("failed", f"{exc}"))
         return

@@ -55,6 +55,7 @@ import json
 import logging
 import math
 import multiprocessing
+import operator
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -94,6 +95,7 @@ _STATS_LIMIT = 59000
 #: preempted meanwhile: the soak's stall trace, benchmarks/soak.py); packing as the rows come costs the same in
 #: total, in pieces well under a millisecond, and the flush only merges a few packed pieces.
 PACK_PARTS, PACK_DATAGRAMS = 64, 2048
+_ARRIVAL, _DATA = operator.attrgetter("arrival_time"), operator.attrgetter("data")
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -262,8 +264,9 @@ class Recorder:
         """Keep every datagram of a drained batch (the receiver's ``feed_batch``), as :meth:`on_datagram` each."""
         if self._closed:
             return
-        self._batch.times.extend([float(d.arrival_time) for d in datagrams])
-        self._batch.blobs.extend([bytes(d.data) for d in datagrams])
+        # map over attrgetters: loops in C, no bytecode run per datagram (a wake-up's share of a body is ~8).
+        self._batch.times.extend(map(float, map(_ARRIVAL, datagrams)))
+        self._batch.blobs.extend(map(bytes, map(_DATA, datagrams)))
         self.datagrams += len(datagrams)
         self._auto_flush()
 
