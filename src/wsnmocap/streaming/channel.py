@@ -99,6 +99,34 @@ class SeqTable:
         self.hist_crc = np.full((n, int(history_packets)), 0, dtype=np.int64)
         self.blocked = np.zeros(n, dtype=np.bool_)  # take_rows's scratch
 
+    _ARRAYS = ("next_u", "highest", "anchor_u", "anchor_counter", "session", "highest_arrival", "last_arrival",
+               "anchor_arrival", "fast", "hist_key", "hist_crc", "blocked")
+
+    @classmethod
+    def joined(cls, tables: "list[SeqTable]") -> "SeqTable":
+        """One table holding the rows of ``tables`` one after the other; each of ``tables`` becomes a view of its rows.
+
+        A :class:`~.receiver_group.ReceiverGroup` sequences all its members' datagrams in one compiled call
+        on the joined table, while each member (its channels, its own ``feed_batch``) keeps reading and
+        writing its own rows through its table, now views: both see one state. Values are copied, nothing
+        reset; a later join over the same tables takes them over again. The tables must keep the same
+        number of history slots (``ValueError`` otherwise).
+        """
+        sizes = sorted({t.hist_key.shape[1] for t in tables})
+        if len(sizes) != 1:
+            raise ValueError(f"tables must keep the same number of history slots to be joined, got {sizes}")
+        out = cls.__new__(cls)
+        for name in cls._ARRAYS:
+            # np.concatenate writes every value (so every page) now, not in the live loop (see counters.LatencyTable).
+            setattr(out, name, np.concatenate([getattr(t, name) for t in tables]))
+        start = 0
+        for t in tables:
+            n = t.next_u.shape[0]
+            for name in cls._ARRAYS:
+                setattr(t, name, getattr(out, name)[start:start + n])
+            start += n
+        return out
+
     def take(self, chan, is_row, seq, counter, crc, arrival, P: int, rate: float, settings) -> np.ndarray:
         """:func:`~.seq_kernel.take_rows` on these arrays with a receiver's ``settings``: each datagram's number, or NO_NUMBER."""
         out = np.empty(len(chan), dtype=np.int64)

@@ -42,7 +42,7 @@ from .seq_kernel import NO_NUMBER
 from .updates import SegmentBatch
 from .wire import DecodeError, counts_to_si_rows
 
-__all__ = ["BankRows", "BatchColumns", "FastLane", "TakenBatch", "make_bank", "take_fast_rows"]
+__all__ = ["BankRows", "BatchColumns", "FastLane", "JoinedTake", "TakenBatch", "make_bank", "take_fast_rows", "take_joined_rows"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
 
@@ -102,7 +102,8 @@ def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: Ba
         j, is_row, packets = np.arange(j0, j1, dtype=np.int64), np.ones(j1 - j0, dtype=np.bool_), None
         chan, seq, counter, crc = lane.chan_of_node[cols.node_id[j0:j1]], cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
     else:
-        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(lane, datas, cols, rows, offset, j0, j1)
+        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(
+            datas, cols, rows, offset, j0, j1, lane.chan_of_node[cols.node_id[j0:j1]], lambda i, nid: lane.index_of.get(nid, -1))
     u = lane.seq_table.take(chan, is_row, seq, counter, crc, np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
     took = u != NO_NUMBER
     if took.all():  # the common case again: every datagram taken, in order (no selection to make)
@@ -119,12 +120,13 @@ def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: Ba
     return taken
 
 
-def _mixed_batch(lane, datas, cols, rows: list, offset: int, j0: int, j1: int) -> tuple:
+def _mixed_batch(datas, cols, rows: list, offset: int, j0: int, j1: int, row_chans: np.ndarray, chan_of_packet) -> tuple:
     """:func:`take_fast_rows`'s inputs when some datagrams are not rows ``j0:j1`` of the columns (decoded here, one by one).
 
-    ``(j, is_row, chan, seq, counter, crc, packets)``, one entry per datagram: its column row (0 if none), whether it
-    is one, its channel (-1: none; a decoded packet's node, -1 for a DecodeError or an unknown node), header fields
-    (0 for the others), and ``packets``: datagram position → packet or DecodeError of the decoded ones.
+    ``row_chans`` are the channels of rows ``j0:j1``, ``chan_of_packet(position, node id)`` the channel of a
+    decoded packet (-1: none). ``(j, is_row, chan, seq, counter, crc, packets)``, one entry per datagram: its
+    column row (0 if none), whether it is one, its channel (-1 for a DecodeError or an unknown node), header
+    fields (0 for the others), and ``packets``: datagram position → packet or DecodeError of the decoded ones.
     """
     k = len(datas)
     j = np.zeros(k, dtype=np.int64)
@@ -134,14 +136,62 @@ def _mixed_batch(lane, datas, cols, rows: list, offset: int, j0: int, j1: int) -
     chan, seq, counter, crc = (np.zeros(k, dtype=np.int64) for _ in range(4))
     chan[:] = -1
     if j1 > j0:
-        chan[at], seq[at], counter[at], crc[at] = (lane.chan_of_node[cols.node_id[j0:j1]], cols.seq[j0:j1],
-                                                   cols.counter[j0:j1], cols.crc[j0:j1])
+        chan[at], seq[at], counter[at], crc[at] = row_chans, cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
     packets = {}
     for i in np.flatnonzero(~is_row).tolist():
         packet = packets[i] = decode_one(datas[i])
         if not isinstance(packet, DecodeError):
-            chan[i] = lane.index_of.get(packet.node_id, -1)
+            chan[i] = chan_of_packet(i, packet.node_id)
     return j, is_row, chan, seq, counter, crc, packets
+
+
+class JoinedTake(NamedTuple):
+    """A group's joined batch after one sequencing call (:func:`take_joined_rows`).
+
+    ``taken[m]``: how many of part ``m``'s datagrams are fast rows; ``slow[m]``: part ``m``'s
+    ``(position in the part, packet or DecodeError)`` for the per-datagram path. The fast rows of
+    all parts, part after part: ``raw (k, P, 9)``, group channels ``chans``, numbers ``us``, ``arrivals``.
+    """
+
+    taken: list
+    slow: list
+    raw: np.ndarray
+    chans: list
+    us: list
+    arrivals: list
+
+
+def take_joined_rows(lane: "FastLane", chan_of: np.ndarray, parts: list, sizes: list, datas: list, nows: list,
+                     columns: BatchColumns) -> JoinedTake:
+    """:func:`take_fast_rows` of a group's joined batch, every member's part sequenced in one compiled call.
+
+    Part ``m`` (member ``parts[m]``) is the next ``sizes[m]`` datagrams of ``datas``; ``chan_of[member, node
+    id]`` is the group channel (row of ``lane.seq_table``, the members' tables joined) or -1. Channels of
+    different members are different rows, so each member's datagrams are sequenced as its own batch would be.
+    """
+    cols, rows, n = columns.cols, columns.rows, len(datas)
+    member_at = np.repeat(np.array(parts, dtype=np.int64), sizes)
+    if len(rows) == n:  # the common case: every datagram a valid v1 row
+        j, is_row, packets = np.arange(n, dtype=np.int64), np.ones(n, dtype=np.bool_), None
+        chan, seq, counter, crc = chan_of[member_at, cols.node_id], cols.seq, cols.counter, cols.crc
+    else:
+        at = cols.rows
+        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(
+            datas, cols, rows, 0, 0, len(rows), chan_of[member_at[at], cols.node_id], lambda i, nid: chan_of[member_at[i], nid])
+    u = lane.seq_table.take(chan, is_row, seq, counter, crc, np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
+    took = u != NO_NUMBER
+    fast = np.flatnonzero(took)
+    chans = chan[fast].tolist()
+    lane.count_taken(chans)
+    ends = np.cumsum(sizes)
+    taken = np.diff(np.concatenate([[0], np.cumsum(took)[ends - 1]])).tolist()
+    slow: list = [[] for _ in parts]
+    if len(fast) < n:
+        starts = [0, *ends.tolist()]
+        for i in np.flatnonzero(~took).tolist():
+            m = bisect.bisect_right(starts, i) - 1
+            slow[m].append((i - starts[m], packet_of_columns(cols, int(j[i])) if is_row[i] else packets[i]))
+    return JoinedTake(taken, slow, cols.raw[j[fast]], chans, u[fast].tolist(), [nows[i] for i in fast.tolist()])
 
 
 def make_bank(estimators):
@@ -185,7 +235,9 @@ def _rounds(channels: list[int]) -> list[list[int]]:
 class FastLane:
     """Releases a batch's fast rows of the channels ``ordered`` (a receiver's, configuration order)."""
 
-    def __init__(self, ordered, body):
+    def __init__(self, ordered, body, seq_table=None):
+        """``seq_table``: the channels' sequencing state as one table, row ``c`` channel ``c`` (a group's members'
+        tables joined, :meth:`~.channel.SeqTable.joined`); by default the channels' own tables."""
         self.channels = list(ordered)
         self.P = body.samples_per_packet
         self.rate = body.rate
@@ -197,7 +249,7 @@ class FastLane:
         for ch in self.channels:
             if 0 <= ch.node_id < 256:
                 self.chan_of_node[ch.node_id] = ch.index
-        self.seq_table = self.channels[0].seq_table if self.channels else None
+        self.seq_table = seq_table if seq_table is not None else self.channels[0].seq_table if self.channels else None
         self._stats = [ch.stats for ch in self.channels]
         self._node_ids = np.array([ch.node_id for ch in self.channels], dtype=np.int64)
         self._segments = [ch.segment for ch in self.channels]
@@ -207,7 +259,7 @@ class FastLane:
         self.bank = make_bank([ch.estimator for ch in self.channels])
         # A channel's mounting is fixed when it is built: looked up once, not per row.
         self._any_mounted = any(ch.mounting_inverse is not None for ch in self.channels)
-        self._state_runs = _table_runs(self.channels)
+        self._state_runs = [(seq_table, len(self.channels))] if seq_table is not None else _table_runs(self.channels)
 
     def count_taken(self, chans: list[int]) -> None:
         """The counters :meth:`~.channel._NodeChannel.accept` and ``_release`` move for packets the sequencing took."""

@@ -282,9 +282,13 @@ class Receiver:
                 columns, offset = BatchColumns.of(datas, self.body.samples_per_packet), 0
             return self._take_fast(datas, nows, columns, offset)
         except Exception:
-            self.stats.internal_errors += 1
-            log.exception("receiver failed on a batch of %d datagrams; they were dropped", len(datas))
+            self.take_failed(len(datas))
             return None
+
+    def take_failed(self, n: int) -> None:
+        # A batch of n datagrams whose sequencing failed: dropped, as feed_datagram drops one that fails.
+        self.stats.internal_errors += 1
+        log.exception("receiver failed on a batch of %d datagrams; they were dropped", n)
 
     def fast_rows_failed(self, n: int) -> None:
         # As feed_datagram loses one datagram: the fast rows are lost, the rest of the batch still goes on.
@@ -446,6 +450,16 @@ class Receiver:
     def channels(self) -> tuple:
         """The nodes' channels in configuration order (a :class:`~.receiver_group.ReceiverGroup` builds its lane on them)."""
         return tuple(self._ordered)
+
+    @property
+    def seq_table(self) -> SeqTable:
+        """The channels' sequencing state (a :class:`~.receiver_group.ReceiverGroup` joins its members')."""
+        return self._seq_table
+
+    @property
+    def fast_lane(self) -> FastLane:
+        """The batched path's :class:`~.fast_path.FastLane` over this receiver's channels."""
+        return self._lane
 
     @property
     def joint_bank(self):

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fast_path import BankRows, FastLane
+from .channel import SeqTable
+from .fast_path import BankRows, FastLane, take_joined_rows
 from .joint_batch import join_banks
 from .pinning import SourcePinning
 from .receiver import Receiver, BatchColumns
@@ -47,6 +48,15 @@ from .transports import DatagramQueue
 __all__ = ["ReceiverGroup", "SharedReceiveLoop", "check_members", "consume_group"]
 
 log = logging.getLogger("wsnmocap.streaming.receiver")
+
+
+def _joined_sequencing(receivers: list[Receiver]):
+    """The members' sequencing tables joined (:meth:`~.channel.SeqTable.joined`), or None when their sequencing
+    settings differ (each member then sequences its own part: one compiled call takes one set of settings)."""
+    if len({(rx.body.receiver.history_packets, rx.body.receiver.resync_after, rx.body.receiver.jump_tolerance)
+            for rx in receivers}) != 1:
+        return None
+    return SeqTable.joined([rx.seq_table for rx in receivers])
 
 
 def check_members(members: Sequence) -> list[Receiver]:
@@ -95,10 +105,14 @@ class ReceiverGroup:
             channels += rx.channels
         # The joint bank first: it refuses unequal track lengths before any estimator moves.
         self._joints, slices = join_banks([rx.joint_bank for rx in self.receivers])
-        self._lane = FastLane(channels, first.body)
+        self._seq = _joined_sequencing(self.receivers)
+        self._lane = FastLane(channels, first.body, seq_table=self._seq)
         for rx, off, part in zip(self.receivers, self._offsets, slices):
             rx.share_banks(BankRows(self._lane.bank, off), part)
         self._slices = slices
+        # The group channel of each (member, node-id byte), -1 for none: one look-up for a joined batch.
+        self._chan_of = np.stack([np.where(rx.fast_lane.chan_of_node >= 0, rx.fast_lane.chan_of_node + off, -1)
+                                  for rx, off in zip(self.receivers, self._offsets)])
 
     def feed(self, batches: Sequence[Sequence]) -> int:
         """Feed ``batches[i]`` (member ``i``'s datagrams, :class:`~.transports.Datagram`, maybe none); return the segment updates released.
@@ -118,55 +132,84 @@ class ReceiverGroup:
             run = member.admit(datagrams)[1] if isinstance(member, SourcePinning) else datagrams
             if run:
                 arrived.append((i, *self.receivers[i].arrive(run)))
-        # One decode for the whole wake-up (member after member), each member sequencing its own part of it.
+        if not arrived:
+            return sum(rx.stats.segment_updates for rx in self.receivers) - before
+        # One decode for the whole wake-up (member after member).
+        datas = [d for _, ds, _ in arrived for d in ds]
         try:
-            columns = BatchColumns.of([d for _, datas, _ in arrived for d in datas], self._P) if arrived else None
+            columns = BatchColumns.of(datas, self._P)
         except Exception:
             columns = None  # each member decodes its own part (and counts its own failure)
-        taken, offset = [], 0
+        if self._seq is not None and columns is not None:
+            shares, slow, fast = self._take_joined(arrived, datas, columns)
+        else:
+            shares, slow, fast = self._take_each(arrived, columns)
+        if shares:
+            self._release(shares, *fast)
+        for (i, ds, nows), rest in zip(arrived, slow):
+            if rest is not None:
+                self.receivers[i].feed_slow(ds, nows, rest)
+        return sum(rx.stats.segment_updates for rx in self.receivers) - before
+
+    def _take_joined(self, arrived: list, datas: list, columns) -> tuple:
+        """Every member's part sequenced in one compiled call on the joined table: ``(shares, slow, fast rows)``.
+
+        ``shares``: ``(member, fast rows)`` of the members with any, in row order; ``slow[m]``: part
+        ``m``'s per-datagram rest (None: the part failed and was dropped).
+        """
+        try:
+            t = take_joined_rows(self._lane, self._chan_of, [i for i, _, _ in arrived], [len(ds) for _, ds, _ in arrived],
+                                 datas, [x for _, _, nows in arrived for x in nows], columns)
+        except Exception:
+            for i, ds, _ in arrived:
+                self.receivers[i].take_failed(len(ds))
+            return [], [None] * len(arrived), None
+        shares = [(i, n) for (i, _, _), n in zip(arrived, t.taken) if n]
+        return shares, t.slow, (t.raw, t.chans, t.us, t.arrivals)
+
+    def _take_each(self, arrived: list, columns) -> tuple:
+        """:meth:`_take_joined` member by member (the members' sequencing settings differ, or the decode failed)."""
+        shares, slow, taken, offset = [], [], [], 0
         for i, datas, nows in arrived:
             t = self.receivers[i].take_batch(datas, nows, columns, offset)
             offset += len(datas)
-            if t is not None:
+            slow.append(None if t is None else t.slow)
+            if t is not None and t.chans:
+                shares.append((i, len(t.chans)))
                 taken.append((i, t))
-        fast = [(i, t) for i, t in taken if t.chans]
-        if fast:
-            self._release(fast)
-        for i, t in taken:
-            self.receivers[i].feed_slow(t.datas, t.nows, t.slow)
-        return sum(rx.stats.segment_updates for rx in self.receivers) - before
+        if not taken:
+            return [], slow, None
+        off = self._offsets
+        raw = taken[0][1].readings[[j for _, t in taken for j in t.rows]]  # every member's rows of the one decode
+        return shares, slow, (raw, [off[i] + c for i, t in taken for c in t.chans], [u for _, t in taken for u in t.us],
+                              [a for _, t in taken for a in t.arrivals])
 
-    def _release(self, fast: list) -> None:
-        """The fast rows of every member in ``fast``: one estimator call, one joint call, then each member's share published.
+    def _release(self, shares: list, raw, chans: list, us: list, arrivals: list) -> None:
+        """The fast rows of the members in ``shares``: one estimator call, one joint call, then each member's share published.
 
-        Each member's share is stamped (``published_time`` of its segments and joints) when it is
-        handed to the member's listeners: after the estimators, the joints and the listeners of the
-        members before it. The wake-up's clock reading before that work is the arrival→release
-        latency the nodes' statistics keep.
+        ``shares``: ``(member, rows)`` in row order; ``raw``, group channels ``chans``, numbers ``us`` and
+        ``arrivals`` of all their rows. Each member's share is stamped (``published_time`` of its segments
+        and joints, which its nodes' latency statistics keep) when it is handed to the member's listeners:
+        after the estimators, the joints and the listeners of the members before it.
         """
-        chans = [self._offsets[i] + c for i, t in fast for c in t.chans]
-        now = self.clock()
         try:
-            raw = fast[0][1].readings[[j for _, t in fast for j in t.rows]]  # every member's rows of the one decode
-            batch = self._lane.release(raw, chans, [u for _, t in fast for u in t.us],
-                                       [a for _, t in fast for a in t.arrivals], now)
+            batch = self._lane.release(raw, chans, us, arrivals, self.clock())
             joints = self._joints.update(np.array(chans, dtype=np.int64), batch.session, batch.start, batch.t, batch.q,
-                                         batch.in_gap, now)
+                                         batch.in_gap, batch.published_time)
             # Groups come ordered by member: member i's are bounds[i]:bounds[i + 1].
             bounds = None if joints is None else np.searchsorted(self._joints.owners[joints.joint],
                                                                  np.arange(len(self.members) + 1)).tolist()
         except Exception:
-            for i, t in fast:
-                self.receivers[i].fast_rows_failed(len(t.chans))
+            for i, n in shares:
+                self.receivers[i].fast_rows_failed(n)
             return
         k, clock = 0, self.clock
-        for i, t in fast:
-            rx, n = self.receivers[i], len(t.chans)
+        for i, n in shares:
             # Stamped now, not at the wake-up's start: a big wake-up's estimator and joint work (and the members
             # before this one) is part of the wait its packets see, so arrival→published must include it.
             when = clock()
-            rx.publish_released(batch.packets(k, k + n, when),
-                                None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1], when))
+            self.receivers[i].publish_released(
+                batch.packets(k, k + n, when), None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1], when))
             k += n
 
     def poll(self, now: float | None = None) -> int:
