@@ -116,17 +116,33 @@ def global_phase(n_nodes: int, body_index: int, node_index: int) -> float:
 
 # ------------------------------------------------------------------ receiver process
 class _LatencyTap:
-    """Listener keeping (body, node, seq, arrival, published) of every segment update."""
+    """Listener keeping (body, node, seq, arrival, published) of every segment update.
+
+    It takes the batches whole (``on_segment_batch``: their columns kept as they are) rather than one
+    :class:`~wsnmocap.streaming.SegmentUpdate` per packet: the tap is the benchmark's instrument, and
+    building 16,667 update objects a second in the receiver's loop (~3 µs each, session 9) put its own
+    cost into the CPU and the stamps of the members published after it.
+    """
 
     def __init__(self, body_index: int):
         self.b = body_index
-        self.rows: list[tuple] = []
+        self._parts: list[tuple] = []
 
-    def on_segment(self, u) -> None:
-        self.rows.append((self.b, u.node_id, u.seq, u.arrival_time, u.published_time))
+    def on_segment_batch(self, batch) -> None:
+        self._parts.append((batch.node_id, batch.seq, batch.arrival_time, batch.published_time))
+
+    @property
+    def rows(self) -> np.ndarray:
+        """``(n, 5)`` float64: body, node, seq, arrival, published of every packet, in publication order."""
+        if not self._parts:
+            return np.zeros((0, 5))
+        node, seq, arrival = (np.concatenate([p[k] for p in self._parts]).astype(np.float64) for k in range(3))
+        published = np.concatenate([np.full(len(p[0]), p[3]) for p in self._parts])
+        return np.column_stack([np.full(len(node), float(self.b)), node, seq, arrival, published])
 
 
-def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True, trace: bool = False) -> None:
+def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True, trace: bool = False,
+                   feed_interval: float = 0.0) -> None:
     import shutil
     import tempfile
 
@@ -134,7 +150,7 @@ def _receiver_main(n_nodes: int, conn, record: bool = True, grouped: bool = True
     taps = [_LatencyTap(i) for i in range(len(bodies))]
     folder = Path(tempfile.mkdtemp(prefix="wsnmocap-rt-bench-"))
     try:
-        _receive(bodies, taps, folder if record else None, conn, grouped, trace)
+        _receive(bodies, taps, folder if record else None, conn, grouped, trace, feed_interval)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
@@ -168,17 +184,18 @@ def _children_cpu(sessions) -> float:
     return total
 
 
-def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = False) -> None:
+def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = False, feed_interval: float = 0.0) -> None:
     """Run one session per body on one event loop (recording into ``folder`` unless None) and report to ``conn``.
 
     ``grouped``: the sessions share one receive task (:class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`:
     one estimator call and one joint call per wake-up for all bodies); else each runs its own. ``trace``: a
-    :class:`stall_trace.LoopTrace` over the measured window (its result in the report's ``trace``).
+    :class:`stall_trace.LoopTrace` over the measured window (its result in the report's ``trace``). ``feed_interval``:
+    the shared task's (s, :class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`).
     """
     from wsnmocap.streaming import ServeConfig, Session
     from wsnmocap.streaming.receiver_group import SharedReceiveLoop
 
-    shared = SharedReceiveLoop() if grouped else None
+    shared = SharedReceiveLoop(feed_interval=feed_interval) if grouped else None
     sessions = [Session(ServeConfig(body=b, udp_ports=(0,), status=False,
                                     record=None if folder is None else folder / f"body{i}.h5"),
                         listeners=[taps[i]], install_signals=False, receive_loop=shared)
@@ -215,7 +232,7 @@ def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = Fal
             s.request_stop()
         results = await asyncio.gather(*tasks)
         cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-        rows = np.array([r for t in taps for r in t.rows], dtype=np.float64).reshape(-1, 5)
+        rows = np.concatenate([t.rows for t in taps]).reshape(-1, 5)
         conn.send({
             "t0": t0, "window": (w0, w1), "datagrams_in_window": dg1 - dg0, "cpu_s": cpu, "recording_cpu_s": children1 - children0,
             "datagrams": sum(r.statistics["datagrams"] for r in results),
@@ -340,14 +357,14 @@ def _save_raw_trace(path: Path, trace: dict, rows: np.ndarray, in_win: np.ndarra
 
 
 def run_loopback(n_nodes: int, seconds: float, warmup: float, record: bool = True, grouped: bool = True,
-                 trace: bool = False, raw_trace: Path | None = None) -> dict:
+                 trace: bool = False, raw_trace: Path | None = None, feed_interval: float = 0.0) -> dict:
     """One loopback row (module docstring); with ``trace``, its summary under ``trace``, and the raw rows saved to
     ``raw_trace`` (an ``.npz``) if given."""
     ctx = mp.get_context("spawn")
     rx_parent, rx_child = ctx.Pipe()
     tx_parent, tx_child = ctx.Pipe()
     # Not a daemon: its sessions record from recording processes of their own (a daemon falls back to threads).
-    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record, grouped, trace), daemon=False)
+    rx = ctx.Process(target=_receiver_main, args=(n_nodes, rx_child, record, grouped, trace, feed_interval), daemon=False)
     tx = ctx.Process(target=_sender_main, args=(n_nodes, seconds, tx_child), daemon=True)
     rx.start()
     tx.start()
@@ -872,12 +889,16 @@ def main(argv=None) -> int:
                     "(stall tracer, every callback timed, late packets attributed to the callbacks that ran meanwhile)")
     ap.add_argument("--trace-out", type=Path, default=None, metavar="DIR",
                     help="--trace, and save each run's raw trace rows to DIR/trace-<nodes>-run<k>.npz")
+    ap.add_argument("--feed-interval", type=float, default=0.0, metavar="MS",
+                    help="the shared receive task starts its feeds at least MS ms apart (default 0: at every wake-up)")
     ap.add_argument("--separate", action="store_true",
                     help="each session runs its own receive task (default: the sessions share one, SharedReceiveLoop)")
     args = ap.parse_args(argv)
     counts = [int(x) for x in args.nodes.split(",") if x.strip()]
     if args.runs < 1:
         ap.error("--runs must be at least 1")
+    if not 0 <= args.feed_interval < 50:
+        ap.error("--feed-interval must be in [0, 50) ms (the shared task's poll interval)")
     load0 = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load average {load0[0]:.2f} "
           "(other processes compete for the cores; numbers scale with what is left)")
@@ -889,12 +910,14 @@ def main(argv=None) -> int:
             try:
                 r = run_loopback(n, args.seconds, args.warmup, record=not args.no_record, grouped=not args.separate,
                                  trace=args.trace or args.trace_out is not None,
-                                 raw_trace=None if args.trace_out is None else args.trace_out / f"trace-{n}-run{k + 1}.npz")
+                                 raw_trace=None if args.trace_out is None else args.trace_out / f"trace-{n}-run{k + 1}.npz",
+                                 feed_interval=1e-3 * args.feed_interval)
             except RuntimeError as exc:  # one run that did not report (e.g. starved) does not end the others
                 print(f"  run {k + 1}: FAILED: {exc}", flush=True)
                 failed.append({"nodes": n, "run": k + 1, "error": str(exc)})
                 continue
             r["run"] = k + 1
+            r["feed_interval_ms"] = args.feed_interval
             mine.append(r)
             print(f"  run {k + 1}: processed {r['processed_pps']:.0f}/s, kernel dropped {r['kernel_dropped']}, queue dropped "
                   f"{r['queue_dropped']}, arrival→published p50 {r['lat_p50_ms']:.2f} ms p99 {r['lat_p99_ms']:.2f} ms, "

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -268,9 +269,19 @@ class SharedReceiveLoop:
     feeds all of them at each wake-up.
     """
 
-    def __init__(self, poll_interval: float = 0.05):
+    def __init__(self, poll_interval: float = 0.05, feed_interval: float = 0.0):
+        """``feed_interval`` (s, >= 0): feeds start at least this far apart (0: at every wake-up).
+
+        A feed has a fixed cost (~0.4 ms for 8 members of 250 nodes, whatever it carries): woken at
+        every datagram a busy loop feeds a thousand times a second, most of it that fixed cost. Waiting
+        until ``feed_interval`` after the last feed's start makes the feeds fewer and bigger (less CPU
+        per packet) at the price of up to that much more wait for a wake-up's first datagram.
+        """
         _check_poll_interval(poll_interval)
+        if not (isinstance(feed_interval, (int, float)) and 0 <= feed_interval < poll_interval):
+            raise ValueError(f"feed_interval must be a number of seconds in [0, poll_interval), got {feed_interval!r}")
         self.poll_interval = float(poll_interval)
+        self.feed_interval = float(feed_interval)
         self._members: list[_Member] = []  # attach order; the left ones go at the next rebuild
         self._group: ReceiverGroup | None = None
         self._ready: asyncio.Event | None = None
@@ -307,10 +318,13 @@ class SharedReceiveLoop:
         pins.flush()
 
     async def _run(self) -> None:
+        loop, last_feed = asyncio.get_running_loop(), -math.inf
         while any(m.active for m in self._members):
             # Only the members still served wake the task: a left member's queue may go on filling (its socket
             # closes later) and would make every wait return at once, the task never yielding the event loop.
             woken = await _wake_up([m.queue for m in self._members if m.active], self._ready, self.poll_interval)
+            if woken and (wait := last_feed + self.feed_interval - loop.time()) > 0:
+                await asyncio.sleep(wait)  # the readers go on queueing meanwhile; the feed takes it all
             # The members as they are now: a session may have attached during the wait (the group is rebuilt).
             # A rebuild leaves out the members that left, so their estimators and tracks are not copied into the
             # new banks again; until then a left member gets nothing: its session drains its own queue.
@@ -318,6 +332,7 @@ class SharedReceiveLoop:
                 self._members = [m for m in self._members if m.active]
                 self._group = ReceiverGroup([m.pins for m in self._members])
             if woken:
+                last_feed = loop.time()
                 self._group.feed([m.queue.take_all() if m.active else [] for m in self._members])
             self._group.poll()
         # Every member left: the next session to attach starts a new task with a new group of its own.
