@@ -88,3 +88,29 @@ def test_the_stamp_includes_the_work_before_the_share(monkeypatch):
     shares, one_by_one = {p for p, *_ in taps[0].segments}, {p for p, _ in taps[0].one_by_one}
     joints = {p for p, _ in taps[0].joints}
     assert joints <= shares | one_by_one and len(joints & shares) > 20
+
+
+def test_the_nodes_latency_statistics_count_to_publication_too(monkeypatch):
+    """Each node's latency window holds published − arrival of exactly the updates its listeners got (status's p50/p99).
+
+    With the work moving the virtual clock, a window filled from the wake-up's start would hold values short by the
+    estimators', joints' and earlier members' listeners' time.
+    """
+    from wsnmocap.streaming import UpdateCollector
+
+    bodies, items = bodies_and_items([{}, {"loss": 0.05}], seconds=4.0)
+    clock = VirtualClock()
+    cols = [UpdateCollector() for _ in bodies]
+    slow = _Stamps(clock, [], work=LISTENER_S)  # member 0's listener takes time: member 1's share is stamped later
+    rxs = [Receiver(b, clock=clock, listeners=[c] + ([slow] if m == 0 else [])) for m, (b, c) in enumerate(zip(bodies, cols))]
+    group = ReceiverGroup(rxs)
+    monkeypatch.setattr(group._lane, "release", _slowed(clock, group._lane.release, RELEASE_S))
+    for i in range(0, len(items), 6):
+        part = items[i:i + 6]
+        clock.advance_to(part[-1][0])
+        group.feed([[d for _, b, d in part if b == m] for m in range(len(bodies))])
+    for rx, col in zip(rxs, cols):
+        for nid in rx.node_ids:
+            got = sorted(u.published_time - u.arrival_time for u in col.segments if u.node_id == nid)
+            held = np.sort(rx.node_stats(nid).latencies.values())
+            assert len(got) > 20 and np.array_equal(held, np.array(got)), nid
