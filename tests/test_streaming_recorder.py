@@ -652,3 +652,17 @@ def test_segment_batches_in_runs_pack_as_their_updates(rec, pattern):
     for f in ("seg_node", "seg_seq", "seg_arrival", "seg_len", "seg_lam", "t", "q", "in_gap"):
         x, y = getattr(a, f), getattr(b, f)
         assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f
+
+
+def test_recorded_samples_are_the_counts_times_their_lsb_bit_for_bit(rec, tmp_path):
+    # value = count · lsb exactly (the module docstring): the recording process converts all nodes' counts at once,
+    # and must give each node's to_si products, not values that round back to the same counts.
+    body = arm_body()
+    items, keeps = lossy_stream(rec)
+    run_live(body, items, tmp_path / "r.h5")
+    r = read_recording(tmp_path / "r.h5")
+    for nid, seg in ((1, "humerus"), (2, "forearm")):
+        gyr, acc, mag, received, _ = recording_to_node_data(r, str(nid))
+        want = body.node(nid).sensors.to_si(counts_of(rec, seg)[received])
+        for got, w in zip((gyr, acc, mag), want):
+            assert got[received].tobytes() == w.tobytes()

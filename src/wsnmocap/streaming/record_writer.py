@@ -39,6 +39,7 @@ import numpy as np
 
 from ..arrays import check_int
 from ..io.recording import RecordingWriter
+from ..io.recording.many_nodes import append_estimates_of_nodes, append_packets_of_nodes
 from .body import NodeConfig
 from .corrections import CorrectionTable
 from .datagrams import DatagramTable
@@ -85,6 +86,7 @@ class BatchWriter:
         self.datagrams = DatagramTable()
         self.corrections = CorrectionTable()
         self.packets_logged = 0
+        self._lsbs: dict = {}  # SensorConfig -> (9,) SI per count
         self.unmatched_updates = 0
         self.write_errors = 0
         self.flushes = 0
@@ -143,6 +145,9 @@ class BatchWriter:
         node = batch.seg_node[found.update]
         order = np.argsort(node, kind="stable")
         nodes, first, counts = np.unique(node[order], return_index=True, return_counts=True)
+        if isinstance(found.raw, np.ndarray) and found.raw.shape[0]:
+            self._append_nodes(nodes.tolist(), counts, found.update[order], found.counter[order], found.raw[order], batch)
+            return
         for nid, a, c in zip(nodes.tolist(), first.tolist(), counts.tolist()):
             sel = order[a : a + c]
             if isinstance(found.raw, np.ndarray):
@@ -154,6 +159,35 @@ class BatchWriter:
                 groups = [(sel, np.stack(raws))] if same else [(sel[j : j + 1], raws[j][None]) for j in range(len(raws))]
             for rows, raw in groups:
                 self._append_packets(nid, found.update[rows], found.counter[rows], raw, batch)
+
+    def _append_nodes(self, nids: list, counts: np.ndarray, update: np.ndarray, counter: np.ndarray, raw: np.ndarray,
+                      batch: PackedBatch) -> None:
+        """Log the packets (``raw`` (n, P, 9), nodes' packets consecutive, in node order) of every node in one call.
+
+        The same rows as one :meth:`_append_packets` per node (:func:`~wsnmocap.io.recording.many_nodes.
+        append_packets_of_nodes`); counts are converted to SI once per sensor configuration, not per node.
+        """
+        n, k = raw.shape[:2]
+        # count · lsb per axis, as SensorConfig.to_si computes it per node (the same products, bit for bit).
+        lsb = np.stack([self._lsb(self.nodes[nid].sensors) for nid in nids])
+        si = (raw.astype(np.float64) * np.repeat(lsb, counts, axis=0)[:, None, :]).reshape(n * k, 9)
+        shape = (n, k, 3)
+        refused = append_packets_of_nodes(self.writer, [str(nid) for nid in nids], counts, batch.seg_arrival[update],
+                                          batch.seg_seq[update], counter, si[:, 0:3].reshape(shape),
+                                          si[:, 3:6].reshape(shape), si[:, 6:9].reshape(shape))
+        for nid, exc in refused:
+            # A recording must never stop a session; the datagrams themselves are in /datagrams.
+            log.error("packets of node %s not logged: %s", nid, exc)
+        self.write_errors += len(refused)
+        missing = {nid for nid, _ in refused}
+        self.packets_logged += int(sum(c for nid, c in zip(nids, counts.tolist()) if str(nid) not in missing))
+
+    def _lsb(self, sensors) -> np.ndarray:
+        """SI units per count of the 9 axes of ``sensors`` (``to_si`` of single counts: exactly its factors)."""
+        lsb = self._lsbs.get(sensors)
+        if lsb is None:
+            lsb = self._lsbs[sensors] = np.diagonal(np.hstack(sensors.to_si(np.eye(9, dtype=np.int16)))).copy()
+        return lsb
 
     def _append_packets(self, nid: int, update: np.ndarray, counter: np.ndarray, raw: np.ndarray, batch: PackedBatch) -> None:
         n, k = raw.shape[:2]
@@ -173,6 +207,11 @@ class BatchWriter:
         lam = batch.estimate_rows()
         order = np.argsort(row_node, kind="stable")
         nodes, first, counts = np.unique(row_node[order], return_index=True, return_counts=True)
+        known = np.isin(nodes, list(self.nodes))
+        rows = order[np.repeat(known, counts)]
+        if append_estimates_of_nodes(self.writer, [str(nid) for nid in nodes[known].tolist()], counts[known],
+                                     batch.t[rows], batch.q[rows], batch.in_gap[rows], lam[rows]):
+            return
         for nid, a, c in zip(nodes.tolist(), first.tolist(), counts.tolist()):
             if nid not in self.nodes:
                 continue
