@@ -3,6 +3,10 @@
 tests/test_io_recording.py rejects many damaged copies of a format-2 file; the checks below were each removed
 or loosened by a mutation that kept the suite green. Each damaged copy here must be refused with a
 ``ValueError`` naming what is wrong, and the undamaged file must read back as written.
+
+The writer's side: a flush writes the packets table before the sample tables, so a kill between two tables never
+leaves a sample naming a packet the file does not hold. Flushing them the other way round kept the suite green
+(no test interrupted a flush between its tables).
 """
 
 from __future__ import annotations
@@ -78,3 +82,54 @@ def test_a_damaged_format_2_file_is_refused_naming_what_is_wrong(recording, dama
         damage(f)
     with pytest.raises(ValueError, match=message):
         read_recording(recording)
+
+
+def _write_then_interrupt(path, monkeypatch, tables_written):
+    """Two nodes' rows, flushed; more rows, then a flush that stops (as if killed) after ``tables_written`` tables."""
+    from wsnmocap.io.recording import tables
+
+    w = RecordingWriter(path, flush_interval=3600)
+    w.add_node("a", "humerus", {"rate": RATE})
+    w.add_node("b", "forearm", {"rate": RATE, "scale": {"gyr": 0.001, "acc": 0.01, "mag": 0.1}})
+
+    def rows(k):
+        w.append_packet("a", 1.0 + 0.06 * k, k, P * k, np.full((P, 3), k + 0.5), np.ones((P, 3)), np.ones((P, 3)))
+        w.append_packet("b", 1.0 + 0.06 * k, k, P * k, np.full((P, 3), k, np.int16), np.ones((P, 3), np.int16),
+                        np.ones((P, 3), np.int16))
+        w.append_estimates("a", 0.06 * k, [1.0, 0.0, 0.0, 0.0], False, 0)
+
+    for k in range(2):
+        rows(k)
+    w.flush()
+    for k in range(2, 5):
+        rows(k)
+    real, calls = tables.Table.flush, []
+
+    def dies_after(self, f):
+        if len(calls) == tables_written:
+            raise KeyboardInterrupt("killed during the flush")
+        calls.append(self.where)
+        return real(self, f)
+
+    monkeypatch.setattr(tables.Table, "flush", dies_after)
+    with pytest.raises(KeyboardInterrupt):
+        w.flush()
+    monkeypatch.setattr(tables.Table, "flush", real)
+    w._f.close()  # the process ends here: nothing more is written
+    return calls
+
+
+@pytest.mark.parametrize("tables_written", range(4))  # packets, the two sample tables, estimates
+def test_a_flush_stopped_after_any_of_its_tables_leaves_a_readable_file(tmp_path, monkeypatch, tables_written):
+    """The writer flushes the packets table before the sample tables (a sample row names its packet's row), so
+    whichever table a kill interrupts the flush at, every sample read refers to a packet read: the file reads, with
+    the rows of the first flush at least."""
+    path = tmp_path / "cut.h5"
+    calls = _write_then_interrupt(path, monkeypatch, tables_written)
+    assert len(calls) == tables_written
+    back = read_recording(path)
+    assert not back.complete
+    for nid in ("a", "b"):
+        node = back.nodes[nid]
+        assert len(node.packets) in (2, 5) and len(node.samples.index) in (2 * P, 5 * P)
+        assert len(node.samples.index) <= P * len(node.packets)
