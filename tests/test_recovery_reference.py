@@ -86,8 +86,12 @@ CASES = [
     # comes from the cross product of the sums, the prior enters by its precisions, and the products of unit
     # quaternions (q_base, the magnet's gyro orientation, the output) are renormalised by one Newton step
     # (quaternion.kernels.renormalize_s). The same formulas: outputs move at round-off (BROAD re-validated,
-    # docs/evaluation.md "interp+window: shorter chains").
-    ("madgwick-window-s9w", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
+    # docs/evaluation.md "interp+window: shorter chains"). Re-recorded as ``-s10w`` (issue 15, for speed; wspeed):
+    # the magnet's tracker learns in q_base's frame (the same normal equations), acc and mag are rotated by q_base's
+    # matrix built once, TRIAD's heading turn by the half-angle formula: round-off (max |Δq| against -s9w 2.8e-15);
+    # and the second Gauss–Newton step only after a first of more than 1e-3 rad (was 1e-4): max |Δq| 1.5e-4 here,
+    # BROAD post-gap the same to 1e-5° (docs/evaluation.md, "Session 10"). tests/test_window_shared_frame.py.
+    ("madgwick-window-s10w", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 
 

@@ -4,7 +4,8 @@
 * ``_dip_deviation``: |asin(sd) − dip_ref| from the difference's sine near the reference;
 * ``_north``: cos and sin of the dip reference, kept until it changes;
 * ``renormalize_s``: a product of unit quaternions renormalised by one Newton step instead of a square root;
-* ``_solve``: the second Gauss–Newton step only after a first of more than 1e-4 rad, checked sample by
+* ``_solve``: the second Gauss–Newton step only after a first of more than 1e-3 rad (1e-4 before session 10;
+  BROAD post-gap unchanged to 1e-5°, docs/evaluation.md), checked sample by
   sample against the restart and two steps from the same sums (bit for bit where both steps are taken).
 """
 
@@ -93,7 +94,7 @@ def _two_steps(wc, wp, dip_ref):
     return c[W.W_D:W.W_D + 3], first
 
 
-def test_the_second_step_is_left_out_only_after_a_first_under_1e_4_rad_and_is_small():
+def test_the_second_step_is_left_out_only_after_a_first_under_1e_3_rad_and_is_small():
     n = 400
     q, gyr = smooth_turn(n, DT)
     rng = np.random.default_rng(2)
@@ -114,13 +115,13 @@ def test_the_second_step_is_left_out_only_after_a_first_under_1e_4_rad_and_is_sm
         at_start[W.W_D:W.W_D + 3] = before[W.W_D:W.W_D + 3]  # this sample's sums, the last sample's δ
         want, first = _two_steps(at_start, wp, DIP)
         got = wc[W.W_D:W.W_D + 3]
-        if first > 1e-4:
+        if first > 1e-3:
             taken += 1
             assert np.array_equal(got, want), k
         else:
             skipped += 1
             # Gauss–Newton here contracts by ~0.2 per step (the 30° correction, noisy means): the step left out
-            # is a fraction of the first, under 3e-5 rad (the next sample's step starts from what is left).
+            # is a fraction of the first, under 3e-4 rad (the next sample's step starts from what is left).
             assert np.abs(got - want).max() < 0.3 * first, (k, first)
     # The first samples (a 30° correction) take both steps; the later ones mostly one.
     assert taken > 5 and skipped > 150, (taken, skipped)

@@ -3,7 +3,8 @@
 ``_restart_from_triad`` moves δ to TRIAD of the two mean directions when TRIAD's MAP cost is lower. It
 skips TRIAD altogether when δ costs less than a lower bound of TRIAD's prior term (``_triad_prior_bound``:
 TRIAD turns ua onto up, so its rotation vector's tilt part is at least 2 sin(α/2), α the angle between them),
-and skips rotating by TRIAD when δ costs no more than TRIAD's prior
+skips TRIAD's logarithm when δ costs no more than four times its quaternion's vector part's prior term (an
+angle is no less than its sine), and skips rotating by TRIAD when δ costs no more than TRIAD's prior
 term. Here every case is also decided by the full rule (TRIAD, both costs, the lower one wins), computed
 with the module's own cost and rotation, and the two must agree exactly, on cases built so that both
 shortcuts are taken many times (δ near TRIAD, strong and weak priors and weights).
@@ -47,7 +48,7 @@ def _cases(n, seed):
 
 
 def test_the_shortcuts_choose_what_the_full_rule_chooses():
-    skipped_triad = skipped_rotation = moved = 0
+    skipped_triad = skipped_log = skipped_rotation = moved = 0
     for d, i_t, i_h, ua, wa, use_m, um, north, wm in _cases(4000, seed=3):
         wc = np.zeros(W.W_SIZE)
         wc[W.W_D:W.W_D + 3] = d
@@ -59,12 +60,16 @@ def test_the_shortcuts_choose_what_the_full_rule_chooses():
         da, dm = W._rotated(*d, ua, use_m, um)
         j_d = W._cost(*d, i_t, i_h, da, wa, use_m, dm, north, wm)
         t = W._log_s(*W._triad_s(ua, use_m, um))
+        v = W._triad_s(ua, use_m, um)[1:]
         if j_d < W._triad_prior_bound(ua, i_t, i_h):
             skipped_triad += 1
+        elif not 4.0 * (1.0 - 1e-10) * ((v[0] ** 2 + v[1] ** 2) * i_t + v[2] ** 2 * i_h) < j_d:
+            skipped_log += 1
         elif not ((t[0] ** 2 + t[1] ** 2) * i_t + t[2] ** 2 * i_h < j_d):
             skipped_rotation += 1
         moved += tuple(want_d) != tuple(d)
-    assert skipped_triad > 50 and skipped_rotation > 300 and moved > 300, (skipped_triad, skipped_rotation, moved)
+    assert skipped_triad > 50 and skipped_log > 300 and skipped_rotation > 30 and moved > 300, (
+        skipped_triad, skipped_log, skipped_rotation, moved)
 
 
 def _triad_prior(ua, um, use_m, p_t, p_h):

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
-from ..quaternion.kernels import renormalize_s
+from ..quaternion.kernels import matrix_s, matvec_s, renormalize_s
 
 I_ON = 0  # 1.0 once the current run has a sample
 I_Q = 1  # 1:5 gyro-only orientation G since the run began
@@ -38,14 +38,6 @@ I_SRE = 18  # 18:21 S_Re of the run, µT·s
 I_M = 21  # 21:27 the ended runs' normal matrix: m00, m11, m22, m01, m02, m12 (s)
 I_V = 27  # 27:30 the ended runs' right-hand side, µT·s
 I_SIZE = 30
-
-
-@njit(cache=True, inline="always")
-def _matrix(w, x, y, z):
-    """The rotation matrix of a unit quaternion, row-major, as a 9-tuple."""
-    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
-            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
-            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
 
 
 @njit(cache=True, inline="always")
@@ -106,35 +98,40 @@ def iron_gap(hc, o):
 
 @njit(cache=True, _nrt=False)
 def iron_add(hc, o, gx, gy, gz, mx, my, mz, dt, tau):
-    """Add a received sample (gyro rad/s, mag µT, sensor frame; step ``dt`` s); the sums fade with ``tau`` s."""
+    """Add a received sample (gyro rad/s, mag µT, sensor frame; step ``dt`` s); the sums fade with ``tau`` s.
+
+    The gyro-only orientation G is kept in ``hc`` (``I_Q``), advanced at the samples that are added.
+    """
     if not (np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
         return
-    dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
-    iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, np.exp(-dt / tau))
-
-
-@njit(cache=True, _nrt=False, inline="always")
-def iron_add_step(hc, o, dw, dx, dy, dz, mx, my, mz, dt, fade):
-    """:func:`iron_add` given the gyro's step as the quaternion ``d`` = exp(gyro·dt) and the fade ``exp(-dt/tau)``.
-
-    The window's loop integrates the same gyro step for its own orientation and keeps the fade of its
-    constant ``dt``: computed once there, bit for bit what :func:`iron_add` computes.
-    """
     if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
         return
     if hc[o + I_ON] == 0.0:
         hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = 1.0, 0.0, 0.0, 0.0
         hc[o + I_ON] = 1.0
     else:
+        dw, dx, dy, dz = from_rotvec_s(gx * dt, gy * dt, gz * dt)
         w, x, y, z = mul_s(hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3], dw, dx, dy, dz)
         hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = renormalize_s(w, x, y, z)
+    g = matrix_s(hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3])
+    e0, e1, e2 = matvec_s(g, mx, my, mz)
+    iron_add_rotated(hc, o, g, e0, e1, e2, mx, my, mz, dt, np.exp(-dt / tau))
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def iron_add_rotated(hc, o, g, e0, e1, e2, mx, my, mz, dt, fade):
+    """Add mag ``m`` (µT, sensor frame; step ``dt`` s) seen by a gyro-only orientation whose rotation matrix is
+    ``g`` (row-major 9-tuple), ``e`` = g·m, the sums faded by ``fade`` = exp(-dt/tau) first.
+
+    ``g`` may be any gyro-only orientation of the run, whatever its start: the run's normal equations are
+    the same for G and C·G (C a constant rotation: S_Rᵀ·S_R, S_Rᵀ·S_e and S_Re do not see it). The window's
+    loop passes its own q_base (:func:`.window_recovery.window_after_sample`), which it advances anyway.
+    Ignores the sample when ``dt`` or ``m`` is not finite.
+    """
+    if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
+        return
     for c in range(I_N, I_V + 3):
         hc[o + c] *= fade
-    w, x, y, z = hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3]
-    g = _matrix(w, x, y, z)
-    e0 = g[0] * mx + g[1] * my + g[2] * mz
-    e1 = g[3] * mx + g[4] * my + g[5] * mz
-    e2 = g[6] * mx + g[7] * my + g[8] * mz
     hc[o + I_N] += dt
     for c in range(9):
         hc[o + I_SR + c] += dt * g[c]

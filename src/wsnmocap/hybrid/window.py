@@ -52,7 +52,8 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
-from ..quaternion.kernels import ARCSIN_SERIES_Y, SERIES_H2, arcsin_series_s, cos_sinc_series_s, renormalize_s
+from ..quaternion.kernels import (ARCSIN_SERIES_Y, SERIES_H2, arcsin_series_s, cos_sinc_series_s, matrix_s, matvec_s,
+                                  renormalize_s)
 from .hard_iron import I_SIZE, solve_symmetric3
 
 # Layout of the window carry vector.
@@ -148,14 +149,15 @@ def window_stop(wc):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
-    qw, qx, qy, qz = wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3]
+def _add_sample(wc, g, ax, ay, az, em, mx, my, mz, m_ref, g_ref):
+    """Add acc and mag (sensor frame) to the sums; ``g`` the rotation matrix of q_base (:func:`matrix_s`) and
+    ``em`` = g·mag (the magnet's tracker rotates mag by the same matrix)."""
     an = np.sqrt(ax * ax + ay * ay + az * az)
     if not (np.isfinite(an) and an > 0.0):
         return
     # The vectors, not their directions: body acceleration integrates to a bounded change of velocity only
     # in the mean of the vectors (normalising first weighs the samples by 1/|acc| and biases the mean).
-    ex, ey, ez = rotate_s(qw, qx, qy, qz, ax, ay, az)
+    ex, ey, ez = matvec_s(g, ax, ay, az)
     wc[W_SA] += ex
     wc[W_SA + 1] += ey
     wc[W_SA + 2] += ez
@@ -167,16 +169,18 @@ def _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref):
     if not (np.isfinite(mn) and mn > 0.0):
         return
     # Without the carried magnet's field when that brings |mag| nearer the earth's (a magnet taken off
-    # since it was learned, or none at all, leaves the sample as it is).
-    cx, cy, cz = mx - wc[W_B], my - wc[W_B + 1], mz - wc[W_B + 2]
+    # since it was learned, or none at all, leaves the sample as it is); rotated, g·(m − b) = g·m − g·b.
+    ex, ey, ez = em
+    bx, by, bz = wc[W_B], wc[W_B + 1], wc[W_B + 2]
+    cx, cy, cz = mx - bx, my - by, mz - bz
     cn = np.sqrt(cx * cx + cy * cy + cz * cz)
     if m_ref > 0.0 and np.isfinite(m_ref) and cn > 0.0 and abs(cn - m_ref) < abs(mn - m_ref):
-        mx, my, mz, mn = cx, cy, cz, cn
+        rx, ry, rz = matvec_s(g, bx, by, bz)
+        ex, ey, ez, mn = ex - rx, ey - ry, ez - rz, cn
     inv = 1.0 / mn
-    ex, ey, ez = rotate_s(qw, qx, qy, qz, mx * inv, my * inv, mz * inv)
-    wc[W_SM] += ex
-    wc[W_SM + 1] += ey
-    wc[W_SM + 2] += ez
+    wc[W_SM] += ex * inv
+    wc[W_SM + 1] += ey * inv
+    wc[W_SM + 2] += ez * inv
     wc[W_NM] += 1.0
     # The dip is judged on the means (in _solve): a single sample's acc is not gravity.
     dev = abs(mn / m_ref - 1.0) if m_ref > 0.0 and np.isfinite(m_ref) else 0.0
@@ -201,21 +205,35 @@ def window_fades(wc, dt, wp):
 @njit(cache=True, _nrt=False)
 def window_update_s(wc, gx, gy, gz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
     """:func:`window_update` on a sample given as nine scalars; returns the window's orientation as a 4-tuple."""
-    dw, dx, dy, dz = exp_s(gx * dt, gy * dt, gz * dt)
     if np.isfinite(dt) and dt > 0.0:
         window_fades(wc, dt, wp)
-    return window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first)
+        if not first:
+            dw, dx, dy, dz = exp_s(gx * dt, gy * dt, gz * dt)
+            window_advance_base(wc, dw, dx, dy, dz)
+            wc[W_T] += dt
+    g = window_base_matrix(wc)
+    return window_step(wc, g, ax, ay, az, matvec_s(g, mx, my, mz), mx, my, mz, dt, wp, g_ref, m_ref, dip_ref)
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def window_step(wc, dw, dx, dy, dz, ax, ay, az, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref, first):
-    """:func:`window_update_s` given the gyro's step as the quaternion ``d`` = exp(gyro·dt), after
-    :func:`window_fades` of this ``dt`` (the loop integrates the same step for :mod:`.hard_iron`)."""
-    if not first and np.isfinite(dt) and dt > 0.0:
-        nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
-        wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = renormalize_s(nw, nx, ny, nz)
-        wc[W_T] += dt
-    _add_sample(wc, ax, ay, az, mx, my, mz, m_ref, g_ref)
+def window_advance_base(wc, dw, dx, dy, dz):
+    """q_base ← q_base ⊗ d, d = exp(gyro·dt) the gyro's step (renormalised to unit)."""
+    nw, nx, ny, nz = mul_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3], dw, dx, dy, dz)
+    wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3] = renormalize_s(nw, nx, ny, nz)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def window_base_matrix(wc):
+    """The rotation matrix of q_base (row-major 9-tuple, :func:`~wsnmocap.quaternion.kernels.matrix_s`)."""
+    return matrix_s(wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def window_step(wc, g, ax, ay, az, em, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref):
+    """:func:`window_update_s` after q_base was advanced to this sample (and ``W_T`` by its ``dt``; neither at the
+    window's first sample) and :func:`window_fades` of this ``dt``: ``g`` is q_base's rotation matrix
+    (:func:`window_base_matrix`), ``em`` = g·mag (the loop rotates mag once for :mod:`.hard_iron` too)."""
+    _add_sample(wc, g, ax, ay, az, em, mx, my, mz, m_ref, g_ref)
     if wc[W_T] >= wc[W_TSOLVE]:
         _solve(wc, wp, dip_ref)
         # Half a step early, so rounding in the sum of the steps cannot push a solve one sample late.
@@ -410,13 +428,24 @@ def _triad_s(ua, use_m, um):
         tw, tx, ty, tz = 1.0 + c, ua[1], -ua[0], 0.0
     else:
         tw, tx, ty, tz = 0.0, 1.0, 0.0, 0.0  # upside down: a half turn about east
-    tn = np.sqrt(tw * tw + tx * tx + ty * ty + tz * tz)
-    tw, tx, ty, tz = tw / tn, tx / tn, ty / tn, tz / tn
+    inv = 1.0 / np.sqrt(tw * tw + tx * tx + ty * ty + tz * tz)
+    tw, tx, ty, tz = tw * inv, tx * inv, ty * inv, tz * inv
     if not use_m:
         return tw, tx, ty, tz
     lx, ly, _ = rotate_s(tw, tx, ty, tz, um[0], um[1], um[2])
-    h = np.arctan2(lx, ly)  # the turn about up that takes the horizontal field to north (+y)
-    return mul_s(np.cos(0.5 * h), 0.0, 0.0, np.sin(0.5 * h), tw, tx, ty, tz)
+    # The turn by h = atan2(lx, ly) about up takes the horizontal field to north (+y). Its half angle without
+    # atan2, cos and sin: (cos h/2, sin h/2) is (r + ly, lx) normalised (r = |(lx, ly)|), or, beyond a quarter
+    # turn where that cancels, (lx, r − ly) normalised (the same turn times the sign of sin h/2: the same rotation).
+    r2 = lx * lx + ly * ly
+    if not r2 > 0.0:
+        return tw, tx, ty, tz  # a vertical field says nothing about heading (atan2(0, 0) = 0)
+    r = np.sqrt(r2)
+    if ly >= 0.0:
+        hc, hs = r + ly, lx
+    else:
+        hc, hs = lx, r - ly
+    inv = 1.0 / np.sqrt(hc * hc + hs * hs)
+    return mul_s(hc * inv, 0.0, 0.0, hs * inv, tw, tx, ty, tz)
 
 
 @njit(cache=True, inline="always")
@@ -468,6 +497,11 @@ def _restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm):
     if j_d < _triad_prior_bound(ua, i_t, i_h):
         return da, dm
     tw, tx, ty, tz = _triad_s(ua, use_m, um)
+    # TRIAD's rotation vector is v·2·atan2(|v|, |w|)/|v|, v its quaternion's vector part, and an angle is no
+    # less than its sine: its prior term is at least four times v's (1e-10 left for rounding). When δ costs
+    # no more than that, TRIAD cannot win (below), and its logarithm is not needed.
+    if not 4.0 * (1.0 - 1e-10) * ((tx * tx + ty * ty) * i_t + tz * tz * i_h) < j_d:
+        return da, dm
     t0, t1, t2 = _log_s(tw, tx, ty, tz)
     # TRIAD's cost is its prior term (computed as here) plus non-negative data terms, and a rounded sum
     # never falls below a term it adds a non-negative one to: when δ costs no more than that prior term,
@@ -481,7 +515,10 @@ def _restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm):
     return da, dm
 
 
-_GN_CONVERGED2 = 1e-8  # rad²: after a first step under 1e-4 rad the second is skipped; the next sample's step takes up what is left
+# rad²: after a first step under 1e-3 rad the second is skipped; the next sample's step takes up what is left
+# (Gauss–Newton here contracts by ~0.2 a step: under 3e-4 rad). 1e-4 rad until session 10: BROAD post-gap the same
+# to 1e-5° in every trial, one step always +0.035° (docs/evaluation.md, "Session 10").
+_GN_CONVERGED2 = 1e-6
 
 
 @njit(cache=True, _nrt=False, inline="always")

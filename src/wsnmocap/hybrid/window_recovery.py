@@ -6,7 +6,8 @@ the carry and then cleared, so ``gated``'s own per-sample correction does not
 pull a second time); while the window is open it replaces the filter's
 orientation by the window's estimate, so the filter carries on from it.
 At every received sample it also feeds :mod:`.hard_iron` (a magnet carried with
-the sensor, learned from gyro and mag); a window opens with that field to take off.
+the sensor, learned from gyro and mag, in the frame of the window's own gyro-only
+orientation); a window opens with that field to take off.
 Everything carried lives in ``carry`` and ``wcarry``: batch and
 packet-by-packet runs agree. Quaternions: Hamilton, scalar first, sensor→ENU.
 """
@@ -15,20 +16,31 @@ import numpy as np
 from numba import njit
 
 from . import window as W
-from .hard_iron import iron_add_step, iron_gap, iron_normal, solve_symmetric3
+from ..quaternion.kernels import matvec_s
+from .hard_iron import I_ON, iron_add_rotated, iron_gap, iron_normal, solve_symmetric3
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
 
 @njit(cache=True, _nrt=False)
 def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap_closed, out_q):
     """After the loop handled received row ``k`` (``gap_closed``: it ended a gap): open, feed and apply the window."""
-    # The gyro step and the fades of dt, shared by the magnet's and the window's gyro-only orientations
-    # (a received row has a finite gyro and 0 < dt <= MAX_DT).
-    dw, dx, dy, dz = W.exp_s(gyr[k, 0] * dt, gyr[k, 1] * dt, gyr[k, 2] * dt)
+    # One gyro-only orientation for the window and the magnet's tracker: q_base, the prediction at the first
+    # sample of each run of received rows (the window's start after a gap), advanced by the gyro at every
+    # later one (a received row has a finite gyro and 0 < dt <= MAX_DT). The tracker may use any such
+    # orientation (:func:`.hard_iron.iron_add_rotated`); its matrix rotates acc and mag for both.
     W.window_fades(wcarry, dt, wparams)
     if gap_closed:
         iron_gap(wcarry, W.W_IRON)
-    iron_add_step(wcarry, W.W_IRON, dw, dx, dy, dz, mag[k, 0], mag[k, 1], mag[k, 2], dt, wcarry[W.W_FIRON])
+    if wcarry[W.W_IRON + I_ON] == 0.0:
+        wcarry[W.W_QB], wcarry[W.W_QB + 1], wcarry[W.W_QB + 2], wcarry[W.W_QB + 3] = state[0], state[1], state[2], state[3]
+        wcarry[W.W_IRON + I_ON] = 1.0
+    else:
+        dw, dx, dy, dz = W.exp_s(gyr[k, 0] * dt, gyr[k, 1] * dt, gyr[k, 2] * dt)
+        W.window_advance_base(wcarry, dw, dx, dy, dz)
+    g = W.window_base_matrix(wcarry)
+    mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+    em = matvec_s(g, mx, my, mz)
+    iron_add_rotated(wcarry, W.W_IRON, g, em[0], em[1], em[2], mx, my, mz, dt, wcarry[W.W_FIRON])
     if gap_closed:
         W.window_start(wcarry, state, carry[C_PT], carry[C_PH])
         a = iron_normal(wcarry, W.W_IRON, wparams[W.WP_IRON_PRIOR])
@@ -36,12 +48,13 @@ def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap
         W.window_set_offset(wcarry, b[0], b[1], b[2])
         carry[C_PT] = 0.0
         carry[C_PH] = 0.0
+    elif W.window_active(wcarry):
+        wcarry[W.W_T] += dt
     if W.window_active(wcarry):
         ok = carry[C_REFOK] != 0.0
         qw, qx, qy, qz = W.window_step(
-            wcarry, dw, dx, dy, dz, acc[k, 0], acc[k, 1], acc[k, 2], mag[k, 0], mag[k, 1], mag[k, 2],
-            dt, wparams, carry[C_GREF] if ok else np.nan, carry[C_MREF] if ok else np.nan,
-            carry[C_DREF] if ok else np.nan, gap_closed)
+            wcarry, g, acc[k, 0], acc[k, 1], acc[k, 2], em, mx, my, mz, dt, wparams,
+            carry[C_GREF] if ok else np.nan, carry[C_MREF] if ok else np.nan, carry[C_DREF] if ok else np.nan)
         state[0], state[1], state[2], state[3] = qw, qx, qy, qz
         carry[C_LASTQ], carry[C_LASTQ + 1], carry[C_LASTQ + 2], carry[C_LASTQ + 3] = qw, qx, qy, qz
         out_q[k, 0], out_q[k, 1], out_q[k, 2], out_q[k, 3] = qw, qx, qy, qz

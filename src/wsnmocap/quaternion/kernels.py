@@ -108,6 +108,24 @@ def rotate_s(w, x, y, z, vx, vy, vz):
     )
 
 
+@njit(cache=True, inline="always")
+def matrix_s(w, x, y, z):
+    """The rotation matrix of the unit scalar-first quaternion ``q`` (``v_e = R·v_s``), row-major, as a 9-tuple.
+
+    Where one orientation rotates several vectors, building R once and :func:`matvec_s` each costs fewer
+    operations than :func:`rotate_s` each (equal to rounding).
+    """
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
+@njit(cache=True, inline="always")
+def matvec_s(r, vx, vy, vz):
+    """``R·v`` for a row-major 9-tuple ``r`` (:func:`matrix_s`), as a 3-tuple."""
+    return (r[0] * vx + r[1] * vy + r[2] * vz, r[3] * vx + r[4] * vy + r[5] * vz, r[6] * vx + r[7] * vy + r[8] * vz)
+
+
 @njit(cache=True)
 def slerp_s(q0, q1, mu, out):
     """SLERP of two unit scalar-first 4-arrays into ``out``; ``mu`` must be in [0, 1].
