@@ -117,3 +117,37 @@ def test_triads_heading_by_the_half_angle_is_the_atan2_form_to_rounding():
     # A vertical field says nothing about heading: the tilt turn alone, as atan2(0, 0) = 0 gave.
     ua, down = (0.0, 0.0, 1.0), (0.0, 0.0, -1.0)
     np.testing.assert_array_equal(W._triad_s(ua, True, down), W._triad_s(ua, False, down))
+
+
+def _standalone_normal(gyr, mag, received, tau, prior):
+    """The normal equations of ``b`` a standalone tracker (its own gyro orientation) learns from the received rows."""
+    hc = np.zeros(H.I_SIZE)
+    gap = False
+    for k in range(len(gyr)):
+        if not received[k]:
+            gap = True
+            continue
+        if gap:
+            H.iron_gap(hc, 0)
+            gap = False
+        H.iron_add(hc, 0, *gyr[k], *mag[k], DT, tau)
+    return np.array(H.iron_normal(hc, 0, prior))
+
+
+def test_the_estimators_tracker_learns_as_a_standalone_one_outside_windows_too():
+    """In the estimator the tracker uses q_base, which must follow the gyro at every received row: before the first
+    gap (no window yet), inside a window, and after it closed (``window_tmax``) while the run goes on."""
+    from wsnmocap.hybrid import LossTolerantEstimator
+
+    _, gyr, field, grav = turning(n=700)
+    mag = field + B
+    received = np.ones(len(gyr), bool)
+    received[250:256] = False  # the first run has no window; the second's closes after 4 s, 300 rows before its end
+    s = RecoverySettings(window_tmax=4.0)
+    est = LossTolerantEstimator("madgwick", "interp+window", settings=s)
+    est.run(gyr, grav, mag, dt=DT, received=received)
+    got = np.array(H.iron_normal(est._wcarry, W.W_IRON, s.window_iron_prior))
+    # The first row seeds the filter and is not fed to the kernel.
+    want = _standalone_normal(gyr[1:], mag[1:], received[1:], s.window_iron_tau, s.window_iron_prior)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    assert not W.window_active(est._wcarry)
