@@ -75,6 +75,9 @@ def _child(spec: dict, inbox, outbox, write_every: float = 0.0) -> None:
         writer = RecordingWriter(spec["path"], spec["metadata"], flush_interval=1e12, overwrite=spec["overwrite"])
         for nid, segment, config in spec["nodes"]:
             writer.add_node(nid, segment, config)
+        # The node groups and their attributes now, before the session listens (as an inline writer's first,
+        # empty, flush does), not in the first write with traffic.
+        writer.flush()
         bw = BatchWriter(writer, spec["node_configs"], min_free_bytes=spec["min_free_bytes"],
                          fit_statistics=spec["fit_statistics"], recent_bytes=spec["recent_bytes"],
                          hold_horizon=spec["hold_horizon"], samples_per_packet=spec["samples_per_packet"])

@@ -49,6 +49,7 @@ class _NodeState:
         self.index = index  # the node's number in the recording's tables (their node column)
         self.t0 = math.nan
         self.dirty_attrs = True
+        self.attrs_written = False  # all attributes written once (then only t0, the one that changes)
         # Counter unwrapping: raw value and unwrapped index of the newest in-order packet.
         self.last_raw: int | None = None
         self.last_index = 0
@@ -58,6 +59,13 @@ class _NodeState:
 
     def write_attrs(self, f: h5py.File) -> None:
         g = f.require_group(f"/nodes/{self.node_id}")
+        if self.attrs_written:
+            # Only t0 changes after add_node (at the first packet): rewriting all seven attributes of 250 nodes cost
+            # a recording process ~0.2 s of CPU in its first write with traffic.
+            g.attrs["t0"] = float(self.t0)
+            self.dirty_attrs = False
+            return
+        self.attrs_written = True
         g.attrs["segment"] = self.segment
         g.attrs["sensor_config"] = _json_text(self.config, f"sensor_config of node {self.node_id!r}")
         g.attrs["rate"] = float(self.config["rate"])
