@@ -26,6 +26,7 @@ Quaternions are Hamilton, scalar first ``[w, x, y, z]``, sensor→earth frame (t
 
 from __future__ import annotations
 
+import operator
 import weakref
 from typing import NamedTuple, Sequence
 
@@ -179,9 +180,11 @@ class EstimatorBank:
         r = _int_vector(rows, "rows")
         ok = self.bankable_rows(r)
         ests, filters = self.estimators, self._filters
-        # Called for every batch of the receive path: one list pass, numpy touched only when a filter was replaced.
-        replaced = [k for k, (i, fine) in enumerate(zip(r.tolist(), ok.tolist())) if fine and ests[i].filter is not filters[i]]
-        if replaced:
+        # Called for every batch of the receive path: whether any filter was replaced is asked in C-level map
+        # passes (no Python per row); only then are the rows named, numpy touched.
+        rl = r.tolist()
+        if any(map(operator.is_not, map(_FILTER, map(ests.__getitem__, rl)), map(filters.__getitem__, rl))):
+            replaced = [k for k, (i, fine) in enumerate(zip(rl, ok.tolist())) if fine and ests[i].filter is not filters[i]]
             ok[replaced] = False
         return ok
 
@@ -290,6 +293,9 @@ def _packet_samples(x, name: str, k: int, p: int | None) -> np.ndarray:
         want = f"({k}, P, 3)" if p is None else f"({k}, {p}, 3)"
         raise ValueError(f"Expected `{name}` to have shape {want} with P >= 1, got {arr.shape}")
     return arr
+
+
+_FILTER = operator.attrgetter("filter")
 
 
 # ----------------------------------------------------------------- the compiled loop

@@ -299,7 +299,8 @@ class FastLane:
         gap = np.empty((k, P), dtype=bool)
         gyr, acc, mag = v[:, :, 0:3], v[:, :, 3:6], v[:, :, 6:9]
         for rows in _rounds(chans) if len(set(chans)) < k else [list(range(k))]:
-            banked = [r for r, ok in zip(rows, self.bank.bankable_now(ci[rows]).tolist()) if ok]
+            ok = self.bank.bankable_now(ci[rows])
+            banked = rows if ok.all() else [r for r, fine in zip(rows, ok.tolist()) if fine]
             if banked:
                 self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap)
             if len(banked) < len(rows):

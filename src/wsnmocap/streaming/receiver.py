@@ -378,6 +378,8 @@ class Receiver:
 
     def poll(self, now: float | None = None) -> int:
         """Release packets whose reorder timeout has passed; return the segment updates released."""
+        if not self._holding:
+            return 0  # nothing held, nothing to time out (a group polls every member after every feed)
         before = self.stats.segment_updates
         try:
             self._expire(self._time(now))
