@@ -91,6 +91,8 @@ CASES = [
     # matrix built once, TRIAD's heading turn by the half-angle formula: round-off (max |Δq| against -s9w 2.8e-15);
     # and the second Gauss–Newton step only after a first of more than 1e-3 rad (was 1e-4): max |Δq| 1.5e-4 here,
     # BROAD post-gap the same to 1e-5° (docs/evaluation.md, "Session 10"). tests/test_window_shared_frame.py.
+    # Then re-recorded in place with the noise terms' 1/n shared and the evidence factor by one division: round-off
+    # (max |Δq| 2.7e-15 against the first -s10w; BROAD's 55 runs within 7.8e-12°).
     ("madgwick-window-s10w", "madgwick", "window", {"window_noise": 0.05, "window_smooth": 0.0}),
 ]
 

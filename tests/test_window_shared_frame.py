@@ -151,3 +151,39 @@ def test_the_estimators_tracker_learns_as_a_standalone_one_outside_windows_too()
     want = _standalone_normal(gyr[1:], mag[1:], received[1:], s.window_iron_tau, s.window_iron_prior)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
     assert not W.window_active(est._wcarry)
+
+
+def test_the_noise_terms_share_1_over_n_only_when_every_sample_had_a_usable_mag():
+    """``_noises`` computes 1/n once for the acc terms and the mag terms when the two sums have the same count, and
+    1/n_m of its own when some samples had no usable mag: R_a and R_m are the stated formulas either way."""
+    from wsnmocap.frames import magnetic_reference
+
+    rng = np.random.default_rng(9)
+    dip, g_ref, m_ref = np.radians(65.0), 9.81, 48.0
+    north = magnetic_reference(dip, magnitude=m_ref)
+    wp = RecoverySettings().window_params()
+    for missing in (0, 7):
+        n = 30
+        acc = np.array([0.3, -0.2, g_ref]) + rng.normal(0.0, 1.5, (n, 3))
+        mag = north * 1.05 + rng.normal(0.0, 3.0, (n, 3))
+        mag[:missing] = np.nan
+        wc = np.zeros(W.W_SIZE)
+        W.window_start(wc, np.array([1.0, 0.0, 0.0, 0.0]), 0.02, 0.02)
+        out = np.empty(4)
+        for k in range(n):
+            W.window_update(wc, np.zeros(3), acc[k], mag[k], DT, wp, g_ref, m_ref, dip, k == 0, out)
+        ok = np.isfinite(mag[:, 0])
+        assert wc[W.W_NM] == ok.sum() and wc[W.W_N] == n
+        ev = (1.0 + (n - 1) * DT / wp[W.WP_TAU]) ** 2
+        mean = acc.mean(axis=0)
+        num_a = (wp[W.WP_NOISE] ** 2 + wp[W.WP_SPREAD] ** 2 * ((acc ** 2).sum(axis=1).mean() - mean @ mean) / (mean @ mean)
+                 + (wp[W.WP_ACC] * np.abs(np.linalg.norm(acc, axis=1) / g_ref - 1.0).mean()) ** 2)
+        units = mag[ok] / np.linalg.norm(mag[ok], axis=1)[:, None]
+        ua, um = mean / np.linalg.norm(mean), units.sum(axis=0) / np.linalg.norm(units.sum(axis=0))
+        dip_dev = max(0.0, abs(np.arcsin(-ua @ um) - dip) - 2.0 * np.sqrt(num_a / ev))
+        dm = wp[W.WP_MAG] * (np.abs(np.linalg.norm(mag[ok], axis=1) / m_ref - 1.0).mean() + dip_dev)
+        spread2 = 2.0 * (1.0 - np.linalg.norm(units.sum(axis=0)) / ok.sum())
+        num_m = wp[W.WP_NOISE] ** 2 + wp[W.WP_SPREAD] ** 2 * spread2 + dm * dm
+        w_a, w_m, use_a, use_m, _, _ = W._noises(wc, wp, dip)
+        assert use_a and use_m
+        np.testing.assert_allclose([1.0 / w_a, 1.0 / w_m], [num_a / ev, num_m / ev], rtol=1e-9)

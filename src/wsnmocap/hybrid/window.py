@@ -293,13 +293,12 @@ def _north(wc, dip_ref):
 
 
 @njit(cache=True, inline="always")
-def _acc_noise(wc, wp, n, s2):
+def _acc_noise(wc, wp, n, inv_n, inv_s2):
     """``R_a``'s numerator (rad², before the evidence time): noise, the acc vectors' relative spread and the mean
-    ``| |acc|/g_ref − 1 |``; ``s2`` = |Σacc|²."""
-    # Variance of the n vectors about their mean over the mean's square norm: Σ|a|²·n/|Σa|² − 1 (divided by
-    # |Σa|² itself, not by the square of 1/|Σa|: no square root on the way).
-    rel = max(0.0, wc[W_SAA] * n / s2 - 1.0) if s2 > 0.0 else 0.0
-    da = wp[WP_ACC] * wc[W_DEVA] / n
+    ``| |acc|/g_ref − 1 |``; ``inv_n`` = 1/n, ``inv_s2`` = 1/|Σacc|² (0 when Σacc = 0)."""
+    # Variance of the n vectors about their mean over the mean's square norm: Σ|a|²·n/|Σa|² − 1.
+    rel = max(0.0, wc[W_SAA] * n * inv_s2 - 1.0)
+    da = wp[WP_ACC] * wc[W_DEVA] * inv_n
     return wp[WP_NOISE] * wp[WP_NOISE] + wp[WP_SPREAD] * wp[WP_SPREAD] * rel + da * da
 
 
@@ -308,12 +307,14 @@ def _noises(wc, wp, dip_ref):
     """Weights 1/R (rad⁻²) of the mean up and north directions, whether each can be used, and the two mean unit
     directions (q_base's frame; (0, 0, 0) where unusable), from the window's sums.
 
-    Each norm and reciprocal is computed once and shared (the mean directions, the spread terms, the dip).
+    Each norm and reciprocal is computed once and shared (the mean directions, the spread terms, the dip,
+    1/n for both sums when every sample had a usable mag): the divider is what a solve waits for.
     """
     n = wc[W_N]
     nm = wc[W_NM]
     # Body acceleration integrates to a bounded change of velocity, so its mean falls as 1/T: R/(1 + T/tau)².
-    inv_e = 1.0 / (1.0 + wc[W_T] / wp[WP_TAU])
+    tau = wp[WP_TAU]
+    inv_e = tau / (tau + wc[W_T])
     inv_ev = inv_e * inv_e
     use_a = n > 0.0 and wc[W_PT] + wc[W_PH] > 0.0
     use_m = nm > 0.0 and use_a
@@ -324,8 +325,9 @@ def _noises(wc, wp, dip_ref):
     na = np.sqrt(s2)
     inv_na = 1.0 / na if na > 0.0 else 0.0
     num_a = 0.0
+    inv_n = 1.0 / n if n > 0.0 else 0.0
     if use_a:
-        num_a = _acc_noise(wc, wp, n, s2)
+        num_a = _acc_noise(wc, wp, n, inv_n, inv_na * inv_na)
         wa = 1.0 / (num_a * inv_ev)
         ua = (sx * inv_na, sy * inv_na, sz * inv_na)
         use_a = na > 0.0
@@ -333,7 +335,7 @@ def _noises(wc, wp, dip_ref):
         mx, my, mz = wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]
         nmm = np.sqrt(mx * mx + my * my + mz * mz)
         inv_nmm = 1.0 / nmm if nmm > 0.0 else 0.0
-        inv_nm = 1.0 / nm
+        inv_nm = inv_n if nm == n else 1.0 / nm
         # The dip's sine and cosine from the dot and cross products of the sums (no √(1 − sin²) after the sine).
         inv_am = inv_na * inv_nmm
         cx, cy, cz = sy * mz - sz * my, sz * mx - sx * mz, sx * my - sy * mx
