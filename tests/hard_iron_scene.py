@@ -24,11 +24,10 @@ def turning(n=1500, speed=3.0):
     return q, gyr, qt.rotate(qt.conjugate(q), np.tile(NORTH, (n, 1))), qt.rotate(qt.conjugate(q), np.tile(UP, (n, 1)))
 
 
-def learn(gyr, mag, received, tau=10.0, prior=0.1):
-    """The carried field (µT) a fresh causal hard-iron state gives after each received sample, fed one sample at a
-    time as the window does (NaN before the first)."""
+def fed(gyr, mag, received, tau=10.0):
+    """A fresh causal hard-iron state fed one received sample at a time as the window does (a gap between received
+    samples told to it): yields (k, state) after each received sample k; the state is the same array each time."""
     hc = np.zeros(H.I_SIZE)
-    out = np.full((len(gyr), 3), np.nan)
     gap = False
     for k in range(len(gyr)):
         if not received[k]:
@@ -38,6 +37,14 @@ def learn(gyr, mag, received, tau=10.0, prior=0.1):
             H.iron_gap(hc, 0)
             gap = False
         H.iron_add(hc, 0, *gyr[k], *mag[k], DT, tau)
+        yield k, hc
+
+
+def learn(gyr, mag, received, tau=10.0, prior=0.1):
+    """The carried field (µT) a fresh causal hard-iron state gives after each received sample (NaN before the
+    first)."""
+    out = np.full((len(gyr), 3), np.nan)
+    for k, hc in fed(gyr, mag, received, tau):
         a = H.iron_normal(hc, 0, prior)
         out[k] = np.linalg.solve([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]], a[6:9])
     return out

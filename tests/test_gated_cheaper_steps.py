@@ -61,18 +61,24 @@ def test_angle_series_is_atan2_to_rounding():
         assert _ulps(G._angle(y, x), np.arctan2(y, x)) <= 1.0, (y, x)
 
 
+def dip_offset_and_arcsine_difference(ref, dip):
+    """``_dip_offset`` of a dip against a fresh carry whose reference is ``ref`` (rad), the exact arcsine
+    difference it stands for, the carry after the call and the dip's cosine (as ``_dip_sin_cos`` gives it)."""
+    sd = np.sin(dip)
+    cd = np.sqrt(max(0.0, 1.0 - sd * sd))
+    carry = np.zeros(C.CARRY_SIZE)
+    carry[C.C_DREF] = ref
+    return G._dip_offset(carry, sd, cd), np.arcsin(sd) - ref, carry, cd
+
+
 def test_dip_offset_is_the_arcsine_difference_to_rounding():
     rng = np.random.default_rng(4)
     near = 0
     for _ in range(20000):
         ref = rng.uniform(-1.5, 1.5)
         dip = np.clip(ref + rng.normal(0.0, rng.choice([1e-9, 1e-4, 0.01, 0.05, 0.5, 2.0])), -np.pi / 2, np.pi / 2)
+        got, want, carry, cd = dip_offset_and_arcsine_difference(ref, dip)
         sd = np.sin(dip)
-        cd = np.sqrt(max(0.0, 1.0 - sd * sd))  # as _dip_sin_cos gives them
-        carry = np.zeros(C.CARRY_SIZE)
-        carry[C.C_DREF] = ref
-        got = G._dip_offset(carry, sd, cd)
-        want = np.arcsin(sd) - ref
         # Both carry the rounding of sd, magnified by 1/cos(dip) near a vertical field.
         assert abs(got - want) <= 4e-16 / max(cd, 1e-3) + 1e-12 * abs(want), (sd, ref, got, want)
         near += abs(want) < 0.06

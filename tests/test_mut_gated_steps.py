@@ -6,22 +6,15 @@ difference's cosine is positive) kept it green: with both dips within 0.07 rad o
 be near π with a small sine, and the series then gave its supplement's offset (~0.03 rad for ~3.11 rad).
 """
 
-import numpy as np
 import pytest
 
-from wsnmocap.hybrid import carry as C
-from wsnmocap.hybrid import gated_kernel as G
+from test_gated_cheaper_steps import dip_offset_and_arcsine_difference
 
 
 @pytest.mark.parametrize("ref,dip", [(-1.55, 1.56), (1.56, -1.55), (-1.5707, 1.5707), (1.57, -1.5)])
 def test_a_dip_opposite_a_near_vertical_reference_is_offset_by_nearly_pi(ref, dip):
     """Field flipped (a dip of +89° against a reference of −89°): the offset is the whole difference, not the
     small angle whose sine it shares."""
-    sd = np.sin(dip)
-    cd = np.sqrt(max(0.0, 1.0 - sd * sd))  # as _dip_sin_cos gives them
-    carry = np.zeros(C.CARRY_SIZE)
-    carry[C.C_DREF] = ref
-    got = G._dip_offset(carry, sd, cd)
-    want = np.arcsin(sd) - ref
+    got, want, _, _ = dip_offset_and_arcsine_difference(ref, dip)
     assert abs(want) > 3.0
     assert abs(got - want) <= 1e-12, (got, want)

@@ -18,7 +18,7 @@ from wsnmocap.hybrid import window as W
 from wsnmocap.quaternion import mul_s, rotate_s
 from wsnmocap.quaternion.kernels import matrix_s, matvec_s
 
-from hard_iron_scene import B, DT, turning  # tests/hard_iron_scene.py
+from hard_iron_scene import B, DT, fed, turning  # tests/hard_iron_scene.py
 
 
 def test_matrix_s_rotates_as_rotate_s():
@@ -122,15 +122,8 @@ def test_triads_heading_by_the_half_angle_is_the_atan2_form_to_rounding():
 def _standalone_normal(gyr, mag, received, tau, prior):
     """The normal equations of ``b`` a standalone tracker (its own gyro orientation) learns from the received rows."""
     hc = np.zeros(H.I_SIZE)
-    gap = False
-    for k in range(len(gyr)):
-        if not received[k]:
-            gap = True
-            continue
-        if gap:
-            H.iron_gap(hc, 0)
-            gap = False
-        H.iron_add(hc, 0, *gyr[k], *mag[k], DT, tau)
+    for _, hc in fed(gyr, mag, received, tau):
+        pass
     return np.array(H.iron_normal(hc, 0, prior))
 
 
