@@ -86,7 +86,6 @@ class BatchWriter:
         self.datagrams = DatagramTable()
         self.corrections = CorrectionTable()
         self.packets_logged = 0
-        self._lsbs: dict = {}  # SensorConfig -> (9,) SI per count
         self.unmatched_updates = 0
         self.write_errors = 0
         self.flushes = 0
@@ -169,7 +168,7 @@ class BatchWriter:
         """
         n, k = raw.shape[:2]
         # count · lsb per axis, as SensorConfig.to_si computes it per node (the same products, bit for bit).
-        lsb = np.stack([self._lsb(self.nodes[nid].sensors) for nid in nids])
+        lsb = np.stack([self.nodes[nid].sensors.scale for nid in nids])
         si = (raw.astype(np.float64) * np.repeat(lsb, counts, axis=0)[:, None, :]).reshape(n * k, 9)
         shape = (n, k, 3)
         refused = append_packets_of_nodes(self.writer, [str(nid) for nid in nids], counts, batch.seg_arrival[update],
@@ -181,13 +180,6 @@ class BatchWriter:
         self.write_errors += len(refused)
         missing = {nid for nid, _ in refused}
         self.packets_logged += int(sum(c for nid, c in zip(nids, counts.tolist()) if str(nid) not in missing))
-
-    def _lsb(self, sensors) -> np.ndarray:
-        """SI units per count of the 9 axes of ``sensors`` (``to_si`` of single counts: exactly its factors)."""
-        lsb = self._lsbs.get(sensors)
-        if lsb is None:
-            lsb = self._lsbs[sensors] = np.diagonal(np.hstack(sensors.to_si(np.eye(9, dtype=np.int16)))).copy()
-        return lsb
 
     def _append_packets(self, nid: int, update: np.ndarray, counter: np.ndarray, raw: np.ndarray, batch: PackedBatch) -> None:
         n, k = raw.shape[:2]
