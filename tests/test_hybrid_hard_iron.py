@@ -48,6 +48,8 @@ def test_the_learned_field_fades_with_iron_tau_and_the_prior_pulls_toward_zero()
 
 
 def test_bad_rows_are_skipped():
+    """A row whose gyro or step is not finite cannot move the tracker at all. (A row with a good gyro and no mag is
+    a step the sensor turned through: it turns G and adds nothing, tests/test_hard_iron_missing_mag.py.)"""
     q, gyr, field, _ = turning(400)
     mag = field + B
     clean = learn(gyr, mag, np.ones(400, bool))[-1]
@@ -56,8 +58,8 @@ def test_bad_rows_are_skipped():
         H.iron_add(hc, 0, *gyr[k], *mag[k], DT, 10.0)
         if k == 200:
             H.iron_add(hc, 0, np.nan, 0.0, 0.0, *mag[k], DT, 10.0)
-            H.iron_add(hc, 0, *gyr[k], np.nan, 0.0, 0.0, DT, 10.0)
             H.iron_add(hc, 0, *gyr[k], *mag[k], np.nan, 10.0)
+            H.iron_add(hc, 0, *gyr[k], *mag[k], 0.0, 10.0)
     a = H.iron_normal(hc, 0, 0.1)
     got = np.linalg.solve([[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]], a[6:9])
     np.testing.assert_allclose(got, clean, atol=1e-9)

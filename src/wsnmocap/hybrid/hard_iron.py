@@ -100,11 +100,11 @@ def iron_gap(hc, o):
 def iron_add(hc, o, gx, gy, gz, mx, my, mz, dt, tau):
     """Add a received sample (gyro rad/s, mag µT, sensor frame; step ``dt`` s); the sums fade with ``tau`` s.
 
-    The gyro-only orientation G is kept in ``hc`` (``I_Q``), advanced at the samples that are added.
+    The gyro-only orientation G is kept in ``hc`` (``I_Q``), advanced at every sample with a finite gyro and step,
+    also when its mag is not finite (the sample is then left out of the sums by :func:`iron_add_rotated`): G must
+    stay one constant rotation from the true orientation over a run, as the window's q_base does.
     """
-    if not (np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz)):
-        return
-    if not (np.isfinite(dt) and dt > 0.0 and np.isfinite(mx) and np.isfinite(my) and np.isfinite(mz)):
+    if not (np.isfinite(gx) and np.isfinite(gy) and np.isfinite(gz) and np.isfinite(dt) and dt > 0.0):
         return
     if hc[o + I_ON] == 0.0:
         hc[o + I_Q], hc[o + I_Q + 1], hc[o + I_Q + 2], hc[o + I_Q + 3] = 1.0, 0.0, 0.0, 0.0
