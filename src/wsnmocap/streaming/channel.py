@@ -99,9 +99,6 @@ class SeqTable:
         self.hist_crc = np.full((n, int(history_packets)), 0, dtype=np.int64)
         self.blocked = np.zeros(n, dtype=np.bool_)  # take_rows's scratch
 
-    _ARRAYS = ("next_u", "highest", "anchor_u", "anchor_counter", "session", "highest_arrival", "last_arrival",
-               "anchor_arrival", "fast", "hist_key", "hist_crc", "blocked")
-
     @classmethod
     def joined(cls, tables: "list[SeqTable]") -> "SeqTable":
         """One table holding the rows of ``tables`` one after the other; each of ``tables`` becomes a view of its rows.
@@ -115,14 +112,16 @@ class SeqTable:
         sizes = sorted({t.hist_key.shape[1] for t in tables})
         if len(sizes) != 1:
             raise ValueError(f"tables must keep the same number of history slots to be joined, got {sizes}")
+        # Every attribute __init__ makes is a per-channel array: all of them are joined, none left per member.
+        names = list(vars(tables[0]))
         out = cls.__new__(cls)
-        for name in cls._ARRAYS:
+        for name in names:
             # np.concatenate writes every value (so every page) now, not in the live loop (see counters.LatencyTable).
             setattr(out, name, np.concatenate([getattr(t, name) for t in tables]))
         start = 0
         for t in tables:
             n = t.next_u.shape[0]
-            for name in cls._ARRAYS:
+            for name in names:
                 setattr(t, name, getattr(out, name)[start:start + n])
             start += n
         return out
