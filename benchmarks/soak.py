@@ -1,6 +1,6 @@
 """Soak benchmark of the live path: many nodes, a recording and a junk flood, for minutes (issue 9).
 
-Not a test. ``.venv/bin/python benchmarks/soak.py [--nodes 200] [--seconds 120] [--junk 10000]``.
+Not a test. ``.venv/bin/python benchmarks/soak.py [--nodes 200] [--seconds 120] [--junk 10000] [--no-trace]``.
 Bounded (``--seconds``) and loopback only: three processes on 127.0.0.1,
 
 * a **receiver**: one :class:`~wsnmocap.streaming.Session` (the serve loop: UDP
@@ -23,6 +23,16 @@ samples the loop thread's stack during each and reads the kernel's on-CPU and
 run-queue time of it, :mod:`stall_trace`; top causes, by loop callback, the
 five longest with their stacks), and the recorder's counters (written,
 dropped, shed datagrams, write seconds).
+
+Every stall, traced or not, is also split by the loop thread's own kernel
+account read at each probe wake (``stalls_kernel_split``: on a CPU /
+runnable waiting for a core / asleep or blocked / its vCPU stolen by the
+host, :func:`kernel_split_of_stalls`), and ``cpu_in_window_s`` says what the
+soak's four processes and the rest of the machine ran in the measured window:
+on two cores the senders, the recording and any other work take the cores the
+receiver waits for. ``--no-trace`` leaves out the watchdog thread and the
+callback timer (instruments inside the process they measure); the probe and
+its kernel split stay.
 Writes ``benchmarks/results/soak.json``.
 
 Quaternions are Hamilton, scalar first, sensor→ENU.
@@ -39,6 +49,7 @@ import os
 import socket
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -47,10 +58,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import machine_info  # noqa: E402
 from realtime import PERIOD, global_phase, make_bodies  # noqa: E402
-from stall_trace import CallbackTimer, StallTracer, summarize as summarize_stalls  # noqa: E402
+from stall_trace import CallbackTimer, MachineSteal, StallTracer, ThreadStat, split_stall, summarize as summarize_stalls  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "soak.json"
 TICK = 0.005  # s, the stall probe's requested sleep
+#: The probe's row per wake: time, lateness, then the loop thread's on-CPU s, run-queue s, minor and major faults,
+#: involuntary switches, and the host's steal s (most stolen CPU) over the interval (:func:`_probe`).
+PROBE_COLUMNS = 8
 TRACE_OVER = 0.010  # s: stalls longer than this get their stacks sampled (benchmarks/stall_trace.py)
 GOALS = {"good_lost": 0, "rss_dev_mb": 20.0, "lat_p99_ms": 5.0, "stall_max_ms": 20.0}
 
@@ -115,17 +129,50 @@ class _GcTimer:
             self.rows.add(time.monotonic(), info["generation"], time.perf_counter() - self._t0, info.get("collected", 0))
 
 
-async def _probe(stop: asyncio.Event, out: _Rows, tracer: StallTracer) -> None:
-    """Wake every TICK s and record (time, lateness): the loop's stalls (the tracer samples the long ones)."""
+def most_stolen(before: np.ndarray, after: np.ndarray) -> float:
+    """Seconds stolen between two :class:`stall_trace.MachineSteal` readings on the most stolen CPU (NaN: unknown).
+
+    Which CPU the loop thread was on is not known, so this is an upper bound of what its CPU lost.
+    """
+    if not len(after) or len(after) != len(before):
+        return math.nan
+    return float((after - before).max())
+
+
+async def _probe(stop: asyncio.Event, out: _Rows, tracer) -> None:
+    """Wake every TICK s and record (time, lateness) and the loop thread's own kernel account of the interval.
+
+    The account (:class:`stall_trace.ThreadStat`, read at each wake by the loop thread itself) splits every
+    interval into on a CPU, runnable waiting for one, and neither: it needs no other thread to run during a
+    stall, so it covers the stalls the watchdog cannot see (the whole process off the CPU).
+    """
     loop = asyncio.get_running_loop()
+    steal = MachineSteal()
+    prev, stolen_prev = tracer.beat(), steal.read()
     while not stop.is_set():
         t = loop.time()
         await asyncio.sleep(TICK)
-        tracer.beat()
-        out.add(time.monotonic(), loop.time() - t - TICK)
+        rec, stolen = tracer.beat(), steal.read()
+        split = split_stall(0.0, prev, rec)
+        out.add(time.monotonic(), loop.time() - t - TICK, split["on_cpu_s"], split["runqueue_s"], split["minor_faults"],
+                split["major_faults"], split["involuntary_switches"], most_stolen(stolen_prev, stolen))
+        prev, stolen_prev = rec, stolen
+    steal.close()
 
 
-def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
+class _NoTracer:
+    """Stands in for :class:`StallTracer` with ``--no-trace``: no watchdog thread beside the loop it measures."""
+
+    stalls: list = []
+
+    def __init__(self):
+        self._stat = ThreadStat()  # made in the loop's thread: it is the account of that thread
+
+    def beat(self) -> tuple:
+        return self._stat.read()
+
+
+def _receiver_main(n_nodes: int, seconds: float, record: str, conn, trace: bool = True) -> None:
     import gc
     import resource
 
@@ -144,10 +191,12 @@ def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
         conn.send(session.udp_addresses[0][1])
         loop = asyncio.get_running_loop()
         t_end = await loop.run_in_executor(None, conn.recv)
-        stop, stalls, rss = asyncio.Event(), _Rows(int(1.5 * (seconds + 10) / TICK), 2), []
+        stop, stalls, rss = asyncio.Event(), _Rows(int(1.5 * (seconds + 10) / TICK), PROBE_COLUMNS), []
         gc.callbacks.append(gc_timer)
-        tracer = StallTracer(TICK, threshold=TRACE_OVER).start()
-        callbacks = CallbackTimer(keep_over=0.002).start()  # which callback (if any) held the loop in each stall
+        # The watchdog thread and the callback timer are instruments in the process they measure (a thread that
+        # wants the GIL every few ms, a wrapper around every callback); --no-trace leaves the probe alone.
+        tracer = StallTracer(TICK, threshold=TRACE_OVER).start() if trace else _NoTracer()
+        callbacks = CallbackTimer(keep_over=0.002).start() if trace else None  # which callback held the loop
         probe = asyncio.ensure_future(_probe(stop, stalls, tracer))
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         while time.monotonic() < t_end:
@@ -157,14 +206,15 @@ def _receiver_main(n_nodes: int, seconds: float, record: str, conn) -> None:
         await asyncio.sleep(1.0)  # the last packets through the jitter buffer
         stop.set()
         await probe
-        tracer.stop()
-        callbacks.stop()
+        if trace:
+            tracer.stop()
+            callbacks.stop()
         gc.callbacks.remove(gc_timer)
         session.request_stop()
         result = await task
         rc = resource.getrusage(resource.RUSAGE_CHILDREN)  # the recording process, ended by now
         conn.send({"result": result.as_dict(), "stalls": stalls.rows(), "rss": np.array(rss), "tap": tap.rows.rows(),
-                   "gc": gc_timer.rows.rows(), "traced_stalls": tracer.stalls, "slow_callbacks": callbacks.slow,
+                   "gc": gc_timer.rows.rows(), "traced_stalls": tracer.stalls, "slow_callbacks": callbacks.slow if trace else [],
                    "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
                    "recorder_cpu_s": rc.ru_utime + rc.ru_stime})
 
@@ -224,12 +274,73 @@ def _processes(args, record):
     ctx = mp.get_context("spawn")
     pipes = [ctx.Pipe() for _ in range(3)]
     # Not a daemon: the receiver's recorder writes from a child process of its own.
-    procs = [ctx.Process(target=_receiver_main, args=(args.nodes, args.seconds, record, pipes[0][1]), daemon=False),
+    procs = [ctx.Process(target=_receiver_main, args=(args.nodes, args.seconds, record, pipes[0][1], not args.no_trace),
+                         daemon=False),
              ctx.Process(target=_sender_main, args=(args.nodes, args.seconds, pipes[1][1]), daemon=True),
              ctx.Process(target=_junk_main, args=(args.nodes, args.junk, pipes[2][1]), daemon=True)]
     for p in procs:
         p.start()
     return procs, [p[0] for p in pipes]
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (NaN if gone); a zombie not yet joined still counts."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime: fields 14, 15 of proc(5)
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(x) for x in f.read().split()]
+    except (OSError, ValueError):
+        return []
+
+
+def _machine_cpu_s() -> tuple[float, float]:
+    """(busy, stolen) CPU seconds of the whole machine so far, all cores (``/proc/stat``; NaN elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return math.nan, math.nan
+    tick = os.sysconf("SC_CLK_TCK")
+    user, nice, system, _idle, _iowait, irq, softirq, steal = v
+    return (user + nice + system + irq + softirq) / tick, steal / tick
+
+
+def _cpu_snapshot(pids: dict) -> dict:
+    out = {name: _proc_cpu_s(pid) for name, pid in pids.items()}
+    out["recorder"] = sum(_proc_cpu_s(c) for c in _children(pids["receiver"])) if "receiver" in pids else math.nan
+    out["machine_busy"], out["machine_stolen"] = _machine_cpu_s()
+    out["t"] = time.monotonic()
+    return out
+
+
+def window_cpu(first: dict, last: dict) -> dict:
+    """CPU seconds of each soak process and of the machine between two :func:`_cpu_snapshot` (the measured window).
+
+    ``not_the_soak``: the machine's busy time less the soak's four processes: other work, kernel threads, the
+    harness. A stall figure is only as quiet as this says: on 2 cores the senders and that share compete
+    with the receiver for the same cores (the real nodes send from elsewhere).
+    """
+    span = last["t"] - first["t"]
+    out = {k: round(last[k] - first[k], 2) for k in last if k != "t"}
+    ours = sum(out[k] for k in ("receiver", "recorder", "sender", "junk") if k in out)
+    out["not_the_soak"] = round(out["machine_busy"] - ours, 2)
+    out["window_s"], out["cores"] = round(span, 2), os.cpu_count()
+    return out
+
+
+def _watch_cpu(pids: dict, start: float, end: float, got: list) -> None:
+    """Snapshots at the measured window's start and end (a thread of the harness's parent: two looks, no load)."""
+    for when in (start, end):
+        time.sleep(max(0.0, when - time.monotonic()))
+        got.append(_cpu_snapshot(pids))
 
 
 def run(args) -> dict:
@@ -248,12 +359,16 @@ def run(args) -> dict:
             rx.send(t_end + 0.5)
             tx.send(t0)
             junk.send((port, t0, t_end))
+            snaps: list = []
+            pids = {"receiver": procs[0].pid, "sender": procs[1].pid, "junk": procs[2].pid}
+            threading.Thread(target=_watch_cpu, args=(pids, t0 + args.warmup, t_end - 0.1, snaps), daemon=True).start()
             sent = tx.recv() if tx.poll(args.seconds + 120) else n_packets
             junk_sent = junk.recv() if junk.poll(args.seconds + 120) else math.nan
             res = rx.recv() if rx.poll(args.seconds + 300) else None
             if res is None:
                 raise RuntimeError("receiver did not report")
             size = os.path.getsize(os.path.join(tmp, "soak.h5"))
+            res["cpu_in_window_s"] = window_cpu(*snaps) if len(snaps) == 2 else None
         finally:
             for p in procs:
                 p.join(10)
@@ -295,12 +410,65 @@ def summarize(args, t0, sent, junk_sent, res, size) -> dict:
                                         "objects_freed": int(np.nansum(gcs[gcs[:, 1] == g, 3])) if gcs.shape[1] > 3 else -1}
                            for g in range(3)},
         "receiver_cpu_s": res["cpu_s"], "recorder_process_cpu_s": res["recorder_cpu_s"],
+        # Who else had the two cores in the measured window (the soak's own senders included).
+        "cpu_in_window_s": res.get("cpu_in_window_s"), "traced": not getattr(args, "no_trace", False),
+        # What every long stall was by the loop thread's own kernel account (no watchdog needed: all of them).
+        "stalls_kernel_split": kernel_split_of_stalls(stalls, warm, over=GOALS["stall_max_ms"] / 1e3),
+        "stalls_kernel_split_over_10ms": kernel_split_of_stalls(stalls, warm, over=TRACE_OVER),
         # What the long stalls were (stacks sampled during each, the kernel's view of the loop thread).
         "stall_trace": summarize_stalls(res["traced_stalls"], since=warm, over=GOALS["stall_max_ms"] / 1e3),
         "stall_trace_over_10ms": summarize_stalls(res["traced_stalls"], since=warm, over=TRACE_OVER, top=4),
-        "callbacks_in_stalls": callbacks_in_stalls(res["traced_stalls"], res.get("slow_callbacks", []), since=warm,
+        # Every stall the probe saw (not only those the watchdog traced) against the callbacks that ran in it.
+        "callbacks_in_stalls": callbacks_in_stalls(probe_stalls(stalls), res.get("slow_callbacks", []), since=warm,
                                                    over=GOALS["stall_max_ms"] / 1e3),
     }
+
+
+#: How a stall is called by the loop thread's own kernel account (:func:`kernel_split_of_stalls`).
+SPLIT_KINDS = ("on a CPU (its code ran)", "runnable, waiting for a core", "off the CPU (asleep or blocked)",
+               "the VM's CPU stolen by its host")
+
+
+def kernel_split_of_stalls(rows: np.ndarray, since: float, over: float = TRACE_OVER, top: int = 5) -> dict:
+    """Every probe interval late by more than ``over`` s after ``since``, split by the loop thread's own account.
+
+    ``rows``: the probe's (time, lateness, on-CPU s, run-queue s, minor faults, major faults, involuntary
+    switches, stolen s) per wake. An interval's wall time is the probe's sleep plus its lateness; what was neither
+    on a CPU nor waiting for one was asleep or blocked (``select``, the GIL, I/O), or its vCPU was not running at
+    all: the host's steal (``/proc/stat``, in 10 ms steps, on the most stolen CPU). A stall with steal of half its
+    lateness or more is the host's; any other is called by the largest of on-CPU, run-queue and off-CPU beyond
+    the probe's own sleep. Needs no watchdog: it covers every stall.
+    """
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, PROBE_COLUMNS)
+    sel = rows[(rows[:, 0] >= since) & (rows[:, 1] > over)]
+    wall = sel[:, 1] + TICK
+    on, rq = sel[:, 2], sel[:, 3]
+    off = wall - on - rq
+    known = np.isfinite(on) & np.isfinite(rq)
+    shares = np.stack([on, rq, off - TICK], axis=1)
+    kind = np.where(known, np.argmax(np.where(np.isfinite(shares), shares, -np.inf), axis=1), -1)
+    stolen = sel[:, 7]
+    kind = np.where(stolen >= 0.5 * sel[:, 1], 3, kind)
+    kinds = {k: int((kind == j).sum()) for j, k in enumerate(SPLIT_KINDS)}
+    if (~known).any():
+        kinds["unknown (no kernel account)"] = int((~known).sum())
+    order = np.argsort(-sel[:, 1], kind="stable")[:top]
+    ms = (lambda x: round(1e3 * float(x), 2))
+    return {"stalls": len(sel), "over_ms": 1e3 * over, "kinds": kinds,
+            "total_ms": {"late": ms(sel[:, 1].sum()), "on_cpu": ms(np.nansum(on)), "runqueue": ms(np.nansum(rq)),
+                         "off_cpu": ms(np.nansum(off)), "stolen_up_to": ms(np.nansum(stolen))},
+            "longest": [{"late_ms": ms(sel[i, 1]), "wall_ms": ms(wall[i]), "on_cpu_ms": ms(on[i]), "runqueue_ms": ms(rq[i]),
+                         "off_cpu_ms": ms(off[i]), "minor_faults": int(sel[i, 4]), "major_faults": int(sel[i, 5]),
+                         "involuntary_switches": int(sel[i, 6]), "stolen_ms_up_to": ms(stolen[i]),
+                         "kind": SPLIT_KINDS[kind[i]] if kind[i] >= 0 else "unknown"} for i in order]}
+
+
+def probe_stalls(rows: np.ndarray, over: float = TRACE_OVER) -> list[dict]:
+    """The probe's late wakes as stalls (``t``: when the late interval began, ``wall_s``: how late), as the tracer
+    keeps them: the probe slept from ``wake − TICK − late``, and the loop did not come back for ``late`` s."""
+    rows = np.asarray(rows, dtype=np.float64)
+    late = rows[rows[:, 1] > over] if len(rows) else rows
+    return [{"t": float(w - TICK - d), "wall_s": float(d)} for w, d in late[:, :2]]
 
 
 def callbacks_in_stalls(stalls: list[dict], slow: list, since: float, over: float, top: int = 5) -> dict:
@@ -328,6 +496,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=120.0)
     ap.add_argument("--warmup", type=float, default=15.0)
     ap.add_argument("--junk", type=float, default=10_000.0, help="junk datagrams per second")
+    ap.add_argument("--no-trace", action="store_true",
+                    help="no stall tracer thread nor callback timer in the receiver (the probe alone measures stalls)")
     ap.add_argument("--no-write", action="store_true", help="do not write the result file")
     ap.add_argument("--out", type=Path, default=RESULTS, help="result file [default: benchmarks/results/soak.json]")
     args = ap.parse_args(argv)

@@ -9,9 +9,17 @@ a watchdog thread beside an asyncio loop:
   ``threshold`` s beyond the probe's own sleep, it samples the loop thread's
   Python stack (``sys._current_frames``) every ``poll`` s until the next beat;
 * each stall keeps what the kernel says the loop thread did meanwhile
-  (``/proc/self/task/<tid>/schedstat``: on-CPU and run-queue-wait
-  nanoseconds), what the process's other threads ran, and the collections
+  (:class:`ThreadStat`, read by the loop thread itself at each beat:
+  on-CPU and run-queue-wait nanoseconds, page faults, involuntary
+  switches), what the process's other threads ran, and the collections
   (``gc.callbacks``) that overlapped it.
+
+The watchdog sees only the stalls in which it gets a core and the GIL: when
+the whole process waits for a core it waits too, and may look only after the
+loop has beaten again. The beat's own :class:`ThreadStat` reading does not
+need it: :func:`split_stall` of two consecutive readings splits any probe
+interval into on a CPU / waiting for one / neither (``benchmarks/soak.py``
+does so for every stall).
 
 A stall is then classed by :func:`classify`: ``running <frame>`` (the thread
 itself ran 10 ms or more of Python or compiled code in it, or most of it: the
@@ -49,12 +57,18 @@ import gc
 import math
 import os
 import sys
+
+try:
+    import resource
+except ImportError:  # not on Windows: the kernel's figures are then NaN
+    resource = None
 import threading
 import time
 
 import numpy as np
 
-__all__ = ["CallbackTimer", "StallTracer", "callback_key_name", "callback_of", "classify", "overlap_by_callback", "summarize"]
+__all__ = ["CallbackTimer", "MachineSteal", "StallTracer", "ThreadStat", "callback_key_name", "callback_of", "classify", "overlap_by_callback",
+           "split_stall", "summarize"]
 
 
 def _schedstat(tid: int) -> tuple[float, float]:
@@ -76,6 +90,89 @@ def _faults(tid: int) -> tuple[int, int]:
         return int(fields[7]), int(fields[9])  # minflt, majflt (fields 10 and 12 of proc(5))
     except (OSError, ValueError, IndexError):
         return -1, -1
+
+
+class ThreadStat:
+    """The kernel's account of the thread that made it, read by that thread in one ``pread`` and one ``getrusage``.
+
+    :meth:`read` gives (on-CPU s, run-queue wait s, minor faults, major faults, involuntary context switches) so
+    far, NaN (faults and switches -1) where Linux's ``/proc/thread-self/schedstat`` or ``RUSAGE_THREAD`` is
+    missing. The file stays open, so a read costs a few microseconds: the loop thread can read its own account
+    at every probe wake, and every stall gets the split of its wall time into on a CPU, runnable waiting for
+    one, and neither (sleeping: ``select``, the GIL, a page served from disk), without a thread that needs the
+    GIL (or a core) to look, as the watchdog does.
+    """
+
+    def __init__(self):
+        try:
+            self._fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        except OSError:
+            self._fd = -1
+        self._who = getattr(resource, "RUSAGE_THREAD", None) if resource is not None else None
+
+    def read(self) -> tuple[float, float, int, int, int]:
+        # On-CPU time from the thread's CPU clock: schedstat's own figure for a running thread is only brought up
+        # to date at the scheduler's tick (4 ms at HZ=250). Its run-queue wait is up to date whenever the thread
+        # runs (it is added as the thread gets a core), which it does when it reads.
+        run, wait = time.thread_time(), math.nan
+        if self._fd >= 0:
+            try:
+                wait = int(os.pread(self._fd, 128, 0).split()[1]) * 1e-9
+            except (OSError, ValueError, IndexError):
+                pass
+        if self._who is None:
+            return run, wait, -1, -1, -1
+        ru = resource.getrusage(self._who)
+        return run, wait, ru.ru_minflt, ru.ru_majflt, ru.ru_nivcsw
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class MachineSteal:
+    """Seconds each CPU of this (virtual) machine has been stolen so far: its host ran something else instead.
+
+    ``/proc/stat``'s ``steal`` column per CPU, read with one ``pread`` of a file kept open (a few microseconds), in
+    the kernel's 10 ms units. A stolen vCPU runs nothing: a thread on it is neither on a CPU by its own clock nor
+    waiting in a run queue the guest can see, so only this says it. Empty where there is no such file.
+    """
+
+    def __init__(self):
+        try:
+            self._fd = os.open("/proc/stat", os.O_RDONLY)
+        except OSError:
+            self._fd = -1
+        self._tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+    def read(self) -> np.ndarray:
+        if self._fd < 0:
+            return np.zeros(0)
+        try:
+            text = os.pread(self._fd, 1 << 16, 0)
+        except OSError:
+            return np.zeros(0)
+        lines = [ln.split() for ln in text.split(b"\n") if ln[:3] == b"cpu" and ln[3:4].isdigit()]
+        return np.array([int(f[8]) for f in lines if len(f) > 8], dtype=np.float64) / self._tick
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def split_stall(wall: float, before: tuple, after: tuple) -> dict:
+    """The wall time between two :meth:`ThreadStat.read` of one thread, split by the kernel's account.
+
+    ``on_cpu_s``: it ran; ``runqueue_s``: it was runnable and waited for a core (preempted, or woken and not yet
+    on one); ``off_cpu_s``: the rest, neither (asleep or blocked: ``select``, a lock such as the GIL, I/O);
+    plus its page faults and involuntary context switches meanwhile (-1: unknown). NaN where there is no account.
+    """
+    on, rq = after[0] - before[0], after[1] - before[1]
+    count = [(b - a) if a >= 0 <= b else -1 for a, b in zip(before[2:], after[2:])]
+    return {"on_cpu_s": on, "runqueue_s": rq, "off_cpu_s": wall - on - rq, "minor_faults": count[0],
+            "major_faults": count[1], "involuntary_switches": count[2]}
 
 
 def _thread_cpu() -> dict[int, float]:
@@ -110,15 +207,26 @@ class StallTracer:
         self.stalls: list[dict] = []
         self._ident = threading.get_ident()
         self._tid = threading.get_native_id()
-        self._beat = time.perf_counter()
+        self._stat: ThreadStat | None = None
+        # (perf_counter, the loop thread's ThreadStat reading) at the last beat: one tuple, swapped whole, so the
+        # watchdog never pairs one beat's time with another's reading.
+        self._mark: tuple = (time.perf_counter(), None)
         self._stop = threading.Event()
         self._gc: collections.deque = collections.deque(maxlen=256)  # (start, end) of recent collections
         self._gc_start = 0.0
         self._thread = threading.Thread(target=self._watch, name="stall-tracer", daemon=True)
 
-    def beat(self) -> None:
-        """The loop ran: called from the loop's thread at every probe wake."""
-        self._beat = time.perf_counter()
+    def beat(self) -> tuple | None:
+        """The loop ran: called from the loop's thread at every probe wake; returns its :class:`ThreadStat` reading.
+
+        The loop thread reads its own account (a few microseconds): the watchdog reads nothing while there is
+        no stall, so it wants the GIL once a poll, not once per file it would read (session 11: its two /proc
+        reads every 4 ms handed the GIL back and forth ~3,300 times a second and cost the receiver ~10 % of a
+        core).
+        """
+        rec = self._stat.read() if self._stat is not None else None
+        self._mark = (time.perf_counter(), rec)
+        return rec
 
     def _on_gc(self, phase: str, info: dict) -> None:
         if phase == "start":
@@ -127,7 +235,8 @@ class StallTracer:
             self._gc.append((self._gc_start, time.perf_counter(), info.get("generation")))
 
     def start(self) -> "StallTracer":
-        self._beat = time.perf_counter()
+        self._stat = ThreadStat()
+        self.beat()
         gc.callbacks.append(self._on_gc)
         self._thread.start()
         return self
@@ -137,26 +246,25 @@ class StallTracer:
         self._thread.join(2.0)
         if self._on_gc in gc.callbacks:
             gc.callbacks.remove(self._on_gc)
+        if self._stat is not None:
+            self._stat.close()
 
     def _watch(self) -> None:
         limit = self.tick + self.threshold
         own = threading.get_native_id()
-        last = (self._beat, _schedstat(self._tid), time.perf_counter(), _faults(self._tid))
         while not self._stop.wait(self.poll):
-            beat, now = self._beat, time.perf_counter()
-            if now - beat <= limit:
-                last = (beat, _schedstat(self._tid), now, _faults(self._tid))
-                continue
-            self._trace(beat, last, own)
-            last = (self._beat, _schedstat(self._tid), time.perf_counter(), _faults(self._tid))
+            mark = self._mark
+            if time.perf_counter() - mark[0] > limit:
+                self._trace(mark, own)
 
-    def _trace(self, beat: float, before, own: int) -> None:
+    def _trace(self, mark: tuple, own: int) -> None:
         """Sample the loop thread until it beats again; keep the stall."""
-        sched0, others0 = before[1], _thread_cpu()
+        beat, before = mark
+        others0 = _thread_cpu()
         samples, elsewhere = [], collections.Counter()
         names = {t.ident: t.name for t in threading.enumerate()}
         me = threading.get_ident()
-        while self._beat == beat and not self._stop.is_set():
+        while self._mark is mark and not self._stop.is_set():
             frames = sys._current_frames()
             frame = frames.pop(self._ident, None)
             if frame is not None:
@@ -165,21 +273,24 @@ class StallTracer:
             elsewhere.update(f"{names.get(i, i)}: {_stack(f, 1)[0]}" for i, f in frames.items() if i != me)
             del frame, frames
             time.sleep(self.poll)
-        end = self._beat
-        sched1, others1, faults1 = _schedstat(self._tid), _thread_cpu(), _faults(self._tid)
-        faults0 = before[3] if len(before) > 3 else (-1, -1)
+        end, after = self._mark
+        others1 = _thread_cpu()
         names = {t.native_id: t.name for t in threading.enumerate()}
         other = {names.get(t, f"tid{t}"): others1[t] - others0.get(t, others1[t])
                  for t in others1 if t not in (self._tid, own)}
         gc_s = sum(max(0.0, min(e, end) - max(s, beat)) for s, e, _ in list(self._gc))
+        known = before is not None and after is not None and after is not before
+        split = split_stall(end - beat, before, after) if known else {}
         if len(self.stalls) < self.max_stalls:
             self.stalls.append({
                 "t": time.monotonic() - (time.perf_counter() - beat), "wall_s": end - beat - self.tick,
-                "on_cpu_s": sched1[0] - sched0[0], "runqueue_s": sched1[1] - sched0[1],
+                # The loop thread's own account from beat to beat (the probe's sleep included).
+                "on_cpu_s": split.get("on_cpu_s", math.nan), "runqueue_s": split.get("runqueue_s", math.nan),
                 "gc_s": gc_s, "other_threads_s": {k: v for k, v in other.items() if v > 0},
                 "samples": samples, "other_frames": dict(elsewhere.most_common(3)),
                 # The loop thread's page faults meanwhile (-1: unknown), minor and major (served from disk).
-                "faults": tuple(b - a if a >= 0 <= b else -1 for a, b in zip(faults0, faults1)),
+                "faults": (split.get("minor_faults", -1), split.get("major_faults", -1)),
+                "involuntary_switches": split.get("involuntary_switches", -1),
             })
 
 
