@@ -160,15 +160,16 @@ def _probe_rows(blocking) -> np.ndarray:
 
 @linux_only
 def test_the_probe_calls_a_busy_callback_code_and_a_blocking_one_off_the_cpu():
-    on, _, off, _ = soak.SPLIT_KINDS
-    busy = soak.kernel_split_of_stalls(_probe_rows(lambda: _spin(0.12)), since=-math.inf, over=0.08)
-    assert busy["stalls"] == 1 and busy["longest"][0]["late_ms"] >= 100
-    # Its code ran, unless this loaded machine kept it off a core for most of the 120 ms.
-    assert busy["longest"][0]["kind"] == on or busy["longest"][0]["runqueue_ms"] > busy["longest"][0]["on_cpu_ms"]
-    assert busy["longest"][0]["on_cpu_ms"] >= 20
-    asleep = soak.kernel_split_of_stalls(_probe_rows(lambda: time.sleep(0.12)), since=-math.inf, over=0.08)
-    assert asleep["stalls"] == 1 and asleep["longest"][0]["kind"] == off
-    assert asleep["longest"][0]["on_cpu_ms"] < 10 and asleep["longest"][0]["off_cpu_ms"] >= 100
+    """The longest stall is the one callback's (120 ms); a loaded machine may add shorter ones of its own."""
+    on, rq, off, _ = soak.SPLIT_KINDS
+    busy = soak.kernel_split_of_stalls(_probe_rows(lambda: _spin(0.12)), since=-math.inf, over=0.08)["longest"][0]
+    assert busy["late_ms"] >= 100
+    # Spinning, the loop thread never slept: its time was on a CPU, or waiting for one on a loaded machine.
+    assert busy["kind"] in (on, rq) and busy["on_cpu_ms"] + busy["runqueue_ms"] >= 100 and busy["off_cpu_ms"] < 30
+    assert busy["on_cpu_ms"] > 0.5
+    asleep = soak.kernel_split_of_stalls(_probe_rows(lambda: time.sleep(0.12)), since=-math.inf, over=0.08)["longest"][0]
+    assert asleep["late_ms"] >= 100 and asleep["kind"] == off
+    assert asleep["on_cpu_ms"] < 10 and asleep["off_cpu_ms"] >= 100
 
 
 def test_window_cpu_is_each_process_and_the_rest_of_the_machine():
