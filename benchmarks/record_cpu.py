@@ -175,6 +175,7 @@ def replay_calls(captured: dict, folder: Path, profiler=None) -> dict:
     writer = _Pickle()
     rec._closed, rec._writing = False, writer
     rec._last_flush = clock()
+    rec._auto_flush_at = rec._last_flush + rec.auto_flush_after  # (since s11; an older recorder ignores it)
     if profiler is not None:
         profiler.enable()
     c0 = time.process_time()

@@ -1,8 +1,11 @@
-"""Rows of many nodes appended at once (io.recording.many_nodes) against one RecordingWriter call per node.
+"""Rows of many nodes appended at once (RecordingWriter.append_packets_of_nodes, io.recording.many_nodes) against
+one RecordingWriter call per node, and against one call per packet.
 
 The reference is the per-node API the recording process used before: the same packets and estimates, node by
 node in node order, must give the same file, dataset for dataset and byte for byte, whatever mix of first, in-order,
 late, wrapped, rejected (a counter jump) and refused (a bad value) packets a batch brings, and the same refusals.
+One ``append_packet`` per packet is the independent reference: it places each packet by the scalar rule
+(``_place``), never by the cumulative sum the other two share (``place_in_order``).
 """
 
 from __future__ import annotations
@@ -12,7 +15,6 @@ import numpy as np
 import pytest
 
 from wsnmocap.io.recording import RecordingWriter
-from wsnmocap.io.recording.many_nodes import append_estimates_of_nodes, append_packets_of_nodes
 
 K = 6
 NODES = ["1", "2", "3", "4", "5"]
@@ -61,7 +63,8 @@ def _batches(seed: int):
         yield batch
 
 
-def _write(path, seed: int, many: bool) -> list:
+def _write(path, seed: int, mode: str) -> list:
+    """Write the batches of ``seed``; ``mode`` "many" (one call per batch), "node" (per node) or "packet"."""
     rng = np.random.default_rng(seed + 100)
     refused = []
     with RecordingWriter(path, {}, flush_interval=1e12) as w:
@@ -76,16 +79,22 @@ def _write(path, seed: int, many: bool) -> list:
             rows = int(counts.sum()) * K
             t, q = np.cumsum(rng.random(rows)), rng.normal(size=(rows, 4))
             gap, lam = rng.random(rows) < 0.3, rng.integers(0, 4, rows)
-            if many:
-                refused += [n for n, _ in append_packets_of_nodes(w, nodes, counts, arrival, seqs, counters, g, a, m)]
-                assert append_estimates_of_nodes(w, nodes, counts * K, t, q, gap, lam)
+            if mode == "many":
+                refused += [n for n, _ in w.append_packets_of_nodes(nodes, counts, arrival, seqs, counters, g, a, m)]
+                assert w.append_estimates_of_nodes(nodes, counts * K, t, q, gap, lam)
             else:
                 bounds = np.concatenate([[0], np.cumsum(counts)])
                 for i, n in enumerate(nodes):
                     s = slice(bounds[i], bounds[i + 1])
-                    try:
-                        w.append_packets(n, arrival[s], seqs[s], counters[s], g[s], a[s], m[s])
-                    except ValueError:
+                    if mode == "node":
+                        try:
+                            w.append_packets(n, arrival[s], seqs[s], counters[s], g[s], a[s], m[s])
+                        except ValueError:
+                            refused.append(n)
+                    elif np.all(np.isfinite(arrival[s])):  # append_packets checks everything before it logs
+                        for p in range(s.start, s.stop):
+                            w.append_packet(n, arrival[p], int(seqs[p]), int(counters[p]), g[p], a[p], m[p])
+                    else:
                         refused.append(n)
                     r = slice(bounds[i] * K, bounds[i + 1] * K)
                     w.append_estimates(n, t[r], q[r], gap[r], lam[r])
@@ -95,13 +104,15 @@ def _write(path, seed: int, many: bool) -> list:
 
 @pytest.mark.parametrize("seed", range(12))
 def test_many_nodes_at_once_write_the_file_one_call_per_node_writes(tmp_path, seed):
-    refused_many = _write(tmp_path / "many.h5", seed, True)
-    refused_each = _write(tmp_path / "each.h5", seed, False)
-    assert refused_many == refused_each
-    a, b = _datasets(tmp_path / "many.h5"), _datasets(tmp_path / "each.h5")
-    assert sorted(a) == sorted(b) and "packets/status" in a and "samples/gyr" in a
-    for key in a:
-        assert a[key] == b[key], key
+    refused = {mode: _write(tmp_path / f"{mode}.h5", seed, mode) for mode in ("many", "node", "packet")}
+    assert refused["many"] == refused["node"] == refused["packet"]
+    a = _datasets(tmp_path / "many.h5")
+    assert "packets/status" in a and "samples/gyr" in a
+    for mode in ("node", "packet"):
+        b = _datasets(tmp_path / f"{mode}.h5")
+        assert sorted(a) == sorted(b)
+        for key in a:
+            assert a[key] == b[key], (mode, key)
 
 
 def test_the_batches_bring_every_kind_of_packet(tmp_path):
@@ -110,7 +121,7 @@ def test_the_batches_bring_every_kind_of_packet(tmp_path):
 
     statuses, refused = set(), 0
     for seed in range(12):
-        refused += len(_write(tmp_path / f"s{seed}.h5", seed, True))
+        refused += len(_write(tmp_path / f"s{seed}.h5", seed, "many"))
         with h5py.File(tmp_path / f"s{seed}.h5", "r") as f:
             statuses |= set(f["packets/status"][: int(f["packets"].attrs["n_rows"])].tolist())
     assert statuses == {PACKET_IN_ORDER, PACKET_LATE, PACKET_REJECTED} and refused > 0
@@ -119,6 +130,6 @@ def test_the_batches_bring_every_kind_of_packet(tmp_path):
 def test_estimates_with_a_bad_row_are_left_to_the_per_node_calls(tmp_path):
     with RecordingWriter(tmp_path / "e.h5", {}, flush_interval=1e12) as w:
         w.add_node("1", "s", _config("1"))
-        ok = append_estimates_of_nodes(w, ["1"], np.array([2]), np.zeros(2), np.zeros((2, 4)), np.zeros(2, bool),
-                                       np.array([0, -1]))
+        ok = w.append_estimates_of_nodes(["1"], np.array([2]), np.zeros(2), np.zeros((2, 4)), np.zeros(2, bool),
+                                         np.array([0, -1]))
         assert not ok and w._estimates.n_pending == 0

@@ -576,7 +576,7 @@ def test_rows_packed_as_they_come_write_the_file_one_pack_per_flush_writes(rec, 
             rx.feed(b, t)
             u = r._batch
             most = [max(most[0], len(u.segments) + len(u.joints) + len(u.corrections)),
-                    max(most[1], len(u.times)), max(most[2], len(r._packed))]
+                    max(most[1], sum(map(len, u.datagrams))), max(most[2], len(r._packed))]
             assert r.pending_datagrams == r.datagrams - r._writing.counts()["flushed_datagrams"]
         rx.flush()
         r.close(rx.statistics())
@@ -666,3 +666,25 @@ def test_recorded_samples_are_the_counts_times_their_lsb_bit_for_bit(rec, tmp_pa
         want = body.node(nid).sensors.to_si(counts_of(rec, seg)[received])
         for got, w in zip((gyr, acc, mag), want):
             assert got[received].tobytes() == w.tobytes()
+
+
+def test_datagrams_kept_by_reference_are_recorded_as_their_bytes_and_bad_ones_counted(tmp_path):
+    # The listener keeps the datagram lists it is handed and packs them at the flush (record_batch._datagram_columns,
+    # one join for all): any buffer is recorded as its bytes (bytes(data), as the listener once copied it), and a
+    # datagram without bytes or a time is left out and counted, never taking the rest of the flush with it.
+    from wsnmocap.streaming.transports import Datagram
+
+    wide = np.array([1, -2], np.int16)  # a view of 2 items, 4 bytes
+    r = Recorder(tmp_path / "d.h5", arm_body(), clock=lambda: 0.0)
+    r.on_datagram_batch([Datagram(b"abc", 1.0), Datagram(bytearray(b"de"), 2), Datagram(memoryview(b"fgh"), 3.0)])
+    r.on_datagram_batch([Datagram(memoryview(wide), 4.0)])
+    r.flush()
+    r.on_datagram_batch([Datagram("text", 5.0), Datagram(b"ij", "soon"), Datagram(b"kl", np.float32(6.5))])
+    r.on_datagram(Datagram(b"mn", 7.0))
+    assert r.pending_datagrams == 4 and r.datagrams == 8
+    r.close()
+    log = read_datagrams(tmp_path / "d.h5")
+    assert log.arrival_time.tolist() == [1.0, 2.0, 3.0, 4.0, 6.5, 7.0]
+    assert [log.payload(i) for i in range(len(log))] == [b"abc", b"de", b"fgh", wide.tobytes(), b"kl", b"mn"]
+    assert log.size.tolist() == [3, 2, 3, 4, 2, 2]
+    assert r.write_errors == 2 and r.counters()["write_errors"] == 2

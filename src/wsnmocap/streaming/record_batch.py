@@ -1,12 +1,12 @@
 """What a :class:`~.recorder.Recorder` hands its writer at each flush: the rows of one flush interval.
 
 The listener methods collect what the receiver hands them, without turning it
-into anything (:class:`RecordBatch`: the datagrams' times and bytes, the
-published :class:`~.updates.SegmentUpdate` / :class:`~.updates.SegmentBatch`
+into anything (:class:`RecordBatch`: references to the drained datagram lists,
+the published :class:`~.updates.SegmentUpdate` / :class:`~.updates.SegmentBatch`
 and :class:`~.updates.JointUpdate` / :class:`~.joint_batch.JointBatch` objects,
-in call order). :func:`pack`
+in call order): a listener call costs the same whatever it carries. :func:`pack`
 turns a batch into a :class:`PackedBatch` of a few flat NumPy arrays and
-joined byte strings, once per flush:
+joined byte strings, with one concatenation (or join) per column:
 
 * pickling it for the recording process is a copy of a few buffers, not a
   walk over thousands of small objects (at 200 nodes, pickling the objects
@@ -23,7 +23,10 @@ Quaternions are scalar first ``[w, x, y, z]``, sensor→ENU.
 
 from __future__ import annotations
 
+import logging
+import operator
 from dataclasses import dataclass, field, fields
+from itertools import chain
 
 import numpy as np
 
@@ -33,25 +36,31 @@ from .updates import JointUpdate, SegmentBatch, SegmentUpdate
 
 __all__ = ["RecordBatch", "PackedBatch", "pack", "merge"]
 
+log = logging.getLogger(__name__)
+_ARRIVAL, _DATA = operator.attrgetter("arrival_time"), operator.attrgetter("data")
+
 
 @dataclass(eq=False)
 class RecordBatch:
     """Rows collected between two flushes (owned by the writer once handed over).
 
-    ``segments`` holds :class:`~.updates.SegmentUpdate` and
-    :class:`~.updates.SegmentBatch` objects in the order the receiver
-    published them (a node's rows stay in release order across both paths).
+    ``datagrams`` holds the sequences of :class:`~.transports.Datagram` (any
+    objects with ``data``, bytes, and ``arrival_time``, s) the listener was
+    handed, as they are (not copied: the receiver hands each call a list of
+    its own and never changes it). ``segments`` holds
+    :class:`~.updates.SegmentUpdate` and :class:`~.updates.SegmentBatch`
+    objects in the order the receiver published them (a node's rows stay in
+    release order across both paths).
     """
 
-    times: list[float] = field(default_factory=list)
-    blobs: list[bytes] = field(default_factory=list)
+    datagrams: list = field(default_factory=list)
     segments: list = field(default_factory=list)
     joints: list = field(default_factory=list)  # JointUpdate and JointBatch objects, in order
     corrections: list[CorrectionUpdate] = field(default_factory=list)
     statistics: dict | None = None
 
     def __len__(self) -> int:
-        return len(self.times) + len(self.segments) + len(self.joints) + len(self.corrections)
+        return sum(map(len, self.datagrams)) + len(self.segments) + len(self.joints) + len(self.corrections)
 
 
 def _cat(arrays: list, dtype, trail=()) -> np.ndarray:
@@ -71,6 +80,8 @@ class PackedBatch:
     ``joint_angle``, ``joint_pitch`` (rad). ``corrections``: the
     ``bridge+fill`` corrections' rows as columns
     (:func:`~.corrections.correction_columns`, with ``node``), empty without any.
+    ``bad_datagrams``: datagrams handed over whose ``data`` was not bytes-like
+    or whose ``arrival_time`` was not a number, left out (and counted).
     """
 
     times: np.ndarray
@@ -92,6 +103,7 @@ class PackedBatch:
     joint_pitch: np.ndarray
     statistics: dict | None = None
     corrections: dict = field(default_factory=dict)
+    bad_datagrams: int = 0
 
     @property
     def n_datagrams(self) -> int:
@@ -117,6 +129,45 @@ _PACKET_COLUMNS = (("seg_node", np.int64), ("seg_seq", np.int64), ("seg_arrival"
 _ROW_COLUMNS = (("t", np.float64, ()), ("q", np.float64, (4,)), ("in_gap", np.bool_, ()))
 
 
+def _datagram_columns(groups: list) -> tuple[np.ndarray, np.ndarray, bytes, int]:
+    """``times``, ``sizes``, joined ``data`` of the datagrams of ``groups`` (sequences of datagrams), and how many were bad.
+
+    One join and two C loops for all of them; a datagram whose data is not
+    bytes-like (the joined length then differs from the sizes, or the join
+    fails) or whose time is not a number sends the whole batch through
+    :func:`_checked_datagram_columns`.
+    """
+    flat = list(chain.from_iterable(groups))
+    n = len(flat)
+    try:
+        datas = list(map(_DATA, flat))
+        data = b"".join(datas)
+        sizes = np.fromiter(map(len, datas), np.int32, n)
+        times = np.fromiter(map(float, map(_ARRIVAL, flat)), np.float64, n)
+    except (TypeError, ValueError, AttributeError, OverflowError):
+        return _checked_datagram_columns(flat)
+    if int(sizes.sum(dtype=np.int64)) != len(data):  # a buffer whose len() is not its bytes (a memoryview of int16, ...)
+        return _checked_datagram_columns(flat)
+    return times, sizes, data, 0
+
+
+def _checked_datagram_columns(flat: list) -> tuple[np.ndarray, np.ndarray, bytes, int]:
+    """:func:`_datagram_columns` one datagram at a time, leaving out those without bytes and a time (counted)."""
+    times, blobs, bad = [], [], 0
+    for d in flat:
+        try:
+            t, blob = float(d.arrival_time), bytes(d.data)
+        except (TypeError, ValueError, AttributeError, OverflowError):
+            bad += 1
+            continue
+        times.append(t)
+        blobs.append(blob)
+    if bad:
+        log.warning("%d datagrams handed to the recorder without bytes or an arrival time were left out", bad)
+    return (np.asarray(times, np.float64).reshape(-1), np.fromiter(map(len, blobs), np.int32, len(blobs)),
+            b"".join(blobs), bad)
+
+
 def _update_columns(ups: list[SegmentUpdate]) -> tuple:
     """The packed columns of a run of per-packet updates."""
     n = len(ups)
@@ -139,9 +190,12 @@ def _batch_columns(run: list) -> tuple:
     One concatenation per column for the whole run: per batch (a wake-up's ~8 packets of a 250-node body at 2,000
     nodes) the few numpy calls each cost more than the packets' rows.
     """
-    return (*(np.concatenate([getattr(b, name) for b in run]) for name in ("node_id", "seq", "arrival_time")),
-            _lengths([b.start for b in run]), np.concatenate([b.lam for b in run]),
-            *(np.concatenate([getattr(b, name) for b in run]) for name in ("t", "q", "in_gap")))
+    node, seq, arrival, start, lam, t, q, in_gap = zip(*map(_BATCH_FIELDS, run))  # C loops, no bytecode per batch
+    return (np.concatenate(node), np.concatenate(seq), np.concatenate(arrival), _lengths(start), np.concatenate(lam),
+            np.concatenate(t), np.concatenate(q), np.concatenate(in_gap))
+
+
+_BATCH_FIELDS = operator.attrgetter("node_id", "seq", "arrival_time", "start", "lam", "t", "q", "in_gap")
 
 
 def _segment_columns(parts: list) -> dict[str, np.ndarray]:
@@ -169,8 +223,7 @@ def _segment_columns(parts: list) -> dict[str, np.ndarray]:
 def _joint_columns(parts: list) -> dict:
     """Joint columns of ``parts`` (:class:`~.updates.JointUpdate` and :class:`~.joint_batch.JointBatch`, in order)."""
     # (A JointBatch is what is not a JointUpdate: importing joint_batch would bring its kernels into the child.)
-    bank = parts[0].names if parts and not isinstance(parts[0], JointUpdate) else None
-    if bank is not None and len(set(bank)) == len(bank) and all(getattr(u, "names", None) is bank for u in parts):
+    if parts and _one_bank(parts):
         return _bank_joint_columns(parts)
     names: dict[str, int] = {}
     index, lens, t, angle, pitch = [], [], [], [], []
@@ -189,28 +242,43 @@ def _joint_columns(parts: list) -> dict:
             "joint_pitch": _cat(pitch, np.float64)}
 
 
+def _one_bank(parts: list) -> bool:
+    """Whether ``parts`` are joint batches of one bank: one ``names`` object, each name once."""
+    try:
+        banks = set(map(id, map(_NAMES, parts)))  # a JointUpdate has no names
+    except AttributeError:
+        return False
+    names = parts[0].names
+    return len(banks) == 1 and len(set(names)) == len(names)
+
+
+_NAMES = operator.attrgetter("names")
+_JOINT_FIELDS = operator.attrgetter("joint", "start", "t", "angle_rad", "pitch_difference_rad")
+
+
 def _bank_joint_columns(parts: list) -> dict:
     """:func:`_joint_columns` of joint batches of one bank (one ``names``), by whole arrays, not per group.
 
     The names are numbered in the order they first have rows, as the per-group numbering does.
     """
-    bank_index = np.concatenate([u.joint for u in parts]).astype(np.int64, copy=False)
+    joint, start, t, angle, pitch = zip(*map(_JOINT_FIELDS, parts))
+    bank_index = np.concatenate(joint).astype(np.int64, copy=False)
     seen, first = np.unique(bank_index, return_index=True)
     order = seen[np.argsort(first, kind="stable")]  # bank indices in order of first rows
     number = np.zeros(len(parts[0].names), np.int64)
     number[order] = np.arange(order.shape[0])
     names = parts[0].names
     return {"joint_names": [names[j] for j in order.tolist()], "joint_index": number[bank_index],
-            "joint_len": _lengths([u.start for u in parts]).astype(np.int64, copy=False),
-            **{key: np.concatenate([getattr(u, name) for u in parts]).astype(np.float64, copy=False)
-               for key, name in (("joint_t", "t"), ("joint_angle", "angle_rad"), ("joint_pitch", "pitch_difference_rad"))}}
+            "joint_len": _lengths(start).astype(np.int64, copy=False),
+            **{key: np.concatenate(rows).astype(np.float64, copy=False)
+               for key, rows in (("joint_t", t), ("joint_angle", angle), ("joint_pitch", pitch))}}
 
 
 def pack(batch: RecordBatch) -> PackedBatch:
     """``batch`` as a :class:`PackedBatch` (the same rows; the objects are not kept)."""
+    times, sizes, data, bad = _datagram_columns(batch.datagrams)
     return PackedBatch(
-        times=np.asarray(batch.times, np.float64), sizes=np.fromiter(map(len, batch.blobs), np.int32, len(batch.blobs)),
-        data=b"".join(batch.blobs),
+        times=times, sizes=sizes, data=data, bad_datagrams=bad,
         **_segment_columns(batch.segments),
         **_joint_columns(batch.joints),
         statistics=batch.statistics,
@@ -238,6 +306,8 @@ def merge(batches: list[PackedBatch]) -> PackedBatch:
             out[f.name] = np.concatenate(joint_index)
         elif f.name == "statistics":
             out[f.name] = next((s for s in reversed(parts) if s is not None), None)
+        elif f.name == "bad_datagrams":
+            out[f.name] = sum(parts)
         elif isinstance(parts[0], dict):
             # Column tables (corrections): concatenated column by column; an empty one has no columns.
             full = [p for p in parts if p]

@@ -39,7 +39,6 @@ import numpy as np
 
 from ..arrays import check_int
 from ..io.recording import RecordingWriter
-from ..io.recording.many_nodes import append_estimates_of_nodes, append_packets_of_nodes
 from .body import NodeConfig
 from .corrections import CorrectionTable
 from .datagrams import DatagramTable
@@ -163,7 +162,7 @@ class BatchWriter:
                       batch: PackedBatch) -> None:
         """Log the packets (``raw`` (n, P, 9), nodes' packets consecutive, in node order) of every node in one call.
 
-        The same rows as one :meth:`_append_packets` per node (:func:`~wsnmocap.io.recording.many_nodes.
+        The same rows as one :meth:`_append_packets` per node (:meth:`~wsnmocap.io.recording.RecordingWriter.
         append_packets_of_nodes`); counts are converted to SI once per sensor configuration, not per node.
         """
         n, k = raw.shape[:2]
@@ -171,9 +170,9 @@ class BatchWriter:
         lsb = np.stack([self.nodes[nid].sensors.scale for nid in nids])
         si = (raw.astype(np.float64) * np.repeat(lsb, counts, axis=0)[:, None, :]).reshape(n * k, 9)
         shape = (n, k, 3)
-        refused = append_packets_of_nodes(self.writer, [str(nid) for nid in nids], counts, batch.seg_arrival[update],
-                                          batch.seg_seq[update], counter, si[:, 0:3].reshape(shape),
-                                          si[:, 3:6].reshape(shape), si[:, 6:9].reshape(shape))
+        refused = self.writer.append_packets_of_nodes([str(nid) for nid in nids], counts, batch.seg_arrival[update],
+                                                      batch.seg_seq[update], counter, si[:, 0:3].reshape(shape),
+                                                      si[:, 3:6].reshape(shape), si[:, 6:9].reshape(shape))
         for nid, exc in refused:
             # A recording must never stop a session; the datagrams themselves are in /datagrams.
             log.error("packets of node %s not logged: %s", nid, exc)
@@ -201,8 +200,8 @@ class BatchWriter:
         nodes, first, counts = np.unique(row_node[order], return_index=True, return_counts=True)
         known = np.isin(nodes, list(self.nodes))
         rows = order[np.repeat(known, counts)]
-        if append_estimates_of_nodes(self.writer, [str(nid) for nid in nodes[known].tolist()], counts[known],
-                                     batch.t[rows], batch.q[rows], batch.in_gap[rows], lam[rows]):
+        if self.writer.append_estimates_of_nodes([str(nid) for nid in nodes[known].tolist()], counts[known],
+                                                 batch.t[rows], batch.q[rows], batch.in_gap[rows], lam[rows]):
             return
         for nid, a, c in zip(nodes.tolist(), first.tolist(), counts.tolist()):
             if nid not in self.nodes:

@@ -23,10 +23,13 @@
   source is given, and at :meth:`Recorder.close`), the body configuration and
   the recorder settings in the root ``metadata``.
 
-The listener methods only collect rows, packing them into flat arrays every
-``PACK_PARTS`` objects (or ``PACK_DATAGRAMS`` datagrams) as they come, so that
-no call holds the event loop long. :meth:`Recorder.flush` merges the pieces
-and hands them, as one batch, to the writer (:mod:`.record_writer`): with ``background=True``
+The listener methods only keep references to what they are handed (the same
+few steps per call, whatever it carries); the rows are packed into flat
+arrays, one concatenation per column (:func:`~.record_batch.pack`), at the
+flush, or every ``PACK_PARTS`` objects (or ``PACK_DATAGRAMS`` datagrams)
+before it, so that no flush holds the event loop long. :meth:`Recorder.flush`
+merges the pieces and hands them, as one batch, to the writer
+(:mod:`.record_writer`): with ``background=True``
 (what a serve session uses) a thread behind a bounded queue, so a slow or
 full disk never stalls the live path; a batch the queue cannot take is
 dropped and counted, and a disk that runs full (or any write failure) stops
@@ -55,7 +58,6 @@ import json
 import logging
 import math
 import multiprocessing
-import operator
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -91,11 +93,12 @@ _RECORDER_FORMAT = "wsnmocap-recorder"
 # The format caps JSON attributes at 60000 characters; statistics of many nodes are compacted below that.
 _STATS_LIMIT = 59000
 #: Listener objects (segment / joint batches and updates, corrections) and datagrams collected before they are
-#: packed into arrays. Packing a whole second of 200 nodes at the flush held the event loop 20-40 ms (more when
-#: preempted meanwhile: the soak's stall trace, benchmarks/soak.py); packing as the rows come costs the same in
-#: total, in pieces well under a millisecond, and the flush only merges a few packed pieces.
-PACK_PARTS, PACK_DATAGRAMS = 64, 2048
-_ARRIVAL, _DATA = operator.attrgetter("arrival_time"), operator.attrgetter("data")
+#: packed into arrays. Packing a whole second of 200 nodes' per-packet updates at the flush held the event loop
+#: 20-40 ms (more when preempted meanwhile: the soak's stall trace, benchmarks/soak.py); packing every PACK_PARTS
+#: objects keeps each piece short, and the flush only merges a few packed pieces. Each pack has a fixed cost of
+#: some 30 NumPy calls, so the pieces are as large as that allows: at 2,000 nodes a body's recorder gets ~500
+#: batches a second and packs about twice a flush.
+PACK_PARTS, PACK_DATAGRAMS = 256, 2048
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -189,12 +192,16 @@ class Recorder:
         self._batch = RecordBatch()
         self._packed: list[PackedBatch] = []  # pieces of the current flush interval already packed, in order
         self.pack_parts, self.pack_datagrams = PACK_PARTS, PACK_DATAGRAMS
+        self._unpacked_parts = self._unpacked_datagrams = 0  # in self._batch
         self.datagrams = 0
+        self._pending_datagrams = 0  # handed to the listener since the last flush
         self._statistics_errors = 0
+        self._bad_datagrams = 0  # handed over without bytes or an arrival time (record_batch.PackedBatch)
         self.flushes = 0
         self.flush_seconds = 0.0
         self._closed = False
         self._last_flush = -math.inf
+        self._auto_flush_at = -math.inf  # _last_flush + auto_flush_after: one comparison per listener call
         self.flush()
 
     def _start_writing(self, path, metadata, overwrite, background, max_pending, min_free_bytes, recent_bytes):
@@ -249,67 +256,80 @@ class Recorder:
         }
 
     # -- listener ------------------------------------------------------------
-    # Each method only keeps what it is given (no per-packet object is made); pack() flattens it at the flush,
-    # and the writer finds each released packet's datagram (node, seq, arrival) off the live path.
+    # Each method only keeps a reference to what it is given (no per-packet work: the receiver hands each call
+    # objects of its own and does not change them); pack() flattens it, and the writer finds each released
+    # packet's datagram (node, seq, arrival) off the live path.
     def on_datagram(self, datagram: Datagram) -> None:
         """Keep the datagram (any bytes) and its arrival time."""
         if self._closed:
             return
-        self._batch.times.append(float(datagram.arrival_time))
-        self._batch.blobs.append(bytes(datagram.data))
-        self.datagrams += 1
-        self._auto_flush()
+        self._batch.datagrams.append((datagram,))
+        self._took_datagrams(1)
 
     def on_datagram_batch(self, datagrams: list[Datagram]) -> None:
-        """Keep every datagram of a drained batch (the receiver's ``feed_batch``), as :meth:`on_datagram` each."""
+        """Keep every datagram of a drained batch (the receiver's ``feed_batch``), as :meth:`on_datagram` each.
+
+        ``datagrams`` (a sequence) is kept as it is until the flush: it must not be changed after the call.
+        """
         if self._closed:
             return
-        # map over attrgetters: loops in C, no bytecode run per datagram (a wake-up's share of a body is ~8).
-        self._batch.times.extend(map(float, map(_ARRIVAL, datagrams)))
-        self._batch.blobs.extend(map(bytes, map(_DATA, datagrams)))
-        self.datagrams += len(datagrams)
-        self._auto_flush()
+        self._batch.datagrams.append(datagrams)
+        self._took_datagrams(len(datagrams))
+
+    def _took_datagrams(self, n: int) -> None:
+        self.datagrams += n
+        self._pending_datagrams += n
+        self._unpacked_datagrams += n
+        if self._unpacked_datagrams >= self.pack_datagrams:
+            self._pack_collected()
+        if self._clock() >= self._auto_flush_at:
+            self.flush(wait=False)
 
     def on_segment(self, update: SegmentUpdate) -> None:
         if self._closed:
             return
         self._batch.segments.append(update)
-        self._auto_flush()
+        self._took_part()
 
     def on_segment_batch(self, batch: SegmentBatch) -> None:
         """Keep a batch of released packets as its columns (the same rows as its packets' :meth:`on_segment`)."""
         if self._closed:
             return
         self._batch.segments.append(batch)
-        self._auto_flush()
+        self._took_part()
 
     def on_joint(self, update: JointUpdate) -> None:
         if self._closed:
             return
         self._batch.joints.append(update)
-        self._auto_flush()
+        self._took_part()
 
     def on_joint_batch(self, batch) -> None:
         """Keep a :class:`~.joint_batch.JointBatch` as its columns (the same rows as its updates' :meth:`on_joint`)."""
         if self._closed:
             return
         self._batch.joints.append(batch)
-        self._auto_flush()
+        self._took_part()
 
     def on_correction(self, correction) -> None:
         """Keep a ``bridge+fill`` correction (table ``/corrections/<node>``, :mod:`.corrections`)."""
         if self._closed:
             return
         self._batch.corrections.append(correction)
-        self._auto_flush()
+        self._took_part()
 
-    def _auto_flush(self) -> None:
-        b = self._batch
-        if len(b.segments) + len(b.joints) + len(b.corrections) >= self.pack_parts or len(b.times) >= self.pack_datagrams:
-            self._packed.append(pack(b))
-            self._batch = RecordBatch()
-        if self._clock() - self._last_flush >= self.auto_flush_after:
+    def _took_part(self) -> None:
+        self._unpacked_parts += 1
+        if self._unpacked_parts >= self.pack_parts:
+            self._pack_collected()
+        if self._clock() >= self._auto_flush_at:
             self.flush(wait=False)
+
+    def _pack_collected(self) -> None:
+        """Pack what was collected into a piece of the coming flush."""
+        self._packed.append(pack(self._batch))
+        self._batch = RecordBatch()
+        self._unpacked_parts = self._unpacked_datagrams = 0
 
     # -- state -----------------------------------------------------------------
     @property
@@ -329,7 +349,7 @@ class Recorder:
     @property
     def pending_datagrams(self) -> int:
         """Datagrams collected since the last flush."""
-        return len(self._batch.times) + sum(p.n_datagrams for p in self._packed)
+        return self._pending_datagrams
 
     @property
     def packets_logged(self) -> int:
@@ -342,7 +362,7 @@ class Recorder:
 
     @property
     def write_errors(self) -> int:
-        return self._writing.counts()["write_errors"] + self._statistics_errors
+        return self._writing.counts()["write_errors"] + self._statistics_errors + self._bad_datagrams
 
     @property
     def shed_datagrams(self) -> int:
@@ -361,7 +381,7 @@ class Recorder:
                 "dropped_datagrams": c["dropped_datagrams"], "dropped_batches": c["dropped_batches"],
                 "shed_datagrams": c["shed_datagrams"], "pending_batches": self._writing.pending,
                 "packets_logged": c["packets_logged"], "unmatched_updates": c["unmatched_updates"],
-                "write_errors": c["write_errors"] + self._statistics_errors,
+                "write_errors": c["write_errors"] + self._statistics_errors + self._bad_datagrams,
                 "write_seconds": round(c.get("write_seconds", 0.0), 6), "error": c["error"]}
 
     def seconds_since_flush(self) -> float:
@@ -381,6 +401,7 @@ class Recorder:
             return
         t0 = time.perf_counter()
         batch, self._batch = self._batch, RecordBatch()
+        self._unpacked_parts = self._unpacked_datagrams = self._pending_datagrams = 0
         if self._statistics_source is not None and self._clock() - self._last_statistics >= self.statistics_interval:
             self._last_statistics = self._clock()
             try:
@@ -389,8 +410,11 @@ class Recorder:
                 self._statistics_errors += 1
                 log.exception("statistics source failed")
         parts, self._packed = [*self._packed, pack(batch)], []
-        self._writing.submit(parts[0] if len(parts) == 1 else merge(parts))
+        packed = parts[0] if len(parts) == 1 else merge(parts)
+        self._bad_datagrams += packed.bad_datagrams
+        self._writing.submit(packed)
         self._last_flush = self._clock()
+        self._auto_flush_at = self._last_flush + self.auto_flush_after
         self.flushes += 1
         if wait:
             self._writing.wait()

@@ -15,6 +15,7 @@ import numpy as np
 
 from ... import __version__
 from ...arrays import check_int
+from .many_nodes import ManyNodeRows, place_in_order
 from .tables import Table, append_rows, set_row_count  # noqa: F401 (append_rows, set_row_count: re-exported)
 from .schema import (
     FORMAT_NAME,
@@ -76,7 +77,7 @@ class _NodeState:
         self.dirty_attrs = False
 
 
-class RecordingWriter:
+class RecordingWriter(ManyNodeRows):
     """Incremental writer of a recording, for a live session.
 
     ``RecordingWriter(path, metadata)`` creates the file (``ValueError`` if it
@@ -318,9 +319,10 @@ class RecordingWriter:
     def _place_in_order(self, st: _NodeState, seq: list, counter: list | None, k: int) -> np.ndarray | None:
         """First indices of packets that are all in order after the newest placed one (state updated), else None.
 
-        What :meth:`_place` gives packet by packet when each packet is in order: then each one's reference is the
-        one before it, so its offsets are a cumulative sum. Anything else (a late, rejected or first packet, no
-        counter and no ``samples_per_packet``) returns None, for :meth:`_place` to handle one by one.
+        What :meth:`_place` gives packet by packet when each packet is in order
+        (:func:`~.many_nodes.place_in_order`, the rule :meth:`append_packets_of_nodes` uses for many nodes at
+        once). Anything else (a late, rejected or first packet, no counter and no ``samples_per_packet``)
+        returns None, for :meth:`_place` to handle one by one.
         """
         cfg = st.config
         if st.last_raw is None or (counter is None and cfg.get("samples_per_packet") is None):
@@ -329,15 +331,19 @@ class RecordingWriter:
             raw, modulus, unit = np.asarray(seq, np.int64), cfg["seq_modulus"], cfg["samples_per_packet"]
         else:
             raw, modulus, unit = np.asarray(counter, np.int64), cfg["counter_modulus"], 1
-        d = np.diff(raw, prepend=st.last_raw) % modulus
-        step = np.where(d > modulus // 2, d - modulus, d) * unit
-        first = st.last_index + np.cumsum(step)
-        expected = np.concatenate([[st.expected], first[:-1] + k])
-        # (first >= expected >= 0: no packet before the first one either.)
-        if not (np.all(np.abs(step) <= cfg["max_jump_s"] * cfg["rate"]) and np.all(first >= expected)):
+        n = raw.shape[0]
+        first, ok = place_in_order(np.zeros(n, np.int64), raw, *(np.array([v], np.int64) for v in (
+            st.last_raw, st.last_index, st.expected, modulus, unit)), np.array([cfg["max_jump_s"] * cfg["rate"]]), k)
+        if not ok[0]:
             return None
-        st.last_raw, st.last_index, st.expected = int(raw[-1]), int(first[-1]), int(first[-1]) + k
+        self._advance([st], np.array([n]), raw, first, k)
         return first
+
+    @staticmethod
+    def _advance(states: list, counts: np.ndarray, raw: np.ndarray, first: np.ndarray, k: int) -> None:
+        """Move the placement state of ``states`` past their packets placed in order (``counts[i]`` each, in turn)."""
+        for st, e in zip(states, (np.cumsum(counts) - 1).tolist()):
+            st.last_raw, st.last_index, st.expected = int(raw[e]), int(first[e]), int(first[e]) + k
 
     def _log_checked(self, st: _NodeState, arrival: list, seq: list, counter: list | None, g, a, m) -> np.ndarray:
         """Place and buffer checked packets (``g``, ``a``, ``m`` ``(n, k, 3)``); their statuses."""
@@ -351,19 +357,33 @@ class RecordingWriter:
             for i in range(n):
                 self._first_arrival = arrival[i]
                 first[i], status[i] = self._place(st, seq[i], None if counter is None else counter[i], k)
-        rows = st.n_packets + np.arange(n, dtype=np.int64)
-        self._packets.add(
-            node=np.full(n, st.index), arrival_time=arrival, seq=seq, counter=np.full(n, -1) if counter is None else counter,
-            first_index=first, n_samples=np.full(n, k), status=status,
-        )
-        index = np.where(first[:, None] < 0, -1, first[:, None] + np.arange(k, dtype=np.int64)).reshape(-1)
-        cols = {"node": np.full(n * k, st.index), "index": index, "packet": np.repeat(rows, k)}
-        for q, arr in zip(_QUANTITIES, (g, a, m)):
-            cols[f"{q}_raw" if st.raw else q] = arr.reshape(n * k, 3)
-        self._samples[st.raw].add(**cols)
-        st.n_packets += n
+        self._buffer_placed([st], np.array([n]), arrival, seq, np.full(n, -1) if counter is None else counter, first,
+                            status, g, a, m)
         self._maybe_flush()
         return status
+
+    def _buffer_placed(self, states: list, counts: np.ndarray, arrival, seq, counter, first: np.ndarray,
+                       status: np.ndarray, g, a, m) -> None:
+        """Buffer the rows of placed packets, ``counts[i]`` of each of ``states`` in turn, and count them.
+
+        ``first`` their first sample indices (−1: rejected), ``status`` theirs; ``g``, ``a``, ``m`` ``(n, k, 3)``
+        SI or, when the nodes have a scale (all or none of them), counts.
+        """
+        n, k = g.shape[:2]
+        raw = states[0].raw
+        node = np.repeat(np.array([st.index for st in states], np.int64), counts)
+        # Each packet's row among its node's packets: the node's count so far plus its place in the node's run.
+        before = np.array([st.n_packets for st in states], np.int64) - (np.cumsum(counts) - counts)
+        rows = np.repeat(before, counts) + np.arange(n, dtype=np.int64)
+        self._packets.add(node=node, arrival_time=arrival, seq=seq, counter=counter, first_index=first,
+                          n_samples=np.full(n, k), status=status)
+        index = np.where(first[:, None] < 0, -1, first[:, None] + np.arange(k, dtype=np.int64)).reshape(-1)
+        cols = {"node": np.repeat(node, k), "index": index, "packet": np.repeat(rows, k)}
+        for q, arr in zip(_QUANTITIES, (g, a, m)):
+            cols[f"{q}_raw" if raw else q] = arr.reshape(n * k, 3)
+        self._samples[raw].add(**cols)
+        for st, c in zip(states, counts.tolist()):
+            st.n_packets += c
 
     def append_estimates(self, node_id: str, t, q, in_gap, lam) -> None:
         """Log estimates of one node: ``t`` s, ``q`` scalar first ``[w, x, y, z]`` sensor→ENU, ``in_gap`` bool, ``lam`` int.
