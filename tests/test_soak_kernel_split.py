@@ -73,20 +73,33 @@ def _spin(seconds: float) -> None:
         pass
 
 
+def _never_slept(split: dict, wall: float) -> None:
+    """A spinning thread's time was on a CPU or waiting for one: never more than the wall time around the reads.
+
+    No lower bound: what the host steals from a vCPU is neither by the guest's account (``/proc/stat`` counts it
+    late and in 10 ms steps), and on this VM a spinning thread once had 24 ms of 105 in neither with no steal
+    counted (load 12).
+    """
+    assert split["on_cpu_s"] + split["runqueue_s"] <= wall + 0.005, (split, wall)
+    assert split["on_cpu_s"] > 0.0
+
+
 @linux_only
 def test_thread_stat_tells_running_from_sleeping():
     stat = st.ThreadStat()
     try:
+        w0 = time.perf_counter()
         a = stat.read()
         _spin(0.08)
         b = stat.read()
+        w1 = time.perf_counter()  # the wall time brackets the two reads
         time.sleep(0.08)
         c = stat.read()
+        w2 = time.perf_counter()
     finally:
         stat.close()
-    ran, slept = st.split_stall(0.08, a, b), st.split_stall(0.08, b, c)
-    # Spinning, it never slept: what it did not run of the 80 ms it waited for a core (a loaded machine).
-    assert ran["on_cpu_s"] + ran["runqueue_s"] == pytest.approx(0.08, abs=0.01)
+    ran, slept = st.split_stall(w1 - w0, a, b), st.split_stall(w2 - w1, b, c)
+    _never_slept(ran, w1 - w0)
     assert ran["on_cpu_s"] > 0.004 and ran["on_cpu_s"] > 2 * slept["on_cpu_s"]
     assert slept["on_cpu_s"] < 0.01
     assert slept["off_cpu_s"] > 0.06  # asleep: neither on a CPU nor waiting for one
@@ -104,11 +117,13 @@ def test_thread_stat_counts_the_wait_for_a_core_taken_by_another_process():
         os.sched_setaffinity(0, {cpu})
         stat = st.ThreadStat()
         time.sleep(0.2)  # the hog is spinning by now
+        w0 = time.perf_counter()
         a = stat.read()
         _spin(0.3)
         b = stat.read()
+        w1 = time.perf_counter()
         stat.close()
-        got.update(st.split_stall(0.3, a, b))
+        got.update(st.split_stall(w1 - w0, a, b), wall=w1 - w0)
 
     try:
         t = threading.Thread(target=measured)
@@ -118,15 +133,27 @@ def test_thread_stat_counts_the_wait_for_a_core_taken_by_another_process():
         hog.kill()
         hog.wait()
     assert got["runqueue_s"] >= 0.06, got
-    assert got["on_cpu_s"] + got["runqueue_s"] == pytest.approx(0.3, abs=0.05)
+    _never_slept(got, got["wall"])
 
 
 def test_the_watchdog_reads_nothing_between_stalls(monkeypatch):
-    """Between stalls the watchdog only compares the last beat's time (the loop thread reads its own account)."""
-    reads = []
+    """Between stalls the watchdog only compares the last beat's time (the loop thread reads its own account);
+    it reads /proc only while it traces a stall (a loaded machine can make real ones)."""
+    inside, outside_reads = [False], []
     for name in ("_schedstat", "_faults", "_thread_cpu"):
         orig = getattr(st, name)
-        monkeypatch.setattr(st, name, lambda *a, _o=orig, _n=name: reads.append(_n) or _o(*a))
+        monkeypatch.setattr(st, name, lambda *a, _o=orig, _n=name: (inside[0] or outside_reads.append(_n)) and _o(*a)
+                            or _o(*a))
+    trace = st.StallTracer._trace
+
+    def traced(self, *a):
+        inside[0] = True
+        try:
+            return trace(self, *a)
+        finally:
+            inside[0] = False
+
+    monkeypatch.setattr(st.StallTracer, "_trace", traced)
     tick = 0.005
     tracer = st.StallTracer(tick, threshold=0.015, poll=0.002).start()
     try:
@@ -135,10 +162,7 @@ def test_the_watchdog_reads_nothing_between_stalls(monkeypatch):
             tracer.beat()
     finally:
         tracer.stop()
-    if tracer.stalls:  # a loaded machine can make a real stall: only then may the watchdog look
-        assert len(reads) <= 2 * len(tracer.stalls)
-    else:
-        assert reads == []
+    assert outside_reads == []
 
 
 def _probe_rows(blocking) -> np.ndarray:
