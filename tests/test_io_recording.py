@@ -582,3 +582,28 @@ def test_append_packets_checks_everything_before_logging_anything(tmp_path):
             w.append_packets("n", [1.0, 2.0], [1, 2], [0, 6], g, g[:1], g)
         assert w.append_packets("n", [1.0, 2.0], [1, 2], [0, 6], g, g, g).tolist() == [PACKET_IN_ORDER] * 2
     assert len(read_recording(tmp_path / "c.h5").nodes["n"].packets) == 2
+
+
+def test_tables_new_to_the_file_and_reopened_are_made_alike(tmp_path):
+    # Table._create (a table not yet in the file: no lookups) and _open's checked path (the group exists) must make
+    # the same datasets: dtype, trailing shape, growable rows, chunks of chunk_rows, and n_rows.
+    from wsnmocap.io.recording.tables import Table
+
+    columns = {"t": (np.float64, ()), "angle": (np.float64, (2,)), "flag": (np.int8, ())}
+
+    def props(g):
+        return {k: (g[k].dtype.str, g[k].shape, g[k].maxshape, g[k].chunks, g[k].fillvalue, g[k].compression)
+                for k in sorted(g)}, dict(g.attrs)
+
+    with h5py.File(tmp_path / "t.h5", "w") as f:
+        new = Table("/joints/a", columns, 7)
+        new.add(t=np.arange(3.0), angle=np.zeros((3, 2)), flag=np.ones(3, np.int8))
+        new.flush(f)
+        f.create_group("/joints/b")
+        f["/joints/b"].create_dataset("t", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(7,))
+        old = Table("/joints/b", columns, 7)  # a group already there (one column of it too): the checked path
+        old.add(t=np.arange(3.0), angle=np.zeros((3, 2)), flag=np.ones(3, np.int8))
+        old.flush(f)
+        a, b = props(f["/joints/a"]), props(f["/joints/b"])
+    assert a == b
+    assert a[0]["angle"][1:4] == ((7, 2), (None, 2), (7, 2)) and a[1] == {"n_rows": 3}

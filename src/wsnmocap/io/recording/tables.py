@@ -82,6 +82,9 @@ class Table:
         self.n_pending = 0
 
     def _open(self, f: h5py.File) -> None:
+        if self.where not in f:
+            self._create(f)
+            return
         g = f.require_group(self.where)
         for k, (dtype, trail) in self.columns.items():
             if k not in g:
@@ -96,3 +99,18 @@ class Table:
         self._capacity = min(ds.shape[0] for ds in self._datasets.values())
 
 
+
+    def _create(self, f: h5py.File) -> None:
+        """:meth:`_open` of a table not yet in the file (the usual case: a writer makes its file), the same objects.
+
+        No existence checks and the datasets as ``create_dataset`` returns them, not looked up again: the first
+        write of a recording creates 125 joint tables, and h5py's lookups were about a third of their cost.
+        """
+        g = f.create_group(self.where)
+        self._datasets = {k: g.create_dataset(k, shape=(0, *trail), maxshape=(None, *trail), dtype=dtype,
+                                              chunks=(self.chunk_rows, *trail))
+                          for k, (dtype, trail) in self.columns.items()}
+        g.attrs["n_rows"] = np.int64(0)
+        self._group = g
+        self._file_id = f.id
+        self._capacity = 0
