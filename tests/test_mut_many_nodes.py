@@ -4,7 +4,11 @@
 The existing comparison's refusals come from a NaN arrival time, which sends the whole batch to the per-node
 calls, so the one-sum path's own range checks (sequence number and counter within their moduli) were never
 reached: without them the suite stayed green while a node's out-of-range packets were logged instead of
-refused. Here the bad values sit in an otherwise clean batch, beside nodes that do go the one-sum way.
+refused. Here the bad values sit in an otherwise clean batch, beside nodes that do go the one-sum way. The
+existing batches' late packets step back by three packets, so a packet overlapping the one before it (a counter
+step under one packet: late, placed one by one) never met the one-sum path's in-order test either, and no node
+without a magnetometer ever met its mag test. The scene check (clean batches do go the one-sum way) also catches a
+slip that sends every node one by one: the same file, but none of the module's saving.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ def _write(path, bad: tuple[str, str, int] | None, many: bool) -> list:
             if b == 1 and bad is not None:
                 node, field, value = bad
                 row = 3 * NODES.index(node) + 2
+                if field == "overlap":  # a counter step under one packet: its first samples are the last one's
+                    field, value = "counter", counter[row - 1] + value
                 (seq if field == "seq" else counter)[row] = value
             g, a, m = (rng.normal(size=(total, K, 3)) for _ in range(3))
             if many:
@@ -64,6 +70,19 @@ def test_a_value_outside_its_modulus_is_refused_as_the_per_node_call_refuses_it(
     assert a["n_rows"]["packets"] == 2 * 3 * len(NODES) - 3  # the refused call's three packets are not logged
 
 
+@pytest.mark.parametrize("step", [1, K // 2, K - 1])
+def test_a_packet_overlapping_the_one_before_is_late_as_the_per_node_call_places_it(tmp_path, step):
+    from wsnmocap.io.recording.schema import PACKET_LATE
+
+    assert _write(tmp_path / "many.h5", ("2", "overlap", step), True) == []
+    assert _write(tmp_path / "each.h5", ("2", "overlap", step), False) == []
+    a, b = _datasets(tmp_path / "many.h5"), _datasets(tmp_path / "each.h5")
+    for key in a:
+        assert a[key] == b[key], key
+    status = np.frombuffer(a["packets/status"][2], np.int8)
+    assert (status == PACKET_LATE).sum() == 1  # the scene: that one packet, placed one by one
+
+
 def test_the_clean_batches_go_the_one_sum_way(tmp_path, monkeypatch):
     # The scene above means something only if the good nodes' packets are placed by the one sum, not per node.
     calls = []
@@ -71,3 +90,22 @@ def test_the_clean_batches_go_the_one_sum_way(tmp_path, monkeypatch):
     monkeypatch.setattr(RecordingWriter, "append_packets", lambda self, n, *a: calls.append(n) or plain(self, n, *a))
     assert _write(tmp_path / "ok.h5", None, True) == []
     assert calls == NODES  # the first batch: no node has a placed packet yet; the second: all in one sum
+
+
+def test_a_node_without_magnetometer_is_left_to_its_own_call_which_refuses_mag_readings(tmp_path):
+    # The one sum takes nodes with a magnetometer only; a node added without one goes to its own append_packets,
+    # which refuses a batch that brings mag readings for it (as one call per node would). Letting it into the sum
+    # logged them instead.
+    rng = np.random.default_rng(5)
+    with RecordingWriter(tmp_path / "m.h5", {}, flush_interval=1e12) as w:
+        for n in ("1", "2", "3"):
+            w.add_node(n, f"seg{n}", {**_config(n), "mag": n != "3"})
+        for i, n in enumerate(("1", "2", "3")):  # a placed packet each: all could go the one-sum way next
+            g, a, m = (rng.normal(size=(1, K, 3)) for _ in range(3))
+            w.append_packets(n, np.array([100.0]), np.array([10 * i]), np.array([7]), g, a, m if n != "3" else None)
+        g, a, m = (rng.normal(size=(6, K, 3)) for _ in range(3))
+        refused = append_packets_of_nodes(w, ["1", "2", "3"], np.array([2, 2, 2]), 101.0 + 0.01 * np.arange(6),
+                                          np.array([1, 2, 11, 12, 21, 22]), np.array([7 + K, 7 + 2 * K] * 3), g, a, m)
+        assert [n for n, _ in refused] == ["3"] and "samples_mag" in str(refused[0][1])
+        w.flush()
+        assert w._packets.n_committed == 3 + 4  # node 3's two packets are not logged
