@@ -198,12 +198,15 @@ def _remember_received(carry, gyr, acc, mag, k, out_q):
 
 
 # ----------------------------------------------------------------- the loop
-@njit(cache=True)
-def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
-                   out_q, out_in_gap, out_lam, out_mu):
-    """The loop of :func:`run_recovery` and :func:`run_window_recovery` (``window`` runs when ``flags`` has it)."""
-    boosted = params.copy()
-    q_row = np.empty((1, 4))
+@njit(cache=True, _nrt=False)
+def _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
+                   out_q, out_in_gap, out_lam, out_mu, boosted, q_row):
+    """:func:`_recovery_loop` given its two work arrays: ``boosted`` (a copy of ``params``) and ``q_row`` (1, 4).
+
+    Compiled without reference counting (it allocates nothing), so the window's per-sample step is inlined
+    into it (:func:`.window_recovery.window_after_sample`) instead of called with its eight arrays, each passed
+    as seven words (session 11: 17 % of the ``interp+window`` row; the same operations, bit for bit).
+    """
     predict = s[S_PREDICT] != 0.0
     blends = (flags & (SLERP_STATE | SLERP_OUTPUT)) != 0
     skip_step = (flags & WINDOW) != 0 and kind == layout.MADGWICK
@@ -256,6 +259,14 @@ def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, a
         out_lam[k] = int(lam)
         # The weight actually applied: 1 (the filter's own estimate) when nothing was blended.
         out_mu[k] = mu if blended else 1.0
+
+
+@njit(cache=True)
+def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
+                   out_q, out_in_gap, out_lam, out_mu):
+    """The loop of :func:`run_recovery` and :func:`run_window_recovery` (``window`` runs when ``flags`` has it)."""
+    _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
+                   out_q, out_in_gap, out_lam, out_mu, params.copy(), np.empty((1, 4)))
 
 
 @njit(cache=True)

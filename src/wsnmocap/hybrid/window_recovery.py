@@ -21,7 +21,9 @@ from .hard_iron import I_ON, iron_add_rotated, iron_gap, iron_normal, solve_symm
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
 
-@njit(cache=True, _nrt=False)
+# Inlined into the loop (:func:`.kernel._recovery_rows`, compiled without reference counting too): a call would
+# pass its eight arrays as seven words each, every received sample.
+@njit(cache=True, _nrt=False, inline="always")
 def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap_closed, out_q):
     """After the loop handled received row ``k`` (``gap_closed``: it ended a gap): open, feed and apply the window."""
     # One gyro-only orientation for the window and the magnet's tracker: q_base, the prediction at the first
