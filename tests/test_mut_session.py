@@ -28,7 +28,9 @@ def test_a_stop_requested_before_the_session_runs_ends_it_as_it_starts():
     session.request_stop()
     result = asyncio.run(session.run())
     assert result.started and result.errors == [] and session.finished.is_set()
-    assert result.elapsed < 10.0  # stopped at its first look at the stop, not by its duration
+    # Stopped at its first look at the stop, not by its duration (20 s). Not 10 s: in a loaded full suite the start-up
+    # (a worker's big heap collected and frozen) took 11.5 s at load 7.
+    assert result.elapsed < 18.0
 
 
 def test_with_strategy_keeps_the_options_of_a_filter_named_again_and_drops_those_of_one_replaced():
