@@ -86,47 +86,68 @@ class BatchColumns(NamedTuple):
         return cls(c, c.rows.tolist())
 
 
-def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchColumns, offset: int) -> TakenBatch:
-    """Sequence a batch's fast rows on ``lane``'s channels (not released yet); the rest as ``slow``.
+class _Taken(NamedTuple):
+    """:func:`_take_rows`'s answer: the fast rows (column rows ``j``, channels, numbers, arrivals), per datagram whether
+    it was taken, and the rest (``slow``: ``(position, packet or DecodeError)``, in batch order)."""
 
-    The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from. A datagram
-    is a fast row when its channel would release it at once and alone (:func:`~.seq_kernel.take_rows`,
-    one compiled call for the batch); once one of a channel's datagrams is not, the channel's later ones
-    follow it on the per-datagram path (``slow``: ``(position, packet or DecodeError)``), so each node's
-    packets keep their arrival order.
+    j: np.ndarray
+    chans: list
+    us: list
+    arrivals: list
+    took: np.ndarray
+    slow: list
+
+
+def _take_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchColumns, offset: int, chan_of) -> _Taken:
+    """Sequence a batch's fast rows in one compiled call (:func:`~.seq_kernel.take_rows`, on ``lane.seq_table``).
+
+    The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from.
+    ``chan_of(positions, node_ids)`` is the sequencing row (channel) of the datagrams at ``positions``
+    of the batch (None: all of them, in order) naming ``node_ids`` (arrays; or one position and one id),
+    -1 for none. A datagram is a fast row when its channel would release it at once and alone; once one
+    of a channel's datagrams is not, the channel's later ones follow it on the per-datagram path
+    (``slow``), so each node's packets keep their arrival order. The one home of take -> fast/rest for
+    a receiver's batch (:func:`take_fast_rows`) and a group's joined batch (:func:`take_joined_rows`).
     """
-    cols, rows = columns.cols, columns.rows
+    cols, rows, n = columns.cols, columns.rows, len(nows)
     j0 = bisect.bisect_left(rows, offset) if offset else 0
-    j1 = bisect.bisect_left(rows, offset + len(nows), j0)
-    if j1 - j0 == len(nows):  # the common case: every datagram of the batch is a valid v1 row, rows j0 .. j1
-        j, is_row, packets = np.arange(j0, j1, dtype=np.int64), np.ones(j1 - j0, dtype=np.bool_), None
-        chan, seq, counter, crc = lane.chan_of_node[cols.node_id[j0:j1]], cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
+    j1 = bisect.bisect_left(rows, offset + n, j0)
+    if j1 - j0 == n:  # the common case: every datagram of the batch is a valid v1 row, rows j0 .. j1
+        j, is_row, packets = np.arange(j0, j1, dtype=np.int64), None, None
+        chan, seq, counter, crc = chan_of(None, cols.node_id[j0:j1]), cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
     else:
-        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(
-            datas, cols, rows, offset, j0, j1, lane.chan_of_node[cols.node_id[j0:j1]], lambda i, nid: lane.index_of.get(nid, -1))
-    u = lane.seq_table.take(chan, is_row, seq, counter, crc, np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
+        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(datas, cols, rows, offset, j0, j1, chan_of)
+    u = lane.seq_table.take(chan, np.ones(n, dtype=np.bool_) if is_row is None else is_row, seq, counter, crc,
+                            np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
     took = u != NO_NUMBER
     if took.all():  # the common case again: every datagram taken, in order (no selection to make)
-        taken = TakenBatch(datas, nows, [], cols.raw, j.tolist(), chan.tolist(), u.tolist(), list(nows))
-        lane.count_taken(taken.chans)
-        return taken
-    fast = np.flatnonzero(took)
-    taken = TakenBatch(datas, nows, [], cols.raw, j[fast].tolist(), chan[fast].tolist(), u[fast].tolist(),
-                       [nows[i] for i in fast.tolist()])
+        taken = _Taken(j, chan.tolist(), u.tolist(), list(nows), took, [])
+    else:
+        fast = np.flatnonzero(took)
+        slow = [(i, packets[i] if is_row is not None and not is_row[i] else packet_of_columns(cols, int(j[i])))
+                for i in np.flatnonzero(~took).tolist()]
+        taken = _Taken(j[fast], chan[fast].tolist(), u[fast].tolist(), [nows[i] for i in fast.tolist()], took, slow)
     lane.count_taken(taken.chans)
-    if len(fast) < len(nows):
-        for i in np.flatnonzero(~took).tolist():
-            taken.slow.append((i, packet_of_columns(cols, int(j[i])) if is_row[i] else packets[i]))
     return taken
 
 
-def _mixed_batch(datas, cols, rows: list, offset: int, j0: int, j1: int, row_chans: np.ndarray, chan_of_packet) -> tuple:
-    """:func:`take_fast_rows`'s inputs when some datagrams are not rows ``j0:j1`` of the columns (decoded here, one by one).
+def take_fast_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchColumns, offset: int) -> TakenBatch:
+    """Sequence a receiver's batch's fast rows on ``lane``'s channels (not released yet); the rest as ``slow``.
 
-    ``row_chans`` are the channels of rows ``j0:j1``, ``chan_of_packet(position, node id)`` the channel of a
-    decoded packet (-1: none). ``(j, is_row, chan, seq, counter, crc, packets)``, one entry per datagram: its
-    column row (0 if none), whether it is one, its channel (-1 for a DecodeError or an unknown node), header
-    fields (0 for the others), and ``packets``: datagram position → packet or DecodeError of the decoded ones.
+    The batch is datagrams ``offset ..`` of the joined batch ``columns`` were decoded from
+    (:func:`_take_rows`, a node's channel by its id byte).
+    """
+    chan_of_node = lane.chan_of_node
+    t = _take_rows(lane, datas, nows, columns, offset, lambda at, node_ids: chan_of_node[node_ids])
+    return TakenBatch(datas, nows, t.slow, columns.cols.raw, t.j.tolist(), t.chans, t.us, t.arrivals)
+
+
+def _mixed_batch(datas, cols, rows: list, offset: int, j0: int, j1: int, chan_of) -> tuple:
+    """:func:`_take_rows`'s inputs when some datagrams are not rows ``j0:j1`` of the columns (decoded here, one by one).
+
+    ``(j, is_row, chan, seq, counter, crc, packets)``, one entry per datagram: its column row (0 if none),
+    whether it is one, its channel (``chan_of``; -1 for a DecodeError), header fields (0 for the others),
+    and ``packets``: datagram position → packet or DecodeError of the decoded ones.
     """
     k = len(datas)
     j = np.zeros(k, dtype=np.int64)
@@ -136,12 +157,12 @@ def _mixed_batch(datas, cols, rows: list, offset: int, j0: int, j1: int, row_cha
     chan, seq, counter, crc = (np.zeros(k, dtype=np.int64) for _ in range(4))
     chan[:] = -1
     if j1 > j0:
-        chan[at], seq[at], counter[at], crc[at] = row_chans, cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
+        chan[at], seq[at], counter[at], crc[at] = chan_of(at, cols.node_id[j0:j1]), cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
     packets = {}
     for i in np.flatnonzero(~is_row).tolist():
         packet = packets[i] = decode_one(datas[i])
         if not isinstance(packet, DecodeError):
-            chan[i] = chan_of_packet(i, packet.node_id)
+            chan[i] = chan_of(i, packet.node_id)
     return j, is_row, chan, seq, counter, crc, packets
 
 
@@ -169,29 +190,18 @@ def take_joined_rows(lane: "FastLane", chan_of: np.ndarray, parts: list, sizes: 
     id]`` is the group channel (row of ``lane.seq_table``, the members' tables joined) or -1. Channels of
     different members are different rows, so each member's datagrams are sequenced as its own batch would be.
     """
-    cols, rows, n = columns.cols, columns.rows, len(datas)
     member_at = np.repeat(np.array(parts, dtype=np.int64), sizes)
-    if len(rows) == n:  # the common case: every datagram a valid v1 row
-        j, is_row, packets = np.arange(n, dtype=np.int64), np.ones(n, dtype=np.bool_), None
-        chan, seq, counter, crc = chan_of[member_at, cols.node_id], cols.seq, cols.counter, cols.crc
-    else:
-        at = cols.rows
-        j, is_row, chan, seq, counter, crc, packets = _mixed_batch(
-            datas, cols, rows, 0, 0, len(rows), chan_of[member_at[at], cols.node_id], lambda i, nid: chan_of[member_at[i], nid])
-    u = lane.seq_table.take(chan, is_row, seq, counter, crc, np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
-    took = u != NO_NUMBER
-    fast = np.flatnonzero(took)
-    chans = chan[fast].tolist()
-    lane.count_taken(chans)
+    t = _take_rows(lane, datas, nows, columns, 0,
+                   lambda at, node_ids: chan_of[member_at if at is None else member_at[at], node_ids])
     ends = np.cumsum(sizes)
-    taken = np.diff(np.concatenate([[0], np.cumsum(took)[ends - 1]])).tolist()
+    taken = np.diff(np.concatenate([[0], np.cumsum(t.took)[ends - 1]])).tolist()
     slow: list = [[] for _ in parts]
-    if len(fast) < n:
+    if t.slow:
         starts = [0, *ends.tolist()]
-        for i in np.flatnonzero(~took).tolist():
+        for i, packet in t.slow:
             m = bisect.bisect_right(starts, i) - 1
-            slow[m].append((i - starts[m], packet_of_columns(cols, int(j[i])) if is_row[i] else packets[i]))
-    return JoinedTake(taken, slow, cols.raw[j[fast]], chans, u[fast].tolist(), [nows[i] for i in fast.tolist()])
+            slow[m].append((i - starts[m], packet))
+    return JoinedTake(taken, slow, columns.cols.raw[t.j], t.chans, t.us, t.arrivals)
 
 
 def make_bank(estimators):
@@ -241,7 +251,6 @@ class FastLane:
         self.channels = list(ordered)
         self.P = body.samples_per_packet
         self.rate = body.rate
-        self.index_of = {ch.node_id: ch.index for ch in self.channels}
         self.settings = body.receiver
         # The channel of each node-id byte (-1: not configured), and the channels' sequencing state (a receiver's lane
         # has one table; a group's lane spans its members' and only releases).
