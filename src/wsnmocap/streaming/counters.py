@@ -41,22 +41,38 @@ class LatencyTable:
         _append_rows(self._a, self._n, self._i, np.ascontiguousarray(rows, dtype=np.int64),
                      np.ascontiguousarray(values, dtype=np.float64))
 
+    def append_waits(self, rows: np.ndarray, offset: int, arrival: np.ndarray, published: float) -> None:
+        """``published - arrival[j]`` appended to row ``rows[j] - offset``, in order: :meth:`append_rows` of a
+        batch's arrival -> published waits without building the row and value arrays (a group's member's share,
+        its rows given as the group's channels)."""
+        _append_waits(self._a, self._n, self._i, rows, int(offset), arrival, float(published))
+
     def window(self, row: int) -> "LatencyWindow":
         """Row ``row`` as a :class:`LatencyWindow`."""
         return LatencyWindow(self.size, table=self, row=row)
 
 
 @njit(cache=True, _nrt=False)
+def _put(a, held, nxt, r, v):
+    """``v`` into ring row ``r`` (the one home of the ring's rule: fill, then overwrite the oldest)."""
+    if held[r] < a.shape[1]:
+        a[r, held[r]] = v
+        held[r] += 1
+    else:
+        a[r, nxt[r]] = v
+        nxt[r] = (nxt[r] + 1) % a.shape[1]
+
+
+@njit(cache=True, _nrt=False)
 def _append_rows(a, held, nxt, rows, values):
-    size = a.shape[1]
     for j in range(rows.shape[0]):
-        r = rows[j]
-        if held[r] < size:
-            a[r, held[r]] = values[j]
-            held[r] += 1
-        else:
-            a[r, nxt[r]] = values[j]
-            nxt[r] = (nxt[r] + 1) % size
+        _put(a, held, nxt, rows[j], values[j])
+
+
+@njit(cache=True, _nrt=False)
+def _append_waits(a, held, nxt, rows, offset, arrival, published):
+    for j in range(rows.shape[0]):
+        _put(a, held, nxt, rows[j] - offset, published - arrival[j])  # the one float64 subtraction the per-datagram path makes
 
 
 class LatencyWindow:

@@ -280,9 +280,11 @@ class FastLane:
 
     # -- release ------------------------------------------------------------------------------
 
-    def release(self, raw: np.ndarray, chans: list[int], us: list[int], arrivals: list[float], now: float) -> SegmentBatch:
-        """Release fast rows: ``raw (k, P, 9)`` of channels ``chans``, numbers ``us``, arrival times; published at ``now``."""
-        ci = np.array(chans, dtype=np.int64)
+    def release(self, raw: np.ndarray, chans: list[int], us: list[int], arrivals: list[float], now: float,
+                ci: np.ndarray | None = None) -> SegmentBatch:
+        """Release fast rows: ``raw (k, P, 9)`` of channels ``chans`` (``ci``: as int64, if made), numbers ``us``,
+        arrival times; published at ``now``."""
+        ci = np.array(chans, dtype=np.int64) if ci is None else ci
         v, sat = counts_to_si_rows(raw, self.scale[ci], self.limit[ci])
         q, in_gap = self._estimate(chans, ci, v)
         if self._any_mounted:
@@ -319,8 +321,9 @@ class FastLane:
         return q, gap
 
     def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> None:
-        R = np.array(banked, dtype=np.int64)
         n, P = len(banked), self.P
+        # Every row at once (the common case: one round, all banked) as views, not as copies picked row by row.
+        R = slice(None) if n == len(chans) else np.array(banked, dtype=np.int64)
         dt = self._dt[ci[R]]
         try:
             res = self.bank.push_packets(ci[R], gyr[R], acc[R], mag[R], np.zeros(n, dtype=np.int64), dt, reset_non_finite=True)

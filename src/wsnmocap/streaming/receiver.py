@@ -415,9 +415,11 @@ class Receiver:
         # The tracks take the rows and every joint is evaluated after each packet, in release order, in one call.
         self._publish_joints(self._joint_bank.update_batch(batch))
 
-    def _publish_segments(self, batch: SegmentBatch) -> None:
-        # Each packet's published - arrival time in its node's latency window (the one float64 subtraction _release makes).
-        self._latencies.append_rows(self._lane.chan_of_node[batch.node_id], batch.published_time - batch.arrival_time)
+    def _publish_segments(self, batch: SegmentBatch, rows: np.ndarray | None = None, offset: int = 0) -> None:
+        """``batch`` to the segment listeners, each packet's published - arrival time first in its node's latency
+        window (the one float64 subtraction _release makes). ``rows - offset``: the packets' channels, when known."""
+        self._latencies.append_waits(self._lane.chan_of_node[batch.node_id] if rows is None else rows, offset,
+                                     batch.arrival_time, batch.published_time)
         self.stats.segment_updates += len(batch)
         self._deliver(batch, self._on_segment_batch, self._on_segment_each)
 
@@ -443,10 +445,18 @@ class Receiver:
         for ch in self._ordered:
             ch.track = joint_slice.track(ch.index)
 
-    def publish_released(self, segments: SegmentBatch, joints) -> None:
-        """Publish packets released outside :meth:`feed_batch` (a group's share): ``segments``, then ``joints`` (or None)."""
-        self._publish_segments(segments)
+    def publish_released(self, segments: SegmentBatch, joints, rows: np.ndarray | None = None, offset: int = 0) -> None:
+        """Publish packets released outside :meth:`feed_batch` (a group's share): ``segments``, then ``joints`` (or None).
+
+        ``rows - offset`` (int64, optional): the packets' channels (a group's channels and this member's first).
+        """
+        self._publish_segments(segments, rows, offset)
         self._publish_joints(joints)
+
+    @property
+    def holding(self) -> bool:
+        """Whether any node's jitter buffer holds packets (else :meth:`poll` has nothing to time out)."""
+        return bool(self._holding)
 
     @property
     def channels(self) -> tuple:

@@ -194,9 +194,9 @@ class ReceiverGroup:
         after the estimators, the joints and the listeners of the members before it.
         """
         try:
-            batch = self._lane.release(raw, chans, us, arrivals, self.clock())
-            joints = self._joints.update(np.array(chans, dtype=np.int64), batch.session, batch.start, batch.t, batch.q,
-                                         batch.in_gap, batch.published_time)
+            ci = np.array(chans, dtype=np.int64)
+            batch = self._lane.release(raw, chans, us, arrivals, self.clock(), ci)
+            joints = self._joints.update(ci, batch.session, batch.start, batch.t, batch.q, batch.in_gap, batch.published_time)
             # Groups come ordered by member: member i's are bounds[i]:bounds[i + 1].
             bounds = None if joints is None else np.searchsorted(self._joints.owners[joints.joint],
                                                                  np.arange(len(self.members) + 1)).tolist()
@@ -204,18 +204,23 @@ class ReceiverGroup:
             for i, n in shares:
                 self.receivers[i].fast_rows_failed(n)
             return
-        k, clock = 0, self.clock
+        k, clock, offsets = 0, self.clock, self._offsets
         for i, n in shares:
             # Stamped now, not at the wake-up's start: a big wake-up's estimator and joint work (and the members
             # before this one) is part of the wait its packets see, so arrival→published must include it.
             when = clock()
             self.receivers[i].publish_released(
-                batch.packets(k, k + n, when), None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1], when))
+                batch.packets(k, k + n, when), None if joints is None else self._slices[i].part(joints, bounds[i], bounds[i + 1], when),
+                ci[k:k + n], offsets[i])
             k += n
 
     def poll(self, now: float | None = None) -> int:
-        """Every member's :meth:`~.receiver.Receiver.poll`; the segment updates released."""
-        return sum(m.poll(now) for m in self.members)
+        """Every member's :meth:`~.receiver.Receiver.poll`; the segment updates released.
+
+        Called after every feed: the receivers directly (a :class:`~.pinning.SourcePinning`'s ``poll`` only
+        forwards), and only those holding packets (the others would return 0 at once).
+        """
+        return sum([rx.poll(now) for rx in self.receivers if rx.holding])
 
     def flush(self) -> int:
         """Every member's :meth:`~.receiver.Receiver.flush`; the segment updates released."""
