@@ -52,7 +52,9 @@ def _serve(bodies, items, feed_interval: float, monkeypatch) -> tuple[list, list
             for _, m, d in items[i:i + 4]:
                 queues[m].put(d)
             await asyncio.sleep(0)
-        while any(q.qsize() for q in queues):
+        # Bounded, and ended by a task that finished (failed): gather below then raises what ended it.
+        deadline = loop.time() + 60.0
+        while any(q.qsize() for q in queues) and not any(t.done() for t in tasks) and loop.time() < deadline:
             await asyncio.sleep(0.005)
         stop.set()
         await asyncio.gather(*tasks)

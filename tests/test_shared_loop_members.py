@@ -84,7 +84,9 @@ def test_a_rebuild_leaves_out_the_member_that_left(monkeypatch):
         members = [_member(b, [it for it in items if it[1] == i], clock) for i, b in enumerate(bodies)]
         stops = [asyncio.Event() for _ in members]
         tasks = [asyncio.ensure_future(shared.serve(members[i][2], members[i][0], stop=stops[i])) for i in (0, 1)]
-        await asyncio.sleep(0.03)  # the task built the group over A and B
+        deadline = asyncio.get_running_loop().time() + 30.0
+        while not builds and asyncio.get_running_loop().time() < deadline:  # the task built the group over A and B
+            await asyncio.sleep(0.005)
         stops[1].set()
         await tasks[1]
         tasks.append(asyncio.ensure_future(shared.serve(members[2][2], members[2][0], stop=stops[2])))
