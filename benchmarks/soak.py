@@ -436,7 +436,7 @@ def kernel_split_of_stalls(rows: np.ndarray, since: float, over: float = TRACE_O
     switches, stolen s) per wake. An interval's wall time is the probe's sleep plus its lateness; what was neither
     on a CPU nor waiting for one was asleep or blocked (``select``, the GIL, I/O), or its vCPU was not running at
     all: the host's steal (``/proc/stat``, in 10 ms steps, on the most stolen CPU). A stall with steal of half its
-    lateness or more is the host's; any other is called by the largest of on-CPU, run-queue and off-CPU beyond
+    lateness or more, in which the thread was on a CPU or queued for less than half of it, is the host's; any other is called by the largest of on-CPU, run-queue and off-CPU beyond
     the probe's own sleep. Needs no watchdog: it covers every stall.
     """
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, PROBE_COLUMNS)
@@ -448,7 +448,11 @@ def kernel_split_of_stalls(rows: np.ndarray, since: float, over: float = TRACE_O
     shares = np.stack([on, rq, off - TICK], axis=1)
     kind = np.where(known, np.argmax(np.where(np.isfinite(shares), shares, -np.inf), axis=1), -1)
     stolen = sel[:, 7]
-    kind = np.where(stolen >= 0.5 * sel[:, 1], 3, kind)
+    # The steal is the most stolen CPU's (an upper bound for the loop's own): it calls a stall the host's only when
+    # the loop thread itself was mostly neither on a CPU nor queued, so steal on the other CPU cannot relabel a
+    # stall the loop spent running or waiting; a row without a kernel account stays unknown (counted once).
+    host = known & (stolen >= 0.5 * sel[:, 1]) & (on + rq < 0.5 * sel[:, 1])
+    kind = np.where(host, 3, kind)
     kinds = {k: int((kind == j).sum()) for j, k in enumerate(SPLIT_KINDS)}
     if (~known).any():
         kinds["unknown (no kernel account)"] = int((~known).sum())

@@ -250,6 +250,17 @@ def test_a_stall_whose_cpu_the_host_stole_is_the_hosts():
     assert out["total_ms"]["stolen_up_to"] == pytest.approx(39.0)
 
 
+def test_steal_does_not_relabel_a_stall_the_loop_ran_or_queued_through():
+    """The steal is the most stolen CPU's: the other CPU's steal leaves a stall the loop spent on a CPU or queued as it
+    is, and a row without a kernel account is unknown only (counted once, not also as the host's)."""
+    rows = np.array([_row(10.0, 30.0, 25.0, 0.0, stolen_ms=20.0), _row(11.0, 30.0, 1.0, 25.0, stolen_ms=20.0),
+                     _row(12.0, 30.0, math.nan, math.nan, stolen_ms=30.0)])
+    out = soak.kernel_split_of_stalls(rows, since=0.0, over=0.015)
+    on, rq, off, host = soak.SPLIT_KINDS
+    assert out["kinds"] == {on: 1, rq: 1, off: 0, host: 0, "unknown (no kernel account)": 1}
+    assert sum(out["kinds"].values()) == out["stalls"] == 3
+
+
 @pytest.mark.skipif(not os.path.exists("/proc/stat"), reason="needs Linux /proc/stat")
 def test_machine_steal_reads_every_cpu_and_never_goes_back():
     steal = st.MachineSteal()
