@@ -687,4 +687,38 @@ def test_datagrams_kept_by_reference_are_recorded_as_their_bytes_and_bad_ones_co
     assert log.arrival_time.tolist() == [1.0, 2.0, 3.0, 4.0, 6.5, 7.0]
     assert [log.payload(i) for i in range(len(log))] == [b"abc", b"de", b"fgh", wide.tobytes(), b"kl", b"mn"]
     assert log.size.tolist() == [3, 2, 3, 4, 2, 2]
-    assert r.write_errors == 2 and r.counters()["write_errors"] == 2
+    assert r.bad_datagrams == 2 and r.counters()["bad_datagrams"] == 2
+    assert r.write_errors == 0 and r.counters()["write_errors"] == 0  # bad input, not a failed write
+
+
+def test_a_datagram_buffer_the_caller_reuses_is_recorded_as_it_was_handed_over(tmp_path):
+    # on_datagram keeps the datagram until the flush: a bytearray the caller refills must not change what is recorded.
+    from wsnmocap.streaming.transports import Datagram
+
+    buf = bytearray(b"abc")
+    r = Recorder(tmp_path / "d.h5", arm_body(), clock=lambda: 0.0)
+    r.on_datagram(Datagram(buf, 1.0))
+    buf[:] = b"xyz"
+    r.on_datagram(Datagram(memoryview(buf), 2.0))
+    buf[:] = b"zzz"
+    r.close()
+    log = read_datagrams(tmp_path / "d.h5")
+    assert [log.payload(i) for i in range(len(log))] == [b"abc", b"xyz"]
+
+
+def test_auto_flush_after_set_later_takes_effect_at_once(tmp_path):
+    from wsnmocap.streaming.transports import Datagram
+
+    t = [0.0]
+    r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], auto_flush_after=1e9)
+    flushes = r.flushes
+    r.auto_flush_after = 1.5
+    t[0] = 1.4
+    r.on_datagram(Datagram(b"ab", 1.4))
+    assert r.flushes == flushes  # not yet 1.5 s since the last flush
+    t[0] = 1.6
+    r.on_datagram(Datagram(b"cd", 1.6))
+    assert r.flushes == flushes + 1 and r.pending_datagrams == 0
+    with pytest.raises(ValueError, match="auto_flush_after"):
+        r.auto_flush_after = 0.0
+    r.close()

@@ -54,6 +54,7 @@ what the bound sheds is counted (``shed_datagrams``; those datagrams stay in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -179,7 +180,7 @@ class Recorder:
             raise ValueError("statistics must be a callable returning a dict")
         self.body = body
         self.flush_interval = float(flush_interval)
-        self.auto_flush_after = float(auto)
+        self._auto_flush_after = float(auto)
         self.statistics_interval = float(statistics_interval)
         self._statistics_source = statistics
         self._clock = clock
@@ -260,9 +261,11 @@ class Recorder:
     # objects of its own and does not change them); pack() flattens it, and the writer finds each released
     # packet's datagram (node, seq, arrival) off the live path.
     def on_datagram(self, datagram: Datagram) -> None:
-        """Keep the datagram (any bytes) and its arrival time."""
+        """Keep the datagram (any bytes-like data, copied unless bytes: a caller may reuse its buffer) and its arrival time."""
         if self._closed:
             return
+        if type(datagram.data) is not bytes and isinstance(datagram.data, (bytearray, memoryview)):
+            datagram = dataclasses.replace(datagram, data=bytes(datagram.data))
         self._batch.datagrams.append((datagram,))
         self._took_datagrams(1)
 
@@ -362,7 +365,23 @@ class Recorder:
 
     @property
     def write_errors(self) -> int:
-        return self._writing.counts()["write_errors"] + self._statistics_errors + self._bad_datagrams
+        return self._writing.counts()["write_errors"] + self._statistics_errors
+
+    @property
+    def bad_datagrams(self) -> int:
+        """Datagrams handed over without bytes-like data or a numeric arrival time: left out of the recording."""
+        return self._bad_datagrams
+
+    @property
+    def auto_flush_after(self) -> float:
+        """s: a listener call flushes on its own once this long has passed since the last flush."""
+        return self._auto_flush_after
+
+    @auto_flush_after.setter
+    def auto_flush_after(self, seconds: float) -> None:
+        check_real(seconds, "auto_flush_after", lo=0, lo_open=True)
+        self._auto_flush_after = float(seconds)
+        self._auto_flush_at = self._last_flush + self._auto_flush_after
 
     @property
     def shed_datagrams(self) -> int:
@@ -381,7 +400,7 @@ class Recorder:
                 "dropped_datagrams": c["dropped_datagrams"], "dropped_batches": c["dropped_batches"],
                 "shed_datagrams": c["shed_datagrams"], "pending_batches": self._writing.pending,
                 "packets_logged": c["packets_logged"], "unmatched_updates": c["unmatched_updates"],
-                "write_errors": c["write_errors"] + self._statistics_errors + self._bad_datagrams,
+                "write_errors": c["write_errors"] + self._statistics_errors, "bad_datagrams": self._bad_datagrams,
                 "write_seconds": round(c.get("write_seconds", 0.0), 6), "error": c["error"]}
 
     def seconds_since_flush(self) -> float:
