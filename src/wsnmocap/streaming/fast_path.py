@@ -322,7 +322,8 @@ class FastLane:
 
     def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> None:
         n, P = len(banked), self.P
-        # Every row at once (the common case: one round, all banked) as views, not as copies picked row by row.
+        # Every row at once (the common case: one round, all banked) as views, not as copies picked row by row: the
+        # bank then makes each strided view of the decode contiguous once (what is saved is the picking copy).
         R = slice(None) if n == len(chans) else np.array(banked, dtype=np.int64)
         dt = self._dt[ci[R]]
         try:

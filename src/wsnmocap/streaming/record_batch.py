@@ -18,7 +18,7 @@ joined byte strings, with one concatenation (or join) per column:
   (:mod:`.record_writer`), not one per packet, and finds each released
   packet's datagram there (off the live path).
 
-Quaternions are scalar first ``[w, x, y, z]``, sensor→ENU.
+Quaternions are Hamilton, scalar first ``[w, x, y, z]``, sensor→ENU.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class PackedBatch:
     Datagrams: ``times`` (D,) s, ``sizes`` (D,) int32, ``data`` their bytes
     joined. Released packets, one entry per published segment update:
     ``seg_node``, ``seg_seq``, ``seg_arrival`` (s), ``seg_len`` rows,
-    ``seg_lam`` (U,) and the rows ``t`` (S,), ``q`` (S, 4) scalar first
+    ``seg_lam`` (U,) and the rows ``t`` (S,), ``q`` (S, 4) Hamilton, scalar first
     sensor→ENU, ``in_gap`` (S,). Joint updates: ``joint_names`` and, per
     update, ``joint_index`` into them and ``joint_len``; rows ``joint_t``,
     ``joint_angle``, ``joint_pitch`` (rad). ``corrections``: the

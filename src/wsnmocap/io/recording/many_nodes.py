@@ -133,7 +133,7 @@ class ManyNodeRows:
                                   in_gap: np.ndarray, lam: np.ndarray) -> bool:
         """:meth:`append_estimates` of ``counts[i]`` rows of each node ``node_ids[i]``, in that order, in one buffer
         call; False (nothing logged) unless every row is valid, for the caller to log node by node (and count the
-        refusals) as before. Quaternions scalar first, sensor→ENU."""
+        refusals) as before. Quaternions Hamilton, scalar first [w, x, y, z], sensor→ENU."""
         try:
             states = [self._node(nid) for nid in node_ids]
         except ValueError:

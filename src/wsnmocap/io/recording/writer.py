@@ -386,7 +386,7 @@ class RecordingWriter(ManyNodeRows):
             st.n_packets += c
 
     def append_estimates(self, node_id: str, t, q, in_gap, lam) -> None:
-        """Log estimates of one node: ``t`` s, ``q`` scalar first ``[w, x, y, z]`` sensor→ENU, ``in_gap`` bool, ``lam`` int.
+        """Log estimates of one node: ``t`` s, ``q`` Hamilton, scalar first ``[w, x, y, z]`` sensor→ENU, ``in_gap`` bool, ``lam`` int.
 
         One sample (scalar ``t``, ``q`` of shape ``(4,)``) or ``M`` (``(M,)``, ``(M, 4)``).
         """
