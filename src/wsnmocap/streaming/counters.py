@@ -27,7 +27,7 @@ class LatencyTable:
     8's compiled sequencing: a 454–835 ms p99 on loopback; ``tests/test_seq_table.py`` counts
     the faults).
     The batched path appends a batch's latencies, each to its node's row, in one compiled call
-    (:meth:`append_rows`).
+    (:meth:`append_waits`, which computes the waits itself; :meth:`append_rows` for given values).
     """
 
     def __init__(self, n: int, size: int = 10000):
