@@ -58,7 +58,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import machine_info  # noqa: E402
 from realtime import PERIOD, global_phase, make_bodies  # noqa: E402
-from stall_trace import CallbackTimer, MachineSteal, StallTracer, ThreadStat, split_stall, summarize as summarize_stalls  # noqa: E402
+from stall_trace import (CallbackTimer, MachineSteal, StallTracer, ThreadStat, cpu_lines, proc_stat_fields,  # noqa: E402
+                         split_stall, summarize as summarize_stalls)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "soak.json"
 TICK = 0.005  # s, the stall probe's requested sleep
@@ -286,8 +287,7 @@ def _processes(args, record):
 def _proc_cpu_s(pid: int) -> float:
     """User + system CPU seconds of process ``pid`` so far (NaN if gone); a zombie not yet joined still counts."""
     try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            fields = f.read().rsplit(b")", 1)[1].split()
+        fields = proc_stat_fields(f"/proc/{pid}/stat")
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime: fields 14, 15 of proc(5)
     except (OSError, ValueError, IndexError):
         return math.nan
@@ -304,12 +304,11 @@ def _children(pid: int) -> list[int]:
 def _machine_cpu_s() -> tuple[float, float]:
     """(busy, stolen) CPU seconds of the whole machine so far, all cores (``/proc/stat``; NaN elsewhere)."""
     try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except (OSError, ValueError):
+        with open("/proc/stat", "rb") as f:
+            user, nice, system, _idle, _iowait, irq, softirq, steal = cpu_lines(f.read())[b"cpu"][:8]
+    except (OSError, ValueError, KeyError):
         return math.nan, math.nan
     tick = os.sysconf("SC_CLK_TCK")
-    user, nice, system, _idle, _iowait, irq, softirq, steal = v
     return (user + nice + system + irq + softirq) / tick, steal / tick
 
 

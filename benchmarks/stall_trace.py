@@ -67,8 +67,8 @@ import time
 
 import numpy as np
 
-__all__ = ["CallbackTimer", "MachineSteal", "StallTracer", "ThreadStat", "callback_key_name", "callback_of", "classify", "overlap_by_callback",
-           "split_stall", "summarize"]
+__all__ = ["CallbackTimer", "MachineSteal", "StallTracer", "ThreadStat", "callback_key_name", "callback_of", "classify", "cpu_lines",
+           "overlap_by_callback", "proc_stat_fields", "split_stall", "summarize"]
 
 
 def _schedstat(tid: int) -> tuple[float, float]:
@@ -81,12 +81,25 @@ def _schedstat(tid: int) -> tuple[float, float]:
         return math.nan, math.nan
 
 
+def proc_stat_fields(path: str) -> list[bytes]:
+    """The fields of a process's or thread's ``stat`` file (``/proc/PID/stat``, ``/proc/self/task/TID/stat``)
+    after its command name: item ``i`` is field ``i + 3`` of proc(5). The name is cut at the last ``)``, since it
+    may hold spaces and parentheses. Raises OSError where the file is missing."""
+    with open(path, "rb") as f:
+        return f.read().rsplit(b")", 1)[1].split()
+
+
+def cpu_lines(text: bytes) -> dict[bytes, list[int]]:
+    """``/proc/stat``'s ``cpu`` lines by name (``b"cpu"`` all cores, ``b"cpu0"``, ...): the kernel's time
+    columns (user, nice, system, idle, iowait, irq, softirq, steal, ...) in ``SC_CLK_TCK`` units."""
+    return {f[0]: [int(x) for x in f[1:]] for f in (ln.split() for ln in text.split(b"\n")) if f and f[0][:3] == b"cpu"}
+
+
 def _faults(tid: int) -> tuple[int, int]:
     """(minor, major) page faults of thread ``tid`` so far (-1 where /proc has no stat): a thread blocked on memory
     (a fault served from disk, or reclaim) is neither on a CPU nor runnable, as one waiting in ``select``."""
     try:
-        with open(f"/proc/self/task/{tid}/stat", "rb") as f:
-            fields = f.read().rsplit(b")", 1)[1].split()
+        fields = proc_stat_fields(f"/proc/self/task/{tid}/stat")
         return int(fields[7]), int(fields[9])  # minflt, majflt (fields 10 and 12 of proc(5))
     except (OSError, ValueError, IndexError):
         return -1, -1
@@ -153,8 +166,8 @@ class MachineSteal:
             text = os.pread(self._fd, 1 << 16, 0)
         except OSError:
             return np.zeros(0)
-        lines = [ln.split() for ln in text.split(b"\n") if ln[:3] == b"cpu" and ln[3:4].isdigit()]
-        return np.array([int(f[8]) for f in lines if len(f) > 8], dtype=np.float64) / self._tick
+        steal = [v[7] for name, v in cpu_lines(text).items() if name[3:4].isdigit() and len(v) > 7]
+        return np.array(steal, dtype=np.float64) / self._tick
 
     def close(self) -> None:
         if self._fd >= 0:

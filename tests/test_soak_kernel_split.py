@@ -283,3 +283,34 @@ def test_most_stolen_is_the_largest_steal_of_any_cpu():
     assert soak.most_stolen(np.array([1.0, 2.0, 3.0]), np.array([1.01, 2.03, 3.0])) == pytest.approx(0.03)
     assert math.isnan(soak.most_stolen(np.zeros(0), np.zeros(0)))
     assert math.isnan(soak.most_stolen(np.zeros(2), np.zeros(3)))
+
+
+def test_proc_stat_fields_cut_the_command_name_at_its_last_parenthesis(tmp_path):
+    """A thread may name itself ``a) (b``: the fields after the name still start at proc(5)'s field 3 (state)."""
+    p = tmp_path / "stat"
+    p.write_bytes(b"4242 (a) (b c) S 1 2 3 4 5 6 7 8 9 10 11 12\n")
+    fields = st.proc_stat_fields(str(p))
+    assert fields[0] == b"S" and [int(x) for x in fields[1:]] == list(range(1, 13))
+    with pytest.raises(OSError):
+        st.proc_stat_fields(str(tmp_path / "gone"))
+
+
+def test_cpu_lines_name_every_cpu_line_and_nothing_else():
+    text = (b"cpu  10 1 20 300 4 5 6 7 0 0\ncpu0 5 1 10 150 2 3 3 4 0 0\ncpu1 5 0 10 150 2 2 3 3 0 0\n"
+            b"intr 99 1 2\nctxt 1234\n")
+    got = st.cpu_lines(text)
+    assert list(got) == [b"cpu", b"cpu0", b"cpu1"]
+    assert got[b"cpu"][:8] == [10, 1, 20, 300, 4, 5, 6, 7] and got[b"cpu1"][7] == 3
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/stat"), reason="needs Linux /proc/stat")
+def test_machine_cpu_is_the_all_cores_line_busy_and_stolen():
+    """busy = user + nice + system + irq + softirq, stolen = steal, of the ``cpu`` line, in seconds; both only grow."""
+    busy0, stolen0 = soak._machine_cpu_s()
+    with open("/proc/stat", "rb") as f:
+        v = [int(x) for x in f.readline().split()[1:9]]
+    busy1, stolen1 = soak._machine_cpu_s()
+    tick = os.sysconf("SC_CLK_TCK")
+    listed_busy = (v[0] + v[1] + v[2] + v[5] + v[6]) / tick
+    assert busy0 <= listed_busy <= busy1 and stolen0 <= v[7] / tick <= stolen1
+    assert busy1 - busy0 < 0.5  # three reads back to back
