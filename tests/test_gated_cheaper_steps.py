@@ -11,6 +11,7 @@ Angles rad; quaternions scalar first, sensor→ENU.
 """
 
 import numpy as np
+import pytest
 
 from wsnmocap import quaternion as qt
 from wsnmocap.hybrid import carry as C
@@ -106,10 +107,18 @@ def test_the_carried_sine_cosine_and_tangent_follow_the_moving_reference():
 
 
 def test_the_kept_tangent_is_capped_without_dividing_by_a_zero_cosine():
+    """|sin/cos| capped at 5: exactly the one division, and libm's tan to the division's rounding (sin/cos and tan
+    are each correctly rounded to about an ulp, so their quotient and tan may differ in the last place: seen on a
+    new machine of this workplace, 0.3093362496096232 against tan's 0.30933624960962325)."""
     for dip in (np.pi / 2, -np.pi / 2, 1.4, 1.3734, -1.3734, 1.35, 0.3, 0.0):  # tan 1.3734 = 4.99998
         carry = np.zeros(C.CARRY_SIZE)
-        G._set_dip_reference(carry, dip, np.sin(dip), 0.0 if abs(dip) == np.pi / 2 else np.cos(dip), 0.0)
-        assert carry[C.C_TREF] == min(5.0, abs(np.tan(dip))) or (abs(dip) == np.pi / 2 and carry[C.C_TREF] == 5.0)
+        sr, cr = np.sin(dip), 0.0 if abs(dip) == np.pi / 2 else np.cos(dip)
+        G._set_dip_reference(carry, dip, sr, cr, 0.0)
+        if abs(dip) == np.pi / 2:
+            assert carry[C.C_TREF] == 5.0
+            continue
+        assert carry[C.C_TREF] == min(5.0, abs(sr / cr))
+        assert carry[C.C_TREF] == pytest.approx(min(5.0, abs(np.tan(dip))), rel=4.5e-16, abs=0.0)
 
 
 def test_turns_are_applied_with_a_normalisation_to_rounding():
