@@ -102,7 +102,11 @@ def capture(seconds: float, path: Path) -> None:
         spec = {"nodes": [(str(n.node_id), n.segment, rec._sensor_config(n)) for n in body.nodes],
                 "node_configs": rec._nodes, "metadata": rec._metadata(None), "hold_horizon": rec.hold_horizon,
                 "warm_packets": START_PACKETS * 250}
-    blobs = [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in keep.batches]
+    from wsnmocap.streaming.record_batch import merge
+
+    # One batch per flush, as the recording process writes it (since session 12 a flush hands over its pieces).
+    batches = [merge(b) if isinstance(b, list) else b for b in keep.batches]
+    blobs = [pickle.dumps(b, protocol=pickle.HIGHEST_PROTOCOL) for b in batches]
     path.write_bytes(pickle.dumps({"spec": spec, "blobs": blobs}, protocol=pickle.HIGHEST_PROTOCOL))
 
 
@@ -112,8 +116,13 @@ class _Pickle(_Keep):
     def submit(self, batch) -> bool:
         from multiprocessing.reduction import ForkingPickler
 
+        c0 = time.thread_time_ns()
         self.batches.append(len(ForkingPickler.dumps(batch)))
+        if self.clock_ns is not None:
+            self.clock_ns[0] += time.thread_time_ns() - c0
         return True
+
+    clock_ns = None  # (--ticks) a one-item list the pickling's CPU ns are added to
 
 
 class _Calls:
@@ -205,6 +214,163 @@ def _one_session_round(captured_path: Path, profile: bool = False) -> dict:
     return out
 
 
+def capture_ticks(seconds: float, n_nodes: int, wakeup: int, path: Path) -> None:
+    """Pickle to ``path`` every body's listener calls at ``n_nodes`` (one group feed per ``wakeup`` datagrams), per wake-up."""
+    from realtime import START_PACKETS, _stream, make_bodies, split_by_body
+    from wsnmocap.streaming import Receiver, VirtualClock
+    from wsnmocap.streaming.pinning import SourcePinning
+    from wsnmocap.streaming.receiver_group import ReceiverGroup
+    from wsnmocap.streaming.transports import Datagram
+
+    bodies = make_bodies(n_nodes)
+    clock = VirtualClock()
+    pins, calls, merged = [], [], []
+    for b, body in enumerate(bodies):
+        rx = Receiver(body, clock=clock)
+        pins.append(SourcePinning(rx))
+        calls.append(_Calls())
+        rx.add_listener(calls[-1])
+        src = f"udp:127.0.0.1:{40000 + b}"
+        merged += [(t, b, Datagram(d, t, src)) for t, d in _stream(body, seconds)]
+    merged.sort(key=lambda x: x[0])
+    group = ReceiverGroup(pins)
+    warm = START_PACKETS * n_nodes
+    timed = []
+    for i in range(0, len(merged), wakeup):
+        part = merged[i : i + wakeup]
+        clock.advance_to(part[-1][0])
+        n0 = [len(c.calls) for c in calls]
+        group.feed(split_by_body(part, len(pins)))
+        group.poll()
+        if i >= warm:
+            timed.append((part[-1][0], [c.calls[k:] for c, k in zip(calls, n0)]))
+    path.write_bytes(pickle.dumps({"bodies": bodies, "wakeups": timed, "packets": len(merged) - warm},
+                                  protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def replay_ticks(captured: dict, folder: Path, tick: float = 0.25, slack: float = 0.125, auto: float = 2.0) -> dict:
+    """Replay every body's calls into its own fresh recorder; CPU of the recorders' work per event on the loop.
+
+    An event is one wake-up's listener calls of all bodies, or one status tick (every ``tick`` s, each session's
+    ``maybe_flush(slack=...)`` as the serve loop's ticker calls it; the sessions' tickers start together, so one
+    tick's flushes run back to back). The writer pickles what it is handed (:class:`_Pickle`), in the event.
+    Times are the loop thread's CPU (``time.thread_time_ns``): preemption by other processes is not in them.
+    """
+    import functools
+    import gc
+    import operator
+
+    import numpy as np
+
+    from wsnmocap.streaming import recorder as recmod
+    from wsnmocap.streaming.recorder import Recorder
+
+    now = [captured["wakeups"][0][0]]
+    clock = functools.partial(operator.getitem, now, 0)
+    recs = []
+    for b, body in enumerate(captured["bodies"]):
+        rec = Recorder(folder / f"t{b}-{time.monotonic_ns()}.h5", body, clock=clock)
+        rec.close()
+        rec._closed, rec._writing = False, _Pickle()
+        rec.auto_flush_after = auto  # what a serve session sets (2 flush intervals)
+        rec._last_flush = clock()
+        rec._auto_flush_at = rec._last_flush + auto  # (since s11; an older recorder ignores it)
+        recs.append(rec)
+    packs = [0, 0]  # pack() calls and their CPU ns in the current event
+    real_pack = recmod.pack
+
+    def timed_pack(batch):
+        c0 = time.thread_time_ns()
+        out = real_pack(batch)
+        packs[0] += 1
+        packs[1] += time.thread_time_ns() - c0
+        return out
+
+    merges = [0]  # merge() CPU ns in the current event (a recorder before session 12 merged on the loop)
+    real_merge = getattr(recmod, "merge", None)
+
+    def timed_merge(parts):
+        c0 = time.thread_time_ns()
+        out = real_merge(parts)
+        merges[0] += time.thread_time_ns() - c0
+        return out
+
+    recmod.pack = timed_pack
+    if real_merge is not None:
+        recmod.merge = timed_merge
+    pickles = [0]
+    for rec in recs:
+        rec._writing.clock_ns = pickles
+    gc.collect()
+    gc.freeze()  # as the session does once datagrams flow
+    wake, wake_packs, wake_pack_ns, wake_flushes, ticks, tick_flushes, tick_split = [], [], [], [], [], [], []
+    next_tick = now[0] + tick
+    try:
+        for t, per_body in captured["wakeups"]:
+            now[0] = t
+            packs[:] = [0, 0]
+            f0 = sum(r.flushes for r in recs)
+            c0 = time.thread_time_ns()
+            for rec, calls in zip(recs, per_body):
+                for name, arg in calls:
+                    getattr(rec, name)(arg)
+            wake.append(time.thread_time_ns() - c0)
+            wake_flushes.append(sum(r.flushes for r in recs) - f0)
+            wake_packs.append(packs[0])
+            wake_pack_ns.append(packs[1])
+            if t >= next_tick:
+                next_tick += tick
+                f0 = sum(r.flushes for r in recs)
+                packs[:], merges[0], pickles[0] = [0, 0], 0, 0
+                c0 = time.thread_time_ns()
+                for rec in recs:
+                    rec.maybe_flush(slack=slack)
+                ticks.append(time.thread_time_ns() - c0)
+                tick_flushes.append(sum(r.flushes for r in recs) - f0)
+                if tick_flushes[-1]:
+                    tick_split.append((packs[1], merges[0], pickles[0]))
+    finally:
+        recmod.pack = real_pack
+        if real_merge is not None:
+            recmod.merge = real_merge
+        gc.unfreeze()
+    wake, wake_packs, wake_flushes, ticks, tick_flushes = map(np.asarray, (wake, wake_packs, wake_flushes, ticks,
+                                                                          tick_flushes))
+    seconds = captured["wakeups"][-1][0] - captured["wakeups"][0][0]
+
+    def q(a, p):
+        return float(np.percentile(a, p)) / 1e3 if a.size else 0.0
+
+    flush_ticks = ticks[tick_flushes > 0]
+    packed = wake[(wake_packs > 0) & (wake_flushes == 0)]
+    flushed = wake[wake_flushes > 0]
+    return {
+        "packets": captured["packets"], "seconds": seconds, "wakeups": int(wake.size),
+        "cpu_us_per_packet": (wake.sum() + ticks.sum()) / 1e3 / captured["packets"],
+        "wake_us": {"p50": q(wake, 50), "p99": q(wake, 99), "p99.9": q(wake, 99.9), "max": q(wake, 100)},
+        "wakeups_with_pack": int(packed.size), "packs": int(wake_packs.sum()),
+        "packs_per_wakeup_max": int(wake_packs.max(initial=0)),
+        "wake_with_pack_us": {"p50": q(packed, 50), "max": q(packed, 100)},
+        "pack_us_in_wakeups_max": float(max(wake_pack_ns, default=0)) / 1e3,
+        "wakeups_with_flush": int(flushed.size), "flushes_per_wakeup_max": int(wake_flushes.max(initial=0)),
+        "wake_with_flush_us": {"p50": q(flushed, 50), "max": q(flushed, 100)},
+        "flush_ticks": int(flush_ticks.size),
+        "flushes_per_flush_tick": float(tick_flushes[tick_flushes > 0].mean()) if flush_ticks.size else 0.0,
+        "flush_tick_us": {"p50": q(flush_ticks, 50), "max": q(flush_ticks, 100)},
+        "flush_tick_split_us_median": dict(zip(("pack", "merge", "pickle"),
+                                               (np.median(np.asarray(tick_split), axis=0) / 1e3).tolist()
+                                               if tick_split else [0.0] * 3)),
+        "wake_over_1ms": int((wake > 1e6).sum()), "wake_over_2ms": int((wake > 2e6).sum()),
+        "events_over_2ms_per_s": float(((wake > 2e6).sum() + (ticks > 2e6).sum()) / seconds),
+    }
+
+
+def _one_ticks_round(captured_path: Path) -> dict:
+    captured = pickle.loads(captured_path.read_bytes())
+    with tempfile.TemporaryDirectory() as tmp:
+        return replay_ticks(captured, Path(tmp))
+
+
 def write_all(captured: dict, folder: Path, write_every: int, profiler=None) -> dict:
     """Unpickle and write the captured batches as the recording process does; CPU and wall of it, per packet."""
     from wsnmocap.io.recording import RecordingWriter
@@ -276,9 +442,10 @@ def _one_round(captured_path: Path, write_every: int, profile: bool) -> dict:
     return out
 
 
-def _run_in(src: Path, captured_path: Path, write_every: int, session: bool = False) -> dict:
+def _run_in(src: Path, captured_path: Path, write_every: int, session: bool = False, ticks: bool = False) -> dict:
     """One round in a fresh interpreter importing ``src`` (the package of a commit)."""
-    call = (f"_one_session_round(Path({str(captured_path)!r}))" if session
+    call = (f"_one_ticks_round(Path({str(captured_path)!r}))" if ticks
+            else f"_one_session_round(Path({str(captured_path)!r}))" if session
             else f"_one_round(Path({str(captured_path)!r}), {write_every}, False)")
     code = (f"import sys, json; sys.path[:0] = [{str(src)!r}, {str(HERE)!r}]; import record_cpu; "
             f"from pathlib import Path; r = record_cpu.{call}; print(json.dumps(r))")
@@ -298,12 +465,20 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--session", action="store_true", help="the session process's share (module docstring)")
     ap.add_argument("--wakeup", type=int, default=8, help="--session: datagrams per wake-up of the body")
+    ap.add_argument("--ticks", action="store_true",
+                    help="the recorders' work per event on the loop at --nodes (module docstring)")
+    ap.add_argument("--nodes", type=int, default=2000, help="--ticks: nodes (bodies of 250)")
     args = ap.parse_args(argv)
     repo = HERE.parent
-    kind = f"session-{args.wakeup}-" if args.session else ""
+    kind = (f"ticks-{args.nodes}-" if args.ticks else f"session-{args.wakeup}-" if args.session else "")
     captured = args.captured or Path(tempfile.gettempdir()) / f"wsnmocap-record-cpu-{kind}{args.seconds:g}s.pickle"
     if not captured.exists():
-        (capture_calls(args.seconds, args.wakeup, captured) if args.session else capture(args.seconds, captured))
+        if args.ticks:
+            capture_ticks(args.seconds, args.nodes, 64, captured)
+        elif args.session:
+            capture_calls(args.seconds, args.wakeup, captured)
+        else:
+            capture(args.seconds, captured)
     if args.profile:
         r = _one_session_round(captured, True) if args.session else _one_round(captured, args.write_every, True)
         print(r.pop("profile"))
@@ -322,9 +497,22 @@ def main(argv=None) -> int:
         results = {name: [] for name, _ in variants}
         for k in range(args.rounds):
             for name, src in (variants if k % 2 == 0 else variants[::-1]):
-                r = _run_in(src, captured, args.write_every, args.session)
+                r = _run_in(src, captured, args.write_every, args.session, args.ticks)
                 r["load"] = os.getloadavg()[0]
                 results[name].append(r)
+                if args.ticks:
+                    w, ft = r["wake_us"], r["flush_tick_us"]
+                    print(f"round {k} {name:>12}: wake-up us p50 {w['p50']:.0f} p99 {w['p99']:.0f} p99.9 {w['p99.9']:.0f} "
+                          f"max {w['max']:.0f}; {r['wakeups_with_pack']} wake-ups with a pack (up to "
+                          f"{r['packs_per_wakeup_max']} packs, median {r['wake_with_pack_us']['p50']:.0f} us, max "
+                          f"{r['wake_with_pack_us']['max']:.0f}); {r['wakeups_with_flush']} with a flush (up to "
+                          f"{r['flushes_per_wakeup_max']}, median {r['wake_with_flush_us']['p50']:.0f} us, max "
+                          f"{r['wake_with_flush_us']['max']:.0f}); {r['flush_ticks']} flush ticks "
+                          f"({r['flushes_per_flush_tick']:.1f} flushes each) median {ft['p50']:.0f} max {ft['max']:.0f} us "
+                          f"(pack/merge/pickle {'/'.join(f'{v:.0f}' for v in r['flush_tick_split_us_median'].values())}); "
+                          f"events > 2 ms {r['events_over_2ms_per_s']:.2f}/s; {r['cpu_us_per_packet']:.2f} us/packet; "
+                          f"load {r['load']:.2f}", flush=True)
+                    continue
                 if args.session:
                     print(f"round {k} {name:>12}: {r['cpu_us_per_packet']:6.2f} us/packet CPU in the session, "
                           f"{r['flushes']} flushes, {r['pickled_bytes'] / 1e6:.1f} MB pickled, load {r['load']:.2f}", flush=True)
