@@ -722,3 +722,97 @@ def test_auto_flush_after_set_later_takes_effect_at_once(tmp_path):
     with pytest.raises(ValueError, match="auto_flush_after"):
         r.auto_flush_after = 0.0
     r.close()
+
+
+def _lockstep(rec, tmp_path, n, tick=None, slack=0.125, profile="ge:p=0.08,r=0.3", **kw):
+    """``n`` recorders (made one after another, as a process's sessions make theirs), each behind its own receiver,
+    fed the same stream in step; every ``tick`` s of stream time each one's ``maybe_flush(slack)``, in turn.
+
+    Returns the recorders and, per recorder, the stream indices at which it packed and at which it flushed
+    in a listener call, and how many of its timer calls handed over with rows collected.
+    """
+    body = arm_body()
+    items, _ = lossy_stream(rec, profile=profile)
+    clock = VirtualClock(items[0][0])
+    rxs = [Receiver(body, clock=clock) for _ in range(n)]
+    recs = [Recorder(tmp_path / f"r{k}.h5", body, clock=clock, **kw) for k in range(n)]
+    for rx, r in zip(rxs, recs):
+        rx.add_listener(r)
+    packed, flushed, timer_with_rows = ([[] for _ in range(n)] for _ in range(3))
+    next_tick = items[0][0] + (tick or 0.0)
+    for i, (t, b) in enumerate(items):
+        clock.advance_to(t)
+        for k, (rx, r) in enumerate(zip(rxs, recs)):
+            pieces, flushes = len(r._packed), r.flushes
+            rx.feed(b, t)
+            if r.flushes > flushes:
+                flushed[k].append(i)
+            elif len(r._packed) > pieces:
+                packed[k].append(i)
+        if tick is not None and t >= next_tick:
+            next_tick += tick
+            for k, r in enumerate(recs):
+                rows = r.pending_datagrams
+                if r.maybe_flush(slack=slack) and rows:
+                    timer_with_rows[k].append(i)
+    return recs, packed, flushed, timer_with_rows
+
+
+def test_recorders_fed_in_the_same_wake_ups_pack_in_different_ones(rec, tmp_path):
+    # A shared receive loop hands every body's recorder its objects in the same wake-ups: with one pack
+    # threshold counted from the same start, all of them packed in the same wake-up (8 packs in a row at
+    # 2,000 nodes). Each recorder's phase starts its count elsewhere.
+    recs, packed, _, _ = _lockstep(rec, tmp_path, 4, flush_interval=1e9, auto_flush_after=1e9)
+    assert all(len(p) >= 5 for p in packed), [len(p) for p in packed]
+    at = [i for p in packed for i in p]
+    assert len(at) == len(set(at)), "two recorders packed at the same datagram"
+    for r in recs:
+        r.close()
+
+
+def test_recorders_ticked_together_flush_in_different_listener_calls(rec, tmp_path):
+    # Sessions started together tick together; their timers used to hand all recorders' rows over in the
+    # same tick (8 flushes in a row at 2,000 nodes). With rows collected, a timer flush is left to the
+    # recorder's first listener call phase * slack later. (This stream has a datagram every ~60 ms, so the
+    # timer's slack is 1 s here, not the serve loop's 0.125 s with a datagram every ~60 us.)
+    # Without loss: two deadlines 0.15 s apart in a gap of the stream would meet at the datagram after it.
+    recs, _, flushed, timer_with_rows = _lockstep(rec, tmp_path, 4, tick=2.0, slack=1.0, profile="none",
+                                                  flush_interval=3.0, auto_flush_after=6.0)
+    assert all(len(f) >= 4 for f in flushed), [len(f) for f in flushed]
+    assert not any(timer_with_rows), timer_with_rows  # traffic flowed: never handed over in the timer call
+    at = [i for f in flushed for i in f]
+    assert len(at) == len(set(at)), "two recorders flushed at the same datagram"
+    for f in flushed:  # still once a timer tick or two (every 2 s, due 1 s early): never waiting for auto_flush_after
+        assert np.diff(f).max() * PERIOD / 2 < 5.0
+    for r in recs:
+        r.close()
+
+
+def test_a_timer_flush_with_rows_collected_is_left_to_a_listener_call_or_the_next_tick(tmp_path):
+    from wsnmocap.streaming.transports import Datagram
+
+    t = [0.0]
+    r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], flush_interval=1.0, auto_flush_after=2.0)
+    r.phase = 0.5
+    f0 = r.flushes
+    t[0] = 1.0
+    r.on_datagram(Datagram(b"ab", 1.0))
+    assert not r.maybe_flush(slack=0.2) and r.flushes == f0  # due, rows collected: 0.5 * 0.2 s later
+    t[0] = 1.05
+    r.on_datagram(Datagram(b"cd", 1.05))
+    assert r.flushes == f0 and r.pending_datagrams == 2
+    t[0] = 1.11
+    r.on_datagram(Datagram(b"ef", 1.11))
+    assert r.flushes == f0 + 1 and r.pending_datagrams == 0
+    t[0] = 2.2
+    assert r.maybe_flush(slack=0.2) and r.flushes == f0 + 2  # nothing collected: at once
+    t[0] = 3.3
+    r.on_datagram(Datagram(b"gh", 3.3))
+    assert not r.maybe_flush(slack=0.2)
+    t[0] = 3.6  # the traffic stopped: the next tick hands over
+    assert r.maybe_flush(slack=0.2) and r.flushes == f0 + 3 and r.pending_datagrams == 0
+    t[0] = 4.7
+    r.on_datagram(Datagram(b"ij", 4.7))
+    assert r.maybe_flush(slack=0.0) and r.pending_datagrams == 0  # no slack: at once
+    r.close()
+    assert len(read_datagrams(tmp_path / "a.h5")) == 5

@@ -34,7 +34,7 @@ from .corrections import CorrectionUpdate, correction_columns
 from .datagrams import DATAGRAM_BYTES
 from .updates import JointUpdate, SegmentBatch, SegmentUpdate
 
-__all__ = ["RecordBatch", "PackedBatch", "pack", "merge"]
+__all__ = ["RecordBatch", "PackedBatch", "pack", "merge", "as_one", "datagram_count"]
 
 log = logging.getLogger(__name__)
 _ARRIVAL, _DATA = operator.attrgetter("arrival_time"), operator.attrgetter("data")
@@ -180,8 +180,10 @@ def _update_columns(ups: list[SegmentUpdate]) -> tuple:
 
 def _lengths(starts: list) -> np.ndarray:
     """Rows per entry of several ``start`` offset arrays ((k_i + 1,) each, from 0), in order: one diff for all."""
-    ends = np.cumsum([a.shape[0] for a in starts[:-1]], dtype=np.int64) - 1  # each array's last offset
-    return np.delete(np.diff(np.concatenate(starts)), ends)
+    steps = np.diff(np.concatenate(starts))
+    keep = np.ones(steps.shape[0], np.bool_)
+    keep[np.cumsum(list(map(len, starts[:-1])), dtype=np.int64) - 1] = False  # from each array's last offset to a 0
+    return steps[keep]
 
 
 def _batch_columns(run: list) -> tuple:
@@ -217,6 +219,8 @@ def _segment_columns(parts: list) -> dict[str, np.ndarray]:
     if batches:
         chunks.append(_batch_columns(batches))
     specs = [(name, dtype, ()) for name, dtype in _PACKET_COLUMNS] + list(_ROW_COLUMNS)
+    if len(chunks) == 1:  # one run (the batched path): its columns are new arrays already, not copied again
+        return {name: chunks[0][k].astype(dtype, copy=False) for k, (name, dtype, _) in enumerate(specs)}
     return {name: _cat([c[k] for c in chunks], dtype, trail) for k, (name, dtype, trail) in enumerate(specs)}
 
 
@@ -319,3 +323,17 @@ def merge(batches: list[PackedBatch]) -> PackedBatch:
         else:
             out[f.name] = [x for p in parts for x in p]
     return PackedBatch(**out)
+
+
+def as_one(batch) -> PackedBatch:
+    """A handed-over batch as one :class:`PackedBatch`: ``batch`` itself, or its pieces (a list, in order) merged.
+
+    A recorder hands over a flush interval's packed pieces as they are, so the merge (a copy of every row)
+    happens where the batch is written (the recording process, the writer thread), not on the session's loop.
+    """
+    return merge(batch) if isinstance(batch, list) else batch
+
+
+def datagram_count(batch) -> int:
+    """Datagrams of a handed-over batch (a :class:`PackedBatch` or a list of them)."""
+    return sum(p.n_datagrams for p in batch) if isinstance(batch, list) else batch.n_datagrams

@@ -45,7 +45,7 @@ import time
 from pathlib import Path
 
 from ..arrays import check_int, check_real
-from .record_batch import PackedBatch, merge
+from .record_batch import PackedBatch, datagram_count, merge
 from .record_writer import BatchWriter, InlineWriter, free_bytes
 
 __all__ = ["WriterProcess", "CHILD_NICENESS", "WRITE_EVERY"]
@@ -92,10 +92,11 @@ def _child(spec: dict, inbox, outbox, write_every: float = 0.0) -> None:
 
 
 def _write_held(writing: InlineWriter, held: list, outbox) -> None:
-    """The batches held, in one write (merged), and one acknowledgement per batch."""
+    """The batches held, in one write (merged), and one acknowledgement per batch (a flush's pieces are one batch)."""
     if not held:
         return
-    merged = held[0] if len(held) == 1 else merge(held)
+    pieces = [p for b in held for p in (b if isinstance(b, list) else (b,))]
+    merged = pieces[0] if len(pieces) == 1 else merge(pieces)
     bw = writing.batch_writer
     if len(held) > 1 and free_bytes(bw.writer.path.parent) < bw.min_free_bytes + merged.nbytes():
         # Near the free-space reserve: batch by batch, so the recording stops at the batch that does not fit,
@@ -215,8 +216,10 @@ class WriterProcess:
         c["error"] = c.get("error") or self._died
         return c
 
-    def submit(self, batch: PackedBatch) -> bool:
+    def submit(self, batch: PackedBatch | list[PackedBatch]) -> bool:
         """Send ``batch`` (without blocking); False and counted if ``max_pending`` are in the pipe or it stopped.
+
+        ``batch`` is a :class:`PackedBatch` or a flush's pieces (a list of them, in order), merged by the child.
 
         The bound is on batches the child has not taken yet (a slow disk or a starved child): those it holds until
         its next write are bounded by ``write_every``.
@@ -226,7 +229,7 @@ class WriterProcess:
             self._submitted += 1
             return True
         self._local_dropped[0] += 1
-        self._local_dropped[1] += batch.n_datagrams
+        self._local_dropped[1] += datagram_count(batch)
         return False
 
     def wait(self, timeout: float | None = None) -> bool:

@@ -42,7 +42,7 @@ from ..io.recording import RecordingWriter
 from .body import NodeConfig
 from .corrections import CorrectionTable
 from .datagrams import DatagramTable
-from .record_batch import PackedBatch, RecordBatch, pack  # noqa: F401 (RecordBatch, pack: re-exported)
+from .record_batch import PackedBatch, RecordBatch, as_one, datagram_count, pack  # noqa: F401 (RecordBatch, pack: re-exported)
 from .record_index import WaitingDatagrams
 from .wire import MAX_SAMPLES_PER_PACKET
 
@@ -261,17 +261,18 @@ class _Writing:
                 "written_batches": self.written_batches, "dropped_batches": self.dropped_batches,
                 "dropped_datagrams": self.dropped_datagrams, "write_seconds": self.write_seconds, "error": self.error}
 
-    def _drop(self, batch: PackedBatch) -> None:
+    def _drop(self, batch) -> None:
         self.dropped_batches += 1
-        self.dropped_datagrams += batch.n_datagrams
+        self.dropped_datagrams += datagram_count(batch)
 
-    def _write(self, batch: PackedBatch) -> bool:
+    def _write(self, batch) -> bool:
+        """Write ``batch`` (a :class:`PackedBatch`, or a flush's pieces: a list of them, merged here)."""
         if self.error is not None:
             self._drop(batch)
             return False
         t0 = time.perf_counter()
         try:
-            self.batch_writer.write(batch)
+            self.batch_writer.write(as_one(batch))
         except Exception as exc:
             self.error = f"recording stopped: {exc}"
             self._drop(batch)
@@ -300,7 +301,8 @@ class InlineWriter(_Writing):
 
     pending = 0
 
-    def submit(self, batch: PackedBatch) -> bool:
+    def submit(self, batch) -> bool:
+        """Write ``batch`` (a :class:`PackedBatch` or a list of them, one flush's pieces) now."""
         return self._write(batch)
 
     def wait(self, timeout: float | None = None) -> bool:
@@ -332,8 +334,8 @@ class WriterThread(_Writing):
         """Batches waiting to be written."""
         return self._queue.qsize()
 
-    def submit(self, batch: PackedBatch) -> bool:
-        """Queue ``batch`` for writing; False (and counted) if the queue is full or the recording stopped."""
+    def submit(self, batch) -> bool:
+        """Queue ``batch`` (as :meth:`InlineWriter.submit`) for writing; False (and counted) if the queue is full or the recording stopped."""
         if self.error is None and self._thread.is_alive():
             with self._idle:
                 try:
@@ -341,7 +343,7 @@ class WriterThread(_Writing):
                     self._submitted += 1
                     return True
                 except queue.Full:
-                    log.warning("recording behind the disk: a batch of %d datagrams dropped", batch.n_datagrams)
+                    log.warning("recording behind the disk: a batch of %d datagrams dropped", datagram_count(batch))
         self._drop(batch)
         return False
 

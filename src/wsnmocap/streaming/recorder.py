@@ -25,18 +25,20 @@
 
 The listener methods only keep references to what they are handed (the same
 few steps per call, whatever it carries); the rows are packed into flat
-arrays, one concatenation per column (:func:`~.record_batch.pack`), at the
-flush, or every ``PACK_PARTS`` objects (or ``PACK_DATAGRAMS`` datagrams)
-before it, so that no flush holds the event loop long. :meth:`Recorder.flush`
-merges the pieces and hands them, as one batch, to the writer
-(:mod:`.record_writer`): with ``background=True``
-(what a serve session uses) a thread behind a bounded queue, so a slow or
-full disk never stalls the live path; a batch the queue cannot take is
+arrays, one concatenation per column (:func:`~.record_batch.pack`), every
+``PACK_PARTS`` objects (or ``PACK_DATAGRAMS`` datagrams) and at the flush, so
+that no wake-up and no flush holds the event loop long. :meth:`Recorder.flush`
+hands the packed pieces, as one batch, to the writer (:mod:`.record_writer`),
+which merges them: with ``background="process"`` (what a serve session uses)
+a child process, with ``"thread"`` a thread behind a bounded queue, so a slow
+or full disk never stalls the live path; a batch the queue cannot take is
 dropped and counted, and a disk that runs full (or any write failure) stops
 the recording cleanly (:attr:`Recorder.error`). The session calls
 :meth:`Recorder.maybe_flush` from a timer and the listener methods flush on
 their own once ``auto_flush_after`` s have passed, so a killed process loses
-at most the last ``flush_interval`` s (plus the batches still queued).
+at most the last ``flush_interval`` s (plus the batches still queued). Several
+recorders in one process (a session per body) pack and flush in different
+wake-ups: each has a phase (:data:`_PHASE_STEP`).
 
 The listener methods keep what they are handed as it is: the batched receive
 path's :class:`~.updates.SegmentBatch` (``on_segment_batch``) and drained
@@ -55,6 +57,7 @@ what the bound sheds is counted (``shed_datagrams``; those datagrams stay in
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import logging
 import math
@@ -68,7 +71,7 @@ from ..io.recording import RecordingWriter
 from .body import BodyConfig, NodeConfig, body_from_dict, body_to_dict, sensor_table
 from .datagrams import DATAGRAM_BYTES, DATAGRAMS_GROUP, DatagramLog, read_datagrams
 from .record_process import WriterProcess
-from .record_batch import PackedBatch, RecordBatch, merge, pack
+from .record_batch import PackedBatch, RecordBatch, pack
 from .record_writer import DEFAULT_MIN_FREE_BYTES, DEFAULT_RECENT_BYTES, BatchWriter, InlineWriter, WriterThread
 from .reevaluate import Reevaluation, body_from_recording, reevaluate
 from .transports import Datagram
@@ -96,10 +99,19 @@ _STATS_LIMIT = 59000
 #: Listener objects (segment / joint batches and updates, corrections) and datagrams collected before they are
 #: packed into arrays. Packing a whole second of 200 nodes' per-packet updates at the flush held the event loop
 #: 20-40 ms (more when preempted meanwhile: the soak's stall trace, benchmarks/soak.py); packing every PACK_PARTS
-#: objects keeps each piece short, and the flush only merges a few packed pieces. Each pack has a fixed cost of
-#: some 30 NumPy calls, so the pieces are as large as that allows: at 2,000 nodes a body's recorder gets ~500
-#: batches a second and packs about twice a flush.
-PACK_PARTS, PACK_DATAGRAMS = 256, 2048
+#: objects keeps each piece short, and the flush only merges the packed pieces. A pack's cost is nearly all per
+#: object (≈ 7 µs per batch of a 250-node body at 2,000 nodes, load 4; its fixed part is small), so small pieces
+#: cost no more in total, and they bound what one wake-up carries: the recorders of one process get their objects
+#: in the same wake-ups (a shared receive loop feeds every body at once), and with 256 their packs ran in the same
+#: wake-up, ≈ 2 ms each, 16-19 ms in a row twice a second (benchmarks/record_cpu.py --ticks).
+PACK_PARTS, PACK_DATAGRAMS = 64, 2048
+#: Each recorder of a process is given a phase in [0, 1) (the golden-ratio sequence over the recorders made so
+#: far, so any few of them are well apart): its packs come at that fraction of ``PACK_PARTS``, and a timer flush
+#: with traffic flowing is handed over by the first listener call after that fraction of the timer's ``slack``
+#: (:meth:`Recorder.maybe_flush`). Recorders fed in the same wake-ups (one per body) and ticked together (one
+#: session each, their tickers started together) then neither pack in the same wake-up nor flush at the same tick.
+_PHASE_STEP = (math.sqrt(5) - 1) / 2
+_made = itertools.count()
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -193,7 +205,11 @@ class Recorder:
         self._batch = RecordBatch()
         self._packed: list[PackedBatch] = []  # pieces of the current flush interval already packed, in order
         self.pack_parts, self.pack_datagrams = PACK_PARTS, PACK_DATAGRAMS
-        self._unpacked_parts = self._unpacked_datagrams = 0  # in self._batch
+        self.phase = (next(_made) * _PHASE_STEP) % 1.0  # see _PHASE_STEP
+        # Objects / datagrams since the last pack, counted on through flushes (which pack what they find), and
+        # started at the phase: the packs of recorders fed in the same wake-ups fall in different ones.
+        self._unpacked_parts = int(self.phase * PACK_PARTS)
+        self._unpacked_datagrams = int(self.phase * PACK_DATAGRAMS)
         self.datagrams = 0
         self._pending_datagrams = 0  # handed to the listener since the last flush
         self._statistics_errors = 0
@@ -408,8 +424,20 @@ class Recorder:
 
     # -- writing ---------------------------------------------------------------
     def maybe_flush(self, slack: float = 0.0) -> bool:
-        """Hand the rows over if ``flush_interval − slack`` s have passed since the last flush (not waiting for the disk)."""
-        if self._closed or self._clock() - self._last_flush < self.flush_interval - slack:
+        """Hand the rows over if ``flush_interval − slack`` s have passed since the last flush (not waiting for the disk).
+
+        ``slack`` (s) is how late the caller's timer may be. With rows collected, the hand-over is left to the
+        first listener call ``phase · slack`` s from now (:data:`_PHASE_STEP`: the recorders of sessions that tick
+        together then flush in different wake-ups), and False returned; a later call finding that time passed
+        without one (the traffic stopped) hands over at once. With nothing collected, or ``slack`` 0, at once.
+        """
+        if self._closed:
+            return False
+        now = self._clock()
+        if now - self._last_flush < self.flush_interval - slack:
+            return False
+        if slack > 0 and self._auto_flush_at > now and (self._pending_datagrams or self._packed or len(self._batch)):
+            self._auto_flush_at = now + self.phase * slack
             return False
         self.flush(wait=False)
         return True
@@ -420,7 +448,7 @@ class Recorder:
             return
         t0 = time.perf_counter()
         batch, self._batch = self._batch, RecordBatch()
-        self._unpacked_parts = self._unpacked_datagrams = self._pending_datagrams = 0
+        self._pending_datagrams = 0
         if self._statistics_source is not None and self._clock() - self._last_statistics >= self.statistics_interval:
             self._last_statistics = self._clock()
             try:
@@ -429,9 +457,9 @@ class Recorder:
                 self._statistics_errors += 1
                 log.exception("statistics source failed")
         parts, self._packed = [*self._packed, pack(batch)], []
-        packed = parts[0] if len(parts) == 1 else merge(parts)
-        self._bad_datagrams += packed.bad_datagrams
-        self._writing.submit(packed)
+        self._bad_datagrams += sum(p.bad_datagrams for p in parts)
+        # The pieces as they are: the writer merges them (in the recording process, or its thread), not the loop.
+        self._writing.submit(parts[0] if len(parts) == 1 else parts)
         self._last_flush = self._clock()
         self._auto_flush_at = self._last_flush + self.auto_flush_after
         self.flushes += 1
