@@ -19,7 +19,6 @@ import pytest
 from test_recording_many_nodes import K, NODES, _config, _datasets
 
 from wsnmocap.io.recording import RecordingWriter
-from wsnmocap.io.recording.many_nodes import append_packets_of_nodes
 
 MOD = 1 << 16
 
@@ -46,7 +45,7 @@ def _write(path, bad: tuple[str, str, int] | None, many: bool) -> list:
                 (seq if field == "seq" else counter)[row] = value
             g, a, m = (rng.normal(size=(total, K, 3)) for _ in range(3))
             if many:
-                refused += [n for n, _ in append_packets_of_nodes(w, NODES, counts, arrival, seq, counter, g, a, m)]
+                refused += [n for n, _ in w.append_packets_of_nodes(NODES, counts, arrival, seq, counter, g, a, m)]
             else:
                 for i, n in enumerate(NODES):
                     s = slice(3 * i, 3 * i + 3)
@@ -104,8 +103,8 @@ def test_a_node_without_magnetometer_is_left_to_its_own_call_which_refuses_mag_r
             g, a, m = (rng.normal(size=(1, K, 3)) for _ in range(3))
             w.append_packets(n, np.array([100.0]), np.array([10 * i]), np.array([7]), g, a, m if n != "3" else None)
         g, a, m = (rng.normal(size=(6, K, 3)) for _ in range(3))
-        refused = append_packets_of_nodes(w, ["1", "2", "3"], np.array([2, 2, 2]), 101.0 + 0.01 * np.arange(6),
-                                          np.array([1, 2, 11, 12, 21, 22]), np.array([7 + K, 7 + 2 * K] * 3), g, a, m)
+        refused = w.append_packets_of_nodes(["1", "2", "3"], np.array([2, 2, 2]), 101.0 + 0.01 * np.arange(6),
+                                            np.array([1, 2, 11, 12, 21, 22]), np.array([7 + K, 7 + 2 * K] * 3), g, a, m)
         assert [n for n, _ in refused] == ["3"] and "samples_mag" in str(refused[0][1])
         w.flush()
         assert w._packets.n_committed == 3 + 4  # node 3's two packets are not logged

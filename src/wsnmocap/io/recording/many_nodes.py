@@ -20,7 +20,7 @@ import numpy as np
 
 from .schema import _MAX_PACKET_SAMPLES, PACKET_IN_ORDER
 
-__all__ = ["place_in_order", "ManyNodeRows", "append_packets_of_nodes", "append_estimates_of_nodes"]
+__all__ = ["place_in_order", "ManyNodeRows"]
 
 
 def place_in_order(group: np.ndarray, raw: np.ndarray, last_raw: np.ndarray, last_index: np.ndarray,
@@ -147,13 +147,3 @@ class ManyNodeRows:
                             lam=lam.astype(np.int64))
         self._maybe_flush()
         return True
-
-
-def append_packets_of_nodes(writer, *args) -> list:
-    """``writer.append_packets_of_nodes(*args)`` (:meth:`ManyNodeRows.append_packets_of_nodes`; the call's old form)."""
-    return writer.append_packets_of_nodes(*args)
-
-
-def append_estimates_of_nodes(writer, *args) -> bool:
-    """``writer.append_estimates_of_nodes(*args)`` (:meth:`ManyNodeRows.append_estimates_of_nodes`; the old form)."""
-    return writer.append_estimates_of_nodes(*args)
