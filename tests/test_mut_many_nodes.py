@@ -108,3 +108,38 @@ def test_a_node_without_magnetometer_is_left_to_its_own_call_which_refuses_mag_r
         assert [n for n, _ in refused] == ["3"] and "samples_mag" in str(refused[0][1])
         w.flush()
         assert w._packets.n_committed == 3 + 4  # node 3's two packets are not logged
+
+
+@pytest.mark.parametrize("call", ["packets", "estimates"])
+def test_a_bulk_call_flushes_on_its_own_once_the_flush_interval_passed(tmp_path, call):
+    # Mutant MN13: the bulk calls' own _maybe_flush() removed left every test green (the recording process
+    # flushes after each batch anyway), while a library writer fed only bulk calls would keep its rows in
+    # memory past flush_interval. The clean in-order batch here goes the one-sum way: no per-node call flushes.
+    with RecordingWriter(tmp_path / "f.h5", {}, flush_interval=1e12) as w:
+        for n in NODES:
+            w.add_node(n, f"seg{n}", _config(n))
+        w.flush()
+        flushes = []
+        real = w.flush
+        w.flush = lambda: (flushes.append(1), real())[1]
+        counts = np.full(len(NODES), 2, np.int64)
+        total = int(counts.sum())
+        rng = np.random.default_rng(4)
+
+        def bulk(b):
+            if call == "packets":  # batch b: every node's next two packets, in order
+                within = np.tile(np.arange(2), len(NODES)) + 2 * b
+                seq = (1000 * np.repeat(np.arange(len(NODES)), 2) + within).astype(np.int64)
+                g, a, m = (rng.normal(size=(total, K, 3)) for _ in range(3))
+                assert w.append_packets_of_nodes(NODES, counts, 100.0 + b + 0.001 * np.arange(total), seq,
+                                                 (K * within + 7).astype(np.int64), g, a, m) == []
+            else:
+                q = np.tile([1.0, 0.0, 0.0, 0.0], (total * K, 1))
+                assert w.append_estimates_of_nodes(NODES, counts * K, (b * total * K + np.arange(total * K)) * 0.02, q,
+                                                   np.zeros(total * K, bool), np.zeros(total * K, np.int64))
+
+        bulk(0)
+        assert flushes == []  # flush_interval not yet passed
+        w.flush_interval = 0.0
+        bulk(1)
+        assert flushes == [1]
