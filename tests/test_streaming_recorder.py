@@ -816,3 +816,45 @@ def test_a_timer_flush_with_rows_collected_is_left_to_a_listener_call_or_the_nex
     assert r.maybe_flush(slack=0.0) and r.pending_datagrams == 0  # no slack: at once
     r.close()
     assert len(read_datagrams(tmp_path / "a.h5")) == 5
+
+
+def test_a_piece_that_cannot_be_packed_is_left_out_and_counted_once(rec, tmp_path):
+    # An object pack() cannot read (the receiver never hands one over) used to raise into the receiver at the
+    # pack and again at every later listener call, each over a bigger piece, until the flush.
+    body = arm_body()
+    items, _ = lossy_stream(rec)
+    clock = VirtualClock(items[0][0])
+    rx = Receiver(body, clock=clock)
+    r = Recorder(tmp_path / "p.h5", body, clock=clock, flush_interval=1e9, auto_flush_after=1e9)
+    r.pack_parts, r._unpacked_parts = 8, 0
+    rx.add_listener(r)
+    packs = []
+    import wsnmocap.streaming.recorder as module
+
+    saved = module.pack
+
+    def counting(batch):
+        packs.append(len(batch.segments) + len(batch.joints))
+        return saved(batch)
+
+    module.pack = counting
+    try:
+        half = len(items) // 2
+        for t, b in items[:half]:
+            clock.advance_to(t)
+            rx.feed(b, t)
+        r.on_segment(object())  # no node_id, seq, ...: pack() raises
+        n_packs = len(packs)
+        for t, b in items[half:]:
+            clock.advance_to(t)
+            rx.feed(b, t)
+        rx.flush()
+        r.close(rx.statistics())
+    finally:
+        module.pack = saved
+    assert rx.stats.listener_errors == 0  # nothing raised into the receiver
+    assert r.write_errors == 1 and r.counters()["write_errors"] == 1
+    assert all(p <= 8 for p in packs[n_packs:])  # not retried over a growing piece
+    lost = r.dropped_datagrams
+    assert 0 < lost <= 8 and r.counters()["dropped_datagrams"] == lost
+    assert len(read_datagrams(tmp_path / "p.h5")) == len(items) - lost

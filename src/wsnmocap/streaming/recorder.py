@@ -213,6 +213,8 @@ class Recorder:
         self.datagrams = 0
         self._pending_datagrams = 0  # handed to the listener since the last flush
         self._statistics_errors = 0
+        self._pack_errors = 0  # collected pieces that could not be packed (left out, their datagrams counted)
+        self._pack_dropped = 0  # ... and their datagrams
         self._bad_datagrams = 0  # handed over without bytes or an arrival time (record_batch.PackedBatch)
         self.flushes = 0
         self.flush_seconds = 0.0
@@ -346,9 +348,28 @@ class Recorder:
 
     def _pack_collected(self) -> None:
         """Pack what was collected into a piece of the coming flush."""
-        self._packed.append(pack(self._batch))
+        piece = self._pack(self._batch)
+        if piece is not None:
+            self._packed.append(piece)
         self._batch = RecordBatch()
         self._unpacked_parts = self._unpacked_datagrams = 0
+
+    def _pack(self, batch: RecordBatch) -> PackedBatch | None:
+        """``pack(batch)``; None if it fails (an object the receiver would not hand over): the piece is left out,
+        counted once in ``write_errors`` and its datagrams in ``dropped_datagrams``, and not tried again (it was
+        tried at every later listener call, over a growing piece, each raising into the receiver)."""
+        try:
+            return pack(batch)
+        except Exception:
+            self._pack_errors += 1
+            try:
+                lost = sum(map(len, batch.datagrams))
+            except TypeError:
+                lost = 0
+            self._pack_dropped += lost
+            log.exception("recording: a piece of %d listener objects and %d datagrams could not be packed and is "
+                          "left out", len(batch.segments) + len(batch.joints) + len(batch.corrections), lost)
+            return None
 
     # -- state -----------------------------------------------------------------
     @property
@@ -381,7 +402,7 @@ class Recorder:
 
     @property
     def write_errors(self) -> int:
-        return self._writing.counts()["write_errors"] + self._statistics_errors
+        return self._writing.counts()["write_errors"] + self._statistics_errors + self._pack_errors
 
     @property
     def bad_datagrams(self) -> int:
@@ -406,17 +427,18 @@ class Recorder:
 
     @property
     def dropped_datagrams(self) -> int:
-        """Datagrams not written: their batch found the queue full or the recording stopped."""
-        return self._writing.counts()["dropped_datagrams"]
+        """Datagrams not written: their batch found the queue full or the recording stopped (or could not be packed)."""
+        return self._writing.counts()["dropped_datagrams"] + self._pack_dropped
 
     def counters(self) -> dict:
         """The recorder's counts, for the session's result and status."""
         c = self._writing.counts()
         return {"datagrams": self.datagrams, "flushed_datagrams": c["flushed_datagrams"],
-                "dropped_datagrams": c["dropped_datagrams"], "dropped_batches": c["dropped_batches"],
+                "dropped_datagrams": c["dropped_datagrams"] + self._pack_dropped, "dropped_batches": c["dropped_batches"],
                 "shed_datagrams": c["shed_datagrams"], "pending_batches": self._writing.pending,
                 "packets_logged": c["packets_logged"], "unmatched_updates": c["unmatched_updates"],
-                "write_errors": c["write_errors"] + self._statistics_errors, "bad_datagrams": self._bad_datagrams,
+                "write_errors": c["write_errors"] + self._statistics_errors + self._pack_errors,
+                "bad_datagrams": self._bad_datagrams,
                 "write_seconds": round(c.get("write_seconds", 0.0), 6), "error": c["error"]}
 
     def seconds_since_flush(self) -> float:
@@ -456,10 +478,11 @@ class Recorder:
             except Exception:
                 self._statistics_errors += 1
                 log.exception("statistics source failed")
-        parts, self._packed = [*self._packed, pack(batch)], []
+        parts, self._packed = [p for p in (*self._packed, self._pack(batch)) if p is not None], []
         self._bad_datagrams += sum(p.bad_datagrams for p in parts)
         # The pieces as they are: the writer merges them (in the recording process, or its thread), not the loop.
-        self._writing.submit(parts[0] if len(parts) == 1 else parts)
+        if parts:
+            self._writing.submit(parts[0] if len(parts) == 1 else parts)
         self._last_flush = self._clock()
         self._auto_flush_at = self._last_flush + self.auto_flush_after
         self.flushes += 1
