@@ -1,6 +1,6 @@
 """The recording process's CPU per packet: one 250-node session's 1 s batches written by ``BatchWriter``.
 
-Not a test. ``.venv/bin/python benchmarks/record_cpu.py [--seconds 24] [--rounds 4] [--profile]``.
+Not a test. ``.venv/bin/python benchmarks/record_cpu.py [--seconds 24] [--rounds 4] [--profile] [--session | --ticks]``.
 
 A 250-node body of the loopback benchmark (:mod:`realtime`: arms at 50 Hz,
 6 samples per packet, 2,083 packets/s, no loss) is fed through source pinning
@@ -23,6 +23,16 @@ prints a cProfile top list of one round.
 nodes) are captured once, then replayed into a fresh recorder whose writer pickles what it is handed as the
 recording process's queue does (``multiprocessing.reduction.ForkingPickler``): CPU µs per packet of the listener
 calls, the flushes and the pickling, in rounds alternating ``--base`` and this tree as above.
+
+``--ticks`` measures what the recorders put on the session's event loop per event, at ``--nodes`` (2,000: eight
+250-node bodies): every body's listener calls are captured once per 64-datagram ``ReceiverGroup.feed`` (one
+wake-up of the shared receive loop), then replayed into one fresh recorder per body (writer: :class:`_Pickle`,
+pickling in the event), and every 0.25 s each recorder's ``maybe_flush(slack=0.125)`` is called, in one event, as
+the sessions' tickers (started together) call them. Printed per round: the loop thread's CPU per wake-up (p50,
+p99, p99.9, max), the wake-ups carrying a pack or a flush (how many packs at most in one, their median and max),
+the ticks that flushed (how many flushes each, and the pack / merge / pickle split), events over 2 ms a second, and
+µs/packet in all. ``--base`` / ``--new`` alternate commits as above. Not a latency figure: it shows what one event
+carries (the p99 of the loopback is what those events do to the packets behind them).
 
 At 2,000 nodes (16,667 packets/s) ``x`` µs/packet is ``x / 60`` of a core.
 """
