@@ -315,8 +315,10 @@ def test_new_sample_times_stay_inside_any_recording(n, old_rate, new_rate, t0):
     t = t0 + np.arange(n) / old_rate
     try:
         t_new = new_sample_times(t, new_rate)
-    except ValueError:
-        assert t[-1] - (t[0] - (t[1] - t[0])) < 1.0 / new_rate * (1 + 1e-9)  # shorter than one new period
+    except ValueError as e:
+        # Refused only when no grid time fits: downsampling, the first one after t[0] is t[0] + 1/new_rate, so the
+        # samples span less than one new period from t[0] (hypothesis found n=200 at 996 Hz to 5 Hz: 0.1998 s).
+        assert (t[-1] - t[0]) * new_rate < 1 + 1e-9 and "shorter than one period" in str(e)
         return
     _grid_is_inside_and_complete(t, t_new, new_rate)
     # The steps that need the times inside the recording accept them.
@@ -331,3 +333,13 @@ def test_every_length_of_the_reported_scan_keeps_its_grid_inside(old_rate):
     for n in range(50_000, 50_401):
         t = np.arange(n) / old_rate
         _grid_is_inside_and_complete(t, new_sample_times(t, 50.0), 50.0)
+
+
+def test_a_recording_one_sample_short_of_a_new_period_is_refused_by_what_it_spans():
+    """n=200 at 996 Hz spans 0.19980 s (199/996) from its first sample (0.2008 s with the first sample's own interval): at
+    5 Hz no t[0] + k/5 fits, and the error says the span that decides it (hypothesis found it, session 12)."""
+    t = np.arange(200) / 996.0
+    with pytest.raises(ValueError, match=r"span 0\.1997\d* s from the first, shorter than one period \(0\.2 s\)"):
+        new_sample_times(t, 5.0)
+    t_new = new_sample_times(np.arange(201) / 996.0 + 12.345, 5.0)  # one sample more: 0.2008 s, t[0] + 0.2 fits
+    assert t_new.shape == (1,) and t_new[0] == pytest.approx(12.545, abs=1e-12)

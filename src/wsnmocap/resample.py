@@ -105,7 +105,10 @@ def new_sample_times(t, rate: float) -> np.ndarray:
     k_min = max(0, int(np.ceil((e0 - t[0]) * rate + 1.0 - eps)))
     k_max = int(np.floor((t[-1] - t[0]) * rate + eps))
     if k_max < k_min:
-        raise ValueError(f"the recording ({t[-1] - e0:g} s) is shorter than one period at {rate:g} Hz")
+        # The grid starts at t[0] and each new sample needs its whole gyro interval recorded, so the first
+        # candidate after t[0] is t[0] + period: the samples must span one period from t[0], not from e0.
+        raise ValueError(f"the recording's samples span {t[-1] - t[0]:g} s from the first, shorter than one period "
+                         f"({period:g} s) at {rate:g} Hz: no new time t[0] + k/rate has its gyro interval inside")
     t_new = t[0] + np.arange(k_min, k_max + 1) * period
     # The tolerance above (and rounding of t[0] + k * period) can put the last time a few ulp past
     # the recording's end; it is that end, and every step after (interpolation, SLERP) needs it inside.
