@@ -10,12 +10,19 @@ call, the ratio to ``BasicVQF``, and the largest difference between the two
 versions' quaternions (scalar first, sensor→ENU)::
 
     .venv/bin/python benchmarks/pipeline_ab.py --base main --strategies hold,ekf,gated --ekf-batch
+
+Each run compiles both versions afresh (minutes on a loaded machine). ``--cache DIR`` keeps the exported
+base (one folder per commit) and numba's compiled code in ``DIR`` for the next run: the base's is reused
+as long as DIR holds it, this checkout's only while its sources are unchanged (numba's own check misses a
+changed constant imported from another module, so any change under ``src/wsnmocap`` drops all of it).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -27,6 +34,41 @@ os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="wsnmocap-ab-numba-")
 import numpy as np  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
+
+
+def _sources_digest(package: Path) -> str:
+    """SHA-1 over the paths and contents of the package's ``.py`` files."""
+    h = hashlib.sha1()
+    for f in sorted(package.rglob("*.py")):
+        h.update(str(f.relative_to(package)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def prepare_cache(cache: Path, rev: str, package: Path = HERE.parent / "src" / "wsnmocap") -> tuple[Path, Path]:
+    """``(numba's cache folder, the folder holding rev's export)`` under ``cache``: ``cache/numba`` and
+    ``cache/base-SHA`` (exported once per commit).
+
+    numba keeps each source folder's compiled code in a subfolder of its cache named after that folder's path
+    (``_CacheLocator.get_suitable_cache_subpath``): the subfolders of ``package`` (this checkout's sources) are
+    removed whenever its ``.py`` files differ from the last run's; the base's stay (a commit's export never changes).
+    """
+    sha = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", f"{rev}^{{commit}}"], check=True,
+                         capture_output=True, text=True).stdout.strip()
+    numba_dir = cache / "numba"
+    numba_dir.mkdir(parents=True, exist_ok=True)
+    digest = _sources_digest(package)
+    stamp = numba_dir / f"checkout-{hashlib.sha1(str(package).encode()).hexdigest()[:12]}.sources"
+    if not stamp.exists() or stamp.read_text() != digest:
+        for folder in [package, *(d for d in package.rglob("*") if d.is_dir())]:
+            sub = f"{folder.name}_{hashlib.sha1(str(folder).encode()).hexdigest()}"
+            shutil.rmtree(numba_dir / sub, ignore_errors=True)
+        stamp.write_text(digest)
+    base = cache / f"base-{sha}"
+    if not (base / "wsnmocap_base").is_dir():
+        shutil.rmtree(base, ignore_errors=True)
+        base.mkdir(parents=True)
+        export_base(sha, base)
+    return numba_dir, base
 
 
 def export_base(rev: str, into: Path) -> None:
@@ -90,11 +132,20 @@ def main(argv=None) -> int:
     ap.add_argument("--strategies", default="hold,ekf,gated,interp+gated", help="comma-separated pipeline rows")
     ap.add_argument("--ekf-batch", action="store_true", help="also time EKF().run (no loss)")
     ap.add_argument("--rounds", type=int, default=15, help="interleaved rounds (best of)")
+    ap.add_argument("--cache", type=Path, metavar="DIR",
+                    help="keep the exported base and the compiled code here for the next run [fresh each run]")
     args = ap.parse_args(argv)
     strategies = [s for s in args.strategies.split(",") if s]
 
-    tmp = Path(tempfile.mkdtemp(prefix="wsnmocap-ab-"))
-    export_base(args.base, tmp)
+    if args.cache is not None:
+        if "numba" in sys.modules:
+            raise SystemExit("--cache: numba was imported before its cache folder could be set")
+        numba_dir, tmp = prepare_cache(args.cache.resolve(), args.base)
+        os.environ["NUMBA_CACHE_DIR"] = str(numba_dir)
+        import numba  # noqa: F401  (reads its cache folder now: run.py, imported below, sets a fresh one)
+    else:
+        tmp = Path(tempfile.mkdtemp(prefix="wsnmocap-ab-"))
+        export_base(args.base, tmp)
     sys.path.insert(0, str(tmp))
     sys.path.insert(0, str(HERE))
     import run as bench
