@@ -105,25 +105,30 @@ def test_the_watchdog_allows_the_probe_its_own_tick():
 
 
 def test_a_watchdog_traces_a_busy_loop_thread_and_measures_the_stall_beyond_the_tick():
-    """The probe beats every tick; 120 ms of busy code between two beats is one stall of about 120 ms − tick
-    (wall time beyond the probe's own sleep), with stack samples inside the busy function."""
+    """The probe beats every tick; 120 ms of busy code between two beats is one stall of the beats' interval − tick
+    (wall time beyond the probe's own sleep), with stack samples inside the busy function. The interval is
+    bracketed by clock reads around the two beats: at least the busy time, at most the time from before the first
+    beat to after the second (a loaded machine may preempt the thread between a beat and the busy code, so a
+    bound on the busy time alone is not true; one at +1 ms failed at 0.118 s under load 5 in session 12)."""
     tick = 0.005
     tracer = st.StallTracer(tick, threshold=0.015, poll=0.002).start()
     try:
         for _ in range(10):
             time.sleep(tick)
+            before_first = time.perf_counter()
             tracer.beat()
         t0 = time.perf_counter()
         _busy(0.120)
         held = time.perf_counter() - t0
         tracer.beat()
+        after_second = time.perf_counter()
         time.sleep(0.05)
     finally:
         tracer.stop()
     long = [s for s in tracer.stalls if s["wall_s"] > 0.05]
     assert len(long) == 1
     s = long[0]
-    assert held - tick - 0.01 <= s["wall_s"] <= held - tick + 0.001
+    assert held - tick <= s["wall_s"] <= after_second - before_first - tick
     assert any(any(f.endswith(" _busy") for f in stack) for stack in s["samples"])
     if not math.isnan(s["on_cpu_s"]):
         assert 0.0 < s["on_cpu_s"] <= s["wall_s"] + tick + 0.01
