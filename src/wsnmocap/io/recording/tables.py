@@ -86,11 +86,9 @@ class Table:
             self._create(f)
             return
         g = f.require_group(self.where)
-        for k, (dtype, trail) in self.columns.items():
+        for k in self.columns:
             if k not in g:
-                g.create_dataset(
-                    k, shape=(0, *trail), maxshape=(None, *trail), dtype=dtype, chunks=(self.chunk_rows, *trail)
-                )
+                self._new_dataset(g, k)
         if "n_rows" not in g.attrs:
             g.attrs["n_rows"] = np.int64(0)
         self._group = g
@@ -98,7 +96,11 @@ class Table:
         self._file_id = f.id  # (group.file builds a File object each time it is read)
         self._capacity = min(ds.shape[0] for ds in self._datasets.values())
 
-
+    def _new_dataset(self, g: h5py.Group, k: str) -> h5py.Dataset:
+        """Column ``k``'s dataset, made in ``g`` (the one home of its shape, growth, type and chunks): empty."""
+        dtype, trail = self.columns[k]
+        return g.create_dataset(k, shape=(0, *trail), maxshape=(None, *trail), dtype=dtype,
+                                chunks=(self.chunk_rows, *trail))
 
     def _create(self, f: h5py.File) -> None:
         """:meth:`_open` of a table not yet in the file (the usual case: a writer makes its file), the same objects.
@@ -107,9 +109,7 @@ class Table:
         write of a recording creates 125 joint tables, and h5py's lookups were about a third of their cost.
         """
         g = f.create_group(self.where)
-        self._datasets = {k: g.create_dataset(k, shape=(0, *trail), maxshape=(None, *trail), dtype=dtype,
-                                              chunks=(self.chunk_rows, *trail))
-                          for k, (dtype, trail) in self.columns.items()}
+        self._datasets = {k: self._new_dataset(g, k) for k in self.columns}
         g.attrs["n_rows"] = np.int64(0)
         self._group = g
         self._file_id = f.id
