@@ -31,6 +31,12 @@ carried through its small steps (:func:`_move_dip_reference`: no tan), the turns
 near 1 (:func:`_apply_turns`). tests/test_gated_cheaper_steps.py checks each against the exact form.
 :func:`learn` keeps the run's gyro sum in three slots and only the samples its windows start at in the ring (1 in
 LEARN_STRIDE; 9 rows instead of 50), bit for bit the same.
+Session 12 (bit for bit the same): :func:`gated_update` and :func:`learn` are inlined into the recovery loop
+(``inline="always"``). The loop has been compiled without reference counting since session 11, so inlining adds none
+there; the calls cost their argument copies (three arrays of seven words each and ten scalars for the one, an array
+and five scalars for the other, every received sample) and the spills of every vector register the loop keeps around
+them: gated ~11 % faster in one process (docs/speed.md, "Session 12 — gspeed"). Called from Python (the tests) they
+compile on their own as before.
 Quaternions: scalar first, sensor→ENU; angles rad, variances rad².
 """
 
@@ -370,7 +376,7 @@ def gated_due(pt, ph, run, refok):
     return pt > 0.0 or ph > 0.0 or refok == 0.0 or int(run) % LEARN_STRIDE == 0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
     """Correct inclination (acc ``a``) and heading (mag ``m``) of one sample by the gap uncertainty left in ``carry``.
 
@@ -432,7 +438,7 @@ def gated_update(state, carry, s, gx, gy, gz, ax, ay, az, mx, my, mz, dt, own):
     return tilted or headed
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def learn(carry, gx, gy, gz, dt, tau):
     """Add a received gyro sample ``g`` (rad/s, step ``dt`` s) to the run's gyro sum (and every LEARN_STRIDE-th
     one to the ring) and update the virtual-gap statistics.
