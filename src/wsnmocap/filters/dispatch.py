@@ -14,12 +14,15 @@ from .madgwick_kernel import madgwick_update
 from .mahony_kernel import mahony_update
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, inline="always")
 def step_scalars(kind, state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, params):
     """:func:`step_any` on one sample given as nine scalars (gyro rad/s, acc, mag; sensor frame).
 
     For compiled loops that read rows of ``(N, 3)`` arrays: building a row view per
     sample costs numba's reference counting, measurable at millions of samples per second.
+    Inlined into its callers (the recovery loop calls it every received sample): the call's argument copies
+    and the loop's register spills around it cost hold 11.6 % (session 12, gspeed's A/B); the filter steps it
+    dispatches to stay calls of their own, since Madgwick's is compiled with fastmath and inlining would move it.
     """
     use_mag = params[layout.USE_MAG] != 0.0
     if kind == layout.MADGWICK:
