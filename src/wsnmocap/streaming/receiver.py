@@ -454,11 +454,6 @@ class Receiver:
         self._publish_joints(joints)
 
     @property
-    def holding(self) -> bool:
-        """Whether any node's jitter buffer holds packets (else :meth:`poll` has nothing to time out)."""
-        return bool(self._holding)
-
-    @property
     def channels(self) -> tuple:
         """The nodes' channels in configuration order (a :class:`~.receiver_group.ReceiverGroup` builds its lane on them)."""
         return tuple(self._ordered)

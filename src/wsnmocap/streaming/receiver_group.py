@@ -218,9 +218,10 @@ class ReceiverGroup:
         """Every member's :meth:`~.receiver.Receiver.poll`; the segment updates released.
 
         Called after every feed: the receivers directly (a :class:`~.pinning.SourcePinning`'s ``poll`` only
-        forwards), and only those holding packets (the others would return 0 at once).
+        forwards). A receiver holding no packets returns 0 at once (``Receiver.poll``'s early return, the one
+        home of that rule).
         """
-        return sum([rx.poll(now) for rx in self.receivers if rx.holding])
+        return sum([rx.poll(now) for rx in self.receivers])
 
     def flush(self) -> int:
         """Every member's :meth:`~.receiver.Receiver.flush`; the segment updates released."""
