@@ -4,7 +4,7 @@
 numpy around a kernel call of about 1 µs. :class:`EstimatorBank` keeps the state of many estimators
 as rows of 2-D arrays (filter state, filter parameters, settings vector, carry, window carry, window
 parameters) and runs a whole batch of packets, from any nodes in any order, in one compiled loop
-that calls the same :func:`~wsnmocap.hybrid.kernel._recovery_loop` per packet on those rows.
+that calls the same recovery loop (:func:`~wsnmocap.hybrid.kernel._recovery_rows`) per packet on those rows.
 
 The estimators keep working alone: their arrays become *views* of the bank's rows (adoption), so
 ``push_packet``, ``run``, ``reset`` and the filter's ``state``/``q`` setters write the same memory
@@ -40,7 +40,7 @@ from ..filters.madgwick import Madgwick
 from ..filters.mahony import Mahony
 from .carry import CARRY_SIZE
 from .estimator import _NO_ROWS, LossTolerantEstimator
-from .kernel import _recovery_loop
+from .kernel import _recovery_rows
 from .strategy import BRIDGE, FILL, GATED, SETTINGS_SIZE, SLERP_OUTPUT, SLERP_STATE, WINDOW
 from .window import W_SIZE, WP_SIZE
 
@@ -120,6 +120,10 @@ class EstimatorBank:
         self._why_not = [_not_bankable_kind(e) for e in ests]
         self._filters = [None] * n
         self._scratch_rows = None
+        # The loop's two work arrays per packet (what _recovery_loop allocates each call): a copy of the row's
+        # parameters for adaptive-gain's boosted gain, and TRIAD's (1, 4) row. Kept, as the sample rows are.
+        self._boosted = np.zeros(layout.PARAM_SIZE)
+        self._q_row = np.zeros((1, 4))
         for i, e in enumerate(ests):
             if self._why_not[i] is None:
                 self._adopt(i, e)
@@ -218,7 +222,8 @@ class EstimatorBank:
         deferred = np.zeros(k, dtype=np.bool_)
         _bank_loop(self._kind, self._flags, self.state, self.params, self.settings_vectors, self.carry, self.wcarry, self.wparams,
                    self._convert, self._rotation, rows, g, a, m, lb, d, start, *self._scratch(n), _NO_ROWS, out.q, out.in_gap,
-                   out.lam, out.mu, out.needs_reset, deferred, reset_non_finite, np.zeros(len(self), dtype=np.bool_))
+                   out.lam, out.mu, out.needs_reset, deferred, reset_non_finite, np.zeros(len(self), dtype=np.bool_),
+                   self._boosted, self._q_row)
         if reset_non_finite and out.needs_reset.any():
             self._reset_and_rerun(rows, g, a, m, lb, d, out, deferred)
         return out
@@ -359,10 +364,12 @@ def _to_frame(rotation, r, out_q, s0, s1):
 @njit(cache=True, _nrt=False)
 def _bank_loop(kind, flags, state, params, svec, carry, wcarry, wparams, convert, rotation, rows, gyr, acc, mag,
                lost_before, dt, start, g, a, m, d, rec, q_single, out_q, in_gap, lam, mu, needs_reset, deferred,
-               defer_after_reset, stopped):
+               defer_after_reset, stopped, boosted, q_row):
     """Packet ``j`` runs the recovery loop on bank row ``rows[j]``, as ``push_packet`` does on that estimator.
 
-    ``g``, ``a``, ``m``, ``d``, ``rec`` are scratch for the whole batch (no allocation per packet).
+    ``g``, ``a``, ``m``, ``d``, ``rec`` are scratch for the whole batch, ``boosted`` (PARAM_SIZE,) and ``q_row``
+    (1, 4) the recovery loop's work arrays, refilled per packet as :func:`~.kernel._recovery_loop` makes them
+    (``boosted`` = the row's parameters; ``q_row`` is written before it is read): no allocation per packet.
     With ``defer_after_reset`` a row whose filter went non-finite is not run again in this batch:
     its later packets are marked ``deferred`` (the caller resets it and runs them one by one);
     ``stopped`` (one per bank row, False) marks those rows. No reference counting (``_nrt=False``):
@@ -378,9 +385,11 @@ def _bank_loop(kind, flags, state, params, svec, carry, wcarry, wparams, convert
             continue
         # Window rows carry WINDOW | GATED (run_window_recovery's flags); for the others the loop never
         # touches wcarry / wparams (run_recovery masks WINDOW out), so the row's own may be passed.
-        _recovery_loop(kind[r], flags[r], state[r], params[r], svec[r], carry[r], wcarry[r], wparams[r],
+        for c in range(boosted.shape[0]):
+            boosted[c] = params[r, c]
+        _recovery_rows(kind[r], flags[r], state[r], params[r], svec[r], carry[r], wcarry[r], wparams[r],
                        g[s0:s1], a[s0:s1], m[s0:s1], d[s0:s1], rec[s0:s1], q_single,
-                       out_q[s0:s1], in_gap[s0:s1], lam[s0:s1], mu[s0:s1])
+                       out_q[s0:s1], in_gap[s0:s1], lam[s0:s1], mu[s0:s1], boosted, q_row)
         if convert[r]:
             _to_frame(rotation, r, out_q, s0, s1)
         if not (np.isfinite(state[r, 0]) and np.isfinite(state[r, 1]) and np.isfinite(state[r, 2])
