@@ -56,7 +56,7 @@ def _grouped_feed(monkeypatch):
     taps = [_Stamps(clock, starts, work=LISTENER_S if m == 0 else 0.0) for m in range(len(bodies))]
     group = ReceiverGroup([SourcePinning(Receiver(b, clock=clock, listeners=[tap])) for b, tap in zip(bodies, taps)])
     monkeypatch.setattr(group._lane, "release", _slowed(clock, group._lane.release, RELEASE_S))
-    monkeypatch.setattr(group._joints, "update", _slowed(clock, group._joints.update, JOINTS_S))
+    monkeypatch.setattr(group._joints, "update_rows", _slowed(clock, group._joints.update_rows, JOINTS_S))
     for i in range(0, len(items), 4):
         part = items[i:i + 4]
         clock.advance_to(part[-1][0])

@@ -42,7 +42,7 @@ from .updates import JointUpdate, _built
 __all__ = ["JointBank", "JointBatch", "JointSlice", "BankTrack", "join_banks"]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, a, b, pitch, has_pitch):
     """Rows ``a:b`` of ``t, q, gap`` onto track ``s``: ``channel._Track.append``, row for row.
 
@@ -62,7 +62,8 @@ def _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, a, b, pitch,
         src = hi[s] - k
         for r in range(k):
             bt[s, r] = bt[s, src + r]
-            bq[s, r] = bq[s, src + r]
+            for c in range(4):
+                bq[s, r, c] = bq[s, src + r, c]
             bg[s, r] = bg[s, src + r]
             bp[s, r] = bp[s, src + r]
         lo[s] = 0
@@ -86,7 +87,7 @@ def _append(bt, bq, bg, bp, lo, hi, with_pitch, keep, s, t, q, gap, a, b, pitch,
     lo[s] = max(lo[s], e - keep)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _evaluate(bt, bq, bg, bp, lo, hi, s, jptr, jidx, jparent, jchild, last_t,
               ev_joint, ev_start, ne, n, out_t, out_angle, out_pitch, out_gap, out_qp, out_qc):
     """Every joint touching segment ``s``, as the receiver's ``_update_joint``: rows from ``n``, events from ``ne``."""
@@ -117,10 +118,17 @@ def _evaluate(bt, bq, bg, bp, lo, hi, s, jptr, jidx, jparent, jchild, last_t,
     return ne, n
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _update(bt, bq, bg, bp, lo, hi, sess, with_pitch, keep, seg, session, start, t, q, gap,
             jptr, jidx, jparent, jchild, last_t, ev_joint, ev_start, out_t, out_angle, out_pitch, out_gap, out_qp, out_qc):
-    """Append packet ``i``'s rows ``start[i]:start[i+1]`` to track ``seg[i]`` and evaluate its joints, for each ``i``."""
+    """Append packet ``i``'s rows ``start[i]:start[i+1]`` to track ``seg[i]`` and evaluate its joints, for each ``i``.
+
+    ``_update``, ``_append`` and ``_evaluate`` allocate nothing, so they are compiled without numba's reference
+    counting (``_nrt=False``, as the recovery loop in :mod:`wsnmocap.hybrid.kernel`): with it, every call between
+    them counted each of its 13–21 arrays in and out, per packet, and the eight track views per joint too
+    (session 12: about a third of the call's time at 64-packet batches). The track views live only while the
+    caller holds the bank's arrays.
+    """
     ne = 0
     n = 0
     for i in range(seg.shape[0]):
@@ -362,10 +370,20 @@ class JointBank:
             raise ValueError(f"start must have one entry more than segment and session: {start.shape}, {seg.shape}")
         if seg.size and (seg.min() < 0 or seg.max() >= len(self.segments)):
             raise ValueError(f"segment numbers must be in [0, {len(self.segments)}), got {seg.min()}..{seg.max()}")
-        self._ensure(t.shape[0], seg.shape[0])
-        ne = _update(self.t, self.q, self.g, self.p, self.lo, self.hi, self.session, self.with_pitch, self.keep, seg,
-                     np.ascontiguousarray(session, np.int64), start, t, q, gap, self._jptr, self._jidx, self._parent,
-                     self._child, self.last_t, *self._ev, *self._out)
+        return self.update_rows(seg, np.ascontiguousarray(session, np.int64), start, t, q, gap, published_time)
+
+    def update_rows(self, segment, session, start, t, q, in_gap, published_time: float) -> JointBatch | None:
+        """:meth:`update` without its conversions and checks, for arrays already of its kinds (a receiver's lane builds them).
+
+        ``segment``, ``session``, ``start``: C-contiguous int64, segment numbers in range; ``t``, ``q``:
+        C-contiguous float64; ``in_gap`` C-contiguous bool; shapes as :meth:`update` says. The group's
+        release calls it every feed: six conversions and two reductions that find nothing to do cost more
+        than the call's own argument checks.
+        """
+        self._ensure(t.shape[0], segment.shape[0])
+        ne = _update(self.t, self.q, self.g, self.p, self.lo, self.hi, self.session, self.with_pitch, self.keep, segment,
+                     session, start, t, q, in_gap, self._jptr, self._jidx, self._parent, self._child, self.last_t,
+                     *self._ev, *self._out)
         return self._batch(ne, published_time)
 
     def update_batch(self, batch, published_time: float | None = None) -> JointBatch | None:

@@ -196,7 +196,7 @@ class ReceiverGroup:
         try:
             ci = np.array(chans, dtype=np.int64)
             batch = self._lane.release(raw, chans, us, arrivals, self.clock(), ci)
-            joints = self._joints.update(ci, batch.session, batch.start, batch.t, batch.q, batch.in_gap, batch.published_time)
+            joints = self._joints.update_rows(ci, batch.session, batch.start, batch.t, batch.q, batch.in_gap, batch.published_time)
             # Groups come ordered by member: member i's are bounds[i]:bounds[i + 1].
             bounds = None if joints is None else np.searchsorted(self._joints.owners[joints.joint],
                                                                  np.arange(len(self.members) + 1)).tolist()
