@@ -176,8 +176,11 @@ class EstimatorBank:
         filter is started. A filter replaced after adoption is caught by :meth:`bankable` only.
         """
         r = _int_vector(rows, "rows")
-        self._check_range(r)
-        return self._adopted[r] & self._started[r]
+        ok = np.empty(r.shape[0], dtype=np.bool_)
+        # One compiled pass (range check, both flags) instead of five numpy calls: the receive path asks every batch.
+        if not _bankable_into(r, self._adopted, self._started, ok):
+            self._check_range(r)
+        return ok
 
     def bankable_now(self, rows) -> np.ndarray:
         """:meth:`bankable` of many rows, as a (k,) bool array: :meth:`bankable_rows` and each filter still the one adopted."""
@@ -328,6 +331,17 @@ def _batch_problem(rows, adopted, started, lost_before, dt, p, start):
             return _NOT_BANKABLE, j
         start[j + 1] = start[j] + lost_before[j] + p
     return 0, -1
+
+
+@njit(cache=True, _nrt=False)
+def _bankable_into(rows, adopted, started, ok):
+    """``ok[j] = adopted[rows[j]] and started[rows[j]]``; False (``ok`` incomplete) when a row is out of range."""
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        if r < 0 or r >= adopted.shape[0]:
+            return False
+        ok[j] = adopted[r] and started[r]
+    return True
 
 
 @njit(cache=True, _nrt=False)
