@@ -33,14 +33,15 @@ import logging
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from .. import quaternion as qt
 from ..filters import layout
 from ..hybrid.bank import EstimatorBank
 from .batch_decode import decode_one, packet_of_columns, v1_columns
 from .seq_kernel import NO_NUMBER
-from .updates import SegmentBatch
-from .wire import DecodeError, counts_to_si_rows
+from .updates import SegmentBatch, _built
+from .wire import DecodeError
 
 __all__ = ["BankRows", "BatchColumns", "FastLane", "JoinedTake", "TakenBatch", "make_bank", "take_fast_rows", "take_joined_rows"]
 
@@ -194,14 +195,19 @@ def take_joined_rows(lane: "FastLane", chan_of: np.ndarray, parts: list, sizes: 
     t = _take_rows(lane, datas, nows, columns, 0,
                    lambda at, node_ids: chan_of[member_at if at is None else member_at[at], node_ids])
     ends = np.cumsum(sizes)
-    taken = np.diff(np.concatenate([[0], np.cumsum(t.took)[ends - 1]])).tolist()
+    if len(t.chans) == len(nows):  # the common case: every datagram taken, so each part's count is its size
+        taken = list(sizes)
+    else:
+        taken = np.diff(np.concatenate([[0], np.cumsum(t.took)[ends - 1]])).tolist()
     slow: list = [[] for _ in parts]
     if t.slow:
         starts = [0, *ends.tolist()]
         for i, packet in t.slow:
             m = bisect.bisect_right(starts, i) - 1
             slow[m].append((i - starts[m], packet))
-    return JoinedTake(taken, slow, columns.cols.raw[t.j], t.chans, t.us, t.arrivals)
+    readings = columns.cols.raw
+    # Taken column rows are distinct and ascending: as many as the columns have is all of them, in order (no copy).
+    return JoinedTake(taken, slow, readings if len(t.j) == readings.shape[0] else readings[t.j], t.chans, t.us, t.arrivals)
 
 
 def make_bank(estimators):
@@ -285,30 +291,36 @@ class FastLane:
         """Release fast rows: ``raw (k, P, 9)`` of channels ``chans`` (``ci``: as int64, if made), numbers ``us``,
         arrival times; published at ``now``."""
         ci = np.array(chans, dtype=np.int64) if ci is None else ci
-        v, sat = counts_to_si_rows(raw, self.scale[ci], self.limit[ci])
-        q, in_gap = self._estimate(chans, ci, v)
+        k, P = len(chans), self.P
+        # counts_to_si_rows's arithmetic (the same one multiplication per value, the same saturation test) in one
+        # compiled pass that also splits the columns into the contiguous gyr / acc / mag the estimators take.
+        gyr, acc, mag = np.empty((k, P, 3)), np.empty((k, P, 3)), np.empty((k, P, 3))
+        sat, n_sat = np.empty((k, P), dtype=np.bool_), np.empty(k, dtype=np.int64)
+        raw = raw if raw.flags.c_contiguous else np.ascontiguousarray(raw)
+        saturated = _si_rows(raw, ci, self.scale, self.limit, gyr, acc, mag, sat, n_sat)
+        q, in_gap = self._estimate(chans, ci, gyr, acc, mag)
         if self._any_mounted:
             self._mount(q, chans)
-        idx, t, session = self._times(ci, us)
-        k, P = len(chans), self.P
-        n_sat = np.count_nonzero(sat, axis=1)
-        if n_sat.any():
+        u = np.array(us, dtype=np.int64)
+        idx, t, session = self._times(ci, u)
+        if saturated:
             for r in np.flatnonzero(n_sat).tolist():
                 self._stats[chans[r]].saturated_samples += int(n_sat[r])
         arrival = np.array(arrivals, dtype=np.float64)
-        return SegmentBatch(
-            node_id=self._node_ids[ci], segment=tuple([self._segments[c] for c in chans]),
-            seq=np.array(us, dtype=np.int64) & 0xFFFF, session=session,
+        segments = self._segments
+        # Built without the frozen dataclass's __init__ (every field is made here, of the right kind): see _built.
+        return _built(SegmentBatch,
+            node_id=self._node_ids[ci], segment=tuple(map(segments.__getitem__, chans)),
+            seq=u & 0xFFFF, session=session,
             lam=np.zeros(k, dtype=np.int64), arrival_time=arrival, published_time=now,
             start=np.arange(0, (k + 1) * P, P, dtype=np.int64), sample_index=idx.reshape(-1), t=t.reshape(-1), q=q.reshape(k * P, 4),
             in_gap=in_gap.reshape(-1), saturated=sat.reshape(-1))
 
-    def _estimate(self, chans: list[int], ci: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _estimate(self, chans: list[int], ci: np.ndarray, gyr, acc, mag) -> tuple[np.ndarray, np.ndarray]:
         """``(q (k, P, 4), in_gap (k, P))``: each row's packet pushed to its node's estimator, rows of a node in order."""
         k, P = len(chans), self.P
         q = np.empty((k, P, 4))
         gap = np.empty((k, P), dtype=bool)
-        gyr, acc, mag = v[:, :, 0:3], v[:, :, 3:6], v[:, :, 6:9]
         for rows in _rounds(chans) if len(set(chans)) < k else [list(range(k))]:
             ok = self.bank.bankable_now(ci[rows])
             banked = rows if ok.all() else [r for r, fine in zip(rows, ok.tolist()) if fine]
@@ -322,8 +334,8 @@ class FastLane:
 
     def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> None:
         n, P = len(banked), self.P
-        # Every row at once (the common case: one round, all banked) as views, not as copies picked row by row: the
-        # bank then makes each strided view of the decode contiguous once (what is saved is the picking copy).
+        # Every row at once (the common case: one round, all banked): the lane's own contiguous arrays, not copies
+        # picked row by row (the bank takes them as they are).
         R = slice(None) if n == len(chans) else np.array(banked, dtype=np.int64)
         dt = self._dt[ci[R]]
         try:
@@ -378,13 +390,70 @@ class FastLane:
             return getattr(runs[0][0], name)[ci]
         return np.concatenate([getattr(t, name)[:n] for t, n in runs])[ci]
 
-    def _times(self, ci: np.ndarray, us: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Sample indices ``(k, P)`` int64, times ``(k, P)`` s and sessions ``(k,)`` of rows of channels ``ci``, as ``_release`` (λ = 0)."""
-        P = self.P
+    def _times(self, ci: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sample indices ``(k, P)`` int64, times ``(k, P)`` s and sessions ``(k,)`` of rows of channels ``ci`` (numbers
+        ``u``, int64), as ``_release`` (λ = 0)."""
+        P, runs = self.P, self._state_runs
+        if len(runs) == 1:  # one table (a receiver's, or a group's joined): one compiled pass over its rows
+            tab, k = runs[0][0], ci.shape[0]
+            idx, t, session = np.empty((k, P), dtype=np.int64), np.empty((k, P)), np.empty(k, dtype=np.int64)
+            _times_rows(ci, u, tab.anchor_counter, tab.anchor_arrival, tab.anchor_u, tab.session, P, float(self.rate),
+                        idx, t, session)
+            return idx, t, session
         counter, a0 = self._state("anchor_counter", ci), self._state("anchor_arrival", ci)
-        c0 = counter + (np.array(us, dtype=np.int64) - self._state("anchor_u", ci)) * P
+        c0 = counter + (u - self._state("anchor_u", ci)) * P
         idx = c0[:, None] + np.arange(P, dtype=np.int64)
         return idx, a0[:, None] + (idx - (counter + (P - 1))[:, None]) / self.rate, self._state("session", ci)
+
+
+@njit(cache=True, _nrt=False)
+def _si_rows(raw, ci, scale, limit, gyr, acc, mag, sat, n_sat):
+    """:func:`~.wire.counts_to_si_rows` of ``raw (k, P, 9)`` int16 with channel ``ci[r]``'s ``scale`` / ``limit`` rows,
+    written into ``gyr``, ``acc``, ``mag`` (k, P, 3), ``sat`` (k, P) and ``n_sat`` (k,) (saturated samples per row).
+
+    The same operations: each count converted to float64 and multiplied once by its scale; a sample is
+    saturated when any of its nine values has ``|v| >= limit``. Returns whether any sample is.
+    """
+    anyone = False
+    for r in range(raw.shape[0]):
+        c = ci[r]
+        count = 0
+        for i in range(raw.shape[1]):
+            hit = False
+            for j in range(9):
+                v = np.float64(raw[r, i, j]) * scale[c, j]
+                if j < 3:
+                    gyr[r, i, j] = v
+                elif j < 6:
+                    acc[r, i, j - 3] = v
+                else:
+                    mag[r, i, j - 6] = v
+                if abs(v) >= limit[c, j]:
+                    hit = True
+            sat[r, i] = hit
+            if hit:
+                count += 1
+        n_sat[r] = count
+        if count:
+            anyone = True
+    return anyone
+
+
+@njit(cache=True, _nrt=False)
+def _times_rows(ci, u, anchor_counter, anchor_arrival, anchor_u, session, P, rate, idx, t, sess):
+    """:meth:`FastLane._times` on one table's rows: ``_release``'s sample indices and times (λ = 0), the same
+    integer arithmetic and the same float64 division and addition per sample."""
+    for r in range(ci.shape[0]):
+        c = ci[r]
+        counter = anchor_counter[c]
+        c0 = counter + (u[r] - anchor_u[c]) * P
+        last = counter + (P - 1)
+        a0 = anchor_arrival[c]
+        for i in range(P):
+            x = c0 + i
+            idx[r, i] = x
+            t[r, i] = a0 + np.float64(x - last) / rate
+        sess[r] = session[c]
 
 
 def _table_runs(channels) -> list:
