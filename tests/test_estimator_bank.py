@@ -319,3 +319,28 @@ def test_reset_non_finite_does_what_the_receiver_does_after_each_packet():
     needs_reset, resets, bank = check_against_receiver_loop("interp+gated", 6, reset_non_finite=True)
     assert needs_reset == resets == [True, False, False, False, False]
     assert bank.estimators[0].filter.initialized and bank.bankable(0)  # re-seeded by its next packet after the reset
+
+
+def test_push_packets_into_writes_what_push_packets_returns_into_the_given_arrays():
+    """The receiver's form: no lost samples, reset_non_finite on, outputs written into the caller's arrays;
+    bit for bit push_packets on a twin bank (a poisoned row included, so the reset and re-run path writes there too)."""
+    rng = np.random.default_rng(12)
+    ests = [started(LossTolerantEstimator("madgwick", s), rng) for s in ("slerp", "interp+gated", "hold")]
+    twins = copy.deepcopy(ests)
+    bank, twin = EstimatorBank(ests), EstimatorBank(twins)
+    for e in (ests[1], twins[1]):
+        e.filter._state[:4] = np.nan
+    rows, g, a, m, lb, dt = one_packet_batch([0, 1, 2, 1, 0], rng)
+    want = twin.push_packets(rows, g, a, m, lb, dt, reset_non_finite=True)
+    q, in_gap = np.full((len(rows) * P, 4), 7.0), np.zeros(len(rows) * P, dtype=bool)
+    got = bank.push_packets_into(rows.astype(np.int64), g, a, m, dt, q, in_gap)
+    assert got.q is q and got.in_gap is in_gap
+    for name in BankResultFields:
+        assert np.array_equal(getattr(got, name), getattr(want, name), equal_nan=True), name
+    for e, f in zip(ests, twins):
+        assert_same_estimator(e, f)
+    with pytest.raises(ValueError, match="shapes do not fit"):
+        bank.push_packets_into(rows.astype(np.int64), g, a, m, dt, q[:-1], in_gap)
+
+
+BankResultFields = ("q", "in_gap", "lam", "mu", "start", "needs_reset")

@@ -119,7 +119,7 @@ def test_a_replay_sized_batch_goes_through_the_bank_one_round_per_packet_of_a_no
     from test_receiver_batch import _stats, assert_same_updates
 
     calls = []
-    plain = EstimatorBank.push_packets
+    plain = EstimatorBank._push  # what push_packets and push_packets_into both call
 
     def spy(self, rows, *args, **kwargs):
         calls.append(np.asarray(rows).tolist())
@@ -128,7 +128,7 @@ def test_a_replay_sized_batch_goes_through_the_bank_one_round_per_packet_of_a_no
     body = arms_body(1)
     items = stream(body, seed=24, seconds=6.0)
     ref_pins, ref = _two_parts(body, items, 10, batched=False)
-    monkeypatch.setattr(EstimatorBank, "push_packets", spy)
+    monkeypatch.setattr(EstimatorBank, "_push", spy)
     pins, col = _two_parts(body, items, 10, batched=True)
     assert_same_updates(ref.segments, col.segments)
     assert _stats(ref_pins) == _stats(pins)
@@ -160,7 +160,7 @@ def test_a_failing_bank_call_reinitialises_the_nodes_of_its_round_only(monkeypat
     feed(items[:40])
     assert all(rx.estimator(n.node_id).filter.initialized for n in body.nodes)
     before = len(col.segments)
-    plain = EstimatorBank.push_packets
+    plain = EstimatorBank._push  # what push_packets and push_packets_into both call
     failed = []
 
     def fail_first(self, rows, *args, **kwargs):
@@ -169,7 +169,7 @@ def test_a_failing_bank_call_reinitialises_the_nodes_of_its_round_only(monkeypat
             raise MemoryError("boom")
         return plain(self, rows, *args, **kwargs)
 
-    monkeypatch.setattr(EstimatorBank, "push_packets", fail_first)
+    monkeypatch.setattr(EstimatorBank, "_push", fail_first)
     part = items[40:40 + 6]  # nodes 1-4, then 1-2 again: two rounds
     assert [b[1] for _, b, _ in part] == [1, 2, 3, 4, 1, 2]
     feed(part)

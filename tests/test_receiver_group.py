@@ -113,7 +113,7 @@ def test_one_estimator_call_and_one_joint_call_per_group_feed(monkeypatch):
     import wsnmocap.hybrid.bank as hb
     import wsnmocap.streaming.joint_batch as jbm
 
-    for mod, name, key in ((hb.EstimatorBank, "push_packets", "bank"), (jbm.JointBank, "update_rows", "joints")):
+    for mod, name, key in ((hb.EstimatorBank, "_push", "bank"), (jbm.JointBank, "update_rows", "joints")):
         plain = getattr(mod, name)
         def counted(self, rows, *a, _plain=plain, _key=key, **kw):
             calls[_key] += len(rows) > 0  # calls with packets (the receivers' constructors compile with none)

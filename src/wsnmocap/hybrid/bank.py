@@ -214,14 +214,35 @@ class EstimatorBank:
         its later packets in the batch run through its ``push_packet`` (which re-seeds it).
         """
         rows, g, a, m, lb, d = self._checked(rows, gyr, acc, mag, lost_before, dt)
+        return self._push(rows, g, a, m, lb, d, reset_non_finite, None, None)
+
+    def push_packets_into(self, rows, gyr, acc, mag, dt, q, in_gap) -> BankResult:
+        """:meth:`push_packets` of packets with no lost samples before them, ``reset_non_finite`` on, written into
+        ``q (k·P, 4)`` and ``in_gap (k·P,)`` (the result's ``q`` and ``in_gap`` are these arrays).
+
+        For arrays already of the kinds the compiled loop takes (the receiver's fast lane builds them): ``rows``
+        C-contiguous int64; ``gyr``, ``acc``, ``mag`` C-contiguous float64 ``(k, P, 3)``; ``dt`` float64 ``(k,)``;
+        ``q`` float64, ``in_gap`` bool. Shapes are checked (ValueError), kinds are not converted; the rows'
+        checks are :meth:`push_packets`' own.
+        """
+        k = rows.shape[0]
+        shape = gyr.shape
+        if not (len(shape) == 3 and shape[0] == k and shape[2] == 3 and acc.shape == shape and mag.shape == shape
+                and dt.shape == (k,) and q.shape == (k * shape[1], 4) and in_gap.shape == (k * shape[1],)):
+            raise ValueError(f"push_packets_into: shapes do not fit rows ({k},): gyr {gyr.shape}, acc {acc.shape}, "
+                             f"mag {mag.shape}, dt {dt.shape}, q {q.shape}, in_gap {in_gap.shape}")
+        return self._push(rows, gyr, acc, mag, np.zeros(k, dtype=np.int64), dt, True, q, in_gap)
+
+    def _push(self, rows, g, a, m, lb, d, reset_non_finite: bool, q, in_gap) -> BankResult:
+        """:meth:`push_packets` on checked arrays; ``q``, ``in_gap``: output arrays of the batch's rows (None: new ones)."""
         k, p = g.shape[0], g.shape[1]
         start = np.empty(k + 1, dtype=np.int64)
         problem, j = _batch_problem(rows, self._adopted, self._started, lb, d, p, start)
         if problem:
             self._refuse(problem, j, rows, lb, d)
         n = int(start[-1])
-        out = BankResult(np.empty((n, 4)), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.int64), np.empty(n), start,
-                         np.zeros(k, dtype=np.bool_))
+        out = BankResult(np.empty((n, 4)) if q is None else q, np.empty(n, dtype=np.bool_) if in_gap is None else in_gap,
+                         np.empty(n, dtype=np.int64), np.empty(n), start, np.zeros(k, dtype=np.bool_))
         deferred = np.zeros(k, dtype=np.bool_)
         _bank_loop(self._kind, self._flags, self.state, self.params, self.settings_vectors, self.carry, self.wcarry, self.wparams,
                    self._convert, self._rotation, rows, g, a, m, lb, d, start, *self._scratch(n), _NO_ROWS, out.q, out.in_gap,
