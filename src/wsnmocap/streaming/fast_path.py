@@ -89,7 +89,8 @@ class BatchColumns(NamedTuple):
 
 class _Taken(NamedTuple):
     """:func:`_take_rows`'s answer: the fast rows (column rows ``j``, channels, numbers, arrivals), per datagram whether
-    it was taken, and the rest (``slow``: ``(position, packet or DecodeError)``, in batch order)."""
+    it was taken, and the rest (``slow``: ``(position, packet or DecodeError)``, in batch order); ``ci`` and ``u``
+    are ``chans`` and ``us`` as int64 arrays (the release takes them so, without converting the lists back)."""
 
     j: np.ndarray
     chans: list
@@ -97,6 +98,8 @@ class _Taken(NamedTuple):
     arrivals: list
     took: np.ndarray
     slow: list
+    ci: np.ndarray
+    u: np.ndarray
 
 
 def _take_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchColumns, offset: int, chan_of) -> _Taken:
@@ -122,12 +125,13 @@ def _take_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchC
                             np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
     took = u != NO_NUMBER
     if took.all():  # the common case again: every datagram taken, in order (no selection to make)
-        taken = _Taken(j, chan.tolist(), u.tolist(), list(nows), took, [])
+        taken = _Taken(j, chan.tolist(), u.tolist(), list(nows), took, [], chan, u)
     else:
         fast = np.flatnonzero(took)
         slow = [(i, packets[i] if is_row is not None and not is_row[i] else packet_of_columns(cols, int(j[i])))
                 for i in np.flatnonzero(~took).tolist()]
-        taken = _Taken(j[fast], chan[fast].tolist(), u[fast].tolist(), [nows[i] for i in fast.tolist()], took, slow)
+        ci, uf = chan[fast], u[fast]
+        taken = _Taken(j[fast], ci.tolist(), uf.tolist(), [nows[i] for i in fast.tolist()], took, slow, ci, uf)
     lane.count_taken(taken.chans)
     return taken
 
@@ -172,7 +176,8 @@ class JoinedTake(NamedTuple):
 
     ``taken[m]``: how many of part ``m``'s datagrams are fast rows; ``slow[m]``: part ``m``'s
     ``(position in the part, packet or DecodeError)`` for the per-datagram path. The fast rows of
-    all parts, part after part: ``raw (k, P, 9)``, group channels ``chans``, numbers ``us``, ``arrivals``.
+    all parts, part after part: ``raw (k, P, 9)``, group channels ``chans``, numbers ``us``, ``arrivals``;
+    ``ci``, ``u``: ``chans`` and ``us`` as int64 arrays.
     """
 
     taken: list
@@ -181,6 +186,8 @@ class JoinedTake(NamedTuple):
     chans: list
     us: list
     arrivals: list
+    ci: np.ndarray
+    u: np.ndarray
 
 
 def take_joined_rows(lane: "FastLane", chan_of: np.ndarray, parts: list, sizes: list, datas: list, nows: list,
@@ -207,7 +214,8 @@ def take_joined_rows(lane: "FastLane", chan_of: np.ndarray, parts: list, sizes: 
             slow[m].append((i - starts[m], packet))
     readings = columns.cols.raw
     # Taken column rows are distinct and ascending: as many as the columns have is all of them, in order (no copy).
-    return JoinedTake(taken, slow, readings if len(t.j) == readings.shape[0] else readings[t.j], t.chans, t.us, t.arrivals)
+    return JoinedTake(taken, slow, readings if len(t.j) == readings.shape[0] else readings[t.j], t.chans, t.us, t.arrivals,
+                      t.ci, t.u)
 
 
 def make_bank(estimators):
@@ -233,6 +241,9 @@ class BankRows:
 
     def push_packets(self, rows, *args, **kwargs):
         return self.bank.push_packets(np.asarray(rows, dtype=np.int64) + self.offset, *args, **kwargs)
+
+    def push_packets_into(self, rows, *args):
+        return self.bank.push_packets_into(np.asarray(rows, dtype=np.int64) + self.offset, *args)
 
 
 def _rounds(channels: list[int]) -> list[list[int]]:
@@ -287,9 +298,9 @@ class FastLane:
     # -- release ------------------------------------------------------------------------------
 
     def release(self, raw: np.ndarray, chans: list[int], us: list[int], arrivals: list[float], now: float,
-                ci: np.ndarray | None = None) -> SegmentBatch:
-        """Release fast rows: ``raw (k, P, 9)`` of channels ``chans`` (``ci``: as int64, if made), numbers ``us``,
-        arrival times; published at ``now``."""
+                ci: np.ndarray | None = None, u: np.ndarray | None = None) -> SegmentBatch:
+        """Release fast rows: ``raw (k, P, 9)`` of channels ``chans`` (``ci``: as int64, if made), numbers ``us``
+        (``u``: as int64, if made), arrival times; published at ``now``."""
         ci = np.array(chans, dtype=np.int64) if ci is None else ci
         k, P = len(chans), self.P
         # counts_to_si_rows's arithmetic (the same one multiplication per value, the same saturation test) in one
@@ -301,7 +312,7 @@ class FastLane:
         q, in_gap = self._estimate(chans, ci, gyr, acc, mag)
         if self._any_mounted:
             self._mount(q, chans)
-        u = np.array(us, dtype=np.int64)
+        u = np.array(us, dtype=np.int64) if u is None else u
         idx, t, session = self._times(ci, u)
         if saturated:
             for r in np.flatnonzero(n_sat).tolist():
@@ -336,12 +347,16 @@ class FastLane:
         n, P = len(banked), self.P
         # Every row at once (the common case: one round, all banked): the lane's own contiguous arrays, not copies
         # picked row by row (the bank takes them as they are).
-        R = slice(None) if n == len(chans) else np.array(banked, dtype=np.int64)
+        whole = n == len(chans)
+        R = slice(None) if whole else np.array(banked, dtype=np.int64)
         dt = self._dt[ci[R]]
         try:
-            res = self.bank.push_packets(ci[R], gyr[R], acc[R], mag[R], np.zeros(n, dtype=np.int64), dt, reset_non_finite=True)
-            q[R] = res.q.reshape(n, P, 4)
-            gap[R] = res.in_gap.reshape(n, P)
+            if whole:  # the bank writes the orientations and gap flags into the lane's arrays (no result copies)
+                res = self.bank.push_packets_into(ci, gyr, acc, mag, dt, q.reshape(n * P, 4), gap.reshape(n * P))
+            else:
+                res = self.bank.push_packets(ci[R], gyr[R], acc[R], mag[R], np.zeros(n, dtype=np.int64), dt, reset_non_finite=True)
+                q[R] = res.q.reshape(n, P, 4)
+                gap[R] = res.in_gap.reshape(n, P)
             if res.needs_reset.any():  # the bank reset them, as the receiver does after every packet
                 for r in np.flatnonzero(res.needs_reset).tolist():
                     self.channels[chans[banked[r]]].stats.filter_resets += 1

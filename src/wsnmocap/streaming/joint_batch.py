@@ -419,9 +419,9 @@ class JointBank:
                 if conv is not None:
                     rows = slice(int(start[i]), int(start[i + 1]))
                     isb[rows] = conv.rows(np.ascontiguousarray(out_qp[rows]), np.ascontiguousarray(out_qc[rows]))
-        return JointBatch(joint=ordered, start=start, t=out_t, angle_rad=out_angle, pitch_difference_rad=out_pitch,
-                          in_gap=out_gap, isb_rad=isb, published_time=float(published_time), names=self.names,
-                          parents=self.parents, children=self.children, isb_angles=self.isb_angles)
+        return _built(JointBatch, joint=ordered, start=start, t=out_t, angle_rad=out_angle, pitch_difference_rad=out_pitch,
+                      in_gap=out_gap, isb_rad=isb, published_time=float(published_time), names=self.names,
+                      parents=self.parents, children=self.children, isb_angles=self.isb_angles)
 
 
 class JointSlice:

@@ -111,6 +111,7 @@ class ReceiverGroup:
         for rx, off, part in zip(self.receivers, self._offsets, slices):
             rx.share_banks(BankRows(self._lane.bank, off), part)
         self._slices = slices
+        self._members_to = np.arange(len(self.members) + 1)  # member numbers 0 .. len: a batch's groups split by owner
         # The group channel of each (member, node-id byte), -1 for none: one look-up for a joined batch.
         self._chan_of = np.stack([np.where(rx.fast_lane.chan_of_node >= 0, rx.fast_lane.chan_of_node + off, -1)
                                   for rx, off in zip(self.receivers, self._offsets)])
@@ -166,7 +167,7 @@ class ReceiverGroup:
                 self.receivers[i].take_failed(len(ds))
             return [], [None] * len(arrived), None
         shares = [(i, n) for (i, _, _), n in zip(arrived, t.taken) if n]
-        return shares, t.slow, (t.raw, t.chans, t.us, t.arrivals)
+        return shares, t.slow, (t.raw, t.chans, t.us, t.arrivals, t.ci, t.u)
 
     def _take_each(self, arrived: list, columns) -> tuple:
         """:meth:`_take_joined` member by member (the members' sequencing settings differ, or the decode failed)."""
@@ -185,21 +186,20 @@ class ReceiverGroup:
         return shares, slow, (raw, [off[i] + c for i, t in taken for c in t.chans], [u for _, t in taken for u in t.us],
                               [a for _, t in taken for a in t.arrivals])
 
-    def _release(self, shares: list, raw, chans: list, us: list, arrivals: list) -> None:
+    def _release(self, shares: list, raw, chans: list, us: list, arrivals: list, ci=None, u=None) -> None:
         """The fast rows of the members in ``shares``: one estimator call, one joint call, then each member's share published.
 
         ``shares``: ``(member, rows)`` in row order; ``raw``, group channels ``chans``, numbers ``us`` and
-        ``arrivals`` of all their rows. Each member's share is stamped (``published_time`` of its segments
+        ``arrivals`` of all their rows (``ci``, ``u``: ``chans`` and ``us`` as int64 arrays, when made). Each member's share is stamped (``published_time`` of its segments
         and joints, which its nodes' latency statistics keep) when it is handed to the member's listeners:
         after the estimators, the joints and the listeners of the members before it.
         """
         try:
-            ci = np.array(chans, dtype=np.int64)
-            batch = self._lane.release(raw, chans, us, arrivals, self.clock(), ci)
+            ci = np.array(chans, dtype=np.int64) if ci is None else ci
+            batch = self._lane.release(raw, chans, us, arrivals, self.clock(), ci, u)
             joints = self._joints.update_rows(ci, batch.session, batch.start, batch.t, batch.q, batch.in_gap, batch.published_time)
             # Groups come ordered by member: member i's are bounds[i]:bounds[i + 1].
-            bounds = None if joints is None else np.searchsorted(self._joints.owners[joints.joint],
-                                                                 np.arange(len(self.members) + 1)).tolist()
+            bounds = None if joints is None else np.searchsorted(self._joints.owners[joints.joint], self._members_to).tolist()
         except Exception:
             for i, n in shares:
                 self.receivers[i].fast_rows_failed(n)
