@@ -248,7 +248,7 @@ class EstimatorBank:
                    self._convert, self._rotation, rows, g, a, m, lb, d, start, *self._scratch(n), _NO_ROWS, out.q, out.in_gap,
                    out.lam, out.mu, out.needs_reset, deferred, reset_non_finite, np.zeros(len(self), dtype=np.bool_),
                    self._boosted, self._q_row)
-        if reset_non_finite and out.needs_reset.any():
+        if reset_non_finite and np.count_nonzero(out.needs_reset):  # not any(): a C loop, no reduction machinery
             self._reset_and_rerun(rows, g, a, m, lb, d, out, deferred)
         return out
 

@@ -124,7 +124,8 @@ def _take_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchC
     u = lane.seq_table.take(chan, np.ones(n, dtype=np.bool_) if is_row is None else is_row, seq, counter, crc,
                             np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
     took = u != NO_NUMBER
-    if took.all():  # the common case again: every datagram taken, in order (no selection to make)
+    # count_nonzero, not all(): a C loop, where the reduction machinery costs µs on a batch this small.
+    if np.count_nonzero(took) == n:  # the common case again: every datagram taken, in order (no selection to make)
         taken = _Taken(j, chan.tolist(), u.tolist(), list(nows), took, [], chan, u)
     else:
         fast = np.flatnonzero(took)
@@ -201,21 +202,22 @@ def take_joined_rows(lane: "FastLane", chan_of: np.ndarray, parts: list, sizes: 
     member_at = np.repeat(np.array(parts, dtype=np.int64), sizes)
     t = _take_rows(lane, datas, nows, columns, 0,
                    lambda at, node_ids: chan_of[member_at if at is None else member_at[at], node_ids])
-    ends = np.cumsum(sizes)
-    if len(t.chans) == len(nows):  # the common case: every datagram taken, so each part's count is its size
-        taken = list(sizes)
-    else:
-        taken = np.diff(np.concatenate([[0], np.cumsum(t.took)[ends - 1]])).tolist()
     slow: list = [[] for _ in parts]
+    if len(t.chans) == len(nows):  # the common case: every datagram taken, so each part's count is its size
+        return JoinedTake(list(sizes), slow, _rows_of(columns.cols.raw, t.j), t.chans, t.us, t.arrivals, t.ci, t.u)
+    ends = np.cumsum(sizes)
+    taken = np.diff(np.concatenate([[0], np.cumsum(t.took)[ends - 1]])).tolist()
     if t.slow:
         starts = [0, *ends.tolist()]
         for i, packet in t.slow:
             m = bisect.bisect_right(starts, i) - 1
             slow[m].append((i - starts[m], packet))
-    readings = columns.cols.raw
-    # Taken column rows are distinct and ascending: as many as the columns have is all of them, in order (no copy).
-    return JoinedTake(taken, slow, readings if len(t.j) == readings.shape[0] else readings[t.j], t.chans, t.us, t.arrivals,
-                      t.ci, t.u)
+    return JoinedTake(taken, slow, _rows_of(columns.cols.raw, t.j), t.chans, t.us, t.arrivals, t.ci, t.u)
+
+
+def _rows_of(readings: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``readings[j]`` for taken column rows ``j`` (distinct, ascending): all of them, in order, is ``readings`` itself (no copy)."""
+    return readings if len(j) == readings.shape[0] else readings[j]
 
 
 def make_bank(estimators):
@@ -334,7 +336,7 @@ class FastLane:
         gap = np.empty((k, P), dtype=bool)
         for rows in _rounds(chans) if len(set(chans)) < k else [list(range(k))]:
             ok = self.bank.bankable_now(ci[rows])
-            banked = rows if ok.all() else [r for r, fine in zip(rows, ok.tolist()) if fine]
+            banked = rows if np.count_nonzero(ok) == len(rows) else [r for r, fine in zip(rows, ok.tolist()) if fine]
             if banked:
                 self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap)
             if len(banked) < len(rows):
@@ -357,7 +359,7 @@ class FastLane:
                 res = self.bank.push_packets(ci[R], gyr[R], acc[R], mag[R], np.zeros(n, dtype=np.int64), dt, reset_non_finite=True)
                 q[R] = res.q.reshape(n, P, 4)
                 gap[R] = res.in_gap.reshape(n, P)
-            if res.needs_reset.any():  # the bank reset them, as the receiver does after every packet
+            if np.count_nonzero(res.needs_reset):  # the bank reset them, as the receiver does after every packet
                 for r in np.flatnonzero(res.needs_reset).tolist():
                     self.channels[chans[banked[r]]].stats.filter_resets += 1
         except Exception:
