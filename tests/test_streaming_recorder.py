@@ -560,7 +560,7 @@ def test_a_joint_batch_of_several_joints_packs_as_its_updates():
 @pytest.mark.parametrize("parts, grams", [(1, 1), (3, 7)])
 def test_rows_packed_as_they_come_write_the_file_one_pack_per_flush_writes(rec, tmp_path, parts, grams):
     # The recorder packs every pack_parts listener objects / pack_datagrams datagrams as they come (so the
-    # flush on the event loop only merges pieces): the file must not change, and nothing waits unpacked longer.
+    # flush on the event loop only hands packed pieces on): the file must not change, and nothing waits unpacked longer.
     items, _ = lossy_stream(rec)
     body = arm_body()
 
@@ -856,5 +856,46 @@ def test_a_piece_that_cannot_be_packed_is_left_out_and_counted_once(rec, tmp_pat
     assert r.write_errors == 1 and r.counters()["write_errors"] == 1
     assert all(p <= 8 for p in packs[n_packs:])  # not retried over a growing piece
     lost = r.dropped_datagrams
-    assert 0 < lost <= 8 and r.counters()["dropped_datagrams"] == lost
+    assert 0 < lost <= 8 and r.counters()["dropped_datagrams"] == lost  # exact counts: the test below
     assert len(read_datagrams(tmp_path / "p.h5")) == len(items) - lost
+
+
+def test_timer_calls_closer_than_the_deferral_do_not_push_the_hand_over_back(tmp_path):
+    """phase 0.9, slack 0.5: a tick every 0.25 s is closer than the 0.45 s deferral. The hand-over stays at the first
+    tick's time + 0.45 s and the listener call there flushes (it used to move with every tick: never flushed)."""
+    from wsnmocap.streaming.transports import Datagram
+
+    t = [0.0]
+    r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], flush_interval=1.0, auto_flush_after=9.0)
+    r.phase = 0.9
+    f0 = r.flushes
+    t[0] = 1.0
+    r.on_datagram(Datagram(b"ab", 1.0))
+    assert not r.maybe_flush(slack=0.5)  # due at 1.0 + 0.45
+    t[0] = 1.25
+    assert not r.maybe_flush(slack=0.5)
+    r.on_datagram(Datagram(b"cd", 1.25))
+    assert r.flushes == f0
+    t[0] = 1.44
+    r.on_datagram(Datagram(b"ef", 1.44))
+    assert r.flushes == f0
+    t[0] = 1.46
+    r.on_datagram(Datagram(b"gh", 1.46))
+    assert r.flushes == f0 + 1 and r.pending_datagrams == 0
+    r.close()
+    assert len(read_datagrams(tmp_path / "a.h5")) == 4
+
+
+def test_a_failed_pack_counts_every_datagram_of_its_piece(tmp_path):
+    """The piece's datagrams come as drained batches (lists of several): all of them are counted lost, not one a list."""
+    from wsnmocap.streaming.transports import Datagram
+
+    r = Recorder(tmp_path / "q.h5", arm_body(), flush_interval=1e9, auto_flush_after=1e9)
+    r.on_datagram(Datagram(b"zz", 0.9))
+    r.on_datagram_batch([Datagram(b"ab", 1.0), Datagram(b"cd", 1.0), Datagram(b"ef", 1.0)])
+    r.on_datagram_batch([Datagram(b"gh", 1.1), Datagram(b"ij", 1.1)])
+    r.on_segment(object())  # pack() raises on it: the whole piece is left out
+    r.flush()
+    assert (r.write_errors, r.dropped_datagrams) == (1, 6)
+    r.close()
+    assert len(read_datagrams(tmp_path / "q.h5")) == 0

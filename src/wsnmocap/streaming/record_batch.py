@@ -329,7 +329,7 @@ def as_one(batch) -> PackedBatch:
     """A handed-over batch as one :class:`PackedBatch`: ``batch`` itself, or its pieces (a list, in order) merged.
 
     A recorder hands over a flush interval's packed pieces as they are, so the merge (a copy of every row)
-    happens where the batch is written (the recording process, the writer thread), not on the session's loop.
+    happens where the batch is written (the recording process, the writer thread; the caller without one), not on the session's loop.
     """
     return merge(batch) if isinstance(batch, list) else batch
 

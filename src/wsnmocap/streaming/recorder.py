@@ -36,7 +36,8 @@ dropped and counted, and a disk that runs full (or any write failure) stops
 the recording cleanly (:attr:`Recorder.error`). The session calls
 :meth:`Recorder.maybe_flush` from a timer and the listener methods flush on
 their own once ``auto_flush_after`` s have passed, so a killed process loses
-at most the last ``flush_interval`` s (plus the batches still queued). Several
+at most the last ``flush_interval`` s, plus up to ``phase · slack`` s while a timer's hand-over waits for a
+listener call (one timer tick once the traffic stops), plus the batches still queued. Several
 recorders in one process (a session per body) pack and flush in different
 wake-ups: each has a phase (:data:`_PHASE_STEP`).
 
@@ -99,7 +100,7 @@ _STATS_LIMIT = 59000
 #: Listener objects (segment / joint batches and updates, corrections) and datagrams collected before they are
 #: packed into arrays. Packing a whole second of 200 nodes' per-packet updates at the flush held the event loop
 #: 20-40 ms (more when preempted meanwhile: the soak's stall trace, benchmarks/soak.py); packing every PACK_PARTS
-#: objects keeps each piece short, and the flush only merges the packed pieces. A pack's cost is nearly all per
+#: objects keeps each piece short, and the flush only hands the packed pieces on (the writer merges them). A pack's cost is nearly all per
 #: object (≈ 7 µs per batch of a 250-node body at 2,000 nodes, load 4; its fixed part is small), so small pieces
 #: cost no more in total, and they bound what one wake-up carries: the recorders of one process get their objects
 #: in the same wake-ups (a shared receive loop feeds every body at once), and with 256 their packs ran in the same
@@ -459,7 +460,9 @@ class Recorder:
         if now - self._last_flush < self.flush_interval - slack:
             return False
         if slack > 0 and self._auto_flush_at > now and (self._pending_datagrams or self._packed or len(self._batch)):
-            self._auto_flush_at = now + self.phase * slack
+            # Never later than already set: a caller ticking more often than phase · slack would otherwise push
+            # the hand-over ahead of every listener call, and the auto-flush deadline with it (review 12).
+            self._auto_flush_at = min(self._auto_flush_at, now + self.phase * slack)
             return False
         self.flush(wait=False)
         return True
@@ -480,7 +483,8 @@ class Recorder:
                 log.exception("statistics source failed")
         parts, self._packed = [p for p in (*self._packed, self._pack(batch)) if p is not None], []
         self._bad_datagrams += sum(p.bad_datagrams for p in parts)
-        # The pieces as they are: the writer merges them (in the recording process, or its thread), not the loop.
+        # The pieces as they are: the writer merges them (in the recording process, or its thread; on the caller's
+        # thread only with background=False).
         if parts:
             self._writing.submit(parts[0] if len(parts) == 1 else parts)
         self._last_flush = self._clock()
