@@ -20,6 +20,10 @@ def test_si_rows_is_counts_to_si_rows_bit_for_bit():
     raw[3, 2, 4] = 32767
     raw[5] = 0  # a packet with nothing saturated
     ci = rng.integers(0, n_chan, size=k).astype(np.int64)
+    # One value exactly at its limit (|v| >= limit saturates: the boundary is full scale), and one just under.
+    raw[7] = 0
+    raw[7, 1, 5], raw[7, 3, 5] = 1000, -999
+    limit[ci[7], 5] = np.float64(raw[7, 1, 5]) * scale[ci[7], 5]
     v, sat_np = counts_to_si_rows(raw, scale[ci], limit[ci])
     gyr, acc, mag = np.empty((k, P, 3)), np.empty((k, P, 3)), np.empty((k, P, 3))
     sat, n_sat = np.empty((k, P), dtype=bool), np.empty(k, dtype=np.int64)
@@ -28,6 +32,7 @@ def test_si_rows_is_counts_to_si_rows_bit_for_bit():
     assert np.array_equal(np.ascontiguousarray(v[:, :, 3:6]).view(np.int64), acc.view(np.int64))
     assert np.array_equal(np.ascontiguousarray(v[:, :, 6:9]).view(np.int64), mag.view(np.int64))
     assert np.array_equal(sat, sat_np) and sat.any() and not sat.all()
+    assert sat[7].tolist() == [False, True, False, False, False, False] and n_sat[7] == 1
     assert np.array_equal(n_sat, np.count_nonzero(sat_np, axis=1))
     assert anyone
     quiet = np.zeros((2, P, 9), dtype=np.int16)

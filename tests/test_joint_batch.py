@@ -163,6 +163,12 @@ def test_bad_arguments_are_value_errors():
         bank.update([2], [0], [0, 1], [0.0], [[1.0, 0, 0, 0]], [False], 0.0)
     with pytest.raises(ValueError, match="start"):
         bank.update([0], [0], [0], [0.0], [[1.0, 0, 0, 0]], [False], 0.0)
+    # The lane's form skips the conversions, not the range: its kernels have no bounds checks.
+    i64 = lambda *v: np.array(v, np.int64)  # noqa: E731
+    for bad in (2, -1):
+        with pytest.raises(ValueError, match="segment numbers"):
+            bank.update_rows(i64(bad), i64(0), i64(0, 1), np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros(1, bool), 0.0)
+    assert bank.update_rows(i64(0), i64(0), i64(0, 1), np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros(1, bool), 0.0) is None
 
 
 def test_a_bank_track_keeps_the_newest_rows_with_or_without_given_pitch():

@@ -10,7 +10,8 @@ was not a fast row, goes through the per-datagram path (``_dispatch``,
 ``ch.accept``), so each node's packets are still sequenced in arrival order.
 
 The fast rows are released together (:class:`FastLane`): raw counts → SI
-and saturation for all rows (:func:`~.wire.counts_to_si_rows`), the
+and saturation for all rows (:func:`_si_rows`: :func:`~.wire.counts_to_si_rows`'s arithmetic, compiled
+with the gyr/acc/mag split; tests/test_fast_path_kernels.py holds the two together bit for bit), the
 estimators (:class:`~wsnmocap.hybrid.bank.EstimatorBank` over the nodes
 whose estimator it can run, ``push_packet`` for the others), the mounting
 inverse, sample indices and times, latency; one

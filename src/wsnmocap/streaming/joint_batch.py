@@ -378,8 +378,11 @@ class JointBank:
         ``segment``, ``session``, ``start``: C-contiguous int64, segment numbers in range; ``t``, ``q``:
         C-contiguous float64; ``in_gap`` C-contiguous bool; shapes as :meth:`update` says. The group's
         release calls it every feed: six conversions and two reductions that find nothing to do cost more
-        than the call's own argument checks.
+        than the call's own argument checks. The segment range is still checked (two reductions, ≈ 0.03 µs a
+        packet): the kernels are compiled without bounds checks, so a bad number would write past the tracks.
         """
+        if segment.size and (segment.min() < 0 or segment.max() >= len(self.segments)):
+            raise ValueError(f"segment numbers must be in [0, {len(self.segments)}), got {segment.min()}..{segment.max()}")
         self._ensure(t.shape[0], segment.shape[0])
         ne = _update(self.t, self.q, self.g, self.p, self.lo, self.hi, self.session, self.with_pitch, self.keep, segment,
                      session, start, t, q, in_gap, self._jptr, self._jidx, self._parent, self._child, self.last_t,
