@@ -65,9 +65,15 @@ def prepare_cache(cache: Path, rev: str, package: Path = HERE.parent / "src" / "
         stamp.write_text(digest)
     base = cache / f"base-{sha}"
     if not (base / "wsnmocap_base").is_dir():
+        # Exported beside it and renamed into place: an export cut short leaves no folder a later run would reuse.
+        part = Path(tempfile.mkdtemp(prefix=f"base-{sha}.part-", dir=cache))
+        try:
+            export_base(sha, part)
+        except BaseException:
+            shutil.rmtree(part, ignore_errors=True)
+            raise
         shutil.rmtree(base, ignore_errors=True)
-        base.mkdir(parents=True)
-        export_base(sha, base)
+        part.rename(base)
     return numba_dir, base
 
 

@@ -172,16 +172,11 @@ def _reader_counts(sessions) -> dict:
 
 def _children_cpu(sessions) -> float:
     """CPU seconds so far of the sessions' recording processes (Linux ``/proc``; 0 where unknown)."""
-    total = 0.0
-    for s in sessions:
-        proc = getattr(getattr(s.recorder, "_writing", None), "_proc", None)
-        try:
-            with open(f"/proc/{proc.pid}/stat", "rb") as f:
-                fields = f.read().rsplit(b")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
-        except (AttributeError, OSError, ValueError, IndexError):
-            pass
-    return total
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from stall_trace import process_cpu_s
+
+    procs = [getattr(getattr(s.recorder, "_writing", None), "_proc", None) for s in sessions]
+    return float(np.nansum([process_cpu_s(p.pid) for p in procs if p is not None]))
 
 
 def _receive(bodies, taps, folder, conn, grouped: bool = True, trace: bool = False, feed_interval: float = 0.0) -> None:

@@ -58,7 +58,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import machine_info  # noqa: E402
 from realtime import PERIOD, global_phase, make_bodies  # noqa: E402
-from stall_trace import (CallbackTimer, MachineSteal, StallTracer, ThreadStat, cpu_lines, proc_stat_fields,  # noqa: E402
+from stall_trace import (CallbackTimer, MachineSteal, StallTracer, ThreadStat, cpu_lines, process_cpu_s,  # noqa: E402
                          split_stall, summarize as summarize_stalls)
 
 RESULTS = Path(__file__).resolve().parent / "results" / "soak.json"
@@ -284,15 +284,6 @@ def _processes(args, record):
     return procs, [p[0] for p in pipes]
 
 
-def _proc_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far (NaN if gone); a zombie not yet joined still counts."""
-    try:
-        fields = proc_stat_fields(f"/proc/{pid}/stat")
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime: fields 14, 15 of proc(5)
-    except (OSError, ValueError, IndexError):
-        return math.nan
-
-
 def _children(pid: int) -> list[int]:
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as f:
@@ -313,8 +304,8 @@ def _machine_cpu_s() -> tuple[float, float]:
 
 
 def _cpu_snapshot(pids: dict) -> dict:
-    out = {name: _proc_cpu_s(pid) for name, pid in pids.items()}
-    out["recorder"] = sum(_proc_cpu_s(c) for c in _children(pids["receiver"])) if "receiver" in pids else math.nan
+    out = {name: process_cpu_s(pid) for name, pid in pids.items()}
+    out["recorder"] = sum(process_cpu_s(c) for c in _children(pids["receiver"])) if "receiver" in pids else math.nan
     out["machine_busy"], out["machine_stolen"] = _machine_cpu_s()
     out["t"] = time.monotonic()
     return out

@@ -68,7 +68,7 @@ import time
 import numpy as np
 
 __all__ = ["CallbackTimer", "MachineSteal", "StallTracer", "ThreadStat", "callback_key_name", "callback_of", "classify", "cpu_lines",
-           "overlap_by_callback", "proc_stat_fields", "split_stall", "summarize"]
+           "overlap_by_callback", "proc_stat_fields", "process_cpu_s", "split_stall", "summarize"]
 
 
 def _schedstat(tid: int) -> tuple[float, float]:
@@ -87,6 +87,16 @@ def proc_stat_fields(path: str) -> list[bytes]:
     may hold spaces and parentheses. Raises OSError where the file is missing."""
     with open(path, "rb") as f:
         return f.read().rsplit(b")", 1)[1].split()
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (utime + stime, fields 14 and 15 of proc(5)); NaN if it
+    is gone or has no readable stat (a zombie not yet joined still counts)."""
+    try:
+        fields = proc_stat_fields(f"/proc/{pid}/stat")
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
 
 
 def cpu_lines(text: bytes) -> dict[bytes, list[int]]:

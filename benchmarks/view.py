@@ -54,6 +54,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_common import machine_info  # noqa: E402
+from stall_trace import proc_stat_fields, process_cpu_s  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -104,7 +105,7 @@ def _descendants(root: int) -> list[int]:
     for d in os.listdir("/proc"):
         if d.isdigit():
             try:
-                ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+                ppid = int(proc_stat_fields(f"/proc/{d}/stat")[1])
             except (OSError, IndexError, ValueError):
                 continue
             children.setdefault(ppid, []).append(int(d))
@@ -118,14 +119,7 @@ def _descendants(root: int) -> list[int]:
 
 def cpu_seconds(pids) -> float:
     """User + system CPU time (s) of ``pids`` (processes that ended count nothing)."""
-    tick, total = os.sysconf("SC_CLK_TCK"), 0.0
-    for p in pids:
-        try:
-            f = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(f[11]) + int(f[12])) / tick
-    return total
+    return float(np.nansum([process_cpu_s(p) for p in pids]))
 
 
 def browser_processes() -> dict[int, str]:

@@ -43,3 +43,29 @@ def test_cache_keeps_the_base_and_drops_a_changed_checkout(tmp_path, monkeypatch
     ab.prepare_cache(cache, "HEAD", package)
     assert not any(d.exists() for d in mine)
     assert theirs.is_dir() and (base / "marker").exists()
+
+
+def test_an_export_cut_short_is_not_reused(tmp_path, monkeypatch):
+    """The export is made beside the base folder and renamed into place: one that fails leaves no base-SHA a later
+    run would take for complete, and the part it began is removed."""
+    monkeypatch.setenv("NUMBA_CACHE_DIR", os.environ.get("NUMBA_CACHE_DIR", ""))
+    ab = load_benchmark("pipeline_ab", "cache_cut")
+    package = tmp_path / "src" / "wsnmocap"
+    package.mkdir(parents=True)
+    (package / "a.py").write_text("X = 1\n")
+    cache = tmp_path / "cache"
+    real = ab.export_base
+
+    def cut_short(rev, into):
+        (into / "wsnmocap_base").mkdir()  # begun, then the disk fills
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(ab, "export_base", cut_short)
+    try:
+        ab.prepare_cache(cache, "HEAD", package)
+    except OSError:
+        pass
+    assert not [d for d in cache.iterdir() if d.name.startswith("base-")]  # neither a base nor the part begun
+    monkeypatch.setattr(ab, "export_base", real)
+    _, base = ab.prepare_cache(cache, "HEAD", package)
+    assert (base / "wsnmocap_base" / "__init__.py").is_file()

@@ -222,7 +222,7 @@ def test_cpu_snapshot_reads_processes_and_their_children():
     # Clock ticks of 10 ms; what a loaded machine gives of 300 ms spun is at least a few of them.
     assert after["receiver"] - before["receiver"] >= 0.02 - 1e-9
     assert after["machine_busy"] - before["machine_busy"] >= after["receiver"] - before["receiver"] - 0.02
-    assert math.isnan(soak._proc_cpu_s(2**31 - 1))
+    assert math.isnan(st.process_cpu_s(2**31 - 1))
 
 
 def test_every_late_probe_wake_is_a_stall_for_the_callback_attribution():
@@ -313,4 +313,4 @@ def test_machine_cpu_is_the_all_cores_line_busy_and_stolen():
     tick = os.sysconf("SC_CLK_TCK")
     listed_busy = (v[0] + v[1] + v[2] + v[5] + v[6]) / tick
     assert busy0 <= listed_busy <= busy1 and stolen0 <= v[7] / tick <= stolen1
-    assert busy1 - busy0 < 0.5  # three reads back to back
+    assert busy1 - busy0 < 0.02 * (os.cpu_count() or 1) + 0.1  # three reads back to back: a tick or two a core
