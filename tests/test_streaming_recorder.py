@@ -38,6 +38,7 @@ from wsnmocap.streaming.recorder import (
     read_datagrams,
     reevaluate,
 )
+from wsnmocap.streaming.transports import Datagram
 
 RATE, P = 50.0, 6
 PERIOD = P / RATE
@@ -462,8 +463,6 @@ def _all_datasets(path):
 def test_batched_listener_calls_record_the_same_file_as_per_packet_calls(rec, tmp_path):
     from wsnmocap.streaming import SegmentBatch
     from wsnmocap.streaming.joint_batch import JointBank
-    from wsnmocap.streaming.transports import Datagram
-
     body = load_body(DOCS / "body-arm.toml")
     items, _ = lossy_stream(rec)
     clock, events = VirtualClock(), _Events()
@@ -672,8 +671,6 @@ def test_datagrams_kept_by_reference_are_recorded_as_their_bytes_and_bad_ones_co
     # The listener keeps the datagram lists it is handed and packs them at the flush (record_batch._datagram_columns,
     # one join for all): any buffer is recorded as its bytes (bytes(data), as the listener once copied it), and a
     # datagram without bytes or a time is left out and counted, never taking the rest of the flush with it.
-    from wsnmocap.streaming.transports import Datagram
-
     wide = np.array([1, -2], np.int16)  # a view of 2 items, 4 bytes
     r = Recorder(tmp_path / "d.h5", arm_body(), clock=lambda: 0.0)
     r.on_datagram_batch([Datagram(b"abc", 1.0), Datagram(bytearray(b"de"), 2), Datagram(memoryview(b"fgh"), 3.0)])
@@ -693,8 +690,6 @@ def test_datagrams_kept_by_reference_are_recorded_as_their_bytes_and_bad_ones_co
 
 def test_a_datagram_buffer_the_caller_reuses_is_recorded_as_it_was_handed_over(tmp_path):
     # on_datagram keeps the datagram until the flush: a bytearray the caller refills must not change what is recorded.
-    from wsnmocap.streaming.transports import Datagram
-
     buf = bytearray(b"abc")
     r = Recorder(tmp_path / "d.h5", arm_body(), clock=lambda: 0.0)
     r.on_datagram(Datagram(buf, 1.0))
@@ -707,8 +702,6 @@ def test_a_datagram_buffer_the_caller_reuses_is_recorded_as_it_was_handed_over(t
 
 
 def test_auto_flush_after_set_later_takes_effect_at_once(tmp_path):
-    from wsnmocap.streaming.transports import Datagram
-
     t = [0.0]
     r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], auto_flush_after=1e9)
     flushes = r.flushes
@@ -788,12 +781,16 @@ def test_recorders_ticked_together_flush_in_different_listener_calls(rec, tmp_pa
         r.close()
 
 
-def test_a_timer_flush_with_rows_collected_is_left_to_a_listener_call_or_the_next_tick(tmp_path):
-    from wsnmocap.streaming.transports import Datagram
-
+def _phased_recorder(tmp_path, phase, auto_flush_after):
+    """A recorder on a settable clock ``t[0]`` (s), flushing every 1 s, with its stagger phase set."""
     t = [0.0]
-    r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], flush_interval=1.0, auto_flush_after=2.0)
-    r.phase = 0.5
+    r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], flush_interval=1.0, auto_flush_after=auto_flush_after)
+    r.phase = phase
+    return t, r
+
+
+def test_a_timer_flush_with_rows_collected_is_left_to_a_listener_call_or_the_next_tick(tmp_path):
+    t, r = _phased_recorder(tmp_path, phase=0.5, auto_flush_after=2.0)
     f0 = r.flushes
     t[0] = 1.0
     r.on_datagram(Datagram(b"ab", 1.0))
@@ -863,11 +860,7 @@ def test_a_piece_that_cannot_be_packed_is_left_out_and_counted_once(rec, tmp_pat
 def test_timer_calls_closer_than_the_deferral_do_not_push_the_hand_over_back(tmp_path):
     """phase 0.9, slack 0.5: a tick every 0.25 s is closer than the 0.45 s deferral. The hand-over stays at the first
     tick's time + 0.45 s and the listener call there flushes (it used to move with every tick: never flushed)."""
-    from wsnmocap.streaming.transports import Datagram
-
-    t = [0.0]
-    r = Recorder(tmp_path / "a.h5", arm_body(), clock=lambda: t[0], flush_interval=1.0, auto_flush_after=9.0)
-    r.phase = 0.9
+    t, r = _phased_recorder(tmp_path, phase=0.9, auto_flush_after=9.0)
     f0 = r.flushes
     t[0] = 1.0
     r.on_datagram(Datagram(b"ab", 1.0))
@@ -888,8 +881,6 @@ def test_timer_calls_closer_than_the_deferral_do_not_push_the_hand_over_back(tmp
 
 def test_a_failed_pack_counts_every_datagram_of_its_piece(tmp_path):
     """The piece's datagrams come as drained batches (lists of several): all of them are counted lost, not one a list."""
-    from wsnmocap.streaming.transports import Datagram
-
     r = Recorder(tmp_path / "q.h5", arm_body(), flush_interval=1e9, auto_flush_after=1e9)
     r.on_datagram(Datagram(b"zz", 0.9))
     r.on_datagram_batch([Datagram(b"ab", 1.0), Datagram(b"cd", 1.0), Datagram(b"ef", 1.0)])
