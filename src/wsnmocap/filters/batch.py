@@ -12,7 +12,8 @@ from numba import njit
 
 from .ekf_kernel import ekf_update
 from .layout import MAX_DT
-from .madgwick_kernel import madgwick_update
+from .madgwick_kernel import FASTMATH as MADGWICK_FASTMATH
+from .madgwick_kernel import madgwick_row
 from .mahony_kernel import mahony_update
 
 
@@ -22,18 +23,28 @@ def row_usable(gyr, dt, use, k):
     return use[k] and np.isfinite(gyr[k, 0]) and np.isfinite(gyr[k, 1]) and np.isfinite(gyr[k, 2]) and dt[k] > 0.0 and dt[k] <= MAX_DT
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=MADGWICK_FASTMATH)
 def run_madgwick(state, gyr, acc, mag, dt, use, params, out_q, updated):
-    """Madgwick over N samples; skipped samples (``use`` false, NaN gyro, dt outside (0, MAX_DT]) hold the state."""
+    """Madgwick over N samples; skipped samples (``use`` false, NaN gyro, dt outside (0, MAX_DT]) hold the state.
+
+    The step is inlined and the quaternion kept in registers (no call, no state array per sample); compiled
+    with the step's fastmath flags, it gives :func:`madgwick_update`'s bits (see :func:`madgwick_row`).
+    """
     beta = params[0]
     use_mag = params[7] != 0.0
+    w0, w1, w2, w3 = state[0], state[1], state[2], state[3]
     for k in range(gyr.shape[0]):
         if row_usable(gyr, dt, use, k):
-            madgwick_update(state, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
-                            mag[k, 0], mag[k, 1], mag[k, 2], dt[k], beta, use_mag)
+            w0, w1, w2, w3 = madgwick_row(gyr, acc, mag, dt, k, beta, use_mag, w0, w1, w2, w3)
             updated[k] = True
-        for c in range(4):
-            out_q[k, c] = state[c]
+        out_q[k, 0] = w0
+        out_q[k, 1] = w1
+        out_q[k, 2] = w2
+        out_q[k, 3] = w3
+    state[0] = w0
+    state[1] = w1
+    state[2] = w2
+    state[3] = w3
 
 
 @njit(cache=True)

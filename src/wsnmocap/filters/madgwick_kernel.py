@@ -22,13 +22,17 @@ straightforward form the quaternions differ in the last bits (≤ 3e-15 over
 100,000 samples of benchmarks/run.py's sequence).
 """
 
+import platform
+
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 # r = frames.frame_rotation("ENU", "NWU") = -90° about z: x_nwu = y_enu, y_nwu = -x_enu.
 _RW = np.sqrt(0.5)
 _RZ = -np.sqrt(0.5)
-_FAST = {"contract"}  # fused multiply-add allowed; no change to NaN/inf handling
+FASTMATH = {"contract"}  # fused multiply-add allowed; no change to NaN/inf handling
 
 
 @njit(cache=True, inline="always")
@@ -45,7 +49,7 @@ def _north_jt(q1, q2, q3, q4, v1, v2, v3):
             (q2 * v2 + q1 * v3) - 2.0 * q3 * v1, (q2 * v3 - q1 * v2) - 2.0 * q4 * v1)
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _marg_gradient(q1, q2, q3, q4, f1, f2, f3, g1, g2, g3, mx, my, mz):
     """½ (J_gᵀ f_g + J_bᵀ f_b) for the NWU state q and the unit field m (paper eqs. 25-34).
 
@@ -76,7 +80,7 @@ def _marg_gradient(q1, q2, q3, q4, f1, f2, f3, g1, g2, g3, mx, my, mz):
             (a3 + bx2 * c3j) + bx * (b3 + d3), (a4 + bx2 * c4j) + bx * (b4 + d4))
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt):
     """p = q + ½ q ⊗ [0, ω] dt (not normalised)."""
     hdt = 0.5 * dt
@@ -84,25 +88,23 @@ def _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt):
             w2 + hdt * ((w0 * gy - w1 * gz) + w3 * gx), w3 + hdt * ((w0 * gz + w1 * gy) - w2 * gx))
 
 
-@njit(cache=True, inline="always", fastmath=_FAST)
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _nwu(w0, w1, w2, w3):
     """The NWU form r ⊗ q of the ENU state: q1..q4 in the paper's notation."""
     return _RW * w0 - _RZ * w3, _RW * w1 - _RZ * w2, _RW * w2 + _RZ * w1, _RW * w3 + _RZ * w0
 
 
-@njit(cache=True, fastmath=_FAST)
-def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag):
-    """One Madgwick step on ``state[0:4]`` (scalar-first sensor→ENU quaternion), in place.
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1, w2, w3):
+    """One Madgwick step from the scalar-first sensor→ENU quaternion ``(w0, w1, w2, w3)``: the next one, 4 floats.
 
     gyro in rad/s (sensor frame), acc and mag in any unit (normalised here),
     ``dt`` in s, ``beta`` in rad/s. An accelerometer row of zero norm or NaN
     gives a gyro-only step; a magnetometer row of zero norm or NaN (or
-    ``use_mag`` false) gives the IMU update.
+    ``use_mag`` false) gives the IMU update; a step that overflows returns the
+    quaternion it was given. Inlined, so it takes its caller's fastmath flags:
+    call it from :func:`madgwick_update` or :func:`madgwick_row`.
     """
-    w0 = state[0]
-    w1 = state[1]
-    w2 = state[2]
-    w3 = state[3]
     p0, p1, p2, p3 = _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt)
     n2 = (p0 * p0 + p1 * p1) + (p2 * p2 + p3 * p3)
     an = np.sqrt(ax * ax + ay * ay + az * az)
@@ -139,9 +141,63 @@ def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag
             p3 -= k * ez
     if not (n2 > 0.0 and np.isfinite(n2)):
         # An absurd gyro value overflowed the step: keep the last good state.
-        return
+        return w0, w1, w2, w3
     n = 1.0 / np.sqrt(n2)
-    state[0] = p0 * n
-    state[1] = p1 * n
-    state[2] = p2 * n
-    state[3] = p3 * n
+    return p0 * n, p1 * n, p2 * n, p3 * n
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag):
+    """One Madgwick step on ``state[0:4]`` (scalar-first sensor→ENU quaternion), in place (:func:`madgwick_step`).
+
+    Its own compiled function (the recovery loop, compiled without fastmath, calls it).
+    """
+    q0, q1, q2, q3 = madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag,
+                                   state[0], state[1], state[2], state[3])
+    state[0] = q0
+    state[1] = q1
+    state[2] = q2
+    state[3] = q3
+
+
+# The register class of a float64 in an inline-asm constraint, per target (None: no such pin, see _pin).
+_FLOAT_REG = {"x86_64": "x", "AMD64": "x", "aarch64": "w", "arm64": "w"}.get(platform.machine())
+
+
+@intrinsic
+def _pin(typingctx, x):
+    """``x`` itself, through an empty inline-asm statement that LLVM must keep in place.
+
+    LLVM's Reassociate pass orders the operands of each sum by rank: arguments by
+    position, then instructions that read memory (loads, calls it cannot see
+    into) by their place in the code, everything else by its operands' highest
+    rank. The order decides which of two products a multiply-add fuses, so the
+    same step fused in another function can differ in the last bit. A pin gives
+    its value the rank of its place, as a load has.
+    """
+    sig = types.float64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        if _FLOAT_REG is None:
+            return args[0]
+        fn = ir.InlineAsm(ir.FunctionType(ir.DoubleType(), [ir.DoubleType()]), "", f"={_FLOAT_REG},0")
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def madgwick_row(gyr, acc, mag, dt, k, beta, use_mag, w0, w1, w2, w3):
+    """:func:`madgwick_step` on row ``k`` of ``(N, 3)`` gyr, acc, mag and ``(N,)`` dt, for loops that keep the quaternion in registers.
+
+    Gives the bits :func:`madgwick_update` gives: the caller must be compiled with
+    ``fastmath=FASTMATH`` (an inlined function takes its caller's flags), and the
+    inputs are pinned (:func:`_pin`) in the order :func:`madgwick_update` ranks
+    them: the sample (gyr, acc, mag, dt) as its arguments, then β, then the state's four loads.
+    """
+    gx, gy, gz = gyr[k, 0], gyr[k, 1], gyr[k, 2]
+    ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
+    mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+    h = _pin(dt[k])
+    b = _pin(beta)
+    return madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, h, b, use_mag, _pin(w0), _pin(w1), _pin(w2), _pin(w3))
