@@ -241,6 +241,28 @@ def test_bankable_now_is_bankable_row_by_row():
     assert bank.bankable_now(rows).tolist() == [bank.bankable(i) for i in rows] == [False, True, False, False, False, True]
 
 
+
+def test_the_filter_setter_tells_the_bank_so_its_array_checks_see_a_replaced_filter():
+    """``bankable_rows`` and the batch's compiled check read only the bank's arrays: the estimator's ``filter`` setter
+    keeps them right (off when replaced, on again when the adopted filter is assigned back; a newer bank's row stays
+    refused by the older one). Mutation: the setter did not tell the bank (``bankable_rows`` said True and
+    ``push_packets`` ran the row of a filter the estimator no longer uses)."""
+    ests = [started(LossTolerantEstimator("madgwick", "slerp")) for _ in range(3)]
+    bank = EstimatorBank(ests)
+    adopted = ests[1].filter
+    ests[1].filter = started(LossTolerantEstimator("madgwick", "slerp")).filter
+    assert bank.bankable_rows([0, 1, 2]).tolist() == [True, False, True]
+    before = copy.deepcopy(ests)
+    with pytest.raises(ValueError, match=r"rows: row 1 is not bankable \(its filter was replaced"):
+        bank.push_packets(*one_packet_batch([0, 1]))
+    for e, f in zip(ests, before):
+        assert_same_estimator(e, f)
+    ests[1].filter = adopted
+    assert bank.bankable_rows([0, 1, 2]).tolist() == [True, True, True]
+    newer = EstimatorBank(ests[2:])
+    ests[2].filter = ests[2].filter  # the adopted filter again, told to the newer bank only
+    assert bank.bankable_rows([2]).tolist() == [False] and newer.bankable_rows([0]).tolist() == [True]
+
 @pytest.mark.parametrize("field, value, message", [
     ("rows", [0, 5], r"rows must be bank rows in \[0, 2\)"),
     ("rows", [0.0, 1.0], "rows must be a 1-D integer array"),

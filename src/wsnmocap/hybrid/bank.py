@@ -26,7 +26,6 @@ Quaternions are Hamilton, scalar first ``[w, x, y, z]``, sensor→earth frame (t
 
 from __future__ import annotations
 
-import operator
 import weakref
 from typing import NamedTuple, Sequence
 
@@ -48,6 +47,21 @@ __all__ = ["BankResult", "EstimatorBank"]
 
 # Which bank (weakly) and row hold each adopted estimator's arrays: a newer bank takes the row from an older one.
 _ADOPTED: "weakref.WeakKeyDictionary[LossTolerantEstimator, tuple]" = weakref.WeakKeyDictionary()
+
+
+def filter_replaced(e: LossTolerantEstimator) -> None:
+    """``e.filter`` was assigned (the estimator's setter calls this): the bank that holds ``e``'s row takes it off the
+    compiled path unless the filter is the one it adopted (then the row is bankable again).
+
+    Only the newest bank can hold the row (an older one was refused it at the newer adoption, for good), and only
+    a row it adopted: so its ``_adopted[row]`` is exactly "the filter is still the adopted one", and the bank's batch
+    checks need no walk over the estimators.
+    """
+    previous = _ADOPTED.get(e)
+    bank = None if previous is None else previous[0]()
+    if bank is not None:
+        bank._adopted[previous[1]] = e.filter is bank._filters[previous[1]]
+
 
 # Filters whose step the compiled loop dispatches (dispatch.step_scalars); subclasses may override Python methods.
 _FILTER_TYPES = (Madgwick, Mahony, EKF)
@@ -96,7 +110,8 @@ class EstimatorBank:
     ``estimators`` are adopted (module docstring): each bankable kind's arrays become views of
     row ``i`` of the bank's arrays, so ``estimators[i]`` keeps working alone, bit for bit. The
     kind, strategy, single-frame estimator and frame are read at adoption; ``settings`` may be
-    replaced later (the estimator rebuilds its vectors in place), the ``filter`` may not.
+    replaced later (the estimator rebuilds its vectors in place); a ``filter`` assigned later takes the
+    row off the compiled path (the estimator's setter tells the bank) until the adopted one is back.
     """
 
     def __init__(self, estimators: Sequence[LossTolerantEstimator]):
@@ -112,7 +127,8 @@ class EstimatorBank:
         self.wcarry = np.zeros((n, W_SIZE))
         self.wparams = np.zeros((n, WP_SIZE))
         self._started = np.zeros(n, dtype=np.bool_)  # the filters' started flags (views)
-        self._adopted = np.zeros(n, dtype=np.bool_)  # False: never bankable, or adopted by a newer bank since
+        # False: never bankable, adopted by a newer bank since, or its filter replaced (filter_replaced keeps it).
+        self._adopted = np.zeros(n, dtype=np.bool_)
         self._kind = np.zeros(n, dtype=np.int64)
         self._flags = np.zeros(n, dtype=np.int64)  # as the loop takes them (window: | GATED)
         self._convert = np.zeros(n, dtype=np.bool_)
@@ -172,8 +188,8 @@ class EstimatorBank:
     def bankable_rows(self, rows) -> np.ndarray:
         """:meth:`bankable` of many rows at once, as a (k,) bool array (no Python per row).
 
-        From the bank's arrays: the row was adopted (a bankable kind, not taken by a newer bank) and its
-        filter is started. A filter replaced after adoption is caught by :meth:`bankable` only.
+        From the bank's arrays: the row was adopted (a bankable kind, not taken by a newer bank, its filter
+        still the one adopted: the estimator's ``filter`` setter tells the bank) and its filter is started.
         """
         r = _int_vector(rows, "rows")
         ok = np.empty(r.shape[0], dtype=np.bool_)
@@ -182,18 +198,8 @@ class EstimatorBank:
             self._check_range(r)
         return ok
 
-    def bankable_now(self, rows) -> np.ndarray:
-        """:meth:`bankable` of many rows, as a (k,) bool array: :meth:`bankable_rows` and each filter still the one adopted."""
-        r = _int_vector(rows, "rows")
-        ok = self.bankable_rows(r)
-        ests, filters = self.estimators, self._filters
-        # Called for every batch of the receive path: whether any filter was replaced is asked in C-level map
-        # passes (no Python per row); only then are the rows named, numpy touched.
-        rl = r.tolist()
-        if any(map(operator.is_not, map(_FILTER, map(ests.__getitem__, rl)), map(filters.__getitem__, rl))):
-            replaced = [k for k, (i, fine) in enumerate(zip(rl, ok.tolist())) if fine and ests[i].filter is not filters[i]]
-            ok[replaced] = False
-        return ok
+    # The receive path's name for it (the filter check was a walk over the estimators until the setter told the bank).
+    bankable_now = bankable_rows
 
     def _check_range(self, rows: np.ndarray) -> None:
         if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
@@ -322,9 +328,6 @@ def _packet_samples(x, name: str, k: int, p: int | None) -> np.ndarray:
         want = f"({k}, P, 3)" if p is None else f"({k}, {p}, 3)"
         raise ValueError(f"Expected `{name}` to have shape {want} with P >= 1, got {arr.shape}")
     return arr
-
-
-_FILTER = operator.attrgetter("filter")
 
 
 # ----------------------------------------------------------------- the compiled loop

@@ -99,7 +99,8 @@ class LossTolerantEstimator:
         settings: RecoverySettings | None = None,
         filter_options: dict | None = None,
     ):
-        self.filter = make_filter(filter, **(filter_options or {})) if isinstance(filter, str) else filter
+        # Not through the setter: no bank can have adopted an estimator being built.
+        self._filter = make_filter(filter, **(filter_options or {})) if isinstance(filter, str) else filter
         if not isinstance(self.filter, FusionFilter):
             raise ValueError(f"filter must be a FusionFilter or a filter name, got {filter!r}")
         self.flags = parse_strategy(strategy)
@@ -134,6 +135,23 @@ class LossTolerantEstimator:
         self.settings = settings or RecoverySettings()
         # Last timestamp seen by run(t=...), so chunked runs get the batch's time steps.
         self._last_t: float | None = None
+
+    @property
+    def filter(self) -> FusionFilter:
+        """The fusion filter; a new one may be assigned (the estimator then runs alone, see below).
+
+        An :class:`~.bank.EstimatorBank` that adopted this estimator holds the adopted filter's state as its
+        row: assigning another filter takes the row off the bank's compiled path (and assigning the adopted
+        one back puts it on again). The setter tells the bank, so the bank's batch check is an array test.
+        """
+        return self._filter
+
+    @filter.setter
+    def filter(self, value: FusionFilter) -> None:
+        self._filter = value
+        from .bank import filter_replaced  # here, not at the top: bank.py imports this module
+
+        filter_replaced(self)
 
     @property
     def settings(self) -> RecoverySettings:
