@@ -54,7 +54,7 @@ class TakenBatch(NamedTuple):
 
     The fast rows' readings are ``readings[rows]`` (``rows``: rows of the columns the batch was
     sequenced from), ``chans`` their channel indices, ``us`` unwrapped sequence numbers and
-    ``arrivals``, in batch order: with ``raw`` what :meth:`.fast_path.FastLane.release` takes.
+    ``arrivals`` (float64 array), in batch order: with ``raw`` what :meth:`.fast_path.FastLane.release` takes.
     """
 
     datas: list
@@ -64,7 +64,7 @@ class TakenBatch(NamedTuple):
     rows: list
     chans: list
     us: list
-    arrivals: list
+    arrivals: np.ndarray
 
     @property
     def raw(self) -> np.ndarray:
@@ -89,14 +89,15 @@ class BatchColumns(NamedTuple):
 
 
 class _Taken(NamedTuple):
-    """:func:`_take_rows`'s answer: the fast rows (column rows ``j``, channels, numbers, arrivals), per datagram whether
-    it was taken, and the rest (``slow``: ``(position, packet or DecodeError)``, in batch order); ``ci`` and ``u``
-    are ``chans`` and ``us`` as int64 arrays (the release takes them so, without converting the lists back)."""
+    """:func:`_take_rows`'s answer: the fast rows (column rows ``j``, channels, numbers, arrival times as a float64
+    array), per datagram whether it was taken, and the rest (``slow``: ``(position, packet or DecodeError)``, in batch
+    order); ``ci`` and ``u`` are ``chans`` and ``us`` as int64 arrays (the release takes them so, without converting
+    the lists back)."""
 
     j: np.ndarray
     chans: list
     us: list
-    arrivals: list
+    arrivals: np.ndarray
     took: np.ndarray
     slow: list
     ci: np.ndarray
@@ -122,18 +123,20 @@ def _take_rows(lane: "FastLane", datas: list, nows: list[float], columns: BatchC
         chan, seq, counter, crc = chan_of(None, cols.node_id[j0:j1]), cols.seq[j0:j1], cols.counter[j0:j1], cols.crc[j0:j1]
     else:
         j, is_row, chan, seq, counter, crc, packets = _mixed_batch(datas, cols, rows, offset, j0, j1, chan_of)
+    # The arrival times as one array: the sequencing reads it, the release's batch keeps it (or the fast rows' of it).
+    arrival = np.array(nows, dtype=np.float64)
     u = lane.seq_table.take(chan, np.ones(n, dtype=np.bool_) if is_row is None else is_row, seq, counter, crc,
-                            np.array(nows, dtype=np.float64), lane.P, lane.rate, lane.settings)
+                            arrival, lane.P, lane.rate, lane.settings)
     took = u != NO_NUMBER
     # count_nonzero, not all(): a C loop, where the reduction machinery costs µs on a batch this small.
     if np.count_nonzero(took) == n:  # the common case again: every datagram taken, in order (no selection to make)
-        taken = _Taken(j, chan.tolist(), u.tolist(), list(nows), took, [], chan, u)
+        taken = _Taken(j, chan.tolist(), u.tolist(), arrival, took, [], chan, u)
     else:
         fast = np.flatnonzero(took)
         slow = [(i, packets[i] if is_row is not None and not is_row[i] else packet_of_columns(cols, int(j[i])))
                 for i in np.flatnonzero(~took).tolist()]
         ci, uf = chan[fast], u[fast]
-        taken = _Taken(j[fast], ci.tolist(), uf.tolist(), [nows[i] for i in fast.tolist()], took, slow, ci, uf)
+        taken = _Taken(j[fast], ci.tolist(), uf.tolist(), arrival[fast], took, slow, ci, uf)
     lane.count_taken(taken.chans)
     return taken
 
@@ -178,8 +181,8 @@ class JoinedTake(NamedTuple):
 
     ``taken[m]``: how many of part ``m``'s datagrams are fast rows; ``slow[m]``: part ``m``'s
     ``(position in the part, packet or DecodeError)`` for the per-datagram path. The fast rows of
-    all parts, part after part: ``raw (k, P, 9)``, group channels ``chans``, numbers ``us``, ``arrivals``;
-    ``ci``, ``u``: ``chans`` and ``us`` as int64 arrays.
+    all parts, part after part: ``raw (k, P, 9)``, group channels ``chans``, numbers ``us``, ``arrivals`` (float64
+    array); ``ci``, ``u``: ``chans`` and ``us`` as int64 arrays.
     """
 
     taken: list
@@ -187,7 +190,7 @@ class JoinedTake(NamedTuple):
     raw: np.ndarray
     chans: list
     us: list
-    arrivals: list
+    arrivals: np.ndarray
     ci: np.ndarray
     u: np.ndarray
 
@@ -300,10 +303,11 @@ class FastLane:
 
     # -- release ------------------------------------------------------------------------------
 
-    def release(self, raw: np.ndarray, chans: list[int], us: list[int], arrivals: list[float], now: float,
+    def release(self, raw: np.ndarray, chans: list[int], us: list[int], arrivals, now: float,
                 ci: np.ndarray | None = None, u: np.ndarray | None = None) -> SegmentBatch:
         """Release fast rows: ``raw (k, P, 9)`` of channels ``chans`` (``ci``: as int64, if made), numbers ``us``
-        (``u``: as int64, if made), arrival times; published at ``now``."""
+        (``u``: as int64, if made), arrival times (a list, or a float64 array the batch may keep as it is: the take's,
+        made for it); published at ``now``."""
         ci = np.array(chans, dtype=np.int64) if ci is None else ci
         k, P = len(chans), self.P
         # counts_to_si_rows's arithmetic (the same one multiplication per value, the same saturation test) in one
@@ -320,7 +324,8 @@ class FastLane:
         if saturated:
             for r in np.flatnonzero(n_sat).tolist():
                 self._stats[chans[r]].saturated_samples += int(n_sat[r])
-        arrival = np.array(arrivals, dtype=np.float64)
+        # The take's float64 array is the batch's own (made for it), so it is not copied again; a list is converted.
+        arrival = np.asarray(arrivals, dtype=np.float64)
         segments = self._segments
         # Built without the frozen dataclass's __init__ (every field is made here, of the right kind): see _built.
         return _built(SegmentBatch,
@@ -335,8 +340,10 @@ class FastLane:
         k, P = len(chans), self.P
         q = np.empty((k, P, 4))
         gap = np.empty((k, P), dtype=bool)
-        for rows in _rounds(chans) if len(set(chans)) < k else [list(range(k))]:
-            ok = self.bank.bankable_now(ci[rows])
+        for rows in _rounds(chans) if len(set(chans)) < k else [None]:
+            # One round of every row (the common case): ci itself, not a copy picked by a list of every position.
+            ok = self.bank.bankable_now(ci if rows is None else ci[rows])
+            rows = range(k) if rows is None else rows
             banked = rows if np.count_nonzero(ok) == len(rows) else [r for r, fine in zip(rows, ok.tolist()) if fine]
             if banked:
                 self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap)

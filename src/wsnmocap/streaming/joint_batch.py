@@ -127,8 +127,12 @@ def _update(bt, bq, bg, bp, lo, hi, sess, with_pitch, keep, seg, session, start,
     counting (``_nrt=False``, as the recovery loop in :mod:`wsnmocap.hybrid.kernel`): with it, every call between
     them counted each of its 13–21 arrays in and out, per packet, and the eight track views per joint too
     (session 12: about a third of the call's time at 64-packet batches). The track views live only while the
-    caller holds the bank's arrays.
+    caller holds the bank's arrays. A segment number out of range returns -1 before anything is written (the kernels
+    have no bounds checks; :meth:`JointBank.update_rows` raises).
     """
+    for i in range(seg.shape[0]):
+        if seg[i] < 0 or seg[i] >= lo.shape[0]:
+            return -1
     ne = 0
     n = 0
     for i in range(seg.shape[0]):
@@ -378,15 +382,15 @@ class JointBank:
         ``segment``, ``session``, ``start``: C-contiguous int64, segment numbers in range; ``t``, ``q``:
         C-contiguous float64; ``in_gap`` C-contiguous bool; shapes as :meth:`update` says. The group's
         release calls it every feed: six conversions and two reductions that find nothing to do cost more
-        than the call's own argument checks. The segment range is still checked (two reductions, ≈ 0.03 µs a
-        packet): the kernels are compiled without bounds checks, so a bad number would write past the tracks.
+        than the call's own argument checks. The segment range is still checked, by the kernel before it writes
+        anything (it is compiled without bounds checks, so a bad number would write past the tracks).
         """
-        if segment.size and (segment.min() < 0 or segment.max() >= len(self.segments)):
-            raise ValueError(f"segment numbers must be in [0, {len(self.segments)}), got {segment.min()}..{segment.max()}")
         self._ensure(t.shape[0], segment.shape[0])
         ne = _update(self.t, self.q, self.g, self.p, self.lo, self.hi, self.session, self.with_pitch, self.keep, segment,
                      session, start, t, q, in_gap, self._jptr, self._jidx, self._parent, self._child, self.last_t,
                      *self._ev, *self._out)
+        if ne < 0:
+            raise ValueError(f"segment numbers must be in [0, {len(self.segments)}), got {segment.min()}..{segment.max()}")
         return self._batch(ne, published_time)
 
     def update_batch(self, batch, published_time: float | None = None) -> JointBatch | None:
