@@ -141,17 +141,22 @@ def _check_stopped_recording(path, flushed):
 # -- item 1: disk full --------------------------------------------------------------------------
 def test_an_enospc_at_the_write_layer_stops_the_recording_and_the_session_goes_on(tmp_path, monkeypatch):
     real_flush = datagrams_module.DatagramTable.flush
-    calls = []
+    col = UpdateCollector()
+    calls = []  # every non-empty flush's datagram count, in order
+    failing = []  # the index in calls of the flush that fails
 
     def failing_flush(self, f, times=(), sizes=(), data=b""):
         if len(times):
+            # Counted from the first flush after good packets were published: on a loaded machine the
+            # first flushes can hold the junk alone, and the file must hold node packets to check.
+            if not failing and col.segments:
+                failing.append(len(calls) + 2)
             calls.append(len(times))
-            if len(calls) == 3:
+            if failing and len(calls) - 1 == failing[0]:
                 raise OSError(errno.ENOSPC, "No space left on device (injected)")
         return real_flush(self, f, times, sizes, data)
 
     monkeypatch.setattr(datagrams_module.DatagramTable, "flush", failing_flush)
-    col = UpdateCollector()
     path = tmp_path / "full.h5"
     # The thread writer runs the same BatchWriter in this process, where the injection can reach it.
     config = ServeConfig(body=fast_body(), udp_ports=(0,), record=path, status=False, flush_interval=0.2,
@@ -170,7 +175,7 @@ def test_an_enospc_at_the_write_layer_stops_the_recording_and_the_session_goes_o
     assert result.errors == [result.recording_error]
     assert result.recorder["dropped_batches"] >= 1 and result.recorder["dropped_datagrams"] > 0
     rec = _check_stopped_recording(path, result.recorded_datagrams)
-    assert result.recorded_datagrams == sum(calls[:2])  # the two good flushes, not the failed one
+    assert result.recorded_datagrams == sum(calls[:failing[0]])  # the good flushes, not the failed one
     assert rec.complete
 
 
