@@ -1,4 +1,4 @@
-"""Compiled batch loops, one per filter, each calling its own kernel directly.
+"""Compiled batch loops, one per filter, each running its own kernel directly (Madgwick's step inlined).
 
 A single loop through ``dispatch.step_any`` would work for all filters, but it
 passes row slices and branches on the kind every sample (measured 14.1 ms per

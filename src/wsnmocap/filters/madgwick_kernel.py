@@ -161,7 +161,8 @@ def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag
 
 
 # The register class of a float64 in an inline-asm constraint, per target (None: no such pin, see _pin).
-_FLOAT_REG = {"x86_64": "x", "AMD64": "x", "aarch64": "w", "arm64": "w"}.get(platform.machine())
+# platform.machine() spells a target differently per system (x86_64, AMD64, amd64; aarch64, arm64, ARM64).
+_FLOAT_REG = {"x86_64": "x", "amd64": "x", "aarch64": "w", "arm64": "w"}.get(platform.machine().lower())
 
 
 @intrinsic
@@ -173,7 +174,9 @@ def _pin(typingctx, x):
     into) by their place in the code, everything else by its operands' highest
     rank. The order decides which of two products a multiply-add fuses, so the
     same step fused in another function can differ in the last bit. A pin gives
-    its value the rank of its place, as a load has.
+    its value the rank of its place, as a load has. On a target without a known
+    float register class (``_FLOAT_REG`` None) it is ``x`` with no statement:
+    the batch is then the same step within the last bits, not bit for bit.
     """
     sig = types.float64(types.float64)
 
