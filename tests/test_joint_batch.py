@@ -169,6 +169,16 @@ def test_bad_arguments_are_value_errors():
         with pytest.raises(ValueError, match="segment numbers"):
             bank.update_rows(i64(bad), i64(0), i64(0, 1), np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros(1, bool), 0.0)
     assert bank.update_rows(i64(0), i64(0), i64(0, 1), np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros(1, bool), 0.0) is None
+    # A bad number after a good one: refused before the good packet's row is written.
+    turned = np.array([[np.cos(0.4), np.sin(0.4), 0, 0]] * 2)
+    with pytest.raises(ValueError, match="segment numbers"):
+        bank.update_rows(i64(0, 2), i64(0, 0), i64(0, 1, 2), np.array([0.02, 0.02]), turned, np.zeros(2, bool), 0.0)
+    fresh = JointBank(["a", "b"], [Joint("j", "a", "b")], 20)
+    fresh.update_rows(i64(0), i64(0), i64(0, 1), np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros(1, bool), 0.0)
+    both = (i64(1, 0), i64(0, 0), i64(0, 1, 2), np.array([0.02, 0.04]), np.array([[1.0, 0, 0, 0]] * 2), np.zeros(2, bool), 0.0)
+    got, want = bank.update_rows(*both), fresh.update_rows(*both)
+    np.testing.assert_array_equal(got.t, want.t)
+    np.testing.assert_array_equal(got.angle_rad, want.angle_rad)
 
 
 def test_a_bank_track_keeps_the_newest_rows_with_or_without_given_pitch():

@@ -372,8 +372,6 @@ class JointBank:
         t, q, gap = np.ascontiguousarray(t, np.float64), np.ascontiguousarray(q, np.float64), np.ascontiguousarray(in_gap, bool)
         if start.shape != (seg.shape[0] + 1,) or np.asarray(session).shape != seg.shape:
             raise ValueError(f"start must have one entry more than segment and session: {start.shape}, {seg.shape}")
-        if seg.size and (seg.min() < 0 or seg.max() >= len(self.segments)):
-            raise ValueError(f"segment numbers must be in [0, {len(self.segments)}), got {seg.min()}..{seg.max()}")
         return self.update_rows(seg, np.ascontiguousarray(session, np.int64), start, t, q, gap, published_time)
 
     def update_rows(self, segment, session, start, t, q, in_gap, published_time: float) -> JointBatch | None:

@@ -184,9 +184,9 @@ class ReceiverGroup:
         off = self._offsets
         raw = taken[0][1].readings[[j for _, t in taken for j in t.rows]]  # every member's rows of the one decode
         return shares, slow, (raw, [off[i] + c for i, t in taken for c in t.chans], [u for _, t in taken for u in t.us],
-                              [a for _, t in taken for a in t.arrivals])
+                              np.concatenate([t.arrivals for _, t in taken]))
 
-    def _release(self, shares: list, raw, chans: list, us: list, arrivals: list, ci=None, u=None) -> None:
+    def _release(self, shares: list, raw, chans: list, us: list, arrivals: np.ndarray, ci=None, u=None) -> None:
         """The fast rows of the members in ``shares``: one estimator call, one joint call, then each member's share published.
 
         ``shares``: ``(member, rows)`` in row order; ``raw``, group channels ``chans``, numbers ``us`` and
