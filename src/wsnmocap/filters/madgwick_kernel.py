@@ -95,16 +95,8 @@ def _nwu(w0, w1, w2, w3):
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
-def madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1, w2, w3):
-    """One Madgwick step from the scalar-first sensor→ENU quaternion ``(w0, w1, w2, w3)``: the next one, 4 floats.
-
-    gyro in rad/s (sensor frame), acc and mag in any unit (normalised here),
-    ``dt`` in s, ``beta`` in rad/s. An accelerometer row of zero norm or NaN
-    gives a gyro-only step; a magnetometer row of zero norm or NaN (or
-    ``use_mag`` false) gives the IMU update; a step that overflows returns the
-    quaternion it was given. Inlined, so it takes its caller's fastmath flags:
-    call it from :func:`madgwick_update` or :func:`madgwick_row`.
-    """
+def _corrected(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1, w2, w3):
+    """The step before its normalisation: the corrected quaternion p (4 floats) and |p|², 5 floats."""
     p0, p1, p2, p3 = _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt)
     n2 = (p0 * p0 + p1 * p1) + (p2 * p2 + p3 * p3)
     an = np.sqrt(ax * ax + ay * ay + az * az)
@@ -139,6 +131,21 @@ def madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1,
             p1 -= k * ex
             p2 -= k * ey
             p3 -= k * ez
+    return p0, p1, p2, p3, n2
+
+
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1, w2, w3):
+    """One Madgwick step from the scalar-first sensor→ENU quaternion ``(w0, w1, w2, w3)``: the next one, 4 floats.
+
+    gyro in rad/s (sensor frame), acc and mag in any unit (normalised here),
+    ``dt`` in s, ``beta`` in rad/s. An accelerometer row of zero norm or NaN
+    gives a gyro-only step; a magnetometer row of zero norm or NaN (or
+    ``use_mag`` false) gives the IMU update; a step that overflows returns the
+    quaternion it was given. Inlined, so it takes its caller's fastmath flags:
+    call it from :func:`madgwick_update` or :func:`madgwick_row`.
+    """
+    p0, p1, p2, p3, n2 = _corrected(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1, w2, w3)
     if not (n2 > 0.0 and np.isfinite(n2)):
         # An absurd gyro value overflowed the step: keep the last good state.
         return w0, w1, w2, w3
@@ -150,14 +157,20 @@ def madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1,
 def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag):
     """One Madgwick step on ``state[0:4]`` (scalar-first sensor→ENU quaternion), in place (:func:`madgwick_step`).
 
-    Its own compiled function (the recovery loop, compiled without fastmath, calls it).
+    Its own compiled function (the recovery loop, compiled without fastmath, calls it). A step that
+    overflows leaves ``state`` as it was and stores nothing: returning the old quaternion to store
+    (:func:`madgwick_step`'s form) keeps the four inputs alive through the whole step, spills them
+    and cost ``hold`` 1-4 % (session 14, against 1d7c2e2's machine code).
     """
-    q0, q1, q2, q3 = madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag,
-                                   state[0], state[1], state[2], state[3])
-    state[0] = q0
-    state[1] = q1
-    state[2] = q2
-    state[3] = q3
+    p0, p1, p2, p3, n2 = _corrected(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag,
+                                    state[0], state[1], state[2], state[3])
+    if not (n2 > 0.0 and np.isfinite(n2)):
+        return
+    n = 1.0 / np.sqrt(n2)
+    state[0] = p0 * n
+    state[1] = p1 * n
+    state[2] = p2 * n
+    state[3] = p3 * n
 
 
 # The register class of a float64 in an inline-asm constraint, per target (None: no such pin, see _pin).
