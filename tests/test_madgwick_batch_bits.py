@@ -1,15 +1,27 @@
-"""Madgwick's batch loop (step inlined, quaternion in registers) gives the bits of its one-step form.
+"""Madgwick's batch loop and its one-step form give the bits the step gave before its multiply-adds were explicit.
 
-``filters.batch.run_madgwick`` inlines ``madgwick_kernel.madgwick_step`` and pins its inputs so that LLVM fuses
-the same products as in ``madgwick_update``, the compiled step that ``Madgwick.step`` and the loss-recovery loop
-call. Quaternions: scalar first, sensor→ENU.
+``madgwick_kernel`` writes every fused multiply-add of the step as ``fma`` (``llvm.fma``) and is compiled
+without fastmath, so ``filters.batch.run_madgwick`` (the step inlined, its state-independent terms computed
+per block of rows) and ``madgwick_update`` (``Madgwick.step``, the loss-recovery loop) cannot fuse differently.
+The digests are of ``Madgwick.run``'s output at commit ccb89a2, where LLVM chose the fusions
+(``fastmath={"contract"}``): the explicit form reproduces them bit for bit; any change to the step's order or
+fusion changes them. Quaternions: scalar first, sensor→ENU.
 """
+
+import hashlib
 
 import numpy as np
 import pytest
 
 from wsnmocap.filters import Madgwick
-from wsnmocap.filters.madgwick_kernel import _FLOAT_REG
+
+# sha256 of Madgwick(0.3, use_mag, q0).run(...).q's bytes for _rows(3000, seed), recorded at ccb89a2.
+DIGESTS = {
+    (True, 0): "817aaff6c9563f49e4bb6530e56e077b6b19a8f40613e6766cdf420a37442645",
+    (True, 1): "016f7eec35b118ab7bac6c4901b6e0dcbcc2a9d94fe9d9796375c49b3dbdfe3f",
+    (False, 0): "b94b596a10615a1597a36ac8fa8e44c03a98058c58a0da573f2a4baa6a46a097",
+    (False, 1): "31f4bcb1f01adc35c40c03f3ce7d94fbbfb360e0f81745c472f7b77fef5e7e0c",
+}
 
 
 def _rows(n, seed):
@@ -28,8 +40,8 @@ def _rows(n, seed):
 
 @pytest.mark.parametrize("use_mag", [True, False])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_batch_equals_one_step_at_a_time_bit_for_bit(use_mag, seed):
-    n = 3000
+def test_batch_equals_one_step_at_a_time_and_the_recorded_bits(use_mag, seed):
+    n = 3000  # several of run_madgwick's blocks of rows, the last one partial
     gyr, acc, mag = _rows(n, seed)
     dt = np.random.default_rng(seed + 10).uniform(0.002, 0.05, n)
     q0 = np.array([0.6, -0.2, 0.3, 0.714142842854285])
@@ -37,7 +49,5 @@ def test_batch_equals_one_step_at_a_time_bit_for_bit(use_mag, seed):
     batch = Madgwick(0.3, use_mag=use_mag, q0=q0).run(gyr, acc, mag, dt=dt).q
     f = Madgwick(0.3, use_mag=use_mag, q0=q0)
     stepped = np.array([f.step(gyr[k], acc[k], mag[k], dt[k]) for k in range(n)])
-    if _FLOAT_REG is None:  # no pin on this target: the same step, fused differently in the last bits
-        np.testing.assert_allclose(batch, stepped, rtol=0, atol=1e-13)
-    else:
-        np.testing.assert_array_equal(batch, stepped)
+    np.testing.assert_array_equal(batch, stepped)
+    assert hashlib.sha256(np.ascontiguousarray(batch).tobytes()).hexdigest() == DIGESTS[(use_mag, seed)]
