@@ -640,8 +640,9 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
     children, so it is not in this process's CPU time; packing and handing
     over the batches is). The bodies' datagrams, merged in arrival order, are
     cut into runs of ``batch`` and each run is fed per body with
-    ``feed_batch`` (a session's wake-up), then ``poll`` and the recorder's
-    flush timer, on a virtual clock. With ``grouped`` (the serve process's
+    ``feed_batch`` (a session's wake-up), then ``poll``, and every
+    ``status_interval`` (0.25 s) each recorder's ``maybe_flush(slack=0.125)``,
+    as the serve sessions' tickers call it, on a virtual clock. With ``grouped`` (the serve process's
     :class:`~wsnmocap.streaming.receiver_group.SharedReceiveLoop`) each run is
     one :meth:`~wsnmocap.streaming.receiver_group.ReceiverGroup.feed` of all
     bodies' datagrams instead. No network; bounded by ``seconds`` of traffic.
@@ -650,7 +651,10 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
     import shutil
     import tempfile
 
-    from wsnmocap.streaming import Receiver, VirtualClock
+    import dataclasses
+    import functools
+
+    from wsnmocap.streaming import Receiver, ServeConfig, VirtualClock
     from wsnmocap.streaming.pinning import SourcePinning
     from wsnmocap.streaming.receiver_group import ReceiverGroup
     from wsnmocap.streaming.recorder import Recorder
@@ -659,6 +663,8 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
 
     bodies = make_bodies(n_nodes)
     warm_up(bodies[0])
+    serve = {f.name: f.default for f in dataclasses.fields(ServeConfig)}
+    tick, flush_interval = serve["status_interval"], serve["flush_interval"]
     clock = VirtualClock()
     folder = Path(tempfile.mkdtemp(prefix="wsnmocap-rt-inproc-"))
     pins, recs, merged = [], [], []
@@ -667,8 +673,11 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
             rx = Receiver(body, clock=clock)
             pins.append(SourcePinning(rx))
             if record:
+                # As a serve session makes it (session.Session._add_listeners): snapshots without the latency
+                # percentiles, auto flush after two flush intervals.
                 recs.append(Recorder(folder / f"body{b}.h5", body, clock=clock, background="process",
-                                     statistics=pins[-1].statistics))
+                                     flush_interval=flush_interval, auto_flush_after=2 * flush_interval,
+                                     statistics=functools.partial(pins[-1].statistics, latency=False)))
                 rx.add_listener(recs[-1])
             src = f"udp:127.0.0.1:{40000 + b}"
             merged += [(t, b, Datagram(d, t, src)) for t, d in _stream(body, seconds)]
@@ -676,6 +685,8 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
         n_warm = START_PACKETS * n_nodes
         packets = len(merged) - n_warm
         group = ReceiverGroup(pins) if grouped else None
+
+        next_tick = [-math.inf]
 
         def feed(rows):
             for i in range(0, len(rows), batch):
@@ -690,8 +701,10 @@ def profile_nodes(n_nodes: int = 2000, seconds: float = 4.0, batch: int = 64, re
                         if ds:
                             pins[b].feed_batch(ds)
                             pins[b].poll()
-                for r in recs:
-                    r.maybe_flush()
+                if clock() >= next_tick[0]:  # the sessions' tickers, started together, as the serve loop calls them
+                    next_tick[0] = max(next_tick[0] + tick, clock())
+                    for r in recs:
+                        r.maybe_flush(slack=tick / 2)
 
         feed(merged[:n_warm])
         if profiler is not None:

@@ -114,28 +114,64 @@ def test_the_frames_that_wait_for_a_node_one_packet_behind_go_out_at_the_stop():
     assert abs(times[-1] - newest) < dt / 2
 
 
-def test_with_a_flush_interval_of_one_and_a_half_ticks_every_tick_hands_the_recording_over(tmp_path, monkeypatch):
-    from wsnmocap.streaming.recorder import Recorder
+def _send_paced(body, port: int, stop: threading.Event, sent: list) -> None:
+    """The body's packets to ``port`` at their own pace (one every 60 ms a node), until ``stop``; counted in ``sent``."""
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    items = stream(body, seed=9, seconds=60.0)
+    t0, first = time.monotonic(), items[0][0]
+    for t, d, _ in items:
+        if stop.is_set():
+            break
+        time.sleep(max(0.0, t0 + (t - first) - time.monotonic()))
+        tx.sendto(d, ("127.0.0.1", port))
+        sent.append(t)
+    tx.close()
 
-    ticks: list[bool] = []
-    handed_over = Recorder.maybe_flush
+
+def test_with_a_flush_interval_of_one_and_a_half_ticks_every_tick_hands_the_recording_over(tmp_path, monkeypatch):
+    """With traffic: a tick finding rows hands them over at the first listener call phase * slack later (the
+    recorder's deferral, returning False), so between every two ticks there is one hand-over; and what the traffic
+    left at the stop (collected since the last one, a hand-over perhaps still deferred) is written by the shutdown."""
+    from wsnmocap.io import read_recording
+    from wsnmocap.streaming.recorder import Recorder, read_datagrams
+
+    events: list[str] = []
+    handed_over, flush = Recorder.maybe_flush, Recorder.flush
 
     def maybe_flush(self, slack: float = 0.0) -> bool:
-        done = handed_over(self, slack)
-        ticks.append(done)
-        return done
+        events.append("tick")
+        return handed_over(self, slack)
+
+    def flushed(self, wait: bool = True) -> None:
+        events.append("flush")
+        flush(self, wait)
 
     monkeypatch.setattr(Recorder, "maybe_flush", maybe_flush)
+    monkeypatch.setattr(Recorder, "flush", flushed)
     body = arms_body(1)
     session = Session(ServeConfig(body=body, udp_ports=(0,), record=tmp_path / "r.h5", record_writer="thread",
                                   status=False, status_interval=0.2, flush_interval=0.3), install_signals=False)
     th, out = _run(session)
+    stop, sent = threading.Event(), []
+    tx = threading.Thread(target=_send_paced, args=(body, session.udp_addresses[0][1], stop, sent), daemon=True)
     try:
-        _wait_for(lambda: len(ticks) >= 8, "eight ticks", timeout=120.0)  # counted from the start: not a duration
-        timed = list(ticks)  # the stop wakes the ticker early: its last tick is not a full interval
+        tx.start()
+        _wait_for(lambda: session.receiver.stats.datagrams > 0, "the first datagram")
+        n0 = events.count("tick")
+        _wait_for(lambda: events.count("tick") >= n0 + 10, "ten ticks with traffic", timeout=120.0)
+        timed = list(events)  # the stop wakes the ticker early: its last tick is not a full interval
+        stop.set()
+        tx.join(WAIT)
+        _wait_for(lambda: session.receiver.stats.datagrams == len(sent), "every datagram sent received")
     finally:
+        stop.set()
         result = _stop(session, th, out)
     assert result.errors == []
-    # Each tick comes one status interval (0.2 s, more under load) after the last hand-over: that is
-    # flush_interval minus half a tick, so each one writes; waiting for the whole 0.3 s would skip every other.
-    assert len(timed) >= 8 and all(timed), timed
+    # Each tick comes one status interval (0.2 s, more under load) after the last hand-over: that is flush_interval
+    # minus half a tick, so each one hands over (at the tick or deferred to a listener call before the next tick);
+    # waiting for the whole 0.3 s would skip every other.
+    ticks = [k for k, e in enumerate(timed) if e == "tick"][-9:]
+    assert all("flush" in timed[a:b] for a, b in zip(ticks, ticks[1:])), " ".join(timed)
+    # Everything received is in the file: the rows collected after the last hand-over went in at the shutdown.
+    assert len(sent) > 20 and result.recorded_datagrams == len(sent)
+    assert len(read_datagrams(tmp_path / "r.h5")) == len(sent) and read_recording(tmp_path / "r.h5").complete

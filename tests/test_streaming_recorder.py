@@ -890,3 +890,19 @@ def test_a_failed_pack_counts_every_datagram_of_its_piece(tmp_path):
     assert (r.write_errors, r.dropped_datagrams) == (1, 6)
     r.close()
     assert len(read_datagrams(tmp_path / "q.h5")) == 0
+
+
+def test_a_recorders_phase_is_its_slot_among_the_open_recorders_not_how_many_were_made(tmp_path):
+    # The phase (packs and deferred hand-overs staggered between the recorders of one process) follows the lowest
+    # slot no open recorder holds: a closed recorder's slot and phase go to the next one made, so recorders opened
+    # together keep the first slots' well-spread phases however many came and went before.
+    a, b = Recorder(tmp_path / "a.h5", arm_body()), Recorder(tmp_path / "b.h5", arm_body())
+    assert a.slot != b.slot and a.phase != b.phase
+    for k in range(3):
+        Recorder(tmp_path / f"gone{k}.h5", arm_body()).close()
+    slot, phase = a.slot, a.phase
+    a.close()
+    c = Recorder(tmp_path / "c.h5", arm_body())
+    assert (c.slot, c.phase) == (slot, phase)
+    b.close()
+    c.close()

@@ -64,6 +64,7 @@ import logging
 import math
 import multiprocessing
 import time
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 
@@ -106,13 +107,22 @@ _STATS_LIMIT = 59000
 #: in the same wake-ups (a shared receive loop feeds every body at once), and with 256 their packs ran in the same
 #: wake-up, ≈ 2 ms each, 16-19 ms in a row twice a second (benchmarks/record_cpu.py --ticks).
 PACK_PARTS, PACK_DATAGRAMS = 64, 2048
-#: Each recorder of a process is given a phase in [0, 1) (the golden-ratio sequence over the recorders made so
-#: far, so any few of them are well apart): its packs come at that fraction of ``PACK_PARTS``, and a timer flush
-#: with traffic flowing is handed over by the first listener call after that fraction of the timer's ``slack``
-#: (:meth:`Recorder.maybe_flush`). Recorders fed in the same wake-ups (one per body) and ticked together (one
-#: session each, their tickers started together) then neither pack in the same wake-up nor flush at the same tick.
+#: Each recorder of a process is given a phase in [0, 1): its packs come at that fraction of ``PACK_PARTS``, and a
+#: timer flush with traffic flowing is handed over by the first listener call after that fraction of the timer's
+#: ``slack`` (:meth:`Recorder.maybe_flush`). Recorders fed in the same wake-ups (one per body) and ticked together
+#: (one session each, their tickers started together) then neither pack in the same wake-up nor flush at the same
+#: tick. The phase is the golden-ratio sequence over the recorder's slot: the lowest number no other open recorder
+#: of the process holds. So the recorders open together hold the first numbers, whose phases are well apart, however
+#: many were made and closed before; and it is not a name's hash, which two bodies may share and which leaves some
+#: phases close together. (The files do not depend on it.)
 _PHASE_STEP = (math.sqrt(5) - 1) / 2
-_made = itertools.count()
+_open: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
+
+
+def _free_slot() -> int:
+    """The lowest slot no open recorder of this process holds."""
+    held = {r.slot for r in _open}
+    return next(k for k in itertools.count() if k not in held)
 
 
 def _same_body(a: BodyConfig, b: BodyConfig) -> bool:
@@ -206,7 +216,9 @@ class Recorder:
         self._batch = RecordBatch()
         self._packed: list[PackedBatch] = []  # pieces of the current flush interval already packed, in order
         self.pack_parts, self.pack_datagrams = PACK_PARTS, PACK_DATAGRAMS
-        self.phase = (next(_made) * _PHASE_STEP) % 1.0  # see _PHASE_STEP
+        self.slot = _free_slot()
+        self.phase = (self.slot * _PHASE_STEP) % 1.0  # see _PHASE_STEP
+        _open.add(self)
         # Objects / datagrams since the last pack, counted on through flushes (which pack what they find), and
         # started at the phase: the packs of recorders fed in the same wake-ups fall in different ones.
         self._unpacked_parts = int(self.phase * PACK_PARTS)
@@ -222,6 +234,7 @@ class Recorder:
         self._closed = False
         self._last_flush = -math.inf
         self._auto_flush_at = -math.inf  # _last_flush + auto_flush_after: one comparison per listener call
+        self._due_since = math.inf  # when a timer call found the hand-over due and left it to a listener call
         self.flush()
 
     def _start_writing(self, path, metadata, overwrite, background, max_pending, min_free_bytes, recent_bytes):
@@ -349,11 +362,15 @@ class Recorder:
 
     def _pack_collected(self) -> None:
         """Pack what was collected into a piece of the coming flush."""
-        piece = self._pack(self._batch)
-        if piece is not None:
-            self._packed.append(piece)
+        self._keep_packed(self._batch)
         self._batch = RecordBatch()
         self._unpacked_parts = self._unpacked_datagrams = 0
+
+    def _keep_packed(self, batch: RecordBatch) -> None:
+        """``batch`` packed and kept as a piece of the coming flush; nothing kept if it cannot be packed (:meth:`_pack`)."""
+        piece = self._pack(batch)
+        if piece is not None:
+            self._packed.append(piece)
 
     def _pack(self, batch: RecordBatch) -> PackedBatch | None:
         """``pack(batch)``; None if it fails (an object the receiver would not hand over): the piece is left out,
@@ -463,6 +480,7 @@ class Recorder:
             # Never later than already set: a caller ticking more often than phase · slack would otherwise push
             # the hand-over ahead of every listener call, and the auto-flush deadline with it (review 12).
             self._auto_flush_at = min(self._auto_flush_at, now + self.phase * slack)
+            self._due_since = min(self._due_since, now)
             return False
         self.flush(wait=False)
         return True
@@ -481,13 +499,17 @@ class Recorder:
             except Exception:
                 self._statistics_errors += 1
                 log.exception("statistics source failed")
-        parts, self._packed = [p for p in (*self._packed, self._pack(batch)) if p is not None], []
+        self._keep_packed(batch)
+        parts, self._packed = self._packed, []
         self._bad_datagrams += sum(p.bad_datagrams for p in parts)
         # The pieces as they are: the writer merges them (in the recording process, or its thread; on the caller's
         # thread only with background=False).
         if parts:
             self._writing.submit(parts[0] if len(parts) == 1 else parts)
-        self._last_flush = self._clock()
+        # A hand-over left to a listener call counts from the timer call that found it due: counted from the
+        # listener call, the next tick (one tick later) found flush_interval − slack not yet passed and skipped.
+        self._last_flush = min(self._clock(), self._due_since)
+        self._due_since = math.inf
         self._auto_flush_at = self._last_flush + self.auto_flush_after
         self.flushes += 1
         if wait:
@@ -516,6 +538,7 @@ class Recorder:
             self.flush(wait=False)
         finally:
             self._closed = True
+            _open.discard(self)  # its slot (and phase) free for the next recorder
             self._writing.close(statistics)
 
     def __enter__(self) -> "Recorder":

@@ -363,6 +363,9 @@ class Session:
             rec = self.recorder
             if rec is not None:
                 try:
+                    # False is "not due" or "left to the recorder's next listener call" (its phase in the tick:
+                    # Recorder.maybe_flush), which hands over on its own, or this ticker's next call if none comes;
+                    # nothing is left for the session to do (the shutdown's close writes whatever is collected).
                     rec.maybe_flush(slack=c.status_interval / 2)
                 except Exception:
                     log.exception("recording flush failed")
