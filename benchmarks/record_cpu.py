@@ -277,15 +277,16 @@ def replay_ticks(captured: dict, folder: Path, tick: float = 0.25, slack: float 
 
     now = [captured["wakeups"][0][0]]
     clock = functools.partial(operator.getitem, now, 0)
-    recs = []
-    for b, body in enumerate(captured["bodies"]):
-        rec = Recorder(folder / f"t{b}-{time.monotonic_ns()}.h5", body, clock=clock)
+    # All open before any is closed, as a serve process's sessions hold them: a recorder's phase is its slot among
+    # the open recorders (closed at once, each would take slot 0 and all would pack and flush in the same events).
+    recs = [Recorder(folder / f"t{b}-{time.monotonic_ns()}.h5", body, clock=clock)
+            for b, body in enumerate(captured["bodies"])]
+    for rec in recs:
         rec.close()
         rec._closed, rec._writing = False, _Pickle()
         rec.auto_flush_after = auto  # what a serve session sets (2 flush intervals)
         rec._last_flush = clock()
         rec._auto_flush_at = rec._last_flush + auto  # (since s11; an older recorder ignores it)
-        recs.append(rec)
     packs = [0, 0]  # pack() calls and their CPU ns in the current event
     real_pack = recmod.pack
 
