@@ -575,7 +575,7 @@ def test_rows_packed_as_they_come_write_the_file_one_pack_per_flush_writes(rec, 
             rx.feed(b, t)
             u = r._batch
             most = [max(most[0], len(u.segments) + len(u.joints) + len(u.corrections)),
-                    max(most[1], sum(map(len, u.datagrams))), max(most[2], len(r._packed))]
+                    max(most[1], len(u.datagrams)), max(most[2], len(r._packed))]
             assert r.pending_datagrams == r.datagrams - r._writing.counts()["flushed_datagrams"]
         rx.flush()
         r.close(rx.statistics())
@@ -668,8 +668,8 @@ def test_recorded_samples_are_the_counts_times_their_lsb_bit_for_bit(rec, tmp_pa
 
 
 def test_datagrams_kept_by_reference_are_recorded_as_their_bytes_and_bad_ones_counted(tmp_path):
-    # The listener keeps the datagram lists it is handed and packs them at the flush (record_batch._datagram_columns,
-    # one join for all): any buffer is recorded as its bytes (bytes(data), as the listener once copied it), and a
+    # The listener copies the datagrams' bytes and times into buffers at the call (record_batch.DatagramColumns,
+    # one join per call): any buffer is recorded as its bytes (bytes(data), as the listener once copied it), and a
     # datagram without bytes or a time is left out and counted, never taking the rest of the flush with it.
     wide = np.array([1, -2], np.int16)  # a view of 2 items, 4 bytes
     r = Recorder(tmp_path / "d.h5", arm_body(), clock=lambda: 0.0)
@@ -906,3 +906,45 @@ def test_a_recorders_phase_is_its_slot_among_the_open_recorders_not_how_many_wer
     assert (c.slot, c.phase) == (slot, phase)
     b.close()
     c.close()
+
+
+def test_the_listener_keeps_no_datagram_or_batch_object_only_their_columns(rec, tmp_path):
+    # Objects a recorder held until its pack (every 64 batches, tens of ms at 2,000 nodes) survived the young
+    # collections and were walked by every one of them (GC pauses of the serve loop 1-3 ms with recording against
+    # 0.3 without). What it keeps of them the collector does not walk: three buffers of the datagrams' bytes and
+    # times, whatever their number; the batches' column tuples, untracked at their first collection. Same file.
+    import gc
+    import weakref
+
+    from wsnmocap.streaming.record_batch import DatagramColumns
+
+    items, _ = lossy_stream(rec)
+    body = arm_body()
+    clock = VirtualClock()
+    rx = Receiver(body, clock=clock)
+    r = Recorder(tmp_path / "k.h5", body, clock=clock, flush_interval=1e9, auto_flush_after=1e9)
+    r.pack_parts = r.pack_datagrams = 10**9
+    rx.add_listener(r)
+    gone, published = [], []
+    rx.add_listener(type("Spy", (), {"on_segment_batch": lambda self, b: published.append(weakref.ref(b)),
+                                     "on_joint_batch": lambda self, b: published.append(weakref.ref(b))})())
+    for k in range(0, 60, 6):
+        ds = [Datagram(b, t, "x") for t, b in items[k:k + 6]]
+        clock.advance_to(ds[-1].arrival_time)
+        rx.feed_batch(ds)
+        gone += map(weakref.ref, ds)
+        del ds
+    held = r._batch
+    columns = [p for p in held.segments + held.joints if type(p) is tuple]  # the rest: the first packets' updates
+    assert len(held.datagrams) == 60 and len(columns) >= 10 and len(published) >= 10
+    assert all(w() is None for w in gone), "a datagram is still referenced"
+    assert all(w() is None for w in published), "a segment or joint batch is still referenced"
+    gc.collect()
+    d = held.datagrams
+    assert type(d) is DatagramColumns and len(gc.get_referents(d.data, d.sizes, d.times)) <= 3  # their types at most
+    assert not any(map(gc.is_tracked, columns))
+    r.close()
+    log = read_datagrams(tmp_path / "k.h5")
+    assert log.arrival_time.tolist() == [t for t, _ in items[:60]]
+    assert [log.payload(i) for i in range(len(log))] == [b[:DATAGRAM_BYTES] for _, b in items[:60]]
+    assert log.size.tolist() == [len(b) for _, b in items[:60]]

@@ -1,12 +1,15 @@
 """What a :class:`~.recorder.Recorder` hands its writer at each flush: the rows of one flush interval.
 
-The listener methods collect what the receiver hands them, without turning it
-into anything (:class:`RecordBatch`: references to the drained datagram lists,
-the published :class:`~.updates.SegmentUpdate` / :class:`~.updates.SegmentBatch`
-and :class:`~.updates.JointUpdate` / :class:`~.joint_batch.JointBatch` objects,
-in call order): a listener call costs the same whatever it carries. :func:`pack`
-turns a batch into a :class:`PackedBatch` of a few flat NumPy arrays and
-joined byte strings, with one concatenation (or join) per column:
+The listener methods collect what the receiver hands them with a few C calls each, whatever it carries
+(:class:`RecordBatch`): the datagrams' bytes and arrival times go at once into growing buffers
+(:class:`DatagramColumns`: the :class:`~.transports.Datagram` objects are not kept); of a
+:class:`~.updates.SegmentBatch` or :class:`~.joint_batch.JointBatch` the columns recorded, as a plain tuple (the
+batch object is not kept); per-packet :class:`~.updates.SegmentUpdate` / :class:`~.updates.JointUpdate` objects as
+they are, in call order. So what a recorder holds between its packs is next to nothing the garbage collector walks:
+the objects it held (thousands of datagrams and batches at 2,000 nodes, each with its references) survived young
+collections and made every collection of the session's loop walk them (GC pauses of 1-3 ms with recording).
+:func:`pack` turns a batch into a :class:`PackedBatch` of a few flat NumPy arrays and joined byte strings, with one
+concatenation (or join) per column:
 
 * pickling it for the recording process is a copy of a few buffers, not a
   walk over thousands of small objects (at 200 nodes, pickling the objects
@@ -25,8 +28,8 @@ from __future__ import annotations
 
 import logging
 import operator
+from array import array
 from dataclasses import dataclass, field, fields
-from itertools import chain
 
 import numpy as np
 
@@ -34,33 +37,116 @@ from .corrections import CorrectionUpdate, correction_columns
 from .datagrams import DATAGRAM_BYTES
 from .updates import JointUpdate, SegmentBatch, SegmentUpdate
 
-__all__ = ["RecordBatch", "PackedBatch", "pack", "merge", "as_one", "datagram_count"]
+__all__ = ["RecordBatch", "DatagramColumns", "PackedBatch", "pack", "merge", "as_one", "datagram_count"]
 
 log = logging.getLogger(__name__)
 _ARRIVAL, _DATA = operator.attrgetter("arrival_time"), operator.attrgetter("data")
+
+
+class DatagramColumns:
+    """Datagrams kept as their columns from the moment they are handed over: bytes joined, sizes, arrival times.
+
+    :meth:`add` takes a sequence of :class:`~.transports.Datagram` (any objects with ``data``, bytes-like, and
+    ``arrival_time``, a number) and copies what is recorded of them into a ``bytearray`` and two ``array`` s (one
+    join and a few C loops per call): nothing of the datagrams is referenced afterwards (a buffer the caller reuses
+    is recorded as it was handed over), and none of the three is an object the garbage collector walks. A
+    datagram whose data is not bytes-like (or whose ``len()`` is not its bytes: a ``memoryview`` of int16) or
+    whose time is not a number sends its call through :meth:`_add_checked`: it is recorded as ``bytes(data)``,
+    or left out and counted in ``bad``. ``len()`` is every datagram handed over, the bad ones included.
+    """
+
+    __slots__ = ("data", "sizes", "times", "bad")
+
+    def __init__(self):
+        self.data, self.sizes, self.times, self.bad = bytearray(), array("i"), array("d"), 0
+
+    def __len__(self) -> int:
+        return len(self.times) + self.bad
+
+    def add(self, datagrams) -> None:
+        n = len(self.times)
+        try:
+            datas = list(map(_DATA, datagrams))
+            blob = b"".join(datas)
+            sizes = array("i", map(len, datas))
+            self.times.extend(map(float, map(_ARRIVAL, datagrams)))
+        except (TypeError, ValueError, AttributeError, OverflowError):
+            del self.times[n:]
+            return self._add_checked(datagrams)
+        if sum(sizes) != len(blob):  # a buffer whose len() is not its bytes
+            del self.times[n:]
+            return self._add_checked(datagrams)
+        self.data += blob
+        self.sizes += sizes
+
+    def _add_checked(self, datagrams) -> None:
+        """:meth:`add` one datagram at a time, leaving out those without bytes and a time (counted in ``bad``)."""
+        bad = 0
+        for d in datagrams:
+            try:
+                t, blob = float(d.arrival_time), bytes(d.data)
+            except (TypeError, ValueError, AttributeError, OverflowError):
+                bad += 1
+                continue
+            self.times.append(t)
+            self.sizes.append(len(blob))
+            self.data += blob
+        if bad:
+            self.bad += bad
+            log.warning("%d datagrams handed to the recorder without bytes or an arrival time were left out", bad)
+
+    def columns(self) -> tuple[np.ndarray, np.ndarray, bytes, int]:
+        """``times`` (D,) float64, ``sizes`` (D,) int32, the joined ``data`` and how many were bad."""
+        return (np.array(self.times, np.float64).reshape(-1), np.array(self.sizes, np.int32).reshape(-1),
+                bytes(self.data), self.bad)
+
+
+#: What is recorded of a :class:`~.updates.SegmentBatch` / :class:`~.joint_batch.JointBatch`, in this order
+#: (:meth:`RecordBatch.add_segment_batch`, :meth:`RecordBatch.add_joint_batch`).
+_BATCH_FIELDS = operator.attrgetter("node_id", "seq", "arrival_time", "start", "lam", "t", "q", "in_gap")
+_JOINT_FIELDS = operator.attrgetter("names", "joint", "start", "t", "angle_rad", "pitch_difference_rad")
 
 
 @dataclass(eq=False)
 class RecordBatch:
     """Rows collected between two flushes (owned by the writer once handed over).
 
-    ``datagrams`` holds the sequences of :class:`~.transports.Datagram` (any
-    objects with ``data``, bytes, and ``arrival_time``, s) the listener was
-    handed, as they are (not copied: the receiver hands each call a list of
-    its own and never changes it). ``segments`` holds
-    :class:`~.updates.SegmentUpdate` and :class:`~.updates.SegmentBatch`
-    objects in the order the receiver published them (a node's rows stay in
-    release order across both paths).
+    ``datagrams``: a :class:`DatagramColumns` (:meth:`add_datagrams`).
+    ``segments`` holds, in the order the receiver published them (a node's rows stay in release order across both
+    paths), :class:`~.updates.SegmentUpdate` objects and :class:`~.updates.SegmentBatch` es, the latter as the
+    tuple of their recorded columns (:meth:`add_segment_batch`; a batch object itself is packed alike);
+    ``joints`` likewise :class:`~.updates.JointUpdate` objects and :class:`~.joint_batch.JointBatch` es
+    (:meth:`add_joint_batch`). The batches' arrays are kept, not copied: the receiver hands each call arrays of
+    its own and never changes them.
     """
 
-    datagrams: list = field(default_factory=list)
+    datagrams: DatagramColumns = field(default_factory=DatagramColumns)
     segments: list = field(default_factory=list)
-    joints: list = field(default_factory=list)  # JointUpdate and JointBatch objects, in order
+    joints: list = field(default_factory=list)  # JointUpdate objects and JointBatch columns, in order
     corrections: list[CorrectionUpdate] = field(default_factory=list)
     statistics: dict | None = None
 
     def __len__(self) -> int:
-        return sum(map(len, self.datagrams)) + len(self.segments) + len(self.joints) + len(self.corrections)
+        return len(self.datagrams) + len(self.segments) + len(self.joints) + len(self.corrections)
+
+    def add_datagrams(self, datagrams) -> None:
+        """Keep the recorded columns of a sequence of datagrams (:meth:`DatagramColumns.add`)."""
+        self.datagrams.add(datagrams)
+
+    def add_segment_batch(self, batch: SegmentBatch) -> None:
+        """Keep a :class:`~.updates.SegmentBatch` as the tuple of its recorded columns (an object without them as
+        it is: :func:`pack` then fails on it, off the listener call)."""
+        try:
+            self.segments.append(_BATCH_FIELDS(batch))
+        except AttributeError:
+            self.segments.append(batch)
+
+    def add_joint_batch(self, batch) -> None:
+        """Keep a :class:`~.joint_batch.JointBatch` as the tuple of its recorded columns (as :meth:`add_segment_batch`)."""
+        try:
+            self.joints.append(_JOINT_FIELDS(batch))
+        except AttributeError:
+            self.joints.append(batch)
 
 
 def _cat(arrays: list, dtype, trail=()) -> np.ndarray:
@@ -129,45 +215,6 @@ _PACKET_COLUMNS = (("seg_node", np.int64), ("seg_seq", np.int64), ("seg_arrival"
 _ROW_COLUMNS = (("t", np.float64, ()), ("q", np.float64, (4,)), ("in_gap", np.bool_, ()))
 
 
-def _datagram_columns(groups: list) -> tuple[np.ndarray, np.ndarray, bytes, int]:
-    """``times``, ``sizes``, joined ``data`` of the datagrams of ``groups`` (sequences of datagrams), and how many were bad.
-
-    One join and two C loops for all of them; a datagram whose data is not
-    bytes-like (the joined length then differs from the sizes, or the join
-    fails) or whose time is not a number sends the whole batch through
-    :func:`_checked_datagram_columns`.
-    """
-    flat = list(chain.from_iterable(groups))
-    n = len(flat)
-    try:
-        datas = list(map(_DATA, flat))
-        data = b"".join(datas)
-        sizes = np.fromiter(map(len, datas), np.int32, n)
-        times = np.fromiter(map(float, map(_ARRIVAL, flat)), np.float64, n)
-    except (TypeError, ValueError, AttributeError, OverflowError):
-        return _checked_datagram_columns(flat)
-    if int(sizes.sum(dtype=np.int64)) != len(data):  # a buffer whose len() is not its bytes (a memoryview of int16, ...)
-        return _checked_datagram_columns(flat)
-    return times, sizes, data, 0
-
-
-def _checked_datagram_columns(flat: list) -> tuple[np.ndarray, np.ndarray, bytes, int]:
-    """:func:`_datagram_columns` one datagram at a time, leaving out those without bytes and a time (counted)."""
-    times, blobs, bad = [], [], 0
-    for d in flat:
-        try:
-            t, blob = float(d.arrival_time), bytes(d.data)
-        except (TypeError, ValueError, AttributeError, OverflowError):
-            bad += 1
-            continue
-        times.append(t)
-        blobs.append(blob)
-    if bad:
-        log.warning("%d datagrams handed to the recorder without bytes or an arrival time were left out", bad)
-    return (np.asarray(times, np.float64).reshape(-1), np.fromiter(map(len, blobs), np.int32, len(blobs)),
-            b"".join(blobs), bad)
-
-
 def _update_columns(ups: list[SegmentUpdate]) -> tuple:
     """The packed columns of a run of per-packet updates."""
     n = len(ups)
@@ -187,28 +234,26 @@ def _lengths(starts: list) -> np.ndarray:
 
 
 def _batch_columns(run: list) -> tuple:
-    """The packed columns of a run of :class:`~.updates.SegmentBatch` es (their own arrays: no object per packet).
+    """The packed columns of a run of :class:`~.updates.SegmentBatch` es, each as its tuple of columns
+    (:data:`_BATCH_FIELDS`; their own arrays: no object per packet).
 
     One concatenation per column for the whole run: per batch (a wake-up's ~8 packets of a 250-node body at 2,000
     nodes) the few numpy calls each cost more than the packets' rows.
     """
-    node, seq, arrival, start, lam, t, q, in_gap = zip(*map(_BATCH_FIELDS, run))  # C loops, no bytecode per batch
+    node, seq, arrival, start, lam, t, q, in_gap = zip(*run)  # C loops, no bytecode per batch
     return (np.concatenate(node), np.concatenate(seq), np.concatenate(arrival), _lengths(start), np.concatenate(lam),
             np.concatenate(t), np.concatenate(q), np.concatenate(in_gap))
 
 
-_BATCH_FIELDS = operator.attrgetter("node_id", "seq", "arrival_time", "start", "lam", "t", "q", "in_gap")
-
-
 def _segment_columns(parts: list) -> dict[str, np.ndarray]:
-    """Per-packet and per-row columns of ``parts`` (updates and batches, in order), concatenated."""
+    """Per-packet and per-row columns of ``parts`` (updates and batches or their column tuples, in order), concatenated."""
     chunks, updates, batches = [], [], []
     for part in parts:
-        if isinstance(part, SegmentBatch):
+        if type(part) is tuple or isinstance(part, SegmentBatch):
             if updates:
                 chunks.append(_update_columns(updates))
                 updates = []
-            batches.append(part)
+            batches.append(part if type(part) is tuple else _BATCH_FIELDS(part))
         else:
             if batches:
                 chunks.append(_batch_columns(batches))
@@ -225,8 +270,10 @@ def _segment_columns(parts: list) -> dict[str, np.ndarray]:
 
 
 def _joint_columns(parts: list) -> dict:
-    """Joint columns of ``parts`` (:class:`~.updates.JointUpdate` and :class:`~.joint_batch.JointBatch`, in order)."""
+    """Joint columns of ``parts`` (:class:`~.updates.JointUpdate` s and :class:`~.joint_batch.JointBatch` es or
+    their column tuples, :data:`_JOINT_FIELDS`, in order)."""
     # (A JointBatch is what is not a JointUpdate: importing joint_batch would bring its kernels into the child.)
+    parts = [p if type(p) is tuple or isinstance(p, JointUpdate) else _JOINT_FIELDS(p) for p in parts]
     if parts and _one_bank(parts):
         return _bank_joint_columns(parts)
     names: dict[str, int] = {}
@@ -235,43 +282,44 @@ def _joint_columns(parts: list) -> dict:
         if isinstance(u, JointUpdate):
             index.append(np.array([names.setdefault(u.name, len(names))], np.int64))
             lens.append(np.array([len(u)], np.int64))
-        else:  # a JointBatch: its groups as they are
-            index.append(np.array([names.setdefault(u.names[j], len(names)) for j in u.joint.tolist()], np.int64))
-            lens.append(np.diff(u.start))
-        t.append(u.t)
-        angle.append(u.angle_rad)
-        pitch.append(u.pitch_difference_rad)
+            rows = u.t, u.angle_rad, u.pitch_difference_rad
+        else:  # a JointBatch's columns: its groups as they are
+            bank_names, joint, start, *rows = u
+            index.append(np.array([names.setdefault(bank_names[j], len(names)) for j in joint.tolist()], np.int64))
+            lens.append(np.diff(start))
+        t.append(rows[0])
+        angle.append(rows[1])
+        pitch.append(rows[2])
     return {"joint_names": list(names), "joint_index": _cat(index, np.int64), "joint_len": _cat(lens, np.int64),
             "joint_t": _cat(t, np.float64), "joint_angle": _cat(angle, np.float64),
             "joint_pitch": _cat(pitch, np.float64)}
 
 
 def _one_bank(parts: list) -> bool:
-    """Whether ``parts`` are joint batches of one bank: one ``names`` object, each name once."""
+    """Whether ``parts`` are joint batches' columns of one bank: one ``names`` object, each name once."""
     try:
-        banks = set(map(id, map(_NAMES, parts)))  # a JointUpdate has no names
-    except AttributeError:
+        banks = set(map(id, map(_FIRST, parts)))  # a JointUpdate is not a tuple
+    except TypeError:
         return False
-    names = parts[0].names
+    names = parts[0][0]
     return len(banks) == 1 and len(set(names)) == len(names)
 
 
-_NAMES = operator.attrgetter("names")
-_JOINT_FIELDS = operator.attrgetter("joint", "start", "t", "angle_rad", "pitch_difference_rad")
+_FIRST = operator.itemgetter(0)
 
 
 def _bank_joint_columns(parts: list) -> dict:
-    """:func:`_joint_columns` of joint batches of one bank (one ``names``), by whole arrays, not per group.
+    """:func:`_joint_columns` of joint batches' columns of one bank (one ``names``), by whole arrays, not per group.
 
     The names are numbered in the order they first have rows, as the per-group numbering does.
     """
-    joint, start, t, angle, pitch = zip(*map(_JOINT_FIELDS, parts))
+    names = parts[0][0]
+    _, joint, start, t, angle, pitch = zip(*parts)
     bank_index = np.concatenate(joint).astype(np.int64, copy=False)
     seen, first = np.unique(bank_index, return_index=True)
     order = seen[np.argsort(first, kind="stable")]  # bank indices in order of first rows
-    number = np.zeros(len(parts[0].names), np.int64)
+    number = np.zeros(len(names), np.int64)
     number[order] = np.arange(order.shape[0])
-    names = parts[0].names
     return {"joint_names": [names[j] for j in order.tolist()], "joint_index": number[bank_index],
             "joint_len": _lengths(start).astype(np.int64, copy=False),
             **{key: np.concatenate(rows).astype(np.float64, copy=False)
@@ -280,7 +328,7 @@ def _bank_joint_columns(parts: list) -> dict:
 
 def pack(batch: RecordBatch) -> PackedBatch:
     """``batch`` as a :class:`PackedBatch` (the same rows; the objects are not kept)."""
-    times, sizes, data, bad = _datagram_columns(batch.datagrams)
+    times, sizes, data, bad = batch.datagrams.columns()
     return PackedBatch(
         times=times, sizes=sizes, data=data, bad_datagrams=bad,
         **_segment_columns(batch.segments),

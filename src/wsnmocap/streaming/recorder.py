@@ -23,8 +23,10 @@
   source is given, and at :meth:`Recorder.close`), the body configuration and
   the recorder settings in the root ``metadata``.
 
-The listener methods only keep references to what they are handed (the same
-few steps per call, whatever it carries); the rows are packed into flat
+The listener methods keep what they are handed in a few C calls (the same
+few steps per call, whatever it carries: :class:`~.record_batch.RecordBatch`,
+the datagrams' bytes and times copied into buffers, a batch's column arrays,
+not the objects the garbage collector would walk); the rows are packed into flat
 arrays, one concatenation per column (:func:`~.record_batch.pack`), every
 ``PACK_PARTS`` objects (or ``PACK_DATAGRAMS`` datagrams) and at the flush, so
 that no wake-up and no flush holds the event loop long. :meth:`Recorder.flush`
@@ -41,10 +43,9 @@ listener call (one timer tick once the traffic stops), plus the batches still qu
 recorders in one process (a session per body) pack and flush in different
 wake-ups: each has a phase (:data:`_PHASE_STEP`).
 
-The listener methods keep what they are handed as it is: the batched receive
-path's :class:`~.updates.SegmentBatch` (``on_segment_batch``) and drained
-datagram lists (``on_datagram_batch``) go in without a Python object per
-packet, and give the same file as the per-packet calls. Which datagram a
+The batched receive path's :class:`~.updates.SegmentBatch` (``on_segment_batch``)
+and drained datagram lists (``on_datagram_batch``) go in without a Python
+object per packet, and give the same file as the per-packet calls. Which datagram a
 released packet came from is found by the writer (off the live path): datagrams
 that name a configured node wait there, until an update names them by (node,
 sequence number, arrival time), in an index bounded in bytes
@@ -57,7 +58,6 @@ what the bound sheds is counted (``shed_datagrams``; those datagrams stay in
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import logging
@@ -289,26 +289,22 @@ class Recorder:
         }
 
     # -- listener ------------------------------------------------------------
-    # Each method only keeps a reference to what it is given (no per-packet work: the receiver hands each call
-    # objects of its own and does not change them); pack() flattens it, and the writer finds each released
-    # packet's datagram (node, seq, arrival) off the live path.
+    # Each method keeps what it is given as record_batch.RecordBatch keeps it (a few C calls, no per-packet
+    # bytecode: the datagrams' bytes and times copied into buffers, a batch's column arrays in a tuple, not the
+    # objects, which the garbage collector would walk while they wait for the pack); pack() flattens it, and the
+    # writer finds each released packet's datagram (node, seq, arrival) off the live path.
     def on_datagram(self, datagram: Datagram) -> None:
-        """Keep the datagram (any bytes-like data, copied unless bytes: a caller may reuse its buffer) and its arrival time."""
+        """Keep the datagram's bytes (any bytes-like data, copied: a caller may reuse its buffer) and arrival time."""
         if self._closed:
             return
-        if type(datagram.data) is not bytes and isinstance(datagram.data, (bytearray, memoryview)):
-            datagram = dataclasses.replace(datagram, data=bytes(datagram.data))
-        self._batch.datagrams.append((datagram,))
+        self._batch.add_datagrams((datagram,))
         self._took_datagrams(1)
 
     def on_datagram_batch(self, datagrams: list[Datagram]) -> None:
-        """Keep every datagram of a drained batch (the receiver's ``feed_batch``), as :meth:`on_datagram` each.
-
-        ``datagrams`` (a sequence) is kept as it is until the flush: it must not be changed after the call.
-        """
+        """Keep every datagram of a drained batch (the receiver's ``feed_batch``), as :meth:`on_datagram` each."""
         if self._closed:
             return
-        self._batch.datagrams.append(datagrams)
+        self._batch.add_datagrams(datagrams)
         self._took_datagrams(len(datagrams))
 
     def _took_datagrams(self, n: int) -> None:
@@ -330,7 +326,7 @@ class Recorder:
         """Keep a batch of released packets as its columns (the same rows as its packets' :meth:`on_segment`)."""
         if self._closed:
             return
-        self._batch.segments.append(batch)
+        self._batch.add_segment_batch(batch)
         self._took_part()
 
     def on_joint(self, update: JointUpdate) -> None:
@@ -343,7 +339,7 @@ class Recorder:
         """Keep a :class:`~.joint_batch.JointBatch` as its columns (the same rows as its updates' :meth:`on_joint`)."""
         if self._closed:
             return
-        self._batch.joints.append(batch)
+        self._batch.add_joint_batch(batch)
         self._took_part()
 
     def on_correction(self, correction) -> None:
@@ -380,10 +376,7 @@ class Recorder:
             return pack(batch)
         except Exception:
             self._pack_errors += 1
-            try:
-                lost = sum(map(len, batch.datagrams))
-            except TypeError:
-                lost = 0
+            lost = len(batch.datagrams)
             self._pack_dropped += lost
             log.exception("recording: a piece of %d listener objects and %d datagrams could not be packed and is "
                           "left out", len(batch.segments) + len(batch.joints) + len(batch.corrections), lost)
