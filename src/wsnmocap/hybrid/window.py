@@ -52,9 +52,9 @@ import numpy as np
 from numba import njit
 
 from ..quaternion import from_rotvec_s, mul_s, rotate_s
-from ..quaternion.kernels import (ARCSIN_SERIES_Y, SERIES_H2, arcsin_series_s, cos_sinc_series_s, matrix_s, matvec_s,
-                                  renormalize_s)
+from ..quaternion.kernels import SERIES_H2, cos_sinc_series_s, matrix_s, matvec_s, renormalize_s
 from .hard_iron import I_SIZE, solve_symmetric3
+from .window_terms import _dip_deviation, _dip_series, _over, _sample_terms, _triad_prior_bound
 
 # Layout of the window carry vector.
 W_ON = 0  # 1.0 while a window is open
@@ -149,42 +149,36 @@ def window_stop(wc):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def _add_sample(wc, g, ax, ay, az, em, mx, my, mz, m_ref, g_ref):
-    """Add acc and mag (sensor frame) to the sums; ``g`` the rotation matrix of q_base (:func:`matrix_s`) and
-    ``em`` = g·mag (the magnet's tracker rotates mag by the same matrix)."""
-    an = np.sqrt(ax * ax + ay * ay + az * az)
-    if not (np.isfinite(an) and an > 0.0):
+def _add_terms(wc, a_ok, ex, ey, ez, an2, dev_a, m_ok, ux, uy, uz, dev_m):
+    """Add one sample's :func:`_sample_terms` to the sums (nothing without acc, no mag terms without mag).
+
+    ``dev_a`` is 0 without g_ref: adding it leaves ``W_DEVA`` (a sum of non-negative terms from +0) as it is.
+    """
+    if not a_ok:
         return
-    # The vectors, not their directions: body acceleration integrates to a bounded change of velocity only
-    # in the mean of the vectors (normalising first weighs the samples by 1/|acc| and biases the mean).
-    ex, ey, ez = matvec_s(g, ax, ay, az)
     wc[W_SA] += ex
     wc[W_SA + 1] += ey
     wc[W_SA + 2] += ez
-    wc[W_SAA] += an * an
+    wc[W_SAA] += an2
     wc[W_N] += 1.0
-    if g_ref > 0.0 and np.isfinite(g_ref):
-        wc[W_DEVA] += abs(an / g_ref - 1.0)
-    mn = np.sqrt(mx * mx + my * my + mz * mz)
-    if not (np.isfinite(mn) and mn > 0.0):
+    wc[W_DEVA] += dev_a
+    if not m_ok:
         return
-    # Without the carried magnet's field when that brings |mag| nearer the earth's (a magnet taken off
-    # since it was learned, or none at all, leaves the sample as it is); rotated, g·(m − b) = g·m − g·b.
-    ex, ey, ez = em
-    bx, by, bz = wc[W_B], wc[W_B + 1], wc[W_B + 2]
-    cx, cy, cz = mx - bx, my - by, mz - bz
-    cn = np.sqrt(cx * cx + cy * cy + cz * cz)
-    if m_ref > 0.0 and np.isfinite(m_ref) and cn > 0.0 and abs(cn - m_ref) < abs(mn - m_ref):
-        rx, ry, rz = matvec_s(g, bx, by, bz)
-        ex, ey, ez, mn = ex - rx, ey - ry, ez - rz, cn
-    inv = 1.0 / mn
-    wc[W_SM] += ex * inv
-    wc[W_SM + 1] += ey * inv
-    wc[W_SM + 2] += ez * inv
+    wc[W_SM] += ux
+    wc[W_SM + 1] += uy
+    wc[W_SM + 2] += uz
     wc[W_NM] += 1.0
     # The dip is judged on the means (in _solve): a single sample's acc is not gravity.
-    dev = abs(mn / m_ref - 1.0) if m_ref > 0.0 and np.isfinite(m_ref) else 0.0
-    wc[W_DEV] += dev
+    wc[W_DEV] += dev_m
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _add_sample(wc, g, ax, ay, az, em, mx, my, mz, m_ref, g_ref):
+    """Add acc and mag (sensor frame) to the sums; ``g`` the rotation matrix of q_base (:func:`matrix_s`) and
+    ``em`` = g·mag (the magnet's tracker rotates mag by the same matrix)."""
+    a_ok, ex, ey, ez, an2, dev_a, m_ok, ux, uy, uz, dev_m = _sample_terms(
+        g, ax, ay, az, em, mx, my, mz, wc[W_B], wc[W_B + 1], wc[W_B + 2], g_ref, m_ref)
+    _add_terms(wc, a_ok, ex, ey, ez, an2, dev_a, m_ok, ux, uy, uz, dev_m)
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -236,12 +230,18 @@ def window_step(wc, g, ax, ay, az, em, mx, my, mz, dt, wp, g_ref, m_ref, dip_ref
     _add_sample(wc, g, ax, ay, az, em, mx, my, mz, m_ref, g_ref)
     if wc[W_T] >= wc[W_TSOLVE]:
         _solve(wc, wp, dip_ref)
-        # Half a step early, so rounding in the sum of the steps cannot push a solve one sample late.
-        wc[W_TSOLVE] = wc[W_T] + wp[WP_EVERY] - (0.5 * dt if np.isfinite(dt) and dt > 0.0 else 0.0)
+        _next_solve(wc, wc[W_T], wp, dt)
     q = _apply(wc, wp, dt)
     if wc[W_T] >= wp[WP_TMAX]:
         window_stop(wc)
     return q
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _next_solve(wc, t, wp, dt):
+    """After a solve at window time ``t`` (s): the time from which the next sample solves again (``window_every``)."""
+    # Half a step early, so rounding in the sum of the steps cannot push a solve one sample late.
+    wc[W_TSOLVE] = t + wp[WP_EVERY] - (0.5 * dt if np.isfinite(dt) and dt > 0.0 else 0.0)
 
 
 @njit(cache=True)
@@ -267,23 +267,6 @@ def _direction_terms(u0, u1, u2, t0, t1, t2, wgt):
             wgt * (0.0 - u0 * u1), wgt * (0.0 - u0 * u2), wgt * (0.0 - u1 * u2))
 
 
-@njit(cache=True, inline="always")
-def _dip_deviation(sd, cd, dip_ref, cos_ref, sin_ref):
-    """``|asin(sd) − dip_ref|`` (rad): ``sd`` and ``cd`` the sine and cosine (≥ 0) of the means' dip, given cos and
-    sin of ``dip_ref``.
-
-    Near the reference (the usual case) without libm's arcsin: the difference's sine
-    ``sd·cos_ref − cd·sin_ref`` and :func:`~wsnmocap.quaternion.kernels.arcsin_series_s` (exact to rounding up to
-    ``ARCSIN_SERIES_Y``); a difference with a negative cosine or a larger sine takes arcsin.
-    """
-    c = min(1.0, max(-1.0, sd))
-    cc = min(1.0, cd)
-    y = abs(c * cos_ref - cc * sin_ref)
-    if not (y <= ARCSIN_SERIES_Y and cc * cos_ref + c * sin_ref > 0.0):
-        return abs(np.arcsin(c) - dip_ref)
-    return arcsin_series_s(y, y * y)
-
-
 @njit(cache=True, _nrt=False, inline="always")
 def _north(wc, dip_ref):
     """cos and sin of ``dip_ref`` (rad), kept in ``wc`` and computed again only when it changed (bit for bit)."""
@@ -293,64 +276,82 @@ def _north(wc, dip_ref):
 
 
 @njit(cache=True, inline="always")
-def _acc_noise(wc, wp, n, inv_n, inv_s2):
+def _noise_params(wp):
+    """The window parameters the noise terms read, as scalars: (noise, spread, tau, acc, mag) (read once before a
+    block's loop, where a read of ``wp`` inside it would have to be checked against the block's writes)."""
+    return wp[WP_NOISE], wp[WP_SPREAD], wp[WP_TAU], wp[WP_ACC], wp[WP_MAG]
+
+
+@njit(cache=True, inline="always")
+def _acc_noise(wq, saa, dev_a, n, inv_n, inv_s2):
     """``R_a``'s numerator (rad², before the evidence time): noise, the acc vectors' relative spread and the mean
-    ``| |acc|/g_ref − 1 |``; ``inv_n`` = 1/n, ``inv_s2`` = 1/|Σacc|² (0 when Σacc = 0)."""
+    ``| |acc|/g_ref − 1 |``, from the sums ``saa`` = Σ|acc|² and ``dev_a`` (``W_SAA``, ``W_DEVA``) of ``n`` samples;
+    ``wq`` :func:`_noise_params`, ``inv_n`` = 1/n, ``inv_s2`` = 1/|Σacc|² (0 when Σacc = 0)."""
     # Variance of the n vectors about their mean over the mean's square norm: Σ|a|²·n/|Σa|² − 1.
-    rel = max(0.0, wc[W_SAA] * n * inv_s2 - 1.0)
-    da = wp[WP_ACC] * wc[W_DEVA] * inv_n
-    return wp[WP_NOISE] * wp[WP_NOISE] + wp[WP_SPREAD] * wp[WP_SPREAD] * rel + da * da
+    rel = max(0.0, saa * n * inv_s2 - 1.0)
+    da = wq[3] * dev_a * inv_n
+    return wq[0] * wq[0] + wq[1] * wq[1] * rel + da * da
 
 
 @njit(cache=True, _nrt=False, inline="always")
 def _noises(wc, wp, dip_ref):
     """Weights 1/R (rad⁻²) of the mean up and north directions, whether each can be used, and the two mean unit
-    directions (q_base's frame; (0, 0, 0) where unusable), from the window's sums.
+    directions (q_base's frame; (0, 0, 0) where unusable), from the window's sums (:func:`_noise_terms`)."""
+    wa, wm, use_a, use_m, ua, um, _ = _noise_terms(
+        _noise_params(wp), dip_ref, wc[W_NCOS], wc[W_NSIN], wc[W_N], wc[W_NM], wc[W_T], wc[W_PT] + wc[W_PH],
+        (wc[W_SA], wc[W_SA + 1], wc[W_SA + 2]), (wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]), wc[W_SAA], wc[W_DEVA],
+        wc[W_DEV], True)
+    return wa, wm, use_a, use_m, ua, um
+
+
+@njit(cache=True, inline="always")
+def _noise_terms(wq, dip_ref, cos_ref, sin_ref, n, nm, t, p_sum, sa, sm, saa, dev_a, dev_m, exact):
+    """:func:`_noises` from the values it reads (``W_N``, ``W_NM``, ``W_T``, ``W_PT + W_PH``, the sums ``W_SA``,
+    ``W_SM``, ``W_SAA``, ``W_DEVA``, ``W_DEV``; cos and sin of ``dip_ref``), plus True where the dip needs libm's
+    arcsine (:func:`_dip_deviation`), which only an ``exact`` call computes: the others take the series there;
+    ``wq`` :func:`_noise_params`.
 
     Each norm and reciprocal is computed once and shared (the mean directions, the spread terms, the dip,
-    1/n for both sums when every sample had a usable mag): the divider is what a solve waits for.
+    1/n for both sums when every sample had a usable mag): the divider is what a solve waits for. No branch but
+    ``exact``'s: selects between values computed either way, so a block of samples computes this in a loop LLVM
+    vectorises (:func:`.window_recovery.window_noises_block`); the values are the branches' where used, bit for bit.
     """
-    n = wc[W_N]
-    nm = wc[W_NM]
     # Body acceleration integrates to a bounded change of velocity, so its mean falls as 1/T: R/(1 + T/tau)².
-    tau = wp[WP_TAU]
-    inv_e = tau / (tau + wc[W_T])
+    tau = wq[2]
+    inv_e = tau / (tau + t)
     inv_ev = inv_e * inv_e
-    use_a = n > 0.0 and wc[W_PT] + wc[W_PH] > 0.0
-    use_m = nm > 0.0 and use_a
-    wa = wm = 1.0
-    ua = um = (0.0, 0.0, 0.0)
-    sx, sy, sz = wc[W_SA], wc[W_SA + 1], wc[W_SA + 2]
-    s2 = sx * sx + sy * sy + sz * sz
-    na = np.sqrt(s2)
-    inv_na = 1.0 / na if na > 0.0 else 0.0
-    num_a = 0.0
-    inv_n = 1.0 / n if n > 0.0 else 0.0
-    if use_a:
-        num_a = _acc_noise(wc, wp, n, inv_n, inv_na * inv_na)
-        wa = 1.0 / (num_a * inv_ev)
-        ua = (sx * inv_na, sy * inv_na, sz * inv_na)
-        use_a = na > 0.0
-    if use_m:
-        mx, my, mz = wc[W_SM], wc[W_SM + 1], wc[W_SM + 2]
-        nmm = np.sqrt(mx * mx + my * my + mz * mz)
-        inv_nmm = 1.0 / nmm if nmm > 0.0 else 0.0
-        inv_nm = inv_n if nm == n else 1.0 / nm
-        # The dip's sine and cosine from the dot and cross products of the sums (no √(1 − sin²) after the sine).
-        inv_am = inv_na * inv_nmm
-        cx, cy, cz = sy * mz - sz * my, sz * mx - sx * mz, sx * my - sy * mx
-        sd = -(sx * mx + sy * my + sz * mz) * inv_am
-        cd = np.sqrt(cx * cx + cy * cy + cz * cz) * inv_am
-        dip_dev = _dip_deviation(sd, cd, dip_ref, wc[W_NCOS], wc[W_NSIN]) if np.isfinite(dip_ref) else 0.0
-        # A dip off by no more than the mean up direction's own uncertainty (√R_a) says nothing about the field.
-        dip_dev = max(0.0, dip_dev - 2.0 * np.sqrt(num_a) * inv_e)
-        dm = wp[WP_MAG] * (wc[W_DEV] * inv_nm + dip_dev)
-        # The unit mag directions' mean squared angle about their mean (small-angle): 2(1 − |Σu|/n).
-        spread2 = max(0.0, 2.0 * (1.0 - min(nmm * inv_nm, 1.0)))
-        wm = 1.0 / ((wp[WP_NOISE] * wp[WP_NOISE] + wp[WP_SPREAD] * wp[WP_SPREAD] * spread2 + dm * dm) * inv_ev)
-        um = (mx * inv_nmm, my * inv_nmm, mz * inv_nmm)
-        use_m = nmm > 0.0 and np.isfinite(dip_ref)
-    return wa, wm, use_a, use_m, ua, um
+    use_a = (n > 0.0) & (p_sum > 0.0)
+    use_m = (nm > 0.0) & use_a
+    sx, sy, sz = sa
+    mx, my, mz = sm
+    na = np.sqrt(sx * sx + sy * sy + sz * sz)
+    inv_na = _over(1.0, na, na > 0.0) if na > 0.0 else 0.0
+    inv_n = _over(1.0, n, n > 0.0) if n > 0.0 else 0.0
+    num_a = _acc_noise(wq, saa, dev_a, n, inv_n, inv_na * inv_na) if use_a else 0.0
+    wa = _over(1.0, num_a * inv_ev, use_a)
+    nmm = np.sqrt(mx * mx + my * my + mz * mz)
+    inv_nmm = _over(1.0, nmm, nmm > 0.0) if nmm > 0.0 else 0.0
+    inv_nm = inv_n if nm == n else _over(1.0, nm, use_m)
+    # The dip's sine and cosine from the dot and cross products of the sums (no √(1 − sin²) after the sine).
+    inv_am = inv_na * inv_nmm
+    cx, cy, cz = sy * mz - sz * my, sz * mx - sx * mz, sx * my - sy * mx
+    sd = -(sx * mx + sy * my + sz * mz) * inv_am
+    cd = np.sqrt(cx * cx + cy * cy + cz * cz) * inv_am
+    _, dip_dev, series = _dip_series(sd, cd, cos_ref, sin_ref)
+    fin = np.isfinite(dip_ref)
+    libm = use_m & fin & (not series)
+    if exact and libm:
+        dip_dev = _dip_deviation(sd, cd, dip_ref, cos_ref, sin_ref)
+    dip_dev = dip_dev if fin else 0.0
+    # A dip off by no more than the mean up direction's own uncertainty (√R_a) says nothing about the field.
+    dip_dev = max(0.0, dip_dev - 2.0 * np.sqrt(num_a) * inv_e)
+    dm = wq[4] * (dev_m * inv_nm + dip_dev)
+    # The unit mag directions' mean squared angle about their mean (small-angle): 2(1 − |Σu|/n).
+    spread2 = max(0.0, 2.0 * (1.0 - min(nmm * inv_nm, 1.0)))
+    wm = _over(1.0, (wq[0] * wq[0] + wq[1] * wq[1] * spread2 + dm * dm) * inv_ev, use_m)
+    ua = (sx * inv_na if use_a else 0.0, sy * inv_na if use_a else 0.0, sz * inv_na if use_a else 0.0)
+    um = (mx * inv_nmm if use_m else 0.0, my * inv_nmm if use_m else 0.0, mz * inv_nmm if use_m else 0.0)
+    return wa, wm, use_a & (na > 0.0), use_m & (nmm > 0.0) & fin, ua, um, libm
 
 
 @njit(cache=True, inline="always")
@@ -451,27 +452,6 @@ def _triad_s(ua, use_m, um):
 
 
 @njit(cache=True, inline="always")
-def _triad_prior_bound(ua, i_t, i_h):
-    """A lower bound (with room for rounding) of TRIAD's prior term ``(t_x² + t_y²)·i_t + t_z²·i_h``, t = log of
-    :func:`_triad_s` (rad), ``i_t``, ``i_h`` the prior's precisions 1/p_t, 1/p_h (rad⁻²); 0 when ``ua`` (unit) is
-    within 1e-10 rad of up.
-
-    A turn by |t| about the unit axis n moves a unit vector v by the angle φ with sin(φ/2) = sin(|t|/2)·|n × v|.
-    TRIAD moves ua onto up (φ = α, the angle between them) and |n × ua| = |n × up| = |t_xy|/|t|, so
-    |t_xy| = 2 sin(α/2)·(|t|/2)/sin(|t|/2) >= 2 sin(α/2): the prior term is at least
-    4 sin²(α/2)/p_t = 2(1 − cos α)/p_t = 2|ua_xy|²/((1 + ua_z)·p_t). Rounding moves TRIAD's rotation by
-    ~1e-15 rad, a relative 1e-7 of |t_xy| at α > 1e-8 rad; 1e-5 is left. Beyond 120° (1 + ua_z near 0) and
-    below 1e-8 rad the looser α >= sin α bound |ua_xy|²/max(P) is used, halved.
-    """
-    s2 = ua[0] * ua[0] + ua[1] * ua[1]
-    if not s2 > 1e-20:
-        return 0.0
-    if s2 > 1e-16 and ua[2] > -0.5:
-        return (1.0 - 1e-5) * 2.0 * s2 * i_t / (1.0 + ua[2])
-    return 0.5 * s2 * min(i_t, i_h)
-
-
-@njit(cache=True, inline="always")
 def _cost(d0, d1, d2, i_t, i_h, ra, wa, use_m, rm, north, wm):
     """The MAP cost of δ (see :func:`_solve`), ``ra``, ``rm`` the mean directions rotated by exp(δ), ``i_t``, ``i_h``
     the prior's precisions (rad⁻²)."""
@@ -493,10 +473,17 @@ def _restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm):
     prior, so starting from the better of the two finds the global one. Returns the mean directions
     rotated by the chosen exp(δ), which the first Gauss–Newton step starts from.
     """
+    return _restart_bounded(wc, i_t, i_h, ua, wa, use_m, um, north, wm, _triad_prior_bound(ua, i_t, i_h))
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _restart_bounded(wc, i_t, i_h, ua, wa, use_m, um, north, wm, bound):
+    """:func:`_restart_from_triad` given ``bound`` = :func:`_triad_prior_bound` of ``ua`` (it does not depend on δ:
+    a block of rows computes it before the δ recursion, :func:`.window_recovery.window_noises_block`)."""
     d0, d1, d2 = wc[W_D], wc[W_D + 1], wc[W_D + 2]
     da, dm = _rotated(d0, d1, d2, ua, use_m, um)
     j_d = _cost(d0, d1, d2, i_t, i_h, da, wa, use_m, dm, north, wm)
-    if j_d < _triad_prior_bound(ua, i_t, i_h):
+    if j_d < bound:
         return da, dm
     tw, tx, ty, tz = _triad_s(ua, use_m, um)
     # TRIAD's rotation vector is v·2·atan2(|v|, |w|)/|v|, v its quaternion's vector part, and an angle is no
@@ -533,14 +520,25 @@ def _solve(wc, wp, dip_ref):
     cos_ref, sin_ref = _north(wc, dip_ref)
     wa, wm, use_a, use_m, ua, um = _noises(wc, wp, dip_ref)
     if use_a:
-        # The prior's precisions, once per solve (the cost, the bound and each step multiply by them).
-        i_t = 1.0 / max(wc[W_PT], 1e-12)
-        i_h = 1.0 / max(wc[W_PH], 1e-12)
-        north = (0.0, cos_ref, -sin_ref)
-        ra, rm = _restart_from_triad(wc, i_t, i_h, ua, wa, use_m, um, north, wm)
-        if _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm) > _GN_CONVERGED2:
-            ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
-            _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm)
+        i_t, i_h = _precisions(wc)
+        _solve_delta(wc, i_t, i_h, wa, wm, use_m, ua, um, (0.0, cos_ref, -sin_ref), _triad_prior_bound(ua, i_t, i_h))
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _precisions(wc):
+    """The prior's precisions P⁻¹ (rad⁻²), tilt and heading (the cost, the bound and each step multiply by them):
+    fixed while a window is open."""
+    return 1.0 / max(wc[W_PT], 1e-12), 1.0 / max(wc[W_PH], 1e-12)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _solve_delta(wc, i_t, i_h, wa, wm, use_m, ua, um, north, bound):
+    """What of :func:`_solve` depends on δ (:func:`_noises` and the TRIAD bound ``bound`` do not): the restart from
+    TRIAD and the Gauss–Newton steps from the previous δ; ``north`` = (0, cos δ_ref, −sin δ_ref)."""
+    ra, rm = _restart_bounded(wc, i_t, i_h, ua, wa, use_m, um, north, wm, bound)
+    if _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm) > _GN_CONVERGED2:
+        ra, rm = _rotated(wc[W_D], wc[W_D + 1], wc[W_D + 2], ua, use_m, um)
+        _gauss_newton(wc, i_t, i_h, ra, wa, use_m, rm, north, wm)
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -551,9 +549,21 @@ def _apply(wc, wp, dt):
     # of smooth, but the applied rate does not jump (BROAD worst-trial hand-over jerk 2.37x -> 1.40x lossless). Not at the gap's first sample: the output
     # jumps there from the held orientation anyway, and a correction spread over the next samples would
     # leave most of the first 0.2 s uncorrected for no smoothness gained.
+    return _apply_step(wc, _smooth_step(wc, wp, dt), wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _smooth_step(wc, wp, dt):
+    """The low-pass step of :func:`_apply` at this sample: ``W_FSMOOTH`` (:func:`window_fades`) after the first, else 1."""
     a = 1.0
     if wc[W_T] > 0.0 and wp[WP_SMOOTH] > 0.0 and np.isfinite(dt) and dt > 0.0:
         a = wc[W_FSMOOTH]  # 1 - exp(-2 dt/smooth), window_fades
+    return a
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _apply_step(wc, a, bw, bx, by, bz):
+    """:func:`_apply` given its low-pass step ``a`` and the sample's q_base ``b`` (a block keeps each sample's)."""
     for c in range(3):
         if a >= 1.0:
             wc[W_DS1 + c] = wc[W_D + c]
@@ -562,5 +572,6 @@ def _apply(wc, wp, dt):
             wc[W_DS1 + c] += a * (wc[W_D + c] - wc[W_DS1 + c])
             wc[W_DS + c] += a * (wc[W_DS1 + c] - wc[W_DS + c])
     dw, dx, dy, dz = exp_s(wc[W_DS], wc[W_DS + 1], wc[W_DS + 2])
-    ow, ox, oy, oz = mul_s(dw, dx, dy, dz, wc[W_QB], wc[W_QB + 1], wc[W_QB + 2], wc[W_QB + 3])
+    ow, ox, oy, oz = mul_s(dw, dx, dy, dz, bw, bx, by, bz)
     return renormalize_s(ow, ox, oy, oz)
+

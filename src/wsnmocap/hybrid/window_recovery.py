@@ -21,8 +21,23 @@ from .hard_iron import I_ON, iron_add_rotated, iron_gap, iron_normal, solve_symm
 from .carry import C_DREF, C_GREF, C_LASTQ, C_MREF, C_PH, C_PT, C_REFOK
 
 
+@njit(cache=True, _nrt=False, inline="always")
+def _references(carry):
+    """``gated``'s running references of |acc|, |mag| and the dip (rad) the window judges samples by; NaN before
+    they are set."""
+    ok = carry[C_REFOK] != 0.0
+    return carry[C_GREF] if ok else np.nan, carry[C_MREF] if ok else np.nan, carry[C_DREF] if ok else np.nan
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _advance_base(wcarry, gx, gy, gz, dt):
+    """q_base (and the magnet's tracker's orientation, the same one) by the gyro ``g`` (rad/s) over ``dt`` (s)."""
+    dw, dx, dy, dz = W.exp_s(gx * dt, gy * dt, gz * dt)
+    W.window_advance_base(wcarry, dw, dx, dy, dz)
+
+
 # Inlined into the loop (:func:`.kernel._recovery_rows`, compiled without reference counting too): a call would
-# pass its eight arrays as seven words each, every received sample.
+# pass its eight arrays as seven words each, every received sample (session 11: 17 % of the interp+window row).
 @njit(cache=True, _nrt=False, inline="always")
 def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap_closed, out_q):
     """After the loop handled received row ``k`` (``gap_closed``: it ended a gap): open, feed and apply the window."""
@@ -37,8 +52,7 @@ def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap
         wcarry[W.W_QB], wcarry[W.W_QB + 1], wcarry[W.W_QB + 2], wcarry[W.W_QB + 3] = state[0], state[1], state[2], state[3]
         wcarry[W.W_IRON + I_ON] = 1.0
     else:
-        dw, dx, dy, dz = W.exp_s(gyr[k, 0] * dt, gyr[k, 1] * dt, gyr[k, 2] * dt)
-        W.window_advance_base(wcarry, dw, dx, dy, dz)
+        _advance_base(wcarry, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt)
     g = W.window_base_matrix(wcarry)
     mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
     em = matvec_s(g, mx, my, mz)
@@ -53,10 +67,9 @@ def window_after_sample(state, carry, wcarry, wparams, gyr, acc, mag, k, dt, gap
     elif W.window_active(wcarry):
         wcarry[W.W_T] += dt
     if W.window_active(wcarry):
-        ok = carry[C_REFOK] != 0.0
-        qw, qx, qy, qz = W.window_step(
-            wcarry, g, acc[k, 0], acc[k, 1], acc[k, 2], em, mx, my, mz, dt, wparams,
-            carry[C_GREF] if ok else np.nan, carry[C_MREF] if ok else np.nan, carry[C_DREF] if ok else np.nan)
+        g_ref, m_ref, dip_ref = _references(carry)
+        qw, qx, qy, qz = W.window_step(wcarry, g, acc[k, 0], acc[k, 1], acc[k, 2], em, mx, my, mz, dt, wparams,
+                                       g_ref, m_ref, dip_ref)
         state[0], state[1], state[2], state[3] = qw, qx, qy, qz
         carry[C_LASTQ], carry[C_LASTQ + 1], carry[C_LASTQ + 2], carry[C_LASTQ + 3] = qw, qx, qy, qz
         out_q[k, 0], out_q[k, 1], out_q[k, 2], out_q[k, 3] = qw, qx, qy, qz
