@@ -44,7 +44,7 @@ from .strategy import (
     S_GATE_RATE, S_INTERP_ACCMAG, S_PREDICT, S_RHO, S_TAU, SLERP_OUTPUT, SLERP_STATE, WINDOW, mu_weight,
 )
 from .window import W_SIZE, window_active, window_stop
-from .window_recovery import window_after_sample
+from .window_recovery import WB_SCRATCH, window_after_sample, window_block_done, window_blocks
 
 __all__ = ["CARRY_SIZE", "run_recovery", "run_window_recovery"]
 
@@ -200,18 +200,18 @@ def _remember_received(carry, gyr, acc, mag, k, out_q):
 # ----------------------------------------------------------------- the loop
 @njit(cache=True, _nrt=False)
 def _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
-                   out_q, out_in_gap, out_lam, out_mu, boosted, q_row):
-    """:func:`_recovery_loop` given its two work arrays: ``boosted`` (a copy of ``params``) and ``q_row`` (1, 4).
-
-    Compiled without reference counting (it allocates nothing), so the window's per-sample step is inlined
-    into it (:func:`.window_recovery.window_after_sample`) instead of called with its eight arrays, each passed
-    as seven words (session 11: 17 % of the ``interp+window`` row; the same operations, bit for bit).
-    """
+                   out_q, out_in_gap, out_lam, out_mu, boosted, q_row, rows=None):
+    """:func:`_recovery_loop` given its work arrays: ``boosted`` (a copy of ``params``), ``q_row`` (1, 4) and ``rows``
+    (a window's blocks, :func:`.window_recovery.window_block_done`; omitted: none). Compiled without reference counting,
+    so the window's per-sample step is inlined into it (:func:`.window_recovery.window_after_sample`), not called."""
     predict = s[S_PREDICT] != 0.0
     blends = (flags & (SLERP_STATE | SLERP_OUTPUT)) != 0
     skip_step = (flags & WINDOW) != 0 and kind == layout.MADGWICK
     own = own_correction(kind, params, (flags & WINDOW) != 0)
     for k in range(gyr.shape[0]):
+        if rows is not None and window_block_done(kind, flags, state, s, carry, wcarry, wparams, gyr, acc, mag, dt,
+                                                  received, out_q, out_in_gap, out_lam, out_mu, own, rows, k):
+            continue  # numba prunes this where rows is omitted (the bank's calls)
         if not row_usable(gyr, dt, received, k):
             _lost_sample(state, carry, dt[k], predict, out_q, k)
             if flags & WINDOW:
@@ -265,8 +265,12 @@ def _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, a
 def _recovery_loop(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
                    out_q, out_in_gap, out_lam, out_mu):
     """The loop of :func:`run_recovery` and :func:`run_window_recovery` (``window`` runs when ``flags`` has it)."""
-    _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
-                   out_q, out_in_gap, out_lam, out_mu, params.copy(), np.empty((1, 4)))
+    if window_blocks(kind, flags):
+        _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
+                       out_q, out_in_gap, out_lam, out_mu, params.copy(), np.empty((1, 4)), np.empty(WB_SCRATCH))
+    else:  # the loop compiled without the blocks (rows omitted), as the bank calls it
+        _recovery_rows(kind, flags, state, params, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, q_single,
+                       out_q, out_in_gap, out_lam, out_mu, params.copy(), np.empty((1, 4)))
 
 
 @njit(cache=True)
