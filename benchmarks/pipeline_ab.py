@@ -7,7 +7,7 @@ package ``wsnmocap_base``, and its rows, this checkout's rows and vqf's
 ``BasicVQF`` run in the same interleaved rounds on ``make bench``'s sequence and
 loss (``run.PIPELINE_LOSS``). Printed per row: best CPU time of this thread per
 call, the ratio to ``BasicVQF``, and the largest difference between the two
-versions' quaternions (scalar first, sensor→ENU)::
+versions' quaternions (scalar first, sensor→ENU), "(bit for bit)" when they are equal, NaNs included::
 
     .venv/bin/python benchmarks/pipeline_ab.py --base main --strategies hold,ekf,gated --ekf-batch
 
@@ -174,7 +174,8 @@ def main(argv=None) -> int:
         mb, mn = np.median(b.cpu_times), np.median(n.cpu_times)
         print(f"  {row:16s} base {cb * 1e3:6.2f} ms {vqf_cpu / cb:5.2f}x   new {cn * 1e3:6.2f} ms {vqf_cpu / cn:5.2f}x   "
               f"(medians {mb * 1e3:.2f} / {mn * 1e3:.2f} ms)   "
-              f"new/base per round {paired:.3f} [{lo:.3f}, {hi:.3f}]   max |Δq| {np.nanmax(np.abs(b.result - n.result)):.1e}")
+              f"new/base per round {paired:.3f} [{lo:.3f}, {hi:.3f}]   max |Δq| {np.nanmax(np.abs(b.result - n.result)):.1e}"
+              f"{' (bit for bit)' if np.array_equal(b.result, n.result, equal_nan=True) else ''}")
     return 0
 
 
