@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wsnmocap.filters import FilterState, make_filter
-from wsnmocap.hybrid.bank import EstimatorBank
+from wsnmocap.hybrid.bank import EstimatorBank, NotBankableError
 from wsnmocap.hybrid.estimator import LossTolerantEstimator
 from wsnmocap.hybrid.strategy import RecoverySettings
 
@@ -229,7 +229,7 @@ def test_a_replaced_filter_is_not_bankable():
     assert not bank.bankable(0) and "replaced" in bank.why_not_bankable(0)
 
 
-def test_bankable_now_is_bankable_row_by_row():
+def test_bankable_rows_is_bankable_row_by_row():
     """The many-row check the receiver's fast lane uses: not started, another kind, adopted by a newer bank, filter replaced."""
     ests = [started(LossTolerantEstimator("madgwick", "slerp")) for _ in range(5)]
     ests[1] = LossTolerantEstimator("madgwick", "slerp")  # not started
@@ -238,7 +238,7 @@ def test_bankable_now_is_bankable_row_by_row():
     ests[3].filter = started(LossTolerantEstimator("madgwick", "slerp")).filter
     EstimatorBank([ests[4]])
     rows = [4, 0, 3, 2, 1, 0]
-    assert bank.bankable_now(rows).tolist() == [bank.bankable(i) for i in rows] == [False, True, False, False, False, True]
+    assert bank.bankable_rows(rows).tolist() == [bank.bankable(i) for i in rows] == [False, True, False, False, False, True]
 
 
 
@@ -262,6 +262,35 @@ def test_the_filter_setter_tells_the_bank_so_its_array_checks_see_a_replaced_fil
     newer = EstimatorBank(ests[2:])
     ests[2].filter = ests[2].filter  # the adopted filter again, told to the newer bank only
     assert bank.bankable_rows([2]).tolist() == [False] and newer.bankable_rows([0]).tolist() == [True]
+
+def test_a_push_after_the_adopted_filter_is_restored_runs_the_row_as_push_packet():
+    """Row 1's filter swapped for another (which takes a packet alone, through ``push_packet``), then the adopted one
+    assigned back: the bank runs the row again, bit for bit what the same sequence does on an estimator no bank holds
+    (the adopted filter did not see the swapped packet; the carry, the estimator's, did).
+
+    Mutations: ``filter_replaced`` did not put the row back (refused: not bankable); the refusal was a plain
+    ValueError (``NotBankableError`` is what the receiver's fast lane catches to fall back to ``push_packet``).
+    """
+    ests = [started(LossTolerantEstimator("madgwick", "interp+gated")) for _ in range(2)]
+    ref = copy.deepcopy(ests)
+    bank = EstimatorBank(ests)
+    adopted, other = ests[1].filter, started(LossTolerantEstimator("madgwick", "interp+gated"), np.random.default_rng(5)).filter
+    ref_adopted, ref_other = ref[1].filter, copy.deepcopy(other)
+    ests[1].filter, ref[1].filter = other, ref_other
+    with pytest.raises(NotBankableError, match=r"row 1 is not bankable") as refused:
+        bank.push_packets(*one_packet_batch([0, 1]))
+    assert refused.value.row == 1
+    g, a, m = random_packet(np.random.default_rng(6), 0.0)
+    assert np.array_equal(ests[1].push_packet(g, a, m, dt=DT, lost_before=3).q, ref[1].push_packet(g, a, m, dt=DT, lost_before=3).q)
+    ests[1].filter, ref[1].filter = adopted, ref_adopted
+    batch = one_packet_batch([1, 0, 1], np.random.default_rng(7))
+    res = bank.push_packets(*batch)
+    for j, i in enumerate(batch[0].tolist()):
+        out = ref[i].push_packet(batch[1][j], batch[2][j], batch[3][j], dt=DT)
+        assert np.array_equal(res.q[res.start[j]:res.start[j + 1]], out.q)
+    for e, f in zip(ests, ref):
+        assert_same_estimator(e, f)
+
 
 @pytest.mark.parametrize("field, value, message", [
     ("rows", [0, 5], r"rows must be bank rows in \[0, 2\)"),

@@ -183,3 +183,97 @@ def test_a_failing_bank_call_reinitialises_the_nodes_of_its_round_only(monkeypat
     assert rx.statistics()["internal_errors"] == 0
     feed(items[46:80])
     assert all(np.isfinite(u.q).all() for u in col.segments[-20:])
+
+
+def _spy_bank_rows(monkeypatch, calls: list) -> None:
+    """Record the bank rows of every bank call (``_push``: what push_packets and push_packets_into both call)."""
+    plain = EstimatorBank._push
+
+    def spy(self, rows, *args, **kwargs):
+        calls.append(np.asarray(rows).tolist())
+        return plain(self, rows, *args, **kwargs)
+    monkeypatch.setattr(EstimatorBank, "_push", spy)
+
+
+def test_a_filter_replaced_after_the_lanes_check_takes_the_per_packet_path(monkeypatch, caplog):
+    """Another thread assigns node 1's filter (a copy of it, same state) between the lane's ``bankable_rows`` and its
+    bank call: the bank refuses the round before anything ran, and its packets go through ``push_packet``; nothing
+    is lost, every update and counter is the one-by-one run's (where the copy changes nothing).
+
+    Mutation: the refusal handled as a bank failure (the round's rows NaN, every estimator of it reset and counted).
+    """
+    import copy
+    import logging
+
+    from test_receiver_batch import _stats, assert_same_updates
+
+    body = arms_body(1)
+    items = stream(body, seed=26, seconds=4.0)
+    ref_pins, ref, _ = run(body, items, 16, batched=False)
+    plain = EstimatorBank.bankable_rows
+    raced, calls = [], []
+
+    def race(self, rows):
+        ok = plain(self, rows)
+        if not raced and len(rows) > 1 and ok.all():
+            e = self.estimators[int(rows[0])]
+            e.filter = copy.deepcopy(e.filter)  # after the answer, before the bank call
+            raced.append((int(rows[0]), len(calls)))
+        return ok
+    monkeypatch.setattr(EstimatorBank, "bankable_rows", race)
+    _spy_bank_rows(monkeypatch, calls)
+    with caplog.at_level(logging.WARNING, logger="wsnmocap"):
+        pins, col, _ = run(body, items, 16)
+    assert raced and not caplog.records
+    (row, at), = raced
+    # The refused call had the row; no later call has it (the copy is not the adopted filter: push_packet from now on).
+    assert row in calls[at] and len(calls) > at + 10 and all(row not in c for c in calls[at + 1:])
+    assert_same_updates(ref.segments, col.segments)
+    assert _stats(ref_pins) == _stats(pins)
+    assert all(n["filter_resets"] == 0 for n in _stats(pins)["nodes"].values())
+
+
+def _swap_and_restore(node: int, swap_at: float, restore_at: float, phase: list):
+    """``between`` hook: node ``node``'s filter swapped for a copy at ``swap_at`` s, the adopted one back at
+    ``restore_at`` s (once each per receiver); ``phase[0]`` says which holds (0 before, 1 swapped, 2 restored)."""
+    import copy
+
+    held = {}
+
+    def hook(rx, t):
+        e = rx.estimator(node)
+        if t >= swap_at and id(rx) not in held:
+            held[id(rx)] = (rx, e.filter)
+            e.filter = copy.deepcopy(e.filter)
+            phase[0] = 1
+        elif t >= restore_at and held.get(id(rx)) and phase[0] == 1:
+            e.filter = held[id(rx)][1]
+            phase[0] = 2
+    return hook
+
+
+def test_the_fast_lane_puts_a_restored_filter_back_on_the_compiled_path(monkeypatch):
+    """Node 1's filter swapped (its packets then go through ``push_packet`` on the copy), then the adopted filter
+    assigned back: the bank runs node 1 again, and every update is the one-by-one run's with the same swaps (the
+    adopted filter missed the swapped packets on both paths alike).
+
+    Mutation: ``filter_replaced`` never put a row back (node 1 stayed on ``push_packet`` after the restore).
+    """
+    from test_receiver_batch import _stats, assert_same_updates
+
+    body = arms_body(1)
+    items = stream(body, seed=27, seconds=4.0)
+    ref_pins, ref, _ = run(body, items, 8, batched=False, between=_swap_and_restore(1, 101.0, 102.0, [0]))
+    phase, calls = [0], []
+    plain = EstimatorBank._push
+
+    def spy(self, rows, *args, **kwargs):
+        calls.append((phase[0], np.asarray(rows).tolist()))
+        return plain(self, rows, *args, **kwargs)
+    monkeypatch.setattr(EstimatorBank, "_push", spy)
+    pins, col, _ = run(body, items, 8, between=_swap_and_restore(1, 101.0, 102.0, phase))
+    assert phase[0] == 2
+    by_phase = {p: [r for q, rows in calls if q == p for r in rows] for p in (0, 1, 2)}
+    assert 0 in by_phase[0] and 0 not in by_phase[1] and by_phase[1] and by_phase[2].count(0) > 10
+    assert_same_updates(ref.segments, col.segments)
+    assert _stats(ref_pins) == _stats(pins)

@@ -43,7 +43,7 @@ from .kernel import _recovery_rows
 from .strategy import BRIDGE, FILL, GATED, SETTINGS_SIZE, SLERP_OUTPUT, SLERP_STATE, WINDOW
 from .window import W_SIZE, WP_SIZE
 
-__all__ = ["BankResult", "EstimatorBank"]
+__all__ = ["BankResult", "EstimatorBank", "NotBankableError"]
 
 # Which bank (weakly) and row hold each adopted estimator's arrays: a newer bank takes the row from an older one.
 _ADOPTED: "weakref.WeakKeyDictionary[LossTolerantEstimator, tuple]" = weakref.WeakKeyDictionary()
@@ -61,6 +61,19 @@ def filter_replaced(e: LossTolerantEstimator) -> None:
     bank = None if previous is None else previous[0]()
     if bank is not None:
         bank._adopted[previous[1]] = e.filter is bank._filters[previous[1]]
+
+
+class NotBankableError(ValueError):
+    """:meth:`EstimatorBank.push_packets` refused a row that cannot take the compiled path now; nothing ran.
+
+    ``row`` is the bank row (:meth:`EstimatorBank.why_not_bankable` says why). A caller that asked
+    :meth:`EstimatorBank.bankable_rows` first sees this only when the answer changed since (a ``filter``
+    assigned from another thread): it can run the batch's packets through ``push_packet`` instead.
+    """
+
+    def __init__(self, message: str, row: int):
+        super().__init__(message)
+        self.row = row
 
 
 # Filters whose step the compiled loop dispatches (dispatch.step_scalars); subclasses may override Python methods.
@@ -198,9 +211,6 @@ class EstimatorBank:
             self._check_range(r)
         return ok
 
-    # The receive path's name for it (the filter check was a walk over the estimators until the setter told the bank).
-    bankable_now = bankable_rows
-
     def _check_range(self, rows: np.ndarray) -> None:
         if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
             raise ValueError(f"rows must be bank rows in [0, {len(self)}), got {int(rows.min())}..{int(rows.max())}")
@@ -212,7 +222,8 @@ class EstimatorBank:
         ``gyr`` rad/s, ``acc`` m/s², ``mag`` µT: (k, P, 3) float64, sensor frame, NaN allowed (such
         samples count as lost, as in ``push_packet``); ``lost_before`` (k,) int >= 0 lost samples
         before each packet; ``dt`` (k,) float > 0 sample period, s. Every row must be bankable
-        (``ValueError`` naming the row otherwise; everything is checked before any state changes).
+        (:class:`NotBankableError`, a ``ValueError``, naming the row otherwise; everything is checked before any
+        state changes).
         The estimators' state afterwards is what the ``push_packet`` loop leaves.
 
         With ``reset_non_finite`` the bank also does what the receiver does after each packet: an
@@ -287,7 +298,7 @@ class EstimatorBank:
         if problem == _BAD_DT:
             raise ValueError(f"dt must be finite and > 0 s, got {float(d[j])} at packet {j}")
         i = int(rows[j])
-        raise ValueError(f"rows: row {i} is not bankable ({self.why_not_bankable(i)}); run it with estimators[{i}].push_packet")
+        raise NotBankableError(f"rows: row {i} is not bankable ({self.why_not_bankable(i)}); run it with estimators[{i}].push_packet", i)
 
     def _checked(self, rows, gyr, acc, mag, lost_before, dt):
         """The arguments of :meth:`push_packets` as arrays the compiled loop takes; ValueError naming a bad shape or type."""

@@ -100,30 +100,17 @@ class LossTolerantEstimator:
         filter_options: dict | None = None,
     ):
         # Not through the setter: no bank can have adopted an estimator being built.
-        self._filter = make_filter(filter, **(filter_options or {})) if isinstance(filter, str) else filter
-        if not isinstance(self.filter, FusionFilter):
+        f = make_filter(filter, **(filter_options or {})) if isinstance(filter, str) else filter
+        if not isinstance(f, FusionFilter):
             raise ValueError(f"filter must be a FusionFilter or a filter name, got {filter!r}")
         self.flags = parse_strategy(strategy)
         self.strategy = strategy_name(self.flags)
         if str(single_frame).lower() not in METHODS:
             raise ValueError(f"unknown single_frame estimator {single_frame!r}; choose one of {', '.join(METHODS)}")
         self.single_frame = str(single_frame).lower()
-        self._vqf_carry = VQFCarry() if isinstance(self.filter, VQFFilter) else None
-        if self._vqf_carry is not None and self.flags & ~VQF_FLAGS:
-            raise ValueError(
-                f"strategy {strategy!r} is not available on the VQF backend (adaptive-gain: VQF has no scalar gain; "
-                "ekf: no attitude covariance; gated, window: they live in the compiled recovery loop, which cannot call VQF); "
-                "use hold, slerp, slerp-output, interp, dt-stretch, a combination, or bridge / bridge+fill (wire v2)"
-            )
-        if self.flags & COV_INFLATE and self.filter.kind != layout.EKF:
-            raise ValueError(f"strategy {strategy!r} (covariance growth) needs the 'ekf' filter, not {type(self.filter).__name__}")
-        if self.flags & ADAPTIVE_GAIN and self.filter.kind == layout.EKF:
-            raise ValueError("strategy 'adaptive-gain' needs a filter with a gain (madgwick, mahony); the EKF's analogue is 'ekf'")
-        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and not self.filter.use_mag:
-            raise ValueError(
-                f"strategy {strategy!r} blends with a single-frame estimate, which needs the magnetometer; "
-                "build the filter with use_mag=True"
-            )
+        self._check_filter(f)
+        self._filter = f
+        self._vqf_carry = VQFCarry() if isinstance(f, VQFFilter) else None
         self._carry = np.zeros(CARRY_SIZE)
         self._wcarry = np.zeros(W_SIZE)
         # The settings as the kernels read them, refreshed in place when ``settings`` is replaced: these
@@ -140,6 +127,11 @@ class LossTolerantEstimator:
     def filter(self) -> FusionFilter:
         """The fusion filter; a new one may be assigned (the estimator then runs alone, see below).
 
+        An assigned filter is checked as at construction (a :class:`~wsnmocap.filters.FusionFilter` that can run
+        the strategy; ValueError otherwise, and nothing changes). A filter of the same backend continues the
+        carried gap state; switching between the VQF backend and the compiled loop starts the new backend's
+        carry afresh (no last sample, no open gap).
+
         An :class:`~.bank.EstimatorBank` that adopted this estimator holds the adopted filter's state as its
         row: assigning another filter takes the row off the bank's compiled path (and assigning the adopted
         one back puts it on again). The setter tells the bank, so the bank's batch check is an array test.
@@ -148,10 +140,41 @@ class LossTolerantEstimator:
 
     @filter.setter
     def filter(self, value: FusionFilter) -> None:
+        # Checked as in __init__, before anything changes: a refused filter leaves the estimator as it was.
+        if not isinstance(value, FusionFilter):
+            raise ValueError(f"filter must be a FusionFilter, got {value!r}")
+        self._check_filter(value)
+        vqf = isinstance(value, VQFFilter)
+        if vqf != (self._vqf_carry is not None):
+            # Another backend: what it carries between calls starts afresh (no last sample, no open gap), as in a
+            # new estimator; the other backend's carry is stale (it did not see the samples since). The same
+            # backend keeps its carry (the stream's gap goes on with the new filter).
+            self._vqf_carry = VQFCarry() if vqf else None
+            if not vqf:
+                self._carry[:] = 0.0  # in place: they may be rows of a bank
+                self._wcarry[:] = 0.0
         self._filter = value
         from .bank import filter_replaced  # here, not at the top: bank.py imports this module
 
         filter_replaced(self)
+
+    def _check_filter(self, f: FusionFilter) -> None:
+        """ValueError when filter ``f`` cannot run this estimator's strategy (at construction and on assignment)."""
+        if isinstance(f, VQFFilter) and self.flags & ~VQF_FLAGS:
+            raise ValueError(
+                f"strategy {self.strategy!r} is not available on the VQF backend (adaptive-gain: VQF has no scalar gain; "
+                "ekf: no attitude covariance; gated, window: they live in the compiled recovery loop, which cannot call VQF); "
+                "use hold, slerp, slerp-output, interp, dt-stretch, a combination, or bridge / bridge+fill (wire v2)"
+            )
+        if self.flags & COV_INFLATE and f.kind != layout.EKF:
+            raise ValueError(f"strategy {self.strategy!r} (covariance growth) needs the 'ekf' filter, not {type(f).__name__}")
+        if self.flags & ADAPTIVE_GAIN and f.kind == layout.EKF:
+            raise ValueError("strategy 'adaptive-gain' needs a filter with a gain (madgwick, mahony); the EKF's analogue is 'ekf'")
+        if self.flags & (SLERP_STATE | SLERP_OUTPUT) and not f.use_mag:
+            raise ValueError(
+                f"strategy {self.strategy!r} blends with a single-frame estimate, which needs the magnetometer; "
+                "build the filter with use_mag=True"
+            )
 
     @property
     def settings(self) -> RecoverySettings:

@@ -38,7 +38,7 @@ from numba import njit
 
 from .. import quaternion as qt
 from ..filters import layout
-from ..hybrid.bank import EstimatorBank
+from ..hybrid.bank import EstimatorBank, NotBankableError
 from .batch_decode import decode_one, packet_of_columns, v1_columns
 from .seq_kernel import NO_NUMBER
 from .updates import SegmentBatch, _built
@@ -242,8 +242,8 @@ class BankRows:
     def bankable(self, c: int) -> bool:
         return self.bank.bankable(self.offset + c)
 
-    def bankable_now(self, rows) -> np.ndarray:
-        return self.bank.bankable_now(np.asarray(rows, dtype=np.int64) + self.offset)
+    def bankable_rows(self, rows) -> np.ndarray:
+        return self.bank.bankable_rows(np.asarray(rows, dtype=np.int64) + self.offset)
 
     def push_packets(self, rows, *args, **kwargs):
         return self.bank.push_packets(np.asarray(rows, dtype=np.int64) + self.offset, *args, **kwargs)
@@ -342,18 +342,20 @@ class FastLane:
         gap = np.empty((k, P), dtype=bool)
         for rows in _rounds(chans) if len(set(chans)) < k else [None]:
             # One round of every row (the common case): ci itself, not a copy picked by a list of every position.
-            ok = self.bank.bankable_now(ci if rows is None else ci[rows])
+            ok = self.bank.bankable_rows(ci if rows is None else ci[rows])
             rows = range(k) if rows is None else rows
             banked = rows if np.count_nonzero(ok) == len(rows) else [r for r, fine in zip(rows, ok.tolist()) if fine]
-            if banked:
-                self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap)
+            if banked and not self._push_banked(banked, chans, ci, gyr, acc, mag, q, gap):
+                banked = []  # refused, nothing ran: the whole round takes the per-packet path
             if len(banked) < len(rows):
                 for r in sorted(set(rows) - set(banked)):
                     self._push_one(r, chans[r], gyr, acc, mag, q, gap)
                     self._check_state(self.channels[chans[r]])
         return q, gap
 
-    def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> None:
+    def _push_banked(self, banked, chans, ci, gyr, acc, mag, q, gap) -> bool:
+        """Rows ``banked`` through the bank; False when it refused them before anything ran (a row's filter was
+        assigned, from another thread, since ``bankable_rows`` answered), so the caller pushes them one by one."""
         n, P = len(banked), self.P
         # Every row at once (the common case: one round, all banked): the lane's own contiguous arrays, not copies
         # picked row by row (the bank takes them as they are).
@@ -370,10 +372,14 @@ class FastLane:
             if np.count_nonzero(res.needs_reset):  # the bank reset them, as the receiver does after every packet
                 for r in np.flatnonzero(res.needs_reset).tolist():
                     self.channels[chans[banked[r]]].stats.filter_resets += 1
+        except NotBankableError as e:
+            log.debug("estimator bank refused row %d (%s); %d packets take the per-packet path", e.row, e, n)
+            return False
         except Exception:
             log.exception("estimator bank failed on %d packets; re-initialising their estimators", n)
             for r in banked:
                 self._failed(r, chans[r], q, gap)
+        return True
 
     def _push_one(self, r: int, c: int, gyr, acc, mag, q, gap) -> None:
         ch = self.channels[c]
