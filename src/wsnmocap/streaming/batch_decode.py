@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .updates import _built
 from .wire import BYTES_PER_SAMPLE, packet_size, CRC_SIZE, HEADER_SIZE, MAX_PACKET_SIZE, MIN_PACKET_SIZE, WIRE_VERSION, DecodeError, Packet, try_decode_packet
 
 __all__ = ["BATCH_DECODERS", "V1Columns", "crc_matches", "decode_many", "decode_one", "packet_of_columns", "v1_columns", "v1_dtype"]
@@ -168,17 +169,57 @@ def v1_columns(datas: Sequence, samples_per_packet: int) -> V1Columns:
     the per-datagram path to decode and count.
     """
     length = packet_size(samples_per_packet)
-    candidates = [i for i, d in enumerate(datas) if type(d) is bytes and len(d) == length and d[0] == WIRE_VERSION]
-    joined = b"".join([datas[i] for i in candidates])
-    # Every candidate's CRC in one compiled call over the joined bytes (binascii.crc_hqx per datagram cost more in Python).
-    ok = crc_matches(np.frombuffer(joined, np.uint8).reshape(len(candidates), length))
-    rows = np.array(candidates, dtype=np.int64)
-    if not ok.all():
-        rows = rows[ok]
-        joined = b"".join([datas[i] for i in rows.tolist()])
-    rec = np.frombuffer(joined, dtype=v1_dtype(samples_per_packet), count=len(rows))
-    return V1Columns(rows=rows, node_id=rec["node_id"].astype(np.int64), seq=rec["seq"].astype(np.int64),
-                     counter=rec["counter"].astype(np.int64), crc=rec["crc"].astype(np.int64), raw=rec["raw"].astype(np.int16))
+    # The common case (every datagram bytes of the length) tested by two C-level passes, no Python per datagram.
+    if datas and set(map(type, datas)) == _BYTES and set(map(len, datas)) == {length}:
+        candidates = None
+        joined = b"".join(datas)
+    else:
+        candidates = [i for i, d in enumerate(datas) if type(d) is bytes and len(d) == length]
+        joined = b"".join([datas[i] for i in candidates])
+    buf = np.frombuffer(joined, np.uint8).reshape(-1, length)
+    k = buf.shape[0]
+    header, at = np.empty((4, k), np.int64), np.empty(k, np.int64)
+    raw = np.empty((k, samples_per_packet, 9), np.int16)
+    # Version byte, CRC, header fields and readings of every candidate in one compiled pass (good rows first).
+    m = _v1_rows(buf, _CRC_TABLE, WIRE_VERSION, header, raw, at)
+    rows = at[:m] if candidates is None else np.array(candidates, dtype=np.int64)[at[:m]]
+    return _built(V1Columns, rows=rows, node_id=header[0, :m], seq=header[1, :m], counter=header[2, :m], crc=header[3, :m],
+                  raw=raw if m == k else raw[:m])
+
+
+_BYTES = {bytes}
+
+
+@njit(cache=True, _nrt=False)
+def _v1_rows(buf, table, version, header, raw, at):
+    """The rows of ``buf`` ``(k, n)`` uint8 (one datagram a row, ``n = 8 + 18·P``) with ``version`` and a good CRC,
+    compacted: row ``j`` of ``header`` (node id, seq, counter, CRC), ``raw (k, P, 9)`` int16 and ``at`` (the
+    row of ``buf``) for the ``j``-th good one; returns how many. The CRC is :func:`_crc_rows`' loop; the fields
+    are the little-endian reads of :func:`v1_dtype`."""
+    k, n = buf.shape
+    p = raw.shape[1]
+    m = 0
+    for r in range(k):
+        if buf[r, 0] != version:
+            continue
+        crc = 0xFFFF
+        for i in range(n - CRC_SIZE):
+            crc = ((crc << 8) & 0xFFFF) ^ table[((crc >> 8) ^ buf[r, i]) & 0xFF]
+        got = np.int64(buf[r, n - 2]) | (np.int64(buf[r, n - 1]) << 8)
+        if crc != got:
+            continue
+        header[0, m] = buf[r, 1]
+        header[1, m] = np.int64(buf[r, 2]) | (np.int64(buf[r, 3]) << 8)
+        header[2, m] = np.int64(buf[r, 4]) | (np.int64(buf[r, 5]) << 8)
+        header[3, m] = got
+        for i in range(p):
+            for c in range(9):
+                b = HEADER_SIZE + 2 * (9 * i + c)
+                v = np.int64(buf[r, b]) | (np.int64(buf[r, b + 1]) << 8)
+                raw[m, i, c] = np.int16(v - 65536 if v >= 32768 else v)
+        at[m] = r
+        m += 1
+    return m
 
 
 def packet_of_columns(cols: V1Columns, j: int) -> Packet:

@@ -162,11 +162,15 @@ def _built(cls, **fields):
     """A frozen dataclass ``cls`` of ``fields`` (every field, already checked) without its ``__init__``.
 
     The group path cuts one batch per member and wake-up: a frozen ``__init__`` sets each of the
-    thirteen fields through ``object.__setattr__``, which costs more than the slicing itself.
+    thirteen fields through ``object.__setattr__``, which costs more than the slicing itself. The keyword
+    arguments' dict (a new one at every call) becomes the object's ``__dict__``: no copy.
     """
     obj = object.__new__(cls)
-    obj.__dict__.update(fields)
+    _set_dict(obj, "__dict__", fields)
     return obj
+
+
+_set_dict = object.__setattr__  # a frozen dataclass refuses its own __setattr__, __dict__ included
 
 
 @dataclass(frozen=True, eq=False)
