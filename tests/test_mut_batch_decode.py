@@ -24,3 +24,29 @@ def test_only_packets_of_the_bodys_size_are_columns():
     assert cols.seq.tolist() == [5, 7, 9] and cols.node_id.tolist() == [1, 2, 3]
     for j, i in enumerate(cols.rows.tolist()):
         assert np.array_equal(cols.raw[j], decode_packet(datas[i]).raw)
+
+
+def test_a_datagram_of_another_version_with_a_good_crc_is_not_a_column():
+    """The version byte is checked on its own, not only through the CRC (which covers it). Mutation: the compiled
+    pass without its version test (a version-2 datagram of the v1 length with its CRC recomputed became a row)."""
+    from wsnmocap.streaming.wire import crc16_ccitt_false
+
+    datas = [_packet(n, 10 + n, 3) for n in range(6)]
+    body = b"\x02" + datas[2][1:-2]
+    datas[2] = body + crc16_ccitt_false(body).to_bytes(2, "little")
+    for batch in (datas, datas[:3] + [bytearray(datas[3])] + datas[4:]):  # the common case's test and the other
+        cols = v1_columns(batch, 3)
+        assert 2 not in cols.rows.tolist() and cols.seq.tolist() == [10 + r for r in cols.rows.tolist()]
+
+
+def test_the_common_case_and_the_mixed_batch_give_the_same_columns():
+    """All datagrams bytes of the length (the two C-level tests) and the same batch with one that is not (the
+    per-datagram test): the same rows, fields and readings. Mutation: the common case's rows taken as 0..k-1 of
+    the good ones only (a bad CRC shifted every later row)."""
+    datas = [_packet(n, 20 + n, 3) for n in range(8)]
+    datas[3] = datas[3][:-1] + bytes([datas[3][-1] ^ 0xFF])  # bad CRC
+    whole, mixed = v1_columns(datas, 3), v1_columns(datas + [bytearray(datas[0])], 3)
+    assert whole.rows.tolist() == mixed.rows.tolist() == [0, 1, 2, 4, 5, 6, 7]
+    for name in ("node_id", "seq", "counter", "crc", "raw"):
+        assert np.array_equal(getattr(whole, name), getattr(mixed, name)), name
+    assert whole.raw.dtype == np.int16 and whole.node_id.dtype == np.int64
