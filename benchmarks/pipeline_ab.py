@@ -175,7 +175,7 @@ def main(argv=None) -> int:
         print(f"  {row:16s} base {cb * 1e3:6.2f} ms {vqf_cpu / cb:5.2f}x   new {cn * 1e3:6.2f} ms {vqf_cpu / cn:5.2f}x   "
               f"(medians {mb * 1e3:.2f} / {mn * 1e3:.2f} ms)   "
               f"new/base per round {paired:.3f} [{lo:.3f}, {hi:.3f}]   max |Δq| {np.nanmax(np.abs(b.result - n.result)):.1e}"
-              f"{' (bit for bit)' if np.array_equal(b.result, n.result, equal_nan=True) else ''}")
+              f"{' (bit for bit)' if b.result.tobytes() == n.result.tobytes() else ''}")
     return 0
 
 

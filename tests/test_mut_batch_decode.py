@@ -36,7 +36,7 @@ def test_a_datagram_of_another_version_with_a_good_crc_is_not_a_column():
     datas[2] = body + crc16_ccitt_false(body).to_bytes(2, "little")
     for batch in (datas, datas[:3] + [bytearray(datas[3])] + datas[4:]):  # the common case's test and the other
         cols = v1_columns(batch, 3)
-        assert 2 not in cols.rows.tolist() and cols.seq.tolist() == [10 + r for r in cols.rows.tolist()]
+        assert cols.rows.tolist() == [0, 1, 3, 4, 5] and cols.seq.tolist() == [10, 11, 13, 14, 15]
 
 
 def test_the_common_case_and_the_mixed_batch_give_the_same_columns():

@@ -2,8 +2,8 @@
 row.
 
 Inside an open window nothing in a row but the window's estimate depends on the solved correction δ, so the
-loop computes each block's δ-independent part first (vectorised: ``window.window_rows_block``,
-``window.window_noises_block``) and then the δ recursion (``window.window_finish``). The same helpers in the same
+loop computes each block's δ-independent part first (vectorised, in ``window_recovery``) and then the δ
+recursion. The same helpers in the same
 order: every output and both carries must equal the row-by-row loop's (``rows`` omitted: no blocks, as the bank
 calls it) for any block length, with lost rows, bad rows, windows that close by ``window_tmax`` inside a block,
 ``window_every`` schedules and chunked calls.
@@ -13,6 +13,7 @@ Quaternions: scalar first, sensor→ENU.
 import numpy as np
 import pytest
 
+from wsnmocap.filters import layout
 from wsnmocap.hybrid import LossTolerantEstimator, RecoverySettings
 from wsnmocap.hybrid import kernel
 from wsnmocap.hybrid import window_recovery as WR
@@ -99,6 +100,7 @@ def test_blocks_equal_rows_in_chunks_and_the_estimator_uses_them():
     # The estimator's own call (the scratch _recovery_loop allocates) and a chunked one: the same outputs.
     gyr, acc, mag, dt, received = data
     est = LossTolerantEstimator("madgwick", "interp+window", settings=settings)
+    assert WR.window_blocks(layout.MADGWICK, est.flags | GATED), "the estimator's strategy would run no blocks"
     r = est.run(gyr, acc, mag, dt=dt, received=received)
     assert same(ref[:4], (r.q, r.in_gap, r.lam, r.mu))
     assert np.array_equal(ref[4], est._carry) and np.array_equal(ref[5], est._wcarry)

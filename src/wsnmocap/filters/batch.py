@@ -22,7 +22,7 @@ def row_usable(gyr, dt, use, k):
     return use[k] and np.isfinite(gyr[k, 0]) and np.isfinite(gyr[k, 1]) and np.isfinite(gyr[k, 2]) and dt[k] > 0.0 and dt[k] <= MAX_DT
 
 
-# Rows per block of run_madgwick: its state-independent terms for a block fit in L1 (5 x 256 x 8 bytes).
+# Rows per block of run_madgwick: its state-independent terms for a block fit in L1 (4 x 256 float64 and 256 bools).
 _BLOCK = 256
 
 

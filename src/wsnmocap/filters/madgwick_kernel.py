@@ -130,7 +130,8 @@ def acc_mag_terms(ax, ay, az, mx, my, mz, use_mag):
 
 @njit(cache=True, inline="always")
 def _corrected(gx, gy, gz, ax, ay, az, ia, mx, my, mz, mag_ok, dt, beta, w0, w1, w2, w3):
-    """The step before its normalisation, given :func:`acc_mag_terms` (m the unit field): p (4 floats) and |p|²."""
+    """The step before its normalisation, given :func:`acc_mag_terms` (m the unit field), from ``w`` (Hamilton,
+    scalar first ``[w, x, y, z]``, sensor→ENU): p (4 floats, the same form, not normalised) and |p|²."""
     p0, p1, p2, p3 = _gyro_prediction(w0, w1, w2, w3, gx, gy, gz, dt)
     n2 = fma(p0, p0, p1 * p1) + fma(p3, p3, p2 * p2)
     if ia > 0.0:
@@ -166,35 +167,22 @@ def _corrected(gx, gy, gz, ax, ay, az, ia, mx, my, mz, mag_ok, dt, beta, w0, w1,
 
 @njit(cache=True, inline="always")
 def normalised(p0, p1, p2, p3, n2, w0, w1, w2, w3):
-    """``p / |p|`` from ``n2 = |p|²``, or ``w`` where the step overflowed (n2 not a positive finite number)."""
+    """``p / |p|`` from ``n2 = |p|²``, or ``w`` where the step overflowed (n2 not a positive finite number); both
+    quaternions Hamilton, scalar first ``[w, x, y, z]``, sensor→ENU."""
     if not (n2 > 0.0 and np.isfinite(n2)):
         return w0, w1, w2, w3
     n = 1.0 / np.sqrt(n2)
     return p0 * n, p1 * n, p2 * n, p3 * n
 
 
-@njit(cache=True, inline="always")
-def madgwick_step(gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag, w0, w1, w2, w3):
-    """One Madgwick step from the scalar-first sensor→ENU quaternion ``(w0, w1, w2, w3)``: the next one, 4 floats.
-
-    gyro in rad/s (sensor frame), acc and mag in any unit (normalised here),
-    ``dt`` in s, ``beta`` in rad/s. An accelerometer row of zero norm or NaN
-    gives a gyro-only step; a magnetometer row of zero norm or NaN (or
-    ``use_mag`` false) gives the IMU update; a step that overflows returns the
-    quaternion it was given. Inline it only into functions compiled without
-    fastmath flags (an inlined function takes its caller's; see the module's docstring).
-    """
-    ia, mhx, mhy, mhz, mag_ok = acc_mag_terms(ax, ay, az, mx, my, mz, use_mag)
-    p0, p1, p2, p3, n2 = _corrected(gx, gy, gz, ax, ay, az, ia, mhx, mhy, mhz, mag_ok, dt, beta, w0, w1, w2, w3)
-    return normalised(p0, p1, p2, p3, n2, w0, w1, w2, w3)
-
-
 @njit(cache=True)
 def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag):
-    """One Madgwick step on ``state[0:4]`` (scalar-first sensor→ENU quaternion), in place (:func:`madgwick_step`).
+    """One Madgwick step on ``state[0:4]`` (Hamilton, scalar-first ``[w, x, y, z]``, sensor→ENU), in place.
 
-    A step that overflows leaves ``state`` as it was and stores nothing: returning the old quaternion to
-    store (:func:`madgwick_step`'s form) keeps the four inputs alive through the whole step, spills them
+    gyro in rad/s (sensor frame), acc and mag in any unit (normalised here), ``dt`` in s, ``beta`` in rad/s. An
+    accelerometer row of zero norm or NaN gives a gyro-only step; a magnetometer row of zero norm or NaN (or
+    ``use_mag`` false) gives the IMU update. A step that overflows leaves ``state`` as it was and stores nothing:
+    returning the old quaternion to store keeps the four inputs alive through the whole step, spills them
     and cost ``hold`` 1-4 % (session 14, against 1d7c2e2's machine code).
     """
     ia, mhx, mhy, mhz, mag_ok = acc_mag_terms(ax, ay, az, mx, my, mz, use_mag)
@@ -211,7 +199,9 @@ def madgwick_update(state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, beta, use_mag
 
 @njit(cache=True, inline="always")
 def madgwick_terms_row(gyr, acc, dt, k, ia, mx, my, mz, mag_ok, beta, w0, w1, w2, w3):
-    """:func:`madgwick_step` on row ``k`` of ``(N, 3)`` gyr, acc and ``(N,)`` dt given the row's :func:`acc_mag_terms`."""
+    """:func:`madgwick_update`'s step on row ``k`` of ``(N, 3)`` gyr, acc and ``(N,)`` dt given the row's
+    :func:`acc_mag_terms`, from ``(w0, w1, w2, w3)`` (Hamilton, scalar first, sensor→ENU): the next quaternion, 4
+    floats (``w`` where the step overflowed)."""
     ax, ay, az = acc[k, 0], acc[k, 1], acc[k, 2]
     p0, p1, p2, p3, n2 = _corrected(gyr[k, 0], gyr[k, 1], gyr[k, 2], ax, ay, az, ia, mx, my, mz, mag_ok, dt[k], beta,
                                     w0, w1, w2, w3)

@@ -64,11 +64,14 @@ def filter_replaced(e: LossTolerantEstimator) -> None:
 
 
 class NotBankableError(ValueError):
-    """:meth:`EstimatorBank.push_packets` refused a row that cannot take the compiled path now; nothing ran.
+    """:meth:`EstimatorBank.push_packets` (or ``push_packets_into``) refused a row that cannot take the compiled
+    path now; nothing ran.
 
     ``row`` is the bank row (:meth:`EstimatorBank.why_not_bankable` says why). A caller that asked
     :meth:`EstimatorBank.bankable_rows` first sees this only when the answer changed since (a ``filter``
-    assigned from another thread): it can run the batch's packets through ``push_packet`` instead.
+    assigned between the two calls, from another thread): it can run the batch's packets through
+    ``push_packet`` instead. (This covers the check-then-push window only: an estimator is not to be given a
+    new filter while it runs in another thread, see ``LossTolerantEstimator.filter``.)
     """
 
     def __init__(self, message: str, row: int):

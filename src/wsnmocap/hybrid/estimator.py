@@ -135,6 +135,10 @@ class LossTolerantEstimator:
         An :class:`~.bank.EstimatorBank` that adopted this estimator holds the adopted filter's state as its
         row: assigning another filter takes the row off the bank's compiled path (and assigning the adopted
         one back puts it on again). The setter tells the bank, so the bank's batch check is an array test.
+
+        Assign it from the thread that runs the estimator, or while nothing runs it: a run reads the filter
+        and its backend's carry separately, so an assignment in the middle of a run in another thread is not
+        supported (a bank's batch is: :class:`~.bank.NotBankableError`).
         """
         return self._filter
 

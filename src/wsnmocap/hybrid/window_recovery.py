@@ -326,7 +326,7 @@ def window_block_done(kind, flags, state, s, carry, wcarry, wparams, gyr, acc, m
 @njit(cache=True, _nrt=False)
 def _window_block(state, s, carry, wcarry, wparams, gyr, acc, mag, dt, received, out_q, out_in_gap, out_lam, out_mu,
                   own, rows, k0):
-    """What the loop does at received rows ``k0``, ``k0 + 1``, ... (:func:`window_block_from`), up to ``WB_ROWS`` of
+    """What the loop does at received rows ``k0``, ``k0 + 1``, ... (:func:`window_block_done`), up to ``WB_ROWS`` of
     them, the window's end (tmax), or the last before a lost row or the end of the call; returns the row after.
 
     Inside the window nothing but its estimate depends on δ, the solved correction: Madgwick's step is skipped,

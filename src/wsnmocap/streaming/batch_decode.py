@@ -6,7 +6,7 @@ it would raise), in the same order. Datagrams of one version and length are
 decoded together: their bytes are joined once and read through a structured
 dtype (header fields, ``(P, 9)`` int16 readings, CRC), and only the CRC
 (``binascii.crc_hqx``, in C) is computed per datagram (:func:`v1_columns`, the
-receive path's, checks all CRCs in one compiled call, :func:`crc_matches`). Anything else (another
+receive path's, checks versions, CRCs and header fields in one compiled pass, ``_v1_rows``). Anything else (another
 length, a failed CRC, a version without a batch decoder) goes through
 ``decode_packet`` one by one, so error reasons and counts do not change.
 
