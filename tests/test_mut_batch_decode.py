@@ -34,9 +34,10 @@ def test_a_datagram_of_another_version_with_a_good_crc_is_not_a_column():
     datas = [_packet(n, 10 + n, 3) for n in range(6)]
     body = b"\x02" + datas[2][1:-2]
     datas[2] = body + crc16_ccitt_false(body).to_bytes(2, "little")
-    for batch in (datas, datas[:3] + [bytearray(datas[3])] + datas[4:]):  # the common case's test and the other
+    # The common case's test, and the other (a bytearray is not bytes: left out too, as v1_columns says).
+    for batch, rows in ((datas, [0, 1, 3, 4, 5]), (datas[:3] + [bytearray(datas[3])] + datas[4:], [0, 1, 4, 5])):
         cols = v1_columns(batch, 3)
-        assert cols.rows.tolist() == [0, 1, 3, 4, 5] and cols.seq.tolist() == [10, 11, 13, 14, 15]
+        assert cols.rows.tolist() == rows and cols.seq.tolist() == [10 + r for r in rows]
 
 
 def test_the_common_case_and_the_mixed_batch_give_the_same_columns():
