@@ -22,8 +22,8 @@ def step_scalars(kind, state, gx, gy, gz, ax, ay, az, mx, my, mz, dt, params):
     sample costs numba's reference counting, measurable at millions of samples per second.
     Inlined into its callers (the recovery loop calls it every received sample): the call's argument copies
     and the loop's register spills around it cost hold 11.6 % (session 12, gspeed's A/B); the filter steps it
-    dispatches to stay calls of their own (Madgwick's inlined here spilled the loop's registers: see
-    ``madgwick_kernel.madgwick_update``).
+    dispatches to stay calls of their own (inlining Madgwick's, possible since its multiply-adds are explicit,
+    is measured but not landed: session 14, docs/speed.md).
     """
     use_mag = params[layout.USE_MAG] != 0.0
     if kind == layout.MADGWICK:
